@@ -1,0 +1,51 @@
+//! Benchmarks of FK, FK + Jacobian and the all-branch IK on random reachable poses.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use flexpath_core::ik::FrankaIk;
+use flexpath_core::kinematics::{fk, jacobian};
+use flexpath_core::{Joints, RobotModel};
+use rand::{rngs::StdRng, Rng, SeedableRng};
+use std::hint::black_box;
+
+fn random_configurations(model: &RobotModel, n: usize) -> Vec<Joints> {
+    let mut rng = StdRng::seed_from_u64(42);
+    (0..n)
+        .map(|_| {
+            model
+                .limits()
+                .from_unit(&std::array::from_fn(|_| rng.random()))
+        })
+        .collect()
+}
+
+fn kinematics(c: &mut Criterion) {
+    let m = RobotModel::panda();
+    let ik = FrankaIk::new(&m).unwrap();
+    let qs = random_configurations(&m, 1024);
+    let poses: Vec<_> = qs.iter().map(|q| (fk(&m, q), q[6])).collect();
+
+    let mut i = 0usize;
+    c.bench_function("fk", |b| {
+        b.iter(|| {
+            i = (i + 1) & 1023;
+            black_box(fk(&m, black_box(&qs[i])))
+        })
+    });
+    c.bench_function("fk+jacobian", |b| {
+        b.iter(|| {
+            i = (i + 1) & 1023;
+            black_box(jacobian(&m, black_box(&qs[i])))
+        })
+    });
+    c.bench_function("ik all branches", |b| {
+        b.iter(|| {
+            i = (i + 1) & 1023;
+            let (pose, q7) = &poses[i];
+            black_box(ik.solve(black_box(pose), *q7))
+        })
+    });
+}
+
+criterion_group!(benches, kinematics);
+criterion_main!(benches);

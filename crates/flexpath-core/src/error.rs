@@ -1,0 +1,68 @@
+//! The one error type of `flexpath-core`.
+
+/// Everything that can go wrong in the offline core.
+///
+/// The variants used by [`crate::ik`] and [`crate::kinematics`] carry no heap data, so
+/// returning them never allocates.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// An input number was NaN or infinite.
+    #[error("{what} is not finite (NaN or infinity)")]
+    NonFinite {
+        /// Which input it was, e.g. `"pose"` or `"q7"`.
+        what: &'static str,
+    },
+    /// The rotation part of a pose is not a proper rotation matrix.
+    #[error(
+        "the rotation is not orthonormal: ||R^T R - I|| = {orthonormality_error:.3e} \
+         (must be <= 1e-9) and det R = {det:.6} (must be > 0)"
+    )]
+    NotARotation {
+        /// Frobenius norm of `R^T R - I`.
+        orthonormality_error: f64,
+        /// Determinant of `R`.
+        det: f64,
+    },
+    /// A pose's last row was not `[0, 0, 0, 1]`.
+    #[error("the last row of a 4x4 pose must be [0, 0, 0, 1], got {row:?}")]
+    NotHomogeneous {
+        /// The row found.
+        row: [f64; 4],
+    },
+    /// The redundancy parameter q7 lies outside joint 7's limits.
+    #[error("q7 = {q7_rad} rad is outside joint 7's limits [{min_rad}, {max_rad}]")]
+    Q7OutOfRange {
+        /// The value given.
+        q7_rad: f64,
+        /// Lower limit of joint 7.
+        min_rad: f64,
+        /// Upper limit of joint 7.
+        max_rad: f64,
+    },
+    /// A robot description is invalid; `field` names the offending field.
+    #[error("invalid robot model: {field}: {reason}")]
+    InvalidModel {
+        /// The field, e.g. `limits.q_min_rad[3]`.
+        field: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A robot description file could not be parsed.
+    #[error("cannot parse robot model ({format}): {message}")]
+    ModelParse {
+        /// `"TOML"` or `"JSON"`.
+        format: &'static str,
+        /// The parser's message (it names the line and field).
+        message: String,
+    },
+    /// The model's geometry is not the Franka geometry the closed-form IK is derived for.
+    #[error("the closed-form IK needs the Franka geometry, but {reason}")]
+    UnsupportedGeometry {
+        /// Which structural condition fails.
+        reason: String,
+    },
+}
+
+/// `Result` with this crate's [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;

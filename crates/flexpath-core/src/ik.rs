@@ -1,0 +1,569 @@
+//! Closed-form inverse kinematics of the Franka arms (Panda, FR3) with q7 as the redundancy
+//! parameter: every in-limit solution, up to 8, each with a stable branch label.
+//!
+//! The derivation is in `shared/IK.md` section 3: q7 fixes frame 6 and the wrist point `W`;
+//! `|S - W|` fixes q4 (elbow, two roots), one scalar equation fixes q6 (wrist, two roots),
+//! q5 follows by `atan2`, and `(q1, q2, q3)` is a ZYZ decomposition (shoulder, two roots).
+//!
+//! ```
+//! use flexpath_core::{ik::FrankaIk, kinematics::fk, RobotModel};
+//! let model = RobotModel::panda();
+//! let ik = FrankaIk::new(&model).unwrap();
+//! let q = [0.1, -0.6, 0.2, -2.2, 0.3, 1.7, 0.5];
+//! let solutions = ik.solve(&fk(&model, &q), q[6]).unwrap();
+//! assert!(solutions.iter().any(|s| s.distance_to(&q) < 1e-9));
+//! ```
+
+use std::f64::consts::{FRAC_PI_2, PI, TAU};
+
+use arrayvec::ArrayVec;
+use nalgebra::Vector3;
+
+use crate::kinematics::SingularityFactors;
+use crate::pose::{check_pose, Pose};
+use crate::robot::RobotModel;
+use crate::{Error, Joints, Result};
+
+/// Tolerance on joint limits: a solution within 1e-9 rad outside a limit is kept and clamped.
+pub const LIMIT_TOLERANCE_RAD: f64 = 1e-9;
+/// Tolerance on the `acos`/`asin` arguments before a pose counts as unreachable.
+pub const TRIG_TOLERANCE: f64 = 1e-9;
+/// Below this `|sin q2|` the shoulder is singular: only `q1 + q3` is defined.
+pub const SHOULDER_SINGULAR_EPS: f64 = 1e-12;
+/// Two elbow or wrist roots closer than this (rad) are one double root, emitted once.
+///
+/// Merging moves the pose by second-order amounts only (about 1e-14 m at this separation),
+/// while the two joint vectors of a near-double root differ by up to this much.
+pub const DOUBLE_ROOT_RAD: f64 = 1e-6;
+
+/// Which of the three binary choices a solution took (IK.md section 3.8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Branch {
+    /// Elbow: `true` for A+ (`q4 > gamma`), `false` for A- (`q4 < gamma`).
+    pub elbow_up: bool,
+    /// Wrist: `true` for B+ (`cos q5 >= 0`), `false` for B-.
+    pub wrist_pos: bool,
+    /// Shoulder: `true` for C+ (`q2 >= 0`), `false` for C-.
+    pub shoulder_pos: bool,
+}
+
+impl Branch {
+    /// All eight branches in the order of [`Branch::id`].
+    pub const ALL: [Branch; 8] = {
+        let mut all = [Branch {
+            elbow_up: false,
+            wrist_pos: false,
+            shoulder_pos: false,
+        }; 8];
+        let mut i = 0;
+        while i < 8 {
+            all[i] = Branch::from_id(i as u8);
+            i += 1;
+        }
+        all
+    };
+
+    /// The branch of a configuration, by the signs of the three determinant factors.
+    pub fn of(q: &Joints, gamma_rad: f64) -> Self {
+        Self {
+            elbow_up: q[3] > gamma_rad,
+            wrist_pos: q[4].cos() >= 0.0,
+            shoulder_pos: q[1] >= 0.0,
+        }
+    }
+
+    /// A compact id in `0..8`: bit 2 elbow A+, bit 1 wrist B-, bit 0 shoulder C-
+    /// (so 0 is `A-B+C+`, the most common branch).
+    pub const fn id(&self) -> u8 {
+        ((self.elbow_up as u8) << 2) | ((!self.wrist_pos as u8) << 1) | (!self.shoulder_pos as u8)
+    }
+
+    /// The branch of an id from [`Branch::id`] (only the low three bits are used).
+    pub const fn from_id(id: u8) -> Self {
+        Self {
+            elbow_up: id & 4 != 0,
+            wrist_pos: id & 2 == 0,
+            shoulder_pos: id & 1 == 0,
+        }
+    }
+
+    /// The label, e.g. `"A-B+C-"`.
+    pub fn label(&self) -> &'static str {
+        const LABELS: [&str; 8] = [
+            "A-B+C+", "A-B+C-", "A-B-C+", "A-B-C-", "A+B+C+", "A+B+C-", "A+B-C+", "A+B-C-",
+        ];
+        LABELS[self.id() as usize]
+    }
+
+    /// Parses a label such as `"A-B+C-"`.
+    pub fn from_label(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|b| b.label() == s)
+    }
+}
+
+impl std::fmt::Display for Branch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.label())
+    }
+}
+
+/// Flags on a solution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct IkFlags {
+    /// A joint lay up to [`LIMIT_TOLERANCE_RAD`] outside its limit and was clamped onto it;
+    /// the pose then holds to about 1e-9 m instead of 1e-12 m.
+    pub clamped: bool,
+    /// `|sin q2| <= 1e-12`: q1 was taken from the caller's reference, only `q1 + q3` is defined.
+    pub shoulder_singular: bool,
+    /// `|sin q2|` below the solver's near-singular threshold.
+    pub near_shoulder: bool,
+    /// `|cos q5|` below the threshold.
+    pub near_wrist: bool,
+    /// `|sin(q4 - gamma)|` below the threshold.
+    pub near_elbow: bool,
+}
+
+impl IkFlags {
+    /// Whether any near-singular flag is set.
+    pub fn near_singular(&self) -> bool {
+        self.shoulder_singular || self.near_shoulder || self.near_wrist || self.near_elbow
+    }
+}
+
+/// One IK solution.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IkSolution {
+    /// Joint angles, rad, inside the limits.
+    pub q: Joints,
+    /// The branch this solution lies on.
+    pub branch: Branch,
+    /// The three singularity factors of `q`.
+    pub factors: SingularityFactors,
+    /// Singularity flags.
+    pub flags: IkFlags,
+}
+
+impl IkSolution {
+    /// Largest absolute joint difference to `q`, rad.
+    pub fn distance_to(&self, q: &Joints) -> f64 {
+        self.q
+            .iter()
+            .zip(q)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max)
+    }
+}
+
+/// Up to eight solutions, stored inline (no heap allocation).
+pub type IkSolutions = ArrayVec<IkSolution, 8>;
+
+/// The closed-form solver for one robot model; build once, call [`FrankaIk::solve`] often.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrankaIk {
+    d1: f64,
+    d3: f64,
+    a4: f64,
+    a5: f64,
+    d5: f64,
+    a7: f64,
+    df: f64,
+    k: f64,
+    rr: f64,
+    gamma: f64,
+    q_min: Joints,
+    q_max: Joints,
+    tool_from_flange: Option<Pose>,
+    near_singular_threshold: f64,
+}
+
+const ZERO_TOL: f64 = 1e-12;
+
+fn geometry(model: &RobotModel) -> Result<()> {
+    let dh = &model.spec().dh;
+    let fail = |reason: String| Err(Error::UnsupportedGeometry { reason });
+    // (row, expected alpha, a must be zero, d must be zero)
+    let expect = [
+        (0, 0.0, true, false),
+        (1, -FRAC_PI_2, true, true),
+        (2, FRAC_PI_2, true, false),
+        (3, FRAC_PI_2, false, true),
+        (4, -FRAC_PI_2, false, false),
+        (5, FRAC_PI_2, true, true),
+        (6, FRAC_PI_2, false, true),
+    ];
+    for (i, alpha, a_zero, d_zero) in expect {
+        let r = &dh[i];
+        if (r.alpha_rad - alpha).abs() > ZERO_TOL {
+            return fail(format!(
+                "dh[{i}].alpha_rad is {} (needs {alpha})",
+                r.alpha_rad
+            ));
+        }
+        if a_zero && r.a_m.abs() > ZERO_TOL {
+            return fail(format!("dh[{i}].a_m is {} (needs 0)", r.a_m));
+        }
+        if d_zero && r.d_m.abs() > ZERO_TOL {
+            return fail(format!("dh[{i}].d_m is {} (needs 0)", r.d_m));
+        }
+        if r.theta_offset_rad.abs() > ZERO_TOL {
+            return fail(format!(
+                "dh[{i}].theta_offset_rad is {} (needs 0)",
+                r.theta_offset_rad
+            ));
+        }
+    }
+    let l = model.limits();
+    for i in [0, 1, 2, 4, 6] {
+        if l.q_min_rad[i] < -PI || l.q_max_rad[i] > PI {
+            return fail(format!("joint {} range must lie inside [-pi, pi]", i + 1));
+        }
+    }
+    if l.q_max_rad[5] - l.q_min_rad[5] >= TAU {
+        return fail("joint 6 range must be narrower than 2 pi".into());
+    }
+    Ok(())
+}
+
+impl FrankaIk {
+    /// Builds the solver for `model`, which must have the Franka geometry (Panda or FR3 DH
+    /// structure, any link lengths, any limits).
+    ///
+    /// # Errors
+    /// [`Error::UnsupportedGeometry`] naming the row that does not fit.
+    pub fn new(model: &RobotModel) -> Result<Self> {
+        geometry(model)?;
+        let dh = &model.spec().dh;
+        let (d1, d3, a4, a5, d5, a7) = (
+            dh[0].d_m, dh[2].d_m, dh[3].a_m, dh[4].a_m, dh[4].d_m, dh[6].a_m,
+        );
+        let a = a4 * a5 + d3 * d5;
+        let b = d3 * a5 - a4 * d5;
+        let l = model.limits();
+        // w_x(q4) must stay positive on the q4 range for q5 = atan2(v_z, w_x c5) to hold.
+        for q4 in [
+            l.q_min_rad[3],
+            l.q_max_rad[3],
+            0.5 * (l.q_min_rad[3] + l.q_max_rad[3]),
+        ] {
+            let wx = -(a4 * q4.cos() + d3 * q4.sin() + a5);
+            if wx <= 0.0 {
+                return Err(Error::UnsupportedGeometry {
+                    reason: format!("w_x(q4) = {wx} <= 0 at q4 = {q4} (joint 4 range too wide)"),
+                });
+            }
+        }
+        Ok(Self {
+            d1,
+            d3,
+            a4,
+            a5,
+            d5,
+            a7,
+            df: model.flange_d_m(),
+            k: a4 * a4 + d3 * d3 + a5 * a5 + d5 * d5,
+            rr: a.hypot(b),
+            gamma: b.atan2(a),
+            q_min: l.q_min_rad,
+            q_max: l.q_max_rad,
+            tool_from_flange: model.flange_from_tool().map(|t| t.inverse()),
+            near_singular_threshold: 0.05,
+        })
+    }
+
+    /// Sets the threshold below which a singularity factor raises a `near_*` flag
+    /// (default 0.05, which flags about 3 % of random configurations per factor).
+    #[must_use]
+    pub fn with_near_singular_threshold(mut self, threshold: f64) -> Self {
+        self.near_singular_threshold = threshold;
+        self
+    }
+
+    /// The stretched-elbow angle `gamma` (rad), -0.467002 for the Franka arms.
+    pub fn gamma_rad(&self) -> f64 {
+        self.gamma
+    }
+
+    /// All in-limit solutions for the target pose (the tool if the model has one, else the
+    /// flange) and `q7_rad`; the shoulder-singular case uses `q1 = 0` as reference.
+    ///
+    /// # Errors
+    /// See [`FrankaIk::solve_near`].
+    pub fn solve(&self, base_from_target: &Pose, q7_rad: f64) -> Result<IkSolutions> {
+        self.solve_near(base_from_target, q7_rad, 0.0)
+    }
+
+    /// All in-limit solutions; when the shoulder is singular (`q2 = 0`, only `q1 + q3` is
+    /// defined) the solution keeps `q1` as close to `q1_ref_rad` as the limits allow.
+    ///
+    /// An unreachable pose gives an empty list, never an approximation.
+    ///
+    /// # Errors
+    /// [`Error::NonFinite`] for NaN or infinite input, [`Error::NotARotation`] when the
+    /// rotation is not orthonormal (`||R^T R - I|| > 1e-9`) or has `det R < 0`, and
+    /// [`Error::Q7OutOfRange`] when q7 is outside joint 7's limits (beyond 1e-9 rad).
+    pub fn solve_near(
+        &self,
+        base_from_target: &Pose,
+        q7_rad: f64,
+        q1_ref_rad: f64,
+    ) -> Result<IkSolutions> {
+        check_pose(base_from_target, "pose")?;
+        if !q7_rad.is_finite() {
+            return Err(Error::NonFinite { what: "q7" });
+        }
+        if !q1_ref_rad.is_finite() {
+            return Err(Error::NonFinite { what: "q1_ref" });
+        }
+        let (lo7, hi7) = (self.q_min[6], self.q_max[6]);
+        if q7_rad < lo7 - LIMIT_TOLERANCE_RAD || q7_rad > hi7 + LIMIT_TOLERANCE_RAD {
+            return Err(Error::Q7OutOfRange {
+                q7_rad,
+                min_rad: lo7,
+                max_rad: hi7,
+            });
+        }
+        let flange = match &self.tool_from_flange {
+            Some(t) => base_from_target * t,
+            None => *base_from_target,
+        };
+        let mut out = IkSolutions::new();
+        self.solve_flange(&flange, q7_rad.clamp(lo7, hi7), q1_ref_rad, &mut out);
+        Ok(out)
+    }
+
+    #[inline]
+    fn within(&self, i: usize, q: f64) -> bool {
+        q >= self.q_min[i] - LIMIT_TOLERANCE_RAD && q <= self.q_max[i] + LIMIT_TOLERANCE_RAD
+    }
+
+    fn solve_flange(&self, pose: &Pose, q7: f64, q1_ref: f64, out: &mut IkSolutions) {
+        let r = pose.rotation.matrix();
+        let p = pose.translation.vector;
+        let xf: Vector3<f64> = r.column(0).into_owned();
+        let yf: Vector3<f64> = r.column(1).into_owned();
+        let zf: Vector3<f64> = r.column(2).into_owned();
+        let (s7, c7) = q7.sin_cos();
+        let x6 = xf * c7 - yf * s7;
+        let z6 = xf * s7 + yf * c7;
+        let y6 = -zf;
+        let w = p - zf * self.df - x6 * self.a7;
+        let d = Vector3::new(-w.x, -w.y, self.d1 - w.z);
+        let (vx, vy, vz) = (x6.dot(&d), y6.dot(&d), z6.dot(&d));
+
+        let c = (d.norm_squared() - self.k) / (2.0 * self.rr);
+        if c.abs() > 1.0 + TRIG_TOLERANCE {
+            return;
+        }
+        let mut tau = c.clamp(-1.0, 1.0).acos();
+        // Elbow roots: A- then A+ (one double root when the elbow is stretched).
+        let n_elbow = if 2.0 * tau < DOUBLE_ROOT_RAD {
+            tau = 0.0;
+            1
+        } else {
+            2
+        };
+        let sin_tau = tau.sin();
+        let elbows: [(f64, bool); 2] = [(self.gamma - tau, false), (self.gamma + tau, true)];
+        let rho = vx.hypot(vy);
+        let phi = vy.atan2(vx);
+        for &(q4, elbow_up) in &elbows[..n_elbow] {
+            if !self.within(3, q4) {
+                continue;
+            }
+            let (s4, c4) = q4.sin_cos();
+            let wy = self.a4 * s4 - self.d3 * c4 - self.d5;
+            let sigma = wy / rho;
+            if sigma.abs() > 1.0 + TRIG_TOLERANCE {
+                continue;
+            }
+            let mut psi = sigma.clamp(-1.0, 1.0).asin();
+            // Wrist roots: B+ then B- (a double root at q5 = +-pi/2).
+            let n_wrist = if 2.0 * (FRAC_PI_2 - psi.abs()) < DOUBLE_ROOT_RAD {
+                psi = FRAC_PI_2.copysign(psi);
+                1
+            } else {
+                2
+            };
+            let wrists: [(f64, bool); 2] = [(psi - phi, true), (PI - psi - phi, false)];
+            for &(q6_raw, wrist_pos) in &wrists[..n_wrist] {
+                // The joint-6 window is narrower than 2 pi: at most one representative.
+                let lo6 = self.q_min[5] - LIMIT_TOLERANCE_RAD;
+                let q6 = lo6 + (q6_raw - lo6).rem_euclid(TAU);
+                if q6 > self.q_max[5] + LIMIT_TOLERANCE_RAD {
+                    continue;
+                }
+                let (s6, c6) = q6.sin_cos();
+                let den = c6 * vx - s6 * vy;
+                let q5 = vz.atan2(den);
+                if !self.within(4, q5) {
+                    continue;
+                }
+                let h5 = vz.hypot(den);
+                let (s5, c5) = (vz / h5, den / h5);
+                // R3 = R6 Rz(-q6) Rx(-pi/2) Rz(-q5) Rx(pi/2) Rz(-q4) Rx(-pi/2), by columns.
+                let a0 = x6 * c6 - y6 * s6;
+                let a1 = x6 * s6 + y6 * c6;
+                // R5 = (a0, -z6, a1)
+                let b0 = a0 * c5 + z6 * s5;
+                let b1 = a0 * s5 - z6 * c5;
+                // R4 = (b0, a1, -b1)
+                let r3_0 = b0 * c4 - a1 * s4;
+                let r3_1 = b1;
+                let r3_2 = b0 * s4 + a1 * c4;
+                let head = Head {
+                    q4,
+                    q5,
+                    q6,
+                    q7,
+                    elbow_up,
+                    wrist_pos,
+                    elbow_factor: sin_tau,
+                    wrist_factor: c5.abs(),
+                };
+                self.shoulder(&head, [r3_0, r3_1, r3_2], q1_ref, out);
+            }
+        }
+    }
+
+    fn shoulder(&self, head: &Head, r3: [Vector3<f64>; 3], q1_ref: f64, out: &mut IkSolutions) {
+        let [c0, c1, c2] = r3;
+        let (r13, r23, r33) = (c2.x, c2.y, c2.z);
+        let h = r13.hypot(r23);
+        if h > SHOULDER_SINGULAR_EPS {
+            let (c1a, s1a) = (r13 / h, r23 / h);
+            let q1a = r23.atan2(r13);
+            let q2a = h.atan2(r33);
+            // M = Rz(-q1) R3: m21 = -s1 r11 + c1 r21, m22 = -s1 r12 + c1 r22.
+            let m21 = -s1a * c0.x + c1a * c0.y;
+            let m22 = -s1a * c1.x + c1a * c1.y;
+            let q3a = m21.atan2(m22);
+            self.emit(head, [q1a, q2a, q3a], true, h, false, out);
+            // C-: (q1 -+ pi, -q2, q3 -+ pi), the same as extracting with the other q1 root.
+            let q1b = if q1a > 0.0 { q1a - PI } else { q1a + PI };
+            let q3b = (-m21).atan2(-m22);
+            self.emit(head, [q1b, -q2a, q3b], false, h, false, out);
+        } else if r33 > 0.0 {
+            // Shoulder singular: R3 = Rz(q1 + q3). Keep q1 near the reference, q3 in limits.
+            let sum = c0.y.atan2(c0.x);
+            let Some(q1) = self.singular_q1(sum, q1_ref) else {
+                return;
+            };
+            let (s1, c1v) = q1.sin_cos();
+            let m13 = c1v * r13 + s1 * r23;
+            let q2 = m13.atan2(r33);
+            let m21 = -s1 * c0.x + c1v * c0.y;
+            let m22 = -s1 * c1.x + c1v * c1.y;
+            let q3 = m21.atan2(m22);
+            self.emit(head, [q1, q2, q3], true, h, true, out);
+        }
+        // r33 < 0 with h ~ 0 means q2 = +-pi: outside every Franka limit.
+    }
+
+    /// The q1 closest to `q1_ref` with `q1` and `sum - q1` (mod 2 pi) both in limits.
+    fn singular_q1(&self, sum: f64, q1_ref: f64) -> Option<f64> {
+        let mut best: Option<f64> = None;
+        for k in -2..=2 {
+            let s = sum + TAU * f64::from(k);
+            let lo = self.q_min[0].max(s - self.q_max[2]);
+            let hi = self.q_max[0].min(s - self.q_min[2]);
+            if lo > hi {
+                continue;
+            }
+            let cand = q1_ref.clamp(lo, hi);
+            if best.is_none_or(|b| (cand - q1_ref).abs() < (b - q1_ref).abs()) {
+                best = Some(cand);
+            }
+        }
+        best
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn emit(
+        &self,
+        head: &Head,
+        q123: [f64; 3],
+        shoulder_pos: bool,
+        sin_q2: f64,
+        shoulder_singular: bool,
+        out: &mut IkSolutions,
+    ) {
+        let mut q = [
+            q123[0], q123[1], q123[2], head.q4, head.q5, head.q6, head.q7,
+        ];
+        let mut clamped = false;
+        for (i, qi) in q.iter_mut().enumerate() {
+            if !self.within(i, *qi) {
+                return;
+            }
+            let c = qi.clamp(self.q_min[i], self.q_max[i]);
+            clamped |= c != *qi;
+            *qi = c;
+        }
+        let factors = SingularityFactors {
+            shoulder: sin_q2,
+            wrist: head.wrist_factor,
+            elbow: head.elbow_factor,
+        };
+        let t = self.near_singular_threshold;
+        let flags = IkFlags {
+            clamped,
+            shoulder_singular,
+            near_shoulder: factors.shoulder < t,
+            near_wrist: factors.wrist < t,
+            near_elbow: factors.elbow < t,
+        };
+        let sol = IkSolution {
+            q,
+            branch: Branch {
+                elbow_up: head.elbow_up,
+                wrist_pos: head.wrist_pos,
+                shoulder_pos,
+            },
+            factors,
+            flags,
+        };
+        // At most 2 x 2 x 2 candidates are generated, so this never overflows.
+        let _ = out.try_push(sol);
+    }
+}
+
+struct Head {
+    q4: f64,
+    q5: f64,
+    q6: f64,
+    q7: f64,
+    elbow_up: bool,
+    wrist_pos: bool,
+    elbow_factor: f64,
+    wrist_factor: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn branch_ids_and_labels_round_trip() {
+        for (i, b) in Branch::ALL.iter().enumerate() {
+            assert_eq!(b.id() as usize, i);
+            assert_eq!(Branch::from_label(b.label()), Some(*b));
+        }
+        assert_eq!(Branch::from_id(0).label(), "A-B+C+");
+        assert_eq!(Branch::from_label("A+B-C-").map(|b| b.id()), Some(7));
+    }
+
+    #[test]
+    fn gamma_matches_ik_md() {
+        let ik = FrankaIk::new(&RobotModel::panda()).unwrap();
+        assert!((ik.gamma_rad() - (-0.467002)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn rejects_non_franka_geometry() {
+        let mut spec = RobotModel::panda().spec().clone();
+        spec.dh[1].a_m = 0.01;
+        let m = RobotModel::new(spec).unwrap();
+        let e = FrankaIk::new(&m).unwrap_err();
+        assert!(e.to_string().contains("dh[1].a_m"), "{e}");
+    }
+}

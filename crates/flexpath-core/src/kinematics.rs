@@ -1,0 +1,220 @@
+//! Forward kinematics, the geometric Jacobian and singularity measures.
+//!
+//! All functions are pure and allocation-free. Frames follow modified DH: frame `i` is
+//! attached to link `i`, its z axis is joint `i`'s axis.
+
+use nalgebra::{Matrix3, Matrix6, Rotation3, SMatrix, Translation3, Vector3};
+
+use crate::pose::Pose;
+use crate::robot::{Link, RobotModel};
+use crate::{Joints, DOF};
+
+/// The 6x7 geometric Jacobian: rows 0-2 linear velocity of the reference point, rows 3-5
+/// angular velocity, both in base-frame axes.
+pub type Jacobian = SMatrix<f64, 6, DOF>;
+
+/// The poses of DH frames 1..7 and of the flange, in the base frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Frames {
+    /// `base_from_link[i]` is DH frame `i + 1` (its z axis is joint `i + 1`).
+    pub base_from_link: [Pose; DOF],
+    /// The flange frame.
+    pub base_from_flange: Pose,
+}
+
+#[inline(always)]
+fn step(r: &mut Matrix3<f64>, p: &mut Vector3<f64>, l: &Link, q: f64) {
+    let (sq, cq) = (q + l.theta_offset_rad).sin_cos();
+    let c0 = r.column(0).into_owned();
+    let c1 = r.column(1).into_owned();
+    let c2 = r.column(2).into_owned();
+    // T = RotX(alpha) TransX(a) RotZ(q) TransZ(d), applied on the right.
+    *p += c0 * l.a_m + (c2 * l.cos_alpha - c1 * l.sin_alpha) * l.d_m;
+    let u = c1 * l.cos_alpha + c2 * l.sin_alpha;
+    let z = c2 * l.cos_alpha - c1 * l.sin_alpha;
+    r.set_column(0, &(c0 * cq + u * sq));
+    r.set_column(1, &(u * cq - c0 * sq));
+    r.set_column(2, &z);
+}
+
+#[inline(always)]
+fn to_pose(r: Matrix3<f64>, p: Vector3<f64>) -> Pose {
+    Pose::from_parts(Translation3::from(p), Rotation3::from_matrix_unchecked(r))
+}
+
+/// Pose of the flange in the base frame.
+///
+/// ```
+/// use flexpath_core::{kinematics::fk, RobotModel};
+/// let p = fk(&RobotModel::panda(), &[0.0; 7]);
+/// assert!((p.translation.vector - nalgebra::Vector3::new(0.088, 0.0, 0.926)).norm() < 1e-12);
+/// ```
+pub fn fk(model: &RobotModel, q: &Joints) -> Pose {
+    let mut r = Matrix3::identity();
+    let mut p = Vector3::zeros();
+    for (l, &qi) in model.links.iter().zip(q) {
+        step(&mut r, &mut p, l, qi);
+    }
+    p += r.column(2) * model.flange_d_m();
+    to_pose(r, p)
+}
+
+/// Pose of the tool frame (the flange if no tool is configured).
+pub fn fk_tool(model: &RobotModel, q: &Joints) -> Pose {
+    let f = fk(model, q);
+    match model.flange_from_tool() {
+        Some(t) => f * t,
+        None => f,
+    }
+}
+
+/// Poses of every DH frame and of the flange.
+pub fn fk_frames(model: &RobotModel, q: &Joints) -> Frames {
+    let mut r = Matrix3::identity();
+    let mut p = Vector3::zeros();
+    let mut base_from_link = [Pose::identity(); DOF];
+    for (i, (l, &qi)) in model.links.iter().zip(q).enumerate() {
+        step(&mut r, &mut p, l, qi);
+        base_from_link[i] = to_pose(r, p);
+    }
+    let pf = p + r.column(2) * model.flange_d_m();
+    Frames {
+        base_from_link,
+        base_from_flange: to_pose(r, pf),
+    }
+}
+
+/// Flange pose and the geometric Jacobian at the flange origin (linear rows first, base axes).
+pub fn jacobian(model: &RobotModel, q: &Joints) -> (Pose, Jacobian) {
+    let mut r = Matrix3::identity();
+    let mut p = Vector3::zeros();
+    let mut axes = [Vector3::zeros(); DOF];
+    let mut origins = [Vector3::zeros(); DOF];
+    for (i, (l, &qi)) in model.links.iter().zip(q).enumerate() {
+        step(&mut r, &mut p, l, qi);
+        axes[i] = r.column(2).into_owned();
+        origins[i] = p;
+    }
+    let pf = p + r.column(2) * model.flange_d_m();
+    let mut j = Jacobian::zeros();
+    for i in 0..DOF {
+        let lin = axes[i].cross(&(pf - origins[i]));
+        j.fixed_view_mut::<3, 1>(0, i).copy_from(&lin);
+        j.fixed_view_mut::<3, 1>(3, i).copy_from(&axes[i]);
+    }
+    (to_pose(r, pf), j)
+}
+
+/// Moves the reference point of a Jacobian from `from` to `to` (both in base coordinates):
+/// `J_v' = J_v - [to - from]x J_w`.
+pub fn shift_jacobian(j: &Jacobian, from: &Vector3<f64>, to: &Vector3<f64>) -> Jacobian {
+    let r = to - from;
+    let mut out = *j;
+    for i in 0..DOF {
+        let w = j.fixed_view::<3, 1>(3, i).into_owned();
+        // Velocity of the point `to`: v + w x r.
+        let v = j.fixed_view::<3, 1>(0, i).into_owned() + w.cross(&r);
+        out.fixed_view_mut::<3, 1>(0, i).copy_from(&v);
+    }
+    out
+}
+
+/// Yoshikawa's manipulability `sqrt(det(J J^T))`; 0 when `J J^T` is not positive definite.
+pub fn manipulability(j: &Jacobian) -> f64 {
+    let jjt: Matrix6<f64> = j * j.transpose();
+    match jjt.cholesky() {
+        Some(c) => c.l_dirty().diagonal().iter().product::<f64>().abs(),
+        None => 0.0,
+    }
+}
+
+/// Smallest singular value of the first six columns (the q7-fixed Jacobian `J_1..6`).
+///
+/// Mixed units: linear rows in metres, angular rows in radians.
+pub fn sigma_min_j6(j: &Jacobian) -> f64 {
+    let j6: Matrix6<f64> = j.fixed_view::<6, 6>(0, 0).into_owned();
+    j6.singular_values().min()
+}
+
+/// The three factors of `det J_1..6` that vanish on the singular sets of the
+/// q7-parameterized IK (IK.md sections 4 and 9), each in `[0, 1]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SingularityFactors {
+    /// `|sin q2|`: shoulder singularity (axes 1 and 3 aligned).
+    pub shoulder: f64,
+    /// `|cos q5|`: wrist (the two q6 roots merge).
+    pub wrist: f64,
+    /// `|sin(q4 - gamma)|`: elbow fully stretched.
+    pub elbow: f64,
+}
+
+impl SingularityFactors {
+    /// The factors of configuration `q`; `gamma_rad` is the stretched-elbow angle of the
+    /// model (see [`crate::ik::FrankaIk::gamma_rad`]).
+    pub fn of(q: &Joints, gamma_rad: f64) -> Self {
+        Self {
+            shoulder: q[1].sin().abs(),
+            wrist: q[4].cos().abs(),
+            elbow: (q[3] - gamma_rad).sin().abs(),
+        }
+    }
+
+    /// The smallest of the three factors.
+    pub fn min(&self) -> f64 {
+        self.shoulder.min(self.wrist).min(self.elbow)
+    }
+
+    /// Whether any factor is below `threshold`.
+    pub fn any_below(&self, threshold: f64) -> bool {
+        self.min() < threshold
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ready_pose_reference() {
+        let m = RobotModel::panda();
+        let q = [
+            0.0,
+            -std::f64::consts::FRAC_PI_4,
+            0.0,
+            -3.0 * std::f64::consts::FRAC_PI_4,
+            0.0,
+            std::f64::consts::FRAC_PI_2,
+            std::f64::consts::FRAC_PI_4,
+        ];
+        let p = fk(&m, &q);
+        let expect = Vector3::new(0.306891, 0.0, 0.590282);
+        assert!((p.translation.vector - expect).norm() < 1e-6);
+        let f = fk_frames(&m, &q);
+        assert_eq!(f.base_from_flange, p);
+        let (pj, j) = jacobian(&m, &q);
+        assert_eq!(pj, p);
+        assert!((manipulability(&j) - 0.0802).abs() < 5e-4);
+    }
+
+    #[test]
+    fn shifted_jacobian_matches_point_velocity() {
+        let m = RobotModel::panda();
+        let q = [0.3, -0.4, 0.2, -2.0, 0.5, 1.8, -0.7];
+        let (p, j) = jacobian(&m, &q);
+        let offset = p.rotation * Vector3::new(0.0, 0.0, 0.2);
+        let to = p.translation.vector + offset;
+        let js = shift_jacobian(&j, &p.translation.vector, &to);
+        // Finite differences of the shifted point.
+        let h = 1e-7;
+        for i in 0..DOF {
+            let (mut qp, mut qm) = (q, q);
+            qp[i] += h;
+            qm[i] -= h;
+            let pp = fk(&m, &qp) * nalgebra::Point3::new(0.0, 0.0, 0.2);
+            let pm = fk(&m, &qm) * nalgebra::Point3::new(0.0, 0.0, 0.2);
+            let d = (pp - pm) / (2.0 * h);
+            let col = js.fixed_view::<3, 1>(0, i).into_owned();
+            assert!((d - col).norm() < 1e-8, "joint {i}");
+        }
+    }
+}

@@ -1,0 +1,385 @@
+//! The robot as data: kinematic description, joint limits and tool.
+//!
+//! A [`RobotModel`] is built from a [`RobotSpec`], the plain serializable description that
+//! robot files (TOML or JSON) hold. The built-ins are [`RobotModel::panda`] and
+//! [`RobotModel::fr3`].
+
+use nalgebra::{Quaternion, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::pose::Pose;
+use crate::{Error, Joints, Result, DOF};
+
+/// One modified (Craig) Denavit-Hartenberg row: `T = RotX(alpha) TransX(a) RotZ(q + theta_offset) TransZ(d)`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DhRow {
+    /// Link length `a` along the previous x axis, in metres.
+    pub a_m: f64,
+    /// Link twist `alpha` about the previous x axis, in radians.
+    pub alpha_rad: f64,
+    /// Link offset `d` along the joint's z axis, in metres.
+    pub d_m: f64,
+    /// Constant added to the joint angle, in radians (default 0).
+    #[serde(default)]
+    pub theta_offset_rad: f64,
+}
+
+/// Joint limits, one entry per joint.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointLimits {
+    /// Lower position limits, rad.
+    pub q_min_rad: Joints,
+    /// Upper position limits, rad.
+    pub q_max_rad: Joints,
+    /// Velocity limits (symmetric), rad/s.
+    pub qd_max_rad_s: Joints,
+    /// Acceleration limits (symmetric), rad/s^2.
+    pub qdd_max_rad_s2: Joints,
+    /// Jerk limits (symmetric), rad/s^3.
+    pub qddd_max_rad_s3: Joints,
+}
+
+impl JointLimits {
+    /// Maps a point of the unit cube `[0, 1]^7` to the position limits: `q_min + u (q_max - q_min)`.
+    /// Feed it uniform random numbers to sample configurations uniformly in the limits.
+    pub fn from_unit(&self, u: &Joints) -> Joints {
+        std::array::from_fn(|i| self.q_min_rad[i] + u[i] * (self.q_max_rad[i] - self.q_min_rad[i]))
+    }
+
+    /// Whether every joint of `q` lies within `[q_min - tol, q_max + tol]`.
+    pub fn contains(&self, q: &Joints, tol_rad: f64) -> bool {
+        (0..DOF).all(|i| q[i] >= self.q_min_rad[i] - tol_rad && q[i] <= self.q_max_rad[i] + tol_rad)
+    }
+}
+
+/// A fixed transform from the flange to a tool frame, as stored in robot files.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ToolSpec {
+    /// Tool origin in flange coordinates, metres.
+    pub translation_m: [f64; 3],
+    /// Tool orientation in flange coordinates, unit quaternion `[w, x, y, z]`.
+    pub rotation_wxyz: [f64; 4],
+}
+
+/// The serializable description of a robot (the schema of robot files).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSpec {
+    /// Name, e.g. `"panda"`; plan files record it so that a plan is not run on another robot.
+    pub name: String,
+    /// Seven modified-DH rows, base to joint 7.
+    pub dh: [DhRow; DOF],
+    /// Distance from DH frame 7 to the flange along z7, metres (0.107 for the Franka arms).
+    pub flange_d_m: f64,
+    /// Joint limits.
+    pub limits: JointLimits,
+    /// Optional tool: paths are then given for the tool frame instead of the flange.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tool: Option<ToolSpec>,
+}
+
+/// Precomputed constants of one DH row (the trigonometry of `alpha` done once).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Link {
+    pub(crate) a_m: f64,
+    pub(crate) d_m: f64,
+    pub(crate) cos_alpha: f64,
+    pub(crate) sin_alpha: f64,
+    pub(crate) theta_offset_rad: f64,
+}
+
+/// A validated robot description, ready for kinematics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotModel {
+    spec: RobotSpec,
+    pub(crate) links: [Link; DOF],
+    flange_from_tool: Option<Pose>,
+}
+
+/// Franka Emika Panda geometry (modified DH, DESIGN.md section 1; Franka's documentation).
+const FRANKA_DH: [DhRow; DOF] = {
+    const H: f64 = std::f64::consts::FRAC_PI_2;
+    const fn row(a_m: f64, alpha_rad: f64, d_m: f64) -> DhRow {
+        DhRow {
+            a_m,
+            alpha_rad,
+            d_m,
+            theta_offset_rad: 0.0,
+        }
+    }
+    [
+        row(0.0, 0.0, 0.333),
+        row(0.0, -H, 0.0),
+        row(0.0, H, 0.316),
+        row(0.0825, H, 0.0),
+        row(-0.0825, -H, 0.384),
+        row(0.0, H, 0.0),
+        row(0.088, H, 0.0),
+    ]
+};
+
+impl RobotModel {
+    /// Validates a description and builds the model.
+    ///
+    /// # Errors
+    /// [`Error::InvalidModel`] naming the first bad field.
+    pub fn new(spec: RobotSpec) -> Result<Self> {
+        validate(&spec)?;
+        let links = spec.dh.map(|r| Link {
+            a_m: r.a_m,
+            d_m: r.d_m,
+            cos_alpha: r.alpha_rad.cos(),
+            sin_alpha: r.alpha_rad.sin(),
+            theta_offset_rad: r.theta_offset_rad,
+        });
+        let flange_from_tool = spec.tool.map(|t| {
+            let [w, x, y, z] = t.rotation_wxyz;
+            let q = UnitQuaternion::new_normalize(Quaternion::new(w, x, y, z));
+            Pose::from_parts(
+                Translation3::from(Vector3::from(t.translation_m)),
+                q.to_rotation_matrix(),
+            )
+        });
+        Ok(Self {
+            spec,
+            links,
+            flange_from_tool,
+        })
+    }
+
+    /// The Franka Emika Panda (FER), limits of DESIGN.md section 1.
+    pub fn panda() -> Self {
+        Self::builtin(RobotSpec {
+            name: "panda".into(),
+            dh: FRANKA_DH,
+            flange_d_m: 0.107,
+            limits: JointLimits {
+                q_min_rad: [
+                    -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973,
+                ],
+                q_max_rad: [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973],
+                qd_max_rad_s: [2.1750, 2.1750, 2.1750, 2.1750, 2.6100, 2.6100, 2.6100],
+                qdd_max_rad_s2: [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0],
+                qddd_max_rad_s3: [7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0],
+            },
+            tool: None,
+        })
+    }
+
+    /// The Franka Research 3: Panda geometry, FR3 limits (Franka's FR3 datasheet).
+    ///
+    /// The position-dependent velocity limits of joints 5-7 are not modelled yet: the
+    /// constant `qd_max` here is the datasheet maximum.
+    pub fn fr3() -> Self {
+        Self::builtin(RobotSpec {
+            name: "fr3".into(),
+            dh: FRANKA_DH,
+            flange_d_m: 0.107,
+            limits: JointLimits {
+                q_min_rad: [-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159],
+                q_max_rad: [2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159],
+                qd_max_rad_s: [2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26],
+                qdd_max_rad_s2: [10.0; DOF],
+                qddd_max_rad_s3: [5000.0; DOF],
+            },
+            tool: None,
+        })
+    }
+
+    /// A built-in model by name (`"panda"` or `"fr3"`).
+    pub fn builtin_by_name(name: &str) -> Option<Self> {
+        match name {
+            "panda" | "fer" => Some(Self::panda()),
+            "fr3" => Some(Self::fr3()),
+            _ => None,
+        }
+    }
+
+    fn builtin(spec: RobotSpec) -> Self {
+        match Self::new(spec) {
+            Ok(m) => m,
+            // The built-in constants are validated by the test suite.
+            Err(e) => unreachable!("built-in robot model is invalid: {e}"),
+        }
+    }
+
+    /// Parses and validates a robot file in TOML.
+    ///
+    /// # Errors
+    /// [`Error::ModelParse`] (with line and field) or [`Error::InvalidModel`].
+    pub fn from_toml_str(text: &str) -> Result<Self> {
+        let spec: RobotSpec = toml::from_str(text).map_err(|e| Error::ModelParse {
+            format: "TOML",
+            message: e.to_string(),
+        })?;
+        Self::new(spec)
+    }
+
+    /// Parses and validates a robot file in JSON.
+    ///
+    /// # Errors
+    /// [`Error::ModelParse`] (with line and column) or [`Error::InvalidModel`].
+    pub fn from_json_str(text: &str) -> Result<Self> {
+        let spec: RobotSpec = serde_json::from_str(text).map_err(|e| Error::ModelParse {
+            format: "JSON",
+            message: e.to_string(),
+        })?;
+        Self::new(spec)
+    }
+
+    /// The description this model was built from.
+    pub fn spec(&self) -> &RobotSpec {
+        &self.spec
+    }
+
+    /// The robot's name.
+    pub fn name(&self) -> &str {
+        &self.spec.name
+    }
+
+    /// The joint limits.
+    pub fn limits(&self) -> &JointLimits {
+        &self.spec.limits
+    }
+
+    /// Distance from DH frame 7 to the flange, metres.
+    pub fn flange_d_m(&self) -> f64 {
+        self.spec.flange_d_m
+    }
+
+    /// The tool transform, if one is configured.
+    pub fn flange_from_tool(&self) -> Option<&Pose> {
+        self.flange_from_tool.as_ref()
+    }
+
+    /// A copy of this model with another tool (or none).
+    pub fn with_tool(&self, tool: Option<ToolSpec>) -> Result<Self> {
+        let mut spec = self.spec.clone();
+        spec.tool = tool;
+        Self::new(spec)
+    }
+}
+
+fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Error {
+    Error::InvalidModel {
+        field: field.into(),
+        reason: reason.into(),
+    }
+}
+
+fn validate(spec: &RobotSpec) -> Result<()> {
+    if spec.name.trim().is_empty() {
+        return Err(invalid("name", "must not be empty"));
+    }
+    for (i, row) in spec.dh.iter().enumerate() {
+        for (name, v) in [
+            ("a_m", row.a_m),
+            ("alpha_rad", row.alpha_rad),
+            ("d_m", row.d_m),
+            ("theta_offset_rad", row.theta_offset_rad),
+        ] {
+            if !v.is_finite() {
+                return Err(invalid(format!("dh[{i}].{name}"), "must be finite"));
+            }
+        }
+    }
+    if !spec.flange_d_m.is_finite() {
+        return Err(invalid("flange_d_m", "must be finite"));
+    }
+    let l = &spec.limits;
+    for i in 0..DOF {
+        let (lo, hi) = (l.q_min_rad[i], l.q_max_rad[i]);
+        if !lo.is_finite() {
+            return Err(invalid(format!("limits.q_min_rad[{i}]"), "must be finite"));
+        }
+        if !hi.is_finite() {
+            return Err(invalid(format!("limits.q_max_rad[{i}]"), "must be finite"));
+        }
+        if lo >= hi {
+            return Err(invalid(
+                format!("limits.q_min_rad[{i}]"),
+                format!("{lo} must be below limits.q_max_rad[{i}] = {hi}"),
+            ));
+        }
+        for (name, v) in [
+            ("qd_max_rad_s", l.qd_max_rad_s[i]),
+            ("qdd_max_rad_s2", l.qdd_max_rad_s2[i]),
+            ("qddd_max_rad_s3", l.qddd_max_rad_s3[i]),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(
+                    format!("limits.{name}[{i}]"),
+                    format!("{v} must be finite and positive"),
+                ));
+            }
+        }
+    }
+    if let Some(t) = &spec.tool {
+        if !t.translation_m.iter().all(|v| v.is_finite()) {
+            return Err(invalid("tool.translation_m", "must be finite"));
+        }
+        let n = t.rotation_wxyz.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if !n.is_finite() || (n - 1.0).abs() > 1e-6 {
+            return Err(invalid(
+                "tool.rotation_wxyz",
+                format!("must be a unit quaternion [w, x, y, z] (norm {n}, allowed 1 +- 1e-6)"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_are_valid_and_round_trip_through_files() {
+        for m in [RobotModel::panda(), RobotModel::fr3()] {
+            let toml_text = toml::to_string(m.spec()).unwrap();
+            assert_eq!(RobotModel::from_toml_str(&toml_text).unwrap(), m);
+            let json_text = serde_json::to_string(m.spec()).unwrap();
+            assert_eq!(RobotModel::from_json_str(&json_text).unwrap(), m);
+        }
+    }
+
+    #[test]
+    fn validation_names_the_field() {
+        let mut spec = RobotModel::panda().spec().clone();
+        spec.limits.q_min_rad[3] = 0.0;
+        let e = RobotModel::new(spec).unwrap_err();
+        assert!(e.to_string().contains("limits.q_min_rad[3]"), "{e}");
+
+        let mut spec = RobotModel::panda().spec().clone();
+        spec.limits.qd_max_rad_s[6] = -1.0;
+        let e = RobotModel::new(spec).unwrap_err();
+        assert!(e.to_string().contains("limits.qd_max_rad_s[6]"), "{e}");
+
+        let mut spec = RobotModel::panda().spec().clone();
+        spec.dh[4].d_m = f64::NAN;
+        let e = RobotModel::new(spec).unwrap_err();
+        assert!(e.to_string().contains("dh[4].d_m"), "{e}");
+
+        let mut spec = RobotModel::panda().spec().clone();
+        spec.tool = Some(ToolSpec {
+            translation_m: [0.0, 0.0, 0.1],
+            rotation_wxyz: [1.0, 0.1, 0.0, 0.0],
+        });
+        let e = RobotModel::new(spec).unwrap_err();
+        assert!(e.to_string().contains("tool.rotation_wxyz"), "{e}");
+    }
+
+    #[test]
+    fn parse_errors_name_the_field() {
+        let text = toml::to_string(RobotModel::panda().spec())
+            .unwrap()
+            .replace("flange_d_m", "flange_dd_m");
+        let e = RobotModel::from_toml_str(&text).unwrap_err();
+        assert!(e.to_string().contains("flange_dd_m"), "{e}");
+        let e = RobotModel::from_json_str("{\"name\": \"x\"}").unwrap_err();
+        assert!(e.to_string().contains("missing field"), "{e}");
+    }
+}

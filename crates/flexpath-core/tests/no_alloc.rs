@@ -1,0 +1,96 @@
+//! Proves that FK, the Jacobian, the singularity measures and the IK do not allocate.
+//!
+//! A counting global allocator (per thread, so other test threads do not interfere) wraps
+//! the system allocator in this test binary only.
+#![allow(unsafe_code, clippy::unwrap_used, missing_docs)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use flexpath_core::ik::FrankaIk;
+use flexpath_core::kinematics::{fk, fk_frames, jacobian, manipulability, sigma_min_j6};
+use flexpath_core::pose::Pose;
+use flexpath_core::RobotModel;
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+// SAFETY: forwards every call unchanged to `System`; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|c| c.set(c.get() + 1));
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|c| c.set(c.get() + 1));
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations_during(f: impl FnOnce()) -> usize {
+    let before = ALLOCATIONS.with(Cell::get);
+    f();
+    ALLOCATIONS.with(Cell::get) - before
+}
+
+#[test]
+fn counter_sees_allocations() {
+    // The guard itself must be able to fail.
+    let n = allocations_during(|| {
+        let v: Vec<u8> = Vec::with_capacity(16);
+        std::hint::black_box(v);
+    });
+    assert_eq!(n, 1);
+}
+
+#[test]
+fn kinematics_and_ik_do_not_allocate() {
+    let m = RobotModel::panda();
+    let ik = FrankaIk::new(&m).unwrap();
+    let qs = [
+        [0.1, -0.6, 0.2, -2.2, 0.3, 1.7, 0.5],
+        [0.0, 0.0, 0.3, -2.0, 0.4, 1.9, 0.2], // shoulder singular
+        [
+            2.0,
+            1.0,
+            -1.5,
+            -0.467,
+            std::f64::consts::FRAC_PI_2 - 1e-8,
+            2.0,
+            -2.0,
+        ],
+    ];
+    let poses: Vec<Pose> = qs.iter().map(|q| fk(&m, q)).collect();
+    let mut bad = poses[0];
+    bad.translation.vector.x = f64::NAN;
+    let mut total = 0usize;
+    let n = allocations_during(|| {
+        for (q, pose) in qs.iter().zip(&poses) {
+            let p = fk(&m, q);
+            let f = fk_frames(&m, q);
+            let (_, j) = jacobian(&m, q);
+            let w = manipulability(&j);
+            let s = sigma_min_j6(&j);
+            let sols = ik.solve_near(pose, q[6], q[0]).unwrap();
+            total += sols.len();
+            std::hint::black_box((p, f, w, s, sols));
+        }
+        // Error paths must not allocate either.
+        assert!(ik.solve(&bad, 0.5).is_err());
+        assert!(ik.solve(&poses[0], 9.0).is_err());
+    });
+    assert!(total > 0);
+    assert_eq!(n, 0, "{n} allocations on the kinematics/IK path");
+}
