@@ -47,5 +47,24 @@ fn kinematics(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, kinematics);
+/// The floor of FK with the platform's libm: seven `sin_cos` calls.
+fn trig(c: &mut Criterion) {
+    let qs: Vec<[f64; 7]> = (0..1024)
+        .map(|k| std::array::from_fn(|j| f64::from(k * 7 + j as i32) * 0.001 - 2.0))
+        .collect();
+    let mut i = 0usize;
+    c.bench_function("7 sin_cos", |b| {
+        b.iter(|| {
+            i = (i + 1) & 1023;
+            let mut s = 0.0;
+            for x in black_box(&qs[i]) {
+                let (a, b) = x.sin_cos();
+                s += a * b;
+            }
+            black_box(s)
+        })
+    });
+}
+
+criterion_group!(benches, kinematics, trig);
 criterion_main!(benches);

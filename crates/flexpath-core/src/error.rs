@@ -15,8 +15,8 @@ pub enum Error {
     },
     /// The rotation part of a pose is not a proper rotation matrix.
     #[error(
-        "the rotation is not orthonormal: ||R^T R - I|| = {orthonormality_error:.3e} \
-         (must be <= 1e-9) and det R = {det:.6} (must be > 0)"
+        "not a rotation matrix: ||R^T R - I|| = {orthonormality_error:.3e} (at most 1e-9 \
+         allowed), det R = {det:.6} (must be positive)"
     )]
     NotARotation {
         /// Frobenius norm of `R^T R - I`.

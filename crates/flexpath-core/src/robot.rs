@@ -263,6 +263,17 @@ impl RobotModel {
     }
 }
 
+/// Writes a robot description as TOML (the format [`RobotModel::from_toml_str`] reads).
+///
+/// # Errors
+/// [`Error::ModelParse`] if serialization fails (it does not for valid specs).
+pub fn spec_to_toml(spec: &RobotSpec) -> Result<String> {
+    toml::to_string(spec).map_err(|e| Error::ModelParse {
+        format: "TOML",
+        message: e.to_string(),
+    })
+}
+
 fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Error {
     Error::InvalidModel {
         field: field.into(),

@@ -1,0 +1,146 @@
+//! `flexpath fk` and `flexpath ik`: request and response schemas and their handlers.
+
+use flexpath_core::ik::{FrankaIk, IkSolution};
+use flexpath_core::kinematics::{
+    fk_frames, fk_tool, jacobian, manipulability, sigma_min_j6, SingularityFactors,
+};
+use flexpath_core::pose::{pose_from_row_major, pose_to_row_major};
+use flexpath_core::{Joints, RobotModel};
+use serde::{Deserialize, Serialize};
+
+/// `{"q":[7 numbers], "frames": false}`
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct FkRequest {
+    pub(crate) q: Joints,
+    #[serde(default)]
+    pub(crate) frames: bool,
+}
+
+#[derive(Debug, Serialize)]
+pub(crate) struct Factors {
+    shoulder: f64,
+    wrist: f64,
+    elbow: f64,
+}
+
+impl From<SingularityFactors> for Factors {
+    fn from(f: SingularityFactors) -> Self {
+        Self {
+            shoulder: f.shoulder,
+            wrist: f.wrist,
+            elbow: f.elbow,
+        }
+    }
+}
+
+#[derive(Debug, Serialize)]
+pub(crate) struct FkResponse {
+    /// Flange pose, row-major 4x4.
+    pose: [f64; 16],
+    /// Tool pose, row-major 4x4, when the robot has a tool.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    tool_pose: Option<[f64; 16]>,
+    /// 6x7 geometric Jacobian at the flange, row-major, linear rows first, base axes.
+    jacobian: Vec<f64>,
+    manipulability: f64,
+    sigma_min_j6: f64,
+    singularity_factors: Factors,
+    /// Poses of DH frames 1..7, when requested.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    frames: Option<Vec<[f64; 16]>>,
+}
+
+/// `{"pose":[16 numbers, row-major], "q7": x, "q1_ref": x (optional)}`
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct IkRequest {
+    pub(crate) pose: [f64; 16],
+    pub(crate) q7: f64,
+    #[serde(default)]
+    pub(crate) q1_ref: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub(crate) struct IkSolutionOut {
+    q: Joints,
+    branch: &'static str,
+    branch_id: u8,
+    singularity_factors: Factors,
+    /// Names of the set flags: `clamped`, `shoulder_singular`, `near_shoulder`, `near_wrist`,
+    /// `near_elbow`.
+    flags: Vec<&'static str>,
+}
+
+impl From<&IkSolution> for IkSolutionOut {
+    fn from(s: &IkSolution) -> Self {
+        let f = s.flags;
+        let flags = [
+            (f.clamped, "clamped"),
+            (f.shoulder_singular, "shoulder_singular"),
+            (f.near_shoulder, "near_shoulder"),
+            (f.near_wrist, "near_wrist"),
+            (f.near_elbow, "near_elbow"),
+        ]
+        .into_iter()
+        .filter_map(|(on, name)| on.then_some(name))
+        .collect();
+        Self {
+            q: s.q,
+            branch: s.branch.label(),
+            branch_id: s.branch.id(),
+            singularity_factors: s.factors.into(),
+            flags,
+        }
+    }
+}
+
+#[derive(Debug, Serialize)]
+pub(crate) struct IkResponse {
+    solutions: Vec<IkSolutionOut>,
+}
+
+/// Validates a joint vector given by a user.
+fn check_joints(q: &Joints) -> Result<(), String> {
+    if let Some(i) = q.iter().position(|v| !v.is_finite()) {
+        return Err(format!("q[{i}] is not finite"));
+    }
+    Ok(())
+}
+
+pub(crate) fn fk(
+    model: &RobotModel,
+    ik: Option<&FrankaIk>,
+    req: FkRequest,
+) -> Result<FkResponse, String> {
+    check_joints(&req.q)?;
+    let (pose, j) = jacobian(model, &req.q);
+    let gamma = ik.map_or(-0.467_002, FrankaIk::gamma_rad);
+    Ok(FkResponse {
+        pose: pose_to_row_major(&pose),
+        tool_pose: model
+            .flange_from_tool()
+            .map(|_| pose_to_row_major(&fk_tool(model, &req.q))),
+        jacobian: j.transpose().iter().copied().collect(),
+        manipulability: manipulability(&j),
+        sigma_min_j6: sigma_min_j6(&j),
+        singularity_factors: SingularityFactors::of(&req.q, gamma).into(),
+        frames: req.frames.then(|| {
+            fk_frames(model, &req.q)
+                .base_from_link
+                .iter()
+                .map(pose_to_row_major)
+                .collect()
+        }),
+    })
+}
+
+pub(crate) fn ik(solver: &FrankaIk, req: IkRequest) -> Result<IkResponse, String> {
+    let pose = pose_from_row_major(&req.pose).map_err(|e| e.to_string())?;
+    let sols = solver
+        .solve_near(&pose, req.q7, req.q1_ref)
+        .map_err(|e| e.to_string())?;
+    Ok(IkResponse {
+        solutions: sols.iter().map(IkSolutionOut::from).collect(),
+    })
+}

@@ -1,0 +1,164 @@
+//! The `flexpath` binary: a thin layer over the flexpath library crates.
+
+mod args;
+mod batch;
+mod kin;
+
+use std::fs::File;
+use std::io::{self, BufRead, BufReader, Write};
+use std::path::Path;
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use flexpath_core::ik::FrankaIk;
+use flexpath_core::RobotModel;
+
+use crate::args::{BatchInput, Cli, Command, SpecFormat};
+
+fn load_robot(name: &str) -> Result<RobotModel> {
+    if let Some(m) = RobotModel::builtin_by_name(name) {
+        return Ok(m);
+    }
+    let path = Path::new(name);
+    if !path.exists() {
+        bail!("unknown robot `{name}`: use `panda`, `fr3`, or the path of a robot file (.toml or .json)");
+    }
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read robot file {}", path.display()))?;
+    let is_json = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    let model = if is_json {
+        RobotModel::from_json_str(&text)
+    } else {
+        RobotModel::from_toml_str(&text)
+    };
+    model.with_context(|| format!("robot file {}", path.display()))
+}
+
+fn open_input(batch: &BatchInput) -> Result<Box<dyn BufRead>> {
+    match &batch.input {
+        Some(p) if p.as_os_str() != "-" => {
+            let f = File::open(p).with_context(|| format!("cannot open {}", p.display()))?;
+            Ok(Box::new(BufReader::new(f)))
+        }
+        _ => Ok(Box::new(io::stdin().lock())),
+    }
+}
+
+/// Exit codes: 0 all good, 1 some request failed, 2 usage or setup error.
+fn run(cli: Cli) -> Result<ExitCode> {
+    let stdout = io::stdout();
+    let mut out = io::BufWriter::new(stdout.lock());
+    let mut err = io::stderr();
+    let stats = match cli.command {
+        Command::Fk(a) => {
+            let model = load_robot(&a.robot.robot)?;
+            let ik = FrankaIk::new(&model).ok();
+            let handle = |r| kin::fk(&model, ik.as_ref(), r);
+            match a.q {
+                Some(q) => {
+                    let q: [f64; 7] = q.try_into().map_err(|v: Vec<f64>| {
+                        anyhow::anyhow!("--q needs 7 comma-separated numbers, got {}", v.len())
+                    })?;
+                    single(
+                        "fk",
+                        kin::FkRequest {
+                            q,
+                            frames: a.frames,
+                        },
+                        handle,
+                        &mut out,
+                    )?
+                }
+                None => batch::run("fk", open_input(&a.batch)?, &mut out, &mut err, handle)?,
+            }
+        }
+        Command::Ik(a) => {
+            let model = load_robot(&a.robot.robot)?;
+            let solver =
+                FrankaIk::new(&model).with_context(|| format!("robot `{}`", model.name()))?;
+            let handle = |r| kin::ik(&solver, r);
+            match (a.pose, a.q7) {
+                (Some(p), Some(q7)) => {
+                    let pose: [f64; 16] = p.try_into().map_err(|v: Vec<f64>| {
+                        anyhow::anyhow!(
+                            "--pose needs 16 comma-separated numbers (row-major 4x4), got {}",
+                            v.len()
+                        )
+                    })?;
+                    let req = kin::IkRequest {
+                        pose,
+                        q7,
+                        q1_ref: a.q1_ref,
+                    };
+                    single("ik", req, handle, &mut out)?
+                }
+                _ => batch::run("ik", open_input(&a.batch)?, &mut out, &mut err, handle)?,
+            }
+        }
+        Command::Robot(a) => {
+            let model = load_robot(&a.robot.robot)?;
+            let text = match a.format {
+                SpecFormat::Toml => toml_text(&model)?,
+                SpecFormat::Json => serde_json::to_string_pretty(model.spec())? + "\n",
+            };
+            out.write_all(text.as_bytes())?;
+            out.flush()?;
+            batch::BatchStats { ok: 1, failed: 0 }
+        }
+    };
+    Ok(if stats.failed > 0 {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+fn toml_text(model: &RobotModel) -> Result<String> {
+    // serde_json -> TOML would need the toml crate here; the core crate already owns it.
+    Ok(flexpath_core::robot::spec_to_toml(model.spec())?)
+}
+
+/// One request given by flags: the result on stdout, an error on stderr.
+fn single<Req, Resp: serde::Serialize>(
+    command: &str,
+    req: Req,
+    handle: impl FnOnce(Req) -> Result<Resp, String>,
+    out: &mut impl Write,
+) -> Result<batch::BatchStats> {
+    match handle(req) {
+        Ok(resp) => {
+            serde_json::to_writer(&mut *out, &resp)?;
+            out.write_all(b"\n")?;
+            out.flush()?;
+            Ok(batch::BatchStats { ok: 1, failed: 0 })
+        }
+        Err(message) => {
+            eprintln!("flexpath {command}: {message}");
+            Ok(batch::BatchStats { ok: 0, failed: 1 })
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            // A closed pipe (e.g. `| head`) is not an error worth reporting.
+            if e.chain().any(|c| {
+                c.downcast_ref::<io::Error>()
+                    .is_some_and(|io| io.kind() == io::ErrorKind::BrokenPipe)
+            }) {
+                return ExitCode::SUCCESS;
+            }
+            eprintln!("flexpath: error: {e}");
+            for cause in e.chain().skip(1) {
+                eprintln!("  caused by: {cause}");
+            }
+            ExitCode::from(2)
+        }
+    }
+}
