@@ -26,6 +26,101 @@ pub(crate) enum Command {
     Ik(IkArgs),
     /// Print a robot description (a template for your own robot file).
     Robot(RobotArgs),
+    /// Plan a path: the largest guaranteed offset step d and its policy, written to a plan file.
+    Plan(PlanArgs),
+    /// Check a plan file independently of the planner (FK, limits, every allowed edge).
+    Verify(VerifyArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub(crate) enum BranchesArg {
+    /// Every IK branch is a separate grid node.
+    All,
+    /// One branch only (see --branch), as in the paper.
+    Single,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub(crate) enum PolicyArg {
+    /// Smallest weighted joint motion among successors that keep the guarantee.
+    MinMotion,
+    /// Largest L among successors (the paper's rule).
+    MaxL,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct PathSelect {
+    /// The path: `paper-circle` (built in) or a path file (.csv or .json).
+    #[arg(long, default_value = "paper-circle", value_name = "paper-circle|FILE")]
+    pub(crate) path: String,
+    /// Duration of the built-in paper circle, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    pub(crate) tmax: f64,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct GridArgs {
+    /// Sampling interval, seconds (a multiple of 1 ms); the path is resampled at it.
+    #[arg(long, default_value_t = 0.01)]
+    pub(crate) dt: f64,
+    /// Number of q7 samples m over joint 7's range.
+    #[arg(long, default_value_t = 360)]
+    pub(crate) q7_samples: usize,
+    /// Offset range `ymin,ymax`, metres.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true, default_value = "-0.02,0.02")]
+    pub(crate) offset_range: Vec<f64>,
+    /// Offset steps o on each side (2o + 1 offsets).
+    #[arg(long, default_value_t = 10)]
+    pub(crate) offset_steps: usize,
+    /// Which IK branches become grid nodes.
+    #[arg(long, value_enum, default_value = "all")]
+    pub(crate) branches: BranchesArg,
+    /// The branch for `--branches single`, e.g. A-B+C+.
+    #[arg(long, default_value = "A-B+C+", allow_hyphen_values = true)]
+    pub(crate) branch: String,
+    /// Drop nodes whose |sin q2|, |cos q5| or |sin(q4 - gamma)| is below this (0 disables).
+    #[arg(long, default_value_t = 0.05)]
+    pub(crate) singularity_threshold: f64,
+    /// Do not shrink the joint limits by the braking distance.
+    #[arg(long)]
+    pub(crate) no_braking_margins: bool,
+    /// Factor (0, 1] on the velocity limits the DP enforces.
+    #[arg(long, default_value_t = 1.0)]
+    pub(crate) velocity_scale: f64,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct PlanArgs {
+    #[command(flatten)]
+    pub(crate) robot: RobotSelect,
+    #[command(flatten)]
+    pub(crate) path: PathSelect,
+    #[command(flatten)]
+    pub(crate) grid: GridArgs,
+    /// Successor rule.
+    #[arg(long, value_enum, default_value = "min-motion")]
+    pub(crate) policy: PolicyArg,
+    /// Start near this configuration (7 comma-separated radians), e.g. the robot's current one.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    pub(crate) start_q: Option<Vec<f64>>,
+    /// Where to write the plan file.
+    #[arg(long, short, default_value = "plan.fxp")]
+    pub(crate) out: PathBuf,
+    /// Also write the plan in the JSON exchange format.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) export_json: Option<PathBuf>,
+    /// Print the summary as JSON instead of text.
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct VerifyArgs {
+    /// The plan file.
+    pub(crate) plan: PathBuf,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub(crate) json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -3,6 +3,7 @@
 mod args;
 mod batch;
 mod kin;
+mod planning;
 
 use std::fs::File;
 use std::io::{self, BufRead, BufReader, Write};
@@ -96,6 +97,18 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     single("ik", req, handle, &mut out)?
                 }
                 _ => batch::run("ik", open_input(&a.batch)?, &mut out, &mut err, handle)?,
+            }
+        }
+        Command::Plan(a) => {
+            let model = load_robot(&a.robot.robot)?;
+            planning::run_plan(&a, &model)?;
+            batch::BatchStats { ok: 1, failed: 0 }
+        }
+        Command::Verify(a) => {
+            let ok = planning::run_verify(&a)?;
+            batch::BatchStats {
+                ok: usize::from(ok),
+                failed: usize::from(!ok),
             }
         }
         Command::Robot(a) => {

@@ -21,8 +21,11 @@
 pub mod error;
 pub mod ik;
 pub mod kinematics;
+pub mod path;
+pub mod plan;
 pub mod pose;
 pub mod robot;
+pub mod verify;
 
 pub use error::{Error, Result};
 pub use pose::Pose;

@@ -1,0 +1,252 @@
+//! `flexpath plan` and `flexpath verify`.
+
+use std::path::Path as FsPath;
+
+use anyhow::{bail, Context, Result};
+use flexpath_core::ik::Branch;
+use flexpath_core::path::Path;
+use flexpath_core::plan::{self, Branches, GridSpec, Plan, PlanConfig, PlanStats, PolicyRule, Progress};
+use flexpath_core::verify::verify;
+use flexpath_core::RobotModel;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+
+use crate::args::{BranchesArg, GridArgs, PathSelect, PlanArgs, PolicyArg, VerifyArgs};
+
+/// A progress bar on stderr (drawn only when stderr is a terminal).
+#[derive(Debug, Default)]
+pub(crate) struct Bar {
+    bar: Option<ProgressBar>,
+}
+
+impl Progress for Bar {
+    fn start(&mut self, stage: &'static str, total: u64) {
+        let bar = ProgressBar::new(total);
+        bar.set_style(
+            ProgressStyle::with_template("{msg:>28} [{bar:40}] {pos}/{len} points ({elapsed}, eta {eta})")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        bar.set_message(stage);
+        self.bar = Some(bar);
+    }
+    fn advance(&mut self, done: u64) {
+        if let Some(b) = &self.bar {
+            b.set_position(done);
+        }
+    }
+    fn finish(&mut self) {
+        if let Some(b) = self.bar.take() {
+            b.finish_and_clear();
+        }
+    }
+}
+
+pub(crate) fn load_path(sel: &PathSelect, dt_s: f64) -> Result<Path> {
+    if sel.path == "paper-circle" {
+        return Path::paper_circle(sel.tmax, dt_s).context("built-in path paper-circle");
+    }
+    let p = FsPath::new(&sel.path);
+    let text = std::fs::read_to_string(p).with_context(|| format!("cannot read path file {}", p.display()))?;
+    let is_json = p.extension().is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    let path = if is_json {
+        Path::from_json_str(&text)
+    } else {
+        Path::from_csv_str(&text)
+    };
+    path.with_context(|| format!("path file {}", p.display()))
+}
+
+pub(crate) fn grid_spec(g: &GridArgs) -> Result<GridSpec> {
+    let [lo, hi] = g.offset_range[..] else {
+        bail!("--offset-range needs two numbers `ymin,ymax` (metres)");
+    };
+    let branches = match g.branches {
+        BranchesArg::All => Branches::All,
+        BranchesArg::Single => Branches::Single(
+            Branch::from_label(&g.branch)
+                .with_context(|| format!("--branch `{}` is not a label like A-B+C+", g.branch))?,
+        ),
+    };
+    Ok(GridSpec {
+        dt_s: g.dt,
+        q7_samples: g.q7_samples,
+        offset_min_m: lo,
+        offset_max_m: hi,
+        offset_steps: g.offset_steps,
+        branches,
+        singularity_threshold: g.singularity_threshold,
+        braking_margins: !g.no_braking_margins,
+        velocity_scale: g.velocity_scale,
+    })
+}
+
+/// Peak resident memory of this process, bytes (Linux; `None` elsewhere).
+pub(crate) fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+#[derive(Debug, Serialize)]
+pub(crate) struct PlanSummary {
+    pub(crate) robot: String,
+    pub(crate) path_points: usize,
+    pub(crate) dt_s: f64,
+    pub(crate) q7_samples: usize,
+    pub(crate) offset_steps: usize,
+    pub(crate) offset_step_mm: f64,
+    pub(crate) branches: String,
+    pub(crate) policy: PolicyRule,
+    pub(crate) d: i32,
+    pub(crate) d_max: i32,
+    pub(crate) d_mm_per_step: f64,
+    pub(crate) d_mm_per_s: f64,
+    pub(crate) saturated: bool,
+    pub(crate) stats: PlanStats,
+    pub(crate) ik_ratio: f64,
+    pub(crate) peak_rss_mib: Option<f64>,
+    pub(crate) plan_file: String,
+    pub(crate) plan_file_bytes: u64,
+}
+
+pub(crate) fn summary(plan: &Plan, stats: &PlanStats, robot: &RobotModel, out: &FsPath, bytes: u64) -> PlanSummary {
+    let g = &plan.grid;
+    let step_mm = (g.offset_max_m - g.offset_min_m) / (2.0 * g.offset_steps as f64) * 1e3;
+    PlanSummary {
+        robot: robot.name().into(),
+        path_points: plan.path.len(),
+        dt_s: g.dt_s,
+        q7_samples: g.q7_samples,
+        offset_steps: g.offset_steps,
+        offset_step_mm: step_mm,
+        branches: match g.branches {
+            Branches::All => "all".into(),
+            Branches::Single(b) => format!("single {b}"),
+        },
+        policy: plan.policy,
+        d: plan.d,
+        d_max: plan.d_max,
+        d_mm_per_step: f64::from(plan.d) * step_mm,
+        d_mm_per_s: f64::from(plan.d) * step_mm / g.dt_s,
+        saturated: plan.d == 2 * g.offset_steps as i32,
+        stats: stats.clone(),
+        ik_ratio: if stats.ik_s > 0.0 { stats.total_s / stats.ik_s } else { f64::NAN },
+        peak_rss_mib: peak_rss_bytes().map(|b| b as f64 / (1024.0 * 1024.0)),
+        plan_file: out.display().to_string(),
+        plan_file_bytes: bytes,
+    }
+}
+
+pub(crate) fn print_summary(s: &PlanSummary) {
+    println!("plan: {} ({} bytes)", s.plan_file, s.plan_file_bytes);
+    println!(
+        "  grid: {} points x {} q7 samples x {} offsets of {:.3} mm, branches {}, policy {:?}",
+        s.path_points,
+        s.q7_samples,
+        2 * s.offset_steps + 1,
+        s.offset_step_mm,
+        s.branches,
+        s.policy
+    );
+    println!(
+        "  d = {} offset steps{} = {:.3} mm per {} ms step = {:.1} mm/s{}",
+        s.d,
+        if s.d != s.d_max { format!(" (d_max = {} at another start)", s.d_max) } else { String::new() },
+        s.d_mm_per_step,
+        (s.dt_s * 1e3).round(),
+        s.d_mm_per_s,
+        if s.saturated { " (saturated: any jump across the whole range)" } else { "" }
+    );
+    let st = &s.stats;
+    println!(
+        "  nodes: {} built, {} live (L >= 0), {} kept in the plan",
+        st.nodes_built, st.nodes_live, st.nodes_kept
+    );
+    println!(
+        "  time: {:.2} s total = {:.2} s backward (of which IK {:.2} s) + {:.2} s forward; total / IK = {:.2}",
+        st.total_s, st.backward_s, st.ik_s, st.forward_s, s.ik_ratio
+    );
+    if let Some(m) = s.peak_rss_mib {
+        println!("  peak resident memory: {m:.0} MiB");
+    }
+}
+
+pub(crate) fn run_plan(a: &PlanArgs, robot: &RobotModel) -> Result<()> {
+    let grid = grid_spec(&a.grid)?;
+    let path = load_path(&a.path, grid.dt_s)?;
+    let start_q = match &a.start_q {
+        None => None,
+        Some(v) => Some(
+            <[f64; 7]>::try_from(v.as_slice())
+                .map_err(|_| anyhow::anyhow!("--start-q needs 7 numbers, got {}", v.len()))?,
+        ),
+    };
+    let config = PlanConfig {
+        grid,
+        policy: match a.policy {
+            PolicyArg::MinMotion => PolicyRule::MinMotion,
+            PolicyArg::MaxL => PolicyRule::MaxL,
+        },
+        start_q,
+    };
+    let mut bar = Bar::default();
+    let (plan, stats) = plan::plan(robot, &path, &config, &mut bar)?;
+    let bytes = plan.to_bytes();
+    std::fs::write(&a.out, &bytes).with_context(|| format!("cannot write {}", a.out.display()))?;
+    if let Some(p) = &a.export_json {
+        let f = std::fs::File::create(p).with_context(|| format!("cannot write {}", p.display()))?;
+        serde_json::to_writer(std::io::BufWriter::new(f), &plan.export())?;
+    }
+    let s = summary(&plan, &stats, robot, &a.out, bytes.len() as u64);
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+    } else {
+        print_summary(&s);
+    }
+    if plan.d == 0 {
+        eprintln!(
+            "warning: d = 0: the path can be followed, but the offset can never change; \
+             see `flexpath map` and try a smaller sampling interval or offset step"
+        );
+    }
+    Ok(())
+}
+
+pub(crate) fn load_plan(path: &FsPath) -> Result<Plan> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read plan file {}", path.display()))?;
+    Plan::from_bytes(&bytes).with_context(|| format!("plan file {}", path.display()))
+}
+
+pub(crate) fn run_verify(a: &VerifyArgs) -> Result<bool> {
+    let plan = load_plan(&a.plan)?;
+    match verify(&plan) {
+        Ok(r) => {
+            if a.json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!(
+                    "verified {}: d = {}; {} nodes reached from the start, {} edges (every next offset \
+                     within d of every node) within the velocity limits (largest step {:.1} % of the limit), \
+                     FK error at most {:.2e} m / {:.2e} rad, all joints inside the enforced limits",
+                    a.plan.display(),
+                    r.d,
+                    r.nodes_checked,
+                    r.edges_checked,
+                    100.0 * r.max_velocity_ratio,
+                    r.max_position_error_m,
+                    r.max_rotation_error_rad
+                );
+                if r.nodes_unreached > 0 {
+                    println!("note: {} nodes in the file are not reachable from the start", r.nodes_unreached);
+                }
+            }
+            Ok(true)
+        }
+        Err(v) => {
+            eprintln!("flexpath verify: {}: {v}", a.plan.display());
+            Ok(false)
+        }
+    }
+}

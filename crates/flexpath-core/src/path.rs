@@ -1,0 +1,440 @@
+//! Prescribed Cartesian paths: timed target poses with a unit normal per point.
+//!
+//! A [`Path`] is a list of [`PathPoint`]s with strictly increasing times that are multiples
+//! of the 1 ms communication period. The target frame is the flange, or the tool when the
+//! robot model has one. The normal is the direction along which the path is shifted online;
+//! by default it is the target frame's z axis.
+//!
+//! File formats (both readable and writable from numpy):
+//! - CSV with a header line `t,x,y,z,qw,qx,qy,qz` or `t,x,y,z,qw,qx,qy,qz,nx,ny,nz`
+//!   (seconds, metres, unit quaternion `w,x,y,z`, optional normal);
+//! - JSON `{"t_s":[..], "position_m":[[x,y,z],..], "quaternion_wxyz":[[w,x,y,z],..],
+//!   "normal":[[nx,ny,nz],..]}` (`normal` optional).
+
+use std::f64::consts::PI;
+
+use nalgebra::{Matrix3, Quaternion, Rotation3, Translation3, Unit, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::pose::Pose;
+
+/// The robot's communication period: path times must be multiples of it.
+pub const COMM_PERIOD_S: f64 = 0.001;
+/// Allowed deviation of a quaternion's norm from 1 in path files.
+pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-6;
+
+/// One sampling point of a path.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathPoint {
+    /// Time from the start of the path, seconds.
+    pub t_s: f64,
+    /// Nominal target pose (flange, or tool if configured) in the robot base frame.
+    pub base_from_target: Pose,
+    /// Unit normal, in base coordinates, along which the offset shifts the target.
+    pub normal: Vector3<f64>,
+}
+
+impl PathPoint {
+    /// The target pose shifted by `offset_m` along the normal: `(R, p + y n)`.
+    pub fn adjusted(&self, offset_m: f64) -> Pose {
+        let mut p = self.base_from_target;
+        p.translation.vector += self.normal * offset_m;
+        p
+    }
+}
+
+/// What is wrong with a path; `row` is the 1-based data row (not counting the header).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum PathError {
+    /// The file could not be parsed at all.
+    #[error("cannot parse path file: {0}")]
+    Parse(String),
+    /// The CSV header is not one of the accepted forms.
+    #[error("path CSV header must be `t,x,y,z,qw,qx,qy,qz` or `t,x,y,z,qw,qx,qy,qz,nx,ny,nz`, got `{0}`")]
+    Header(String),
+    /// A row has a problem.
+    #[error("path row {row} (t = {t_s} s): {reason}")]
+    Row {
+        /// 1-based data row.
+        row: usize,
+        /// The row's time, if it could be read (NaN otherwise).
+        t_s: f64,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Fewer than two points.
+    #[error("a path needs at least 2 points, got {0}")]
+    TooShort(usize),
+    /// The resampling interval does not fit the path.
+    #[error("sampling interval: {0}")]
+    Interval(String),
+}
+
+/// A validated path.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Path {
+    points: Vec<PathPoint>,
+}
+
+/// The JSON path file schema (columnar, so numpy arrays map to it directly).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PathFile {
+    /// Times, seconds.
+    pub t_s: Vec<f64>,
+    /// Positions, metres.
+    pub position_m: Vec<[f64; 3]>,
+    /// Orientations, unit quaternions `[w, x, y, z]`.
+    pub quaternion_wxyz: Vec<[f64; 4]>,
+    /// Optional normals (default: the target frame's z axis).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normal: Option<Vec<[f64; 3]>>,
+}
+
+fn row_err(row: usize, t_s: f64, reason: impl Into<String>) -> PathError {
+    PathError::Row {
+        row,
+        t_s,
+        reason: reason.into(),
+    }
+}
+
+impl Path {
+    /// Builds a path from raw rows, validating every row (the first bad row is named).
+    ///
+    /// # Errors
+    /// [`PathError::Row`] for non-finite values, quaternions whose norm is off by more than
+    /// 1e-6, times that do not increase strictly or are not multiples of 1 ms, zero normals.
+    pub fn from_rows(
+        t_s: &[f64],
+        position_m: &[[f64; 3]],
+        quaternion_wxyz: &[[f64; 4]],
+        normal: Option<&[[f64; 3]]>,
+    ) -> Result<Self, PathError> {
+        let n = t_s.len();
+        if position_m.len() != n
+            || quaternion_wxyz.len() != n
+            || normal.is_some_and(|v| v.len() != n)
+        {
+            return Err(PathError::Parse(format!(
+                "columns have different lengths: t_s {n}, position_m {}, quaternion_wxyz {}{}",
+                position_m.len(),
+                quaternion_wxyz.len(),
+                normal.map_or(String::new(), |v| format!(", normal {}", v.len()))
+            )));
+        }
+        if n < 2 {
+            return Err(PathError::TooShort(n));
+        }
+        let mut points = Vec::with_capacity(n);
+        for r in 0..n {
+            let row = r + 1;
+            let t = t_s[r];
+            if !t.is_finite() {
+                return Err(row_err(row, t, "time is not finite"));
+            }
+            if !position_m[r].iter().all(|v| v.is_finite()) {
+                return Err(row_err(row, t, "position is not finite"));
+            }
+            let [w, x, y, z] = quaternion_wxyz[r];
+            let qn = (w * w + x * x + y * y + z * z).sqrt();
+            if !qn.is_finite() {
+                return Err(row_err(row, t, "quaternion is not finite"));
+            }
+            if (qn - 1.0).abs() > QUATERNION_NORM_TOLERANCE {
+                return Err(row_err(
+                    row,
+                    t,
+                    format!("quaternion norm is {qn}, not 1 (tolerance 1e-6)"),
+                ));
+            }
+            let ticks = t / COMM_PERIOD_S;
+            if (ticks - ticks.round()).abs() > 1e-6 {
+                return Err(row_err(row, t, "time is not a multiple of the 1 ms communication period"));
+            }
+            if r > 0 && t <= t_s[r - 1] {
+                return Err(row_err(
+                    row,
+                    t,
+                    format!("time does not increase (previous row: {} s)", t_s[r - 1]),
+                ));
+            }
+            let rot = UnitQuaternion::new_normalize(Quaternion::new(w, x, y, z)).to_rotation_matrix();
+            let nrm = match normal {
+                Some(ns) => {
+                    let v = Vector3::from(ns[r]);
+                    if !v.iter().all(|c| c.is_finite()) {
+                        return Err(row_err(row, t, "normal is not finite"));
+                    }
+                    let len = v.norm();
+                    if len < 1e-9 {
+                        return Err(row_err(row, t, "normal is zero"));
+                    }
+                    v / len
+                }
+                None => rot.matrix().column(2).into_owned(),
+            };
+            points.push(PathPoint {
+                t_s: t,
+                base_from_target: Pose::from_parts(Translation3::from(Vector3::from(position_m[r])), rot),
+                normal: nrm,
+            });
+        }
+        Ok(Self { points })
+    }
+
+    /// Builds a path from points that are already valid (used for built-in paths).
+    fn from_points_unchecked(points: Vec<PathPoint>) -> Self {
+        Self { points }
+    }
+
+    /// Parses a CSV path file (see the module documentation).
+    ///
+    /// # Errors
+    /// [`PathError`] naming the first bad row.
+    pub fn from_csv_str(text: &str) -> Result<Self, PathError> {
+        let mut lines = text
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty() && !l.starts_with('#'));
+        let header = lines.next().ok_or(PathError::TooShort(0))?;
+        let cols: Vec<String> = header.split(',').map(|c| c.trim().to_ascii_lowercase()).collect();
+        let base = ["t", "x", "y", "z", "qw", "qx", "qy", "qz"];
+        let with_normal = match cols.len() {
+            8 if cols.iter().zip(base).all(|(c, b)| c == b) => false,
+            11 if cols.iter().zip(base.iter().chain(&["nx", "ny", "nz"])).all(|(c, b)| c == b) => true,
+            _ => return Err(PathError::Header(header.to_string())),
+        };
+        let (mut t, mut p, mut q, mut nrm) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for (r, line) in lines.enumerate() {
+            let row = r + 1;
+            let vals: Result<Vec<f64>, _> = line.split(',').map(|v| v.trim().parse::<f64>()).collect();
+            let vals = vals.map_err(|e| row_err(row, f64::NAN, format!("not a number: {e} in `{line}`")))?;
+            if vals.len() != cols.len() {
+                return Err(row_err(
+                    row,
+                    vals.first().copied().unwrap_or(f64::NAN),
+                    format!("{} values, the header has {}", vals.len(), cols.len()),
+                ));
+            }
+            t.push(vals[0]);
+            p.push([vals[1], vals[2], vals[3]]);
+            q.push([vals[4], vals[5], vals[6], vals[7]]);
+            if with_normal {
+                nrm.push([vals[8], vals[9], vals[10]]);
+            }
+        }
+        Self::from_rows(&t, &p, &q, with_normal.then_some(&nrm[..]))
+    }
+
+    /// Parses a JSON path file (see [`PathFile`]).
+    ///
+    /// # Errors
+    /// [`PathError`] naming the first bad row.
+    pub fn from_json_str(text: &str) -> Result<Self, PathError> {
+        let f: PathFile = serde_json::from_str(text).map_err(|e| PathError::Parse(e.to_string()))?;
+        Self::from_rows(&f.t_s, &f.position_m, &f.quaternion_wxyz, f.normal.as_deref())
+    }
+
+    /// The path as a JSON file value.
+    pub fn to_file(&self) -> PathFile {
+        PathFile {
+            t_s: self.points.iter().map(|p| p.t_s).collect(),
+            position_m: self.points.iter().map(|p| p.base_from_target.translation.vector.into()).collect(),
+            quaternion_wxyz: self
+                .points
+                .iter()
+                .map(|p| {
+                    let q = UnitQuaternion::from_rotation_matrix(&p.base_from_target.rotation);
+                    [q.w, q.i, q.j, q.k]
+                })
+                .collect(),
+            normal: Some(self.points.iter().map(|p| p.normal.into()).collect()),
+        }
+    }
+
+    /// The paper's test path (eq. 9; DESIGN.md section 3), sampled every `dt_s` over `t_max_s`:
+    /// one turn of a 0.1 m circle at z = 0.1 m centred on (0.6, 0), probe pointing down,
+    /// `th(t) = 2 pi t / t_max - pi`; normal = tool z = (0, 0, -1).
+    ///
+    /// # Errors
+    /// [`PathError::Interval`] if `dt_s` does not divide `t_max_s` into whole 1 ms periods.
+    pub fn paper_circle(t_max_s: f64, dt_s: f64) -> Result<Self, PathError> {
+        let n = sample_count(t_max_s, dt_s)?;
+        let points = (0..=n)
+            .map(|i| {
+                let t = i as f64 * dt_s;
+                let th = 2.0 * PI * t / t_max_s - PI;
+                let (s, c) = th.sin_cos();
+                #[rustfmt::skip]
+                let r = Matrix3::new(
+                    c, s, 0.0,
+                    s, -c, 0.0,
+                    0.0, 0.0, -1.0,
+                );
+                PathPoint {
+                    t_s: t,
+                    base_from_target: Pose::from_parts(
+                        Translation3::new(0.6 + 0.1 * c, 0.1 * s, 0.1),
+                        Rotation3::from_matrix_unchecked(r),
+                    ),
+                    normal: Vector3::new(0.0, 0.0, -1.0),
+                }
+            })
+            .collect();
+        Ok(Self::from_points_unchecked(points))
+    }
+
+    /// Resamples the path every `dt_s` from its first time: positions and normals linearly,
+    /// rotations by slerp. The duration must be a whole number of intervals.
+    ///
+    /// # Errors
+    /// [`PathError::Interval`] when `dt_s` is not a positive multiple of 1 ms or does not
+    /// divide the duration.
+    pub fn resample(&self, dt_s: f64) -> Result<Self, PathError> {
+        let t0 = self.points[0].t_s;
+        let duration = self.duration_s();
+        let n = sample_count(duration, dt_s)?;
+        let mut seg = 0usize;
+        let mut points = Vec::with_capacity(n + 1);
+        for i in 0..=n {
+            let t = t0 + i as f64 * dt_s;
+            while seg + 2 < self.points.len() && self.points[seg + 1].t_s < t - 1e-12 {
+                seg += 1;
+            }
+            let (a, b) = (&self.points[seg], &self.points[seg + 1]);
+            let u = ((t - a.t_s) / (b.t_s - a.t_s)).clamp(0.0, 1.0);
+            let qa = UnitQuaternion::from_rotation_matrix(&a.base_from_target.rotation);
+            let qb = UnitQuaternion::from_rotation_matrix(&b.base_from_target.rotation);
+            let q = qa.slerp(&qb, u);
+            let p = a.base_from_target.translation.vector.lerp(&b.base_from_target.translation.vector, u);
+            let nrm = a.normal.lerp(&b.normal, u);
+            let nrm = Unit::try_new(nrm, 1e-9).map_or(a.normal, |v| v.into_inner());
+            points.push(PathPoint {
+                t_s: t,
+                base_from_target: Pose::from_parts(Translation3::from(p), q.to_rotation_matrix()),
+                normal: nrm,
+            });
+        }
+        Ok(Self::from_points_unchecked(points))
+    }
+
+    /// The sampling points.
+    pub fn points(&self) -> &[PathPoint] {
+        &self.points
+    }
+
+    /// Number of points (`n + 1`).
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    /// Always false: a path has at least two points.
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// Time of the last point minus time of the first, seconds.
+    pub fn duration_s(&self) -> f64 {
+        self.points[self.points.len() - 1].t_s - self.points[0].t_s
+    }
+}
+
+/// `n = round(duration / dt)` after checking that `dt` is a whole number of 1 ms periods and
+/// divides the duration.
+fn sample_count(duration_s: f64, dt_s: f64) -> Result<usize, PathError> {
+    if !(dt_s.is_finite() && dt_s >= COMM_PERIOD_S - 1e-12) {
+        return Err(PathError::Interval(format!("dt = {dt_s} s must be at least 0.001 s")));
+    }
+    let ticks = dt_s / COMM_PERIOD_S;
+    if (ticks - ticks.round()).abs() > 1e-6 {
+        return Err(PathError::Interval(format!(
+            "dt = {dt_s} s is not a multiple of the 1 ms communication period"
+        )));
+    }
+    if !(duration_s.is_finite() && duration_s > 0.0) {
+        return Err(PathError::Interval(format!("duration {duration_s} s must be positive")));
+    }
+    let n = (duration_s / dt_s).round();
+    if (n * dt_s - duration_s).abs() > 1e-9 || n < 1.0 {
+        return Err(PathError::Interval(format!(
+            "dt = {dt_s} s does not divide the path duration {duration_s} s into whole intervals"
+        )));
+    }
+    Ok(n as usize)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_circle_matches_eq_9() {
+        let p = Path::paper_circle(10.0, 0.01).unwrap();
+        assert_eq!(p.len(), 1001);
+        let first = p.points()[0].base_from_target;
+        assert!((first.translation.vector - Vector3::new(0.5, 0.0, 0.1)).norm() < 1e-15);
+        let mid = p.points()[250].base_from_target; // th = -pi/2
+        assert!((mid.translation.vector - Vector3::new(0.6, -0.1, 0.1)).norm() < 1e-12);
+        crate::pose::check_pose(&mid, "pose").unwrap();
+        assert_eq!(p.points()[10].normal, Vector3::new(0.0, 0.0, -1.0));
+    }
+
+    #[test]
+    fn csv_round_trip_and_resampling() {
+        let circle = Path::paper_circle(1.0, 0.1).unwrap();
+        let f = circle.to_file();
+        let mut csv = String::from("t,x,y,z,qw,qx,qy,qz,nx,ny,nz\n");
+        for i in 0..f.t_s.len() {
+            let (p, q, n) = (f.position_m[i], f.quaternion_wxyz[i], f.normal.as_ref().unwrap()[i]);
+            csv += &format!(
+                "{},{},{},{},{},{},{},{},{},{},{}\n",
+                f.t_s[i], p[0], p[1], p[2], q[0], q[1], q[2], q[3], n[0], n[1], n[2]
+            );
+        }
+        let back = Path::from_csv_str(&csv).unwrap();
+        for (a, b) in back.points().iter().zip(circle.points()) {
+            let (ep, er) = crate::pose::pose_error(&a.base_from_target, &b.base_from_target);
+            assert!(ep < 1e-15 && er < 1e-14);
+        }
+        let fine = back.resample(0.05).unwrap();
+        assert_eq!(fine.len(), 21);
+        assert!((fine.points()[1].t_s - 0.05).abs() < 1e-12);
+        let json = serde_json::to_string(&circle.to_file()).unwrap();
+        assert_eq!(Path::from_json_str(&json).unwrap().len(), 11);
+    }
+
+    #[test]
+    fn bad_rows_are_named() {
+        let head = "t,x,y,z,qw,qx,qy,qz\n";
+        let ok = "0.0,0.5,0,0.1,0,1,0,0\n";
+        let cases = [
+            (format!("{head}{ok}0.01,0.5,nan,0.1,0,1,0,0\n"), "row 2", "not finite"),
+            (format!("{head}{ok}0.01,0.5,0,0.1,0,1.1,0,0\n"), "row 2", "quaternion norm"),
+            (format!("{head}{ok}0.0,0.5,0,0.1,0,1,0,0\n"), "row 2", "does not increase"),
+            (format!("{head}{ok}0.0105,0.5,0,0.1,0,1,0,0\n"), "row 2", "multiple of the 1 ms"),
+            (format!("{head}{ok}0.01,0.5,0,0.1,0,1,0\n"), "row 2", "7 values"),
+            (format!("{head}{ok}0.01,0.5,zero,0.1,0,1,0,0\n"), "row 2", "not a number"),
+            (
+                format!("t,x,y,z,qw,qx,qy,qz,nx,ny,nz\n0,0.5,0,0.1,0,1,0,0,0,0,-1\n0.01,0.5,0,0.1,0,1,0,0,0,0,0\n"),
+                "row 2",
+                "normal is zero",
+            ),
+            ("t,x,y\n0,1,2\n".to_string(), "header", "header"),
+            (format!("{head}{ok}"), "at least 2", "at least 2"),
+        ];
+        for (text, want_row, want_reason) in cases {
+            let e = Path::from_csv_str(&text).unwrap_err().to_string();
+            assert!(e.contains(want_row) && e.contains(want_reason), "{e}");
+        }
+    }
+
+    #[test]
+    fn resampling_interval_must_fit() {
+        let p = Path::paper_circle(10.0, 0.01).unwrap();
+        assert!(p.resample(0.0105).is_err());
+        assert!(p.resample(0.003).is_err());
+        assert!(Path::paper_circle(10.0, 0.0).is_err());
+    }
+}

@@ -1,0 +1,233 @@
+//! The backward pass: `L` of every grid node, from the last sampling point to the first.
+
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use super::grid::{CellClass, GridContext, Layer, B};
+use super::{PlanError, PlanStats, Progress};
+use crate::Joints;
+
+/// What the backward pass leaves for the forward pass.
+#[derive(Debug)]
+pub(super) struct Backward {
+    /// `L` per grid slot, layer after layer (`-1` for no node or no guarantee).
+    pub(super) l: Vec<i8>,
+    /// The joint vectors of layer 0 (the start candidates).
+    pub(super) layer0: Layer,
+    /// `max_s L(0, 0, s)`.
+    pub(super) d_max: i8,
+}
+
+/// `max L'` over the velocity-feasible successors of `q` (at cell `j`) among the nodes of
+/// offset row `kp` of the next layer; `-1` if there is none.
+#[inline]
+fn best_successor(ctx: &GridContext, q: &Joints, kp: usize, j: usize, next: &Layer, l_next: &[i8]) -> i8 {
+    let mut best = -1i8;
+    for jp in ctx.window_of(j) {
+        let cell = kp * ctx.m + jp;
+        let mut mask = next.mask[cell];
+        while mask != 0 {
+            let b = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            let slot = cell * B + b;
+            let lp = l_next[slot];
+            if lp > best && ctx.edge_ok(q, &next.q[slot]) {
+                best = lp;
+                if best == ctx.d_sat {
+                    return best;
+                }
+            }
+        }
+    }
+    best
+}
+
+/// `L` of a node with joints `q` at offset row `kk`, q7 sample `j` (DESIGN.md section 4):
+/// `-1` if no live successor at the same offset, else the largest `t <= D` with
+/// `min over k' in [k - t, k + t] of B(k') >= t`, scanning `t` upwards.
+fn node_l(ctx: &GridContext, q: &Joints, kk: usize, j: usize, next: &Layer, l_next: &[i8]) -> i8 {
+    let b0 = best_successor(ctx, q, kk, j, next, l_next);
+    if b0 < 0 {
+        return -1;
+    }
+    let mut run_min = b0;
+    let mut t: i8 = 0;
+    while t < ctx.d_sat {
+        let tn = t + 1;
+        let step = tn as usize;
+        if kk >= step {
+            run_min = run_min.min(best_successor(ctx, q, kk - step, j, next, l_next));
+            if run_min < tn {
+                return t;
+            }
+        }
+        if kk + step < ctx.n_offsets {
+            run_min = run_min.min(best_successor(ctx, q, kk + step, j, next, l_next));
+        }
+        if run_min < tn {
+            return t;
+        }
+        t = tn;
+    }
+    t
+}
+
+fn hint(reason: super::NoNodeReason) -> &'static str {
+    use super::NoNodeReason::*;
+    match reason {
+        NoIk => "a smaller offset range (--offset-range), or a path closer to the robot",
+        OutsideLimits => {
+            "a smaller offset range (--offset-range), --no-braking-margins, or a path further from the joint limits"
+        }
+        NearSingular => "a lower --singularity-threshold (0 disables the filter), or a path away from singular configurations",
+        OtherBranch => "--branches all, or another --branch",
+    }
+}
+
+fn no_node(ctx: &GridContext, i: usize, classes: &[CellClass]) -> Option<PlanError> {
+    classes.iter().enumerate().find_map(|(kk, c)| {
+        c.reason().map(|reason| PlanError::NoNode {
+            i,
+            t_s: ctx.points[i].t_s,
+            k: ctx.k_of(kk),
+            offset_mm: ctx.offsets_m[kk] * 1e3,
+            reason,
+            hint: hint(reason),
+        })
+    })
+}
+
+pub(super) fn backward(
+    ctx: &GridContext,
+    progress: &mut dyn Progress,
+    stats: &mut PlanStats,
+) -> Result<Backward, PlanError> {
+    let slots = ctx.layer_slots();
+    let n = ctx.n_points - 1;
+    let mut l = vec![-1i8; ctx.n_points * slots];
+    let mut next = Layer::new(ctx);
+    let mut cur = Layer::new(ctx);
+    let mut ik_time = 0.0;
+    progress.start("IK grid and dynamic program", ctx.n_points as u64);
+
+    let t = Instant::now();
+    let classes = next.eval(ctx, n);
+    ik_time += t.elapsed().as_secs_f64();
+    if let Some(e) = no_node(ctx, n, &classes) {
+        progress.finish();
+        return Err(first_failure(ctx, n, e));
+    }
+    stats.nodes_built += next.count();
+    for (cell, &mask) in next.mask.iter().enumerate() {
+        for b in 0..B {
+            if mask & (1 << b) != 0 {
+                l[n * slots + cell * B + b] = ctx.d_sat;
+            }
+        }
+    }
+    progress.advance(1);
+
+    for i in (0..n).rev() {
+        let t = Instant::now();
+        let classes = cur.eval(ctx, i);
+        ik_time += t.elapsed().as_secs_f64();
+        if let Some(e) = no_node(ctx, i, &classes) {
+            progress.finish();
+            return Err(first_failure(ctx, i, e));
+        }
+        stats.nodes_built += cur.count();
+        let (head, tail) = l.split_at_mut((i + 1) * slots);
+        let l_cur = &mut head[i * slots..];
+        let l_next = &tail[..slots];
+        let (cur_ref, next_ref) = (&cur, &next);
+        l_cur.par_chunks_mut(B).enumerate().for_each(|(cell, out)| {
+            let mut mask = cur_ref.mask[cell];
+            let (kk, j) = (cell / ctx.m, cell % ctx.m);
+            while mask != 0 {
+                let b = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                out[b] = node_l(ctx, &cur_ref.q[cell * B + b], kk, j, next_ref, l_next);
+            }
+        });
+        std::mem::swap(&mut cur, &mut next);
+        progress.advance((n - i + 1) as u64);
+    }
+    progress.finish();
+    // After the last swap, `next` holds layer 0.
+    let layer0 = next;
+    let kk0 = ctx.spec.offset_steps;
+    let row = kk0 * ctx.m * B..(kk0 + 1) * ctx.m * B;
+    let d_max = l[row].iter().copied().max().unwrap_or(-1);
+    stats.ik_calls = stats.grid_cells;
+    stats.ik_s = ik_time;
+    stats.nodes_live = l.iter().filter(|&&v| v >= 0).count() as u64;
+    if d_max < 0 {
+        return Err(diagnose_no_plan(ctx, &layer0));
+    }
+    Ok(Backward { l, layer0, d_max })
+}
+
+/// The first failing sampling point: after a failure at `i`, earlier points are checked too
+/// (cheaply, classes only), so the error names the earliest one.
+fn first_failure(ctx: &GridContext, i: usize, mut err: PlanError) -> PlanError {
+    let mut layer = Layer::new(ctx);
+    for earlier in (0..i).rev() {
+        let classes = layer.eval(ctx, earlier);
+        if let Some(e) = no_node(ctx, earlier, &classes) {
+            err = e;
+        }
+    }
+    err
+}
+
+/// `d_max = -1`: follow offset 0 forward from the start nodes and name the first point
+/// whose reachable nodes have no velocity-feasible successor.
+fn diagnose_no_plan(ctx: &GridContext, layer0: &Layer) -> PlanError {
+    let kk0 = ctx.spec.offset_steps;
+    let m = ctx.m;
+    // reach[j]: joint vectors reachable at q7 sample j.
+    let mut reach: Vec<Vec<Joints>> = vec![Vec::new(); m];
+    for j in 0..m {
+        let cell = kk0 * m + j;
+        for b in 0..B {
+            if layer0.mask[cell] & (1 << b) != 0 {
+                reach[j].push(layer0.q[cell * B + b]);
+            }
+        }
+    }
+    let mut q = [[0.0; 7]; B];
+    for i in 0..ctx.n_points - 1 {
+        let mut next: Vec<Vec<Joints>> = vec![Vec::new(); m];
+        let mut nodes_next = 0;
+        for jp in 0..m {
+            let (mask, _) = ctx.eval_cell(i + 1, kk0, jp, &mut q);
+            for b in 0..B {
+                if mask & (1 << b) == 0 {
+                    continue;
+                }
+                nodes_next += 1;
+                let cand = q[b];
+                if ctx.window_of(jp).any(|j| reach[j].iter().any(|r| ctx.edge_ok(r, &cand))) {
+                    next[jp].push(cand);
+                }
+            }
+        }
+        if next.iter().all(Vec::is_empty) {
+            return PlanError::NoPlan {
+                i,
+                t_s: ctx.points[i].t_s,
+                nodes_here: reach.iter().map(Vec::len).sum(),
+                nodes_next,
+            };
+        }
+        reach = next;
+    }
+    // Unreachable in theory (a constant-offset path to the end means L >= 0 at the start).
+    PlanError::NoPlan {
+        i: ctx.n_points - 2,
+        t_s: ctx.points[ctx.n_points - 2].t_s,
+        nodes_here: 0,
+        nodes_next: 0,
+    }
+}

@@ -1,0 +1,199 @@
+//! The IK grid: which node exists where, evaluated one layer (sampling point) at a time.
+
+use rayon::prelude::*;
+
+use super::{Branches, EnforcedLimits, GridSpec, NoNodeReason, PlanError};
+use crate::ik::FrankaIk;
+use crate::path::{Path, PathPoint};
+use crate::robot::RobotModel;
+use crate::Joints;
+
+/// Branch slots per (offset, q7) cell.
+pub(super) const B: usize = 8;
+
+/// Everything the passes share: the solver, the resampled path, grid values and limits.
+#[derive(Debug)]
+pub(super) struct GridContext {
+    pub(super) model: RobotModel,
+    pub(super) ik: FrankaIk,
+    pub(super) spec: GridSpec,
+    pub(super) points: Vec<PathPoint>,
+    pub(super) offsets_m: Vec<f64>,
+    pub(super) q7_values: Vec<f64>,
+    pub(super) limits: EnforcedLimits,
+    /// Largest joint change per sampling step, `qd_max * dt`.
+    pub(super) step_max: Joints,
+    /// Weights of the motion cost, `1 / (qd_max dt)^2`.
+    pub(super) motion_weight: Joints,
+    /// q7 window half-width in samples.
+    pub(super) window: usize,
+    pub(super) n_points: usize,
+    pub(super) n_offsets: usize,
+    pub(super) m: usize,
+    /// `D = 2o`.
+    pub(super) d_sat: i8,
+}
+
+impl GridContext {
+    pub(super) fn new(model: &RobotModel, path: &Path, spec: &GridSpec) -> Result<Self, PlanError> {
+        let ik = FrankaIk::new(model)?.with_near_singular_threshold(spec.singularity_threshold);
+        let limits = EnforcedLimits::new(model, spec);
+        let dt = spec.dt_s;
+        let step_max: Joints = std::array::from_fn(|c| limits.qd_max_rad_s[c] * dt);
+        let q7_values = spec.q7_values_rad(model);
+        let spacing = q7_values[1] - q7_values[0];
+        let window = ((step_max[6] / spacing) * (1.0 + 1e-12)).floor() as usize;
+        let o = spec.offset_steps;
+        if 2 * o > i8::MAX as usize {
+            return Err(PlanError::InvalidSpec {
+                field: "offset_steps",
+                reason: format!("{o} is too large (at most 63)"),
+            });
+        }
+        Ok(Self {
+            model: model.clone(),
+            ik,
+            spec: spec.clone(),
+            points: path.points().to_vec(),
+            offsets_m: spec.offsets_m(),
+            window,
+            motion_weight: std::array::from_fn(|c| 1.0 / (step_max[c] * step_max[c])),
+            step_max,
+            n_points: path.len(),
+            n_offsets: 2 * o + 1,
+            m: q7_values.len(),
+            q7_values,
+            limits,
+            d_sat: (2 * o) as i8,
+        })
+    }
+
+    /// Slots per layer.
+    pub(super) fn layer_slots(&self) -> usize {
+        self.n_offsets * self.m * B
+    }
+
+    /// Offset index `k` of a cell row `kk = k + o`.
+    pub(super) fn k_of(&self, kk: usize) -> i32 {
+        kk as i32 - self.spec.offset_steps as i32
+    }
+
+    /// Whether an edge between two joint vectors respects the velocity limits.
+    #[inline(always)]
+    pub(super) fn edge_ok(&self, a: &Joints, b: &Joints) -> bool {
+        let mut ok = true;
+        for c in 0..7 {
+            ok &= (a[c] - b[c]).abs() <= self.step_max[c];
+        }
+        ok
+    }
+
+    /// Weighted joint motion of an edge.
+    #[inline]
+    pub(super) fn motion(&self, a: &Joints, b: &Joints) -> f64 {
+        (0..7).map(|c| (a[c] - b[c]).powi(2) * self.motion_weight[c]).sum()
+    }
+
+    /// The q7 samples that can follow sample `j`.
+    #[inline]
+    pub(super) fn window_of(&self, j: usize) -> std::ops::RangeInclusive<usize> {
+        j.saturating_sub(self.window)..=(j + self.window).min(self.m - 1)
+    }
+
+    /// Evaluates one cell: writes the node joint vectors into `q` (8 slots) and returns the
+    /// branch mask plus the diagnostic class of the cell.
+    pub(super) fn eval_cell(&self, i: usize, kk: usize, j: usize, q: &mut [Joints]) -> (u8, CellClass) {
+        let pose = self.points[i].adjusted(self.offsets_m[kk]);
+        let Ok(sols) = self.ik.solve_near(&pose, self.q7_values[j], 0.0) else {
+            return (0, CellClass::NoIk);
+        };
+        let mut mask = 0u8;
+        let mut class = CellClass::NoIk;
+        for s in &sols {
+            if !self.limits.contains(&s.q) {
+                class = class.max(CellClass::OutsideLimits);
+                continue;
+            }
+            let t = self.spec.singularity_threshold;
+            if t > 0.0 && s.factors.min() < t {
+                class = class.max(CellClass::NearSingular);
+                continue;
+            }
+            if let Branches::Single(b) = self.spec.branches {
+                if s.branch != b {
+                    class = class.max(CellClass::OtherBranch);
+                    continue;
+                }
+            }
+            let b = s.branch.id() as usize;
+            q[b] = s.q;
+            mask |= 1 << b;
+            class = CellClass::Node;
+        }
+        (mask, class)
+    }
+}
+
+/// The best that happened in a cell (ordered: a later class overrides an earlier one).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub(super) enum CellClass {
+    NoIk,
+    OutsideLimits,
+    NearSingular,
+    OtherBranch,
+    Node,
+}
+
+impl CellClass {
+    pub(super) fn reason(self) -> Option<NoNodeReason> {
+        match self {
+            Self::NoIk => Some(NoNodeReason::NoIk),
+            Self::OutsideLimits => Some(NoNodeReason::OutsideLimits),
+            Self::NearSingular => Some(NoNodeReason::NearSingular),
+            Self::OtherBranch => Some(NoNodeReason::OtherBranch),
+            Self::Node => None,
+        }
+    }
+}
+
+/// The nodes of one layer: joint vectors in slots `(kk * m + j) * 8 + branch`, and a branch
+/// mask per cell `kk * m + j`.
+#[derive(Debug)]
+pub(super) struct Layer {
+    pub(super) q: Vec<Joints>,
+    pub(super) mask: Vec<u8>,
+}
+
+impl Layer {
+    pub(super) fn new(ctx: &GridContext) -> Self {
+        Self {
+            q: vec![[0.0; 7]; ctx.layer_slots()],
+            mask: vec![0; ctx.n_offsets * ctx.m],
+        }
+    }
+
+    /// Number of nodes in the layer.
+    pub(super) fn count(&self) -> u64 {
+        self.mask.iter().map(|m| u64::from(m.count_ones())).sum()
+    }
+
+    /// Evaluates every cell of layer `i` in parallel; returns the best class per offset row.
+    pub(super) fn eval(&mut self, ctx: &GridContext, i: usize) -> Vec<CellClass> {
+        let m = ctx.m;
+        let classes: Vec<CellClass> = self
+            .q
+            .par_chunks_mut(B)
+            .zip(self.mask.par_iter_mut())
+            .enumerate()
+            .map(|(cell, (q, mask))| {
+                let (mk, class) = ctx.eval_cell(i, cell / m, cell % m, q);
+                *mask = mk;
+                class
+            })
+            .collect();
+        classes
+            .chunks(m)
+            .map(|row| row.iter().copied().max().unwrap_or(CellClass::NoIk))
+            .collect()
+    }
+}

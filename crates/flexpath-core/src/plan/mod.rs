@@ -1,0 +1,454 @@
+//! The offline planner: the IK grid, the dynamic program over it, and the policy
+//! (DESIGN.md sections 3-4, which are the specification).
+//!
+//! Node `(i, k, s)`: an IK solution of the adjusted pose `T_i(b_k)` with `s = (j, branch)`,
+//! `q7 = a_j`, inside the (margin-shrunk) limits and not near-singular. `L(i, k, s)` is the
+//! largest step bound `t` for which, standing on the node, every offset sequence with
+//! `|c_x - c_{x-1}| <= t` can be followed to the end when each offset is revealed only at its
+//! sampling point. `d_max = max_s L(0, 0, s)`.
+//!
+//! [`plan`] runs three stages:
+//! 1. **Backward pass** (`dp`): layer by layer from the end, evaluate the IK of layer `i`
+//!    in parallel, compute `L` of its nodes from layer `i + 1`, keep only `L` (one byte per
+//!    grid slot) and the joint vectors of two layers at a time.
+//! 2. **Start**: the node at point 0, offset 0 with the largest `L` (or the one nearest
+//!    `start_q`).
+//! 3. **Forward pass** (`policy`): from the start, for every reachable node and every next
+//!    offset within `d`, choose the successor (rule [`PolicyRule`]); only the joint vectors of
+//!    the layer being expanded are recomputed. The nodes kept are exactly the closure that the
+//!    executor can visit.
+
+mod dp;
+pub mod file;
+mod grid;
+mod policy;
+
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+
+use crate::ik::Branch;
+use crate::path::{Path, PathPoint};
+use crate::robot::{RobotModel, RobotSpec};
+use crate::{Joints, DOF};
+
+pub use file::{ExportNode, PlanExport};
+
+/// Which IK branches become grid nodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Branches {
+    /// All eight branches are separate nodes (can only enlarge `d`).
+    All,
+    /// One fixed branch, as the paper's bijective mapping does.
+    Single(#[serde(with = "branch_label")] Branch),
+}
+
+mod branch_label {
+    use crate::ik::Branch;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub(super) fn serialize<S: Serializer>(b: &Branch, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(b.label())
+    }
+
+    pub(super) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Branch, D::Error> {
+        let s = String::deserialize(d)?;
+        Branch::from_label(&s).ok_or_else(|| serde::de::Error::custom(format!("unknown branch `{s}`")))
+    }
+}
+
+/// How the successor is chosen among those that keep the guarantee (`L >= d`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PolicyRule {
+    /// The smallest weighted joint motion `sum_c (dq_c / qd_max_c)^2` (smoothest; default).
+    #[default]
+    MinMotion,
+    /// The largest `L`, ties broken by the smallest motion (the paper's rule).
+    MaxL,
+}
+
+/// The grid: sampling interval, q7 samples, offsets, and what counts as a node.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridSpec {
+    /// Sampling interval, seconds (default 0.01); the path is resampled at it.
+    pub dt_s: f64,
+    /// Number of q7 samples `m` over joint 7's full range (default 360).
+    pub q7_samples: usize,
+    /// Lower end of the offset range, metres (default -0.02).
+    pub offset_min_m: f64,
+    /// Upper end of the offset range, metres (default 0.02).
+    pub offset_max_m: f64,
+    /// Offset steps `o` on each side: `2o + 1` offsets (default 10).
+    pub offset_steps: usize,
+    /// Which IK branches become nodes (default all).
+    pub branches: Branches,
+    /// A node is dropped when any of `|sin q2|`, `|cos q5|`, `|sin(q4 - gamma)|` is below this
+    /// (default 0.05; 0 disables).
+    pub singularity_threshold: f64,
+    /// Shrink the position limits by the braking distance `v^2 / (2 a_max)` (default true).
+    pub braking_margins: bool,
+    /// Factor (0, 1] on the velocity limits the DP enforces (default 1).
+    pub velocity_scale: f64,
+}
+
+impl Default for GridSpec {
+    fn default() -> Self {
+        Self {
+            dt_s: 0.01,
+            q7_samples: 360,
+            offset_min_m: -0.02,
+            offset_max_m: 0.02,
+            offset_steps: 10,
+            branches: Branches::All,
+            singularity_threshold: 0.05,
+            braking_margins: true,
+            velocity_scale: 1.0,
+        }
+    }
+}
+
+impl GridSpec {
+    /// Offset of index `k` (`-o..=o`), metres: `b_k = y_min + (k + o)(y_max - y_min) / 2o`.
+    pub fn offset_m(&self, k: i32) -> f64 {
+        let o = self.offset_steps as f64;
+        self.offset_min_m + (f64::from(k) + o) * (self.offset_max_m - self.offset_min_m) / (2.0 * o)
+    }
+
+    /// All `2o + 1` offsets, index 0 is `k = -o`.
+    pub fn offsets_m(&self) -> Vec<f64> {
+        let o = self.offset_steps as i32;
+        (-o..=o).map(|k| self.offset_m(k)).collect()
+    }
+
+    /// The q7 samples `a_j = q7_min + j (q7_max - q7_min) / (m - 1)` over joint 7's range.
+    pub fn q7_values_rad(&self, model: &RobotModel) -> Vec<f64> {
+        let (lo, hi) = (model.limits().q_min_rad[6], model.limits().q_max_rad[6]);
+        let m = self.q7_samples;
+        (0..m).map(|j| lo + j as f64 * (hi - lo) / (m - 1) as f64).collect()
+    }
+
+    fn validate(&self) -> Result<(), PlanError> {
+        let bad = |field: &'static str, reason: String| Err(PlanError::InvalidSpec { field, reason });
+        if self.q7_samples < 2 || self.q7_samples > 65_535 {
+            return bad("q7_samples", format!("{} must be in 2..=65535", self.q7_samples));
+        }
+        if self.offset_steps < 1 || self.offset_steps > 60 {
+            return bad("offset_steps", format!("{} must be in 1..=60", self.offset_steps));
+        }
+        if !(self.offset_min_m.is_finite() && self.offset_max_m.is_finite() && self.offset_min_m < self.offset_max_m) {
+            return bad(
+                "offset_range",
+                format!("[{}, {}] must be finite with min < max", self.offset_min_m, self.offset_max_m),
+            );
+        }
+        if !(self.velocity_scale > 0.0 && self.velocity_scale <= 1.0) {
+            return bad("velocity_scale", format!("{} must be in (0, 1]", self.velocity_scale));
+        }
+        if !(self.singularity_threshold >= 0.0 && self.singularity_threshold < 1.0) {
+            return bad("singularity_threshold", format!("{} must be in [0, 1)", self.singularity_threshold));
+        }
+        Ok(())
+    }
+}
+
+/// Everything the planner takes besides the robot and the path.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PlanConfig {
+    /// The grid.
+    pub grid: GridSpec,
+    /// The successor rule.
+    pub policy: PolicyRule,
+    /// If given, the start is the node at point 0, offset 0 nearest this configuration.
+    pub start_q: Option<Joints>,
+}
+
+/// The limits the DP actually enforces (after braking margins and velocity scaling).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EnforcedLimits {
+    /// Lower position limits, rad.
+    pub q_min_rad: Joints,
+    /// Upper position limits, rad.
+    pub q_max_rad: Joints,
+    /// Velocity limits, rad/s.
+    pub qd_max_rad_s: Joints,
+}
+
+impl EnforcedLimits {
+    /// The limits for `model` under `grid`'s margins and velocity scale.
+    pub fn new(model: &RobotModel, grid: &GridSpec) -> Self {
+        let l = model.limits();
+        let qd: Joints = std::array::from_fn(|c| l.qd_max_rad_s[c] * grid.velocity_scale);
+        let margin: Joints = std::array::from_fn(|c| {
+            if grid.braking_margins {
+                qd[c] * qd[c] / (2.0 * l.qdd_max_rad_s2[c])
+            } else {
+                0.0
+            }
+        });
+        Self {
+            q_min_rad: std::array::from_fn(|c| l.q_min_rad[c] + margin[c]),
+            q_max_rad: std::array::from_fn(|c| l.q_max_rad[c] - margin[c]),
+            qd_max_rad_s: qd,
+        }
+    }
+
+    /// Whether `q` lies inside the position limits.
+    pub fn contains(&self, q: &Joints) -> bool {
+        (0..DOF).all(|c| q[c] >= self.q_min_rad[c] && q[c] <= self.q_max_rad[c])
+    }
+}
+
+/// One node of a plan.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanNode {
+    /// Sampling point index `0..=n`.
+    pub i: u32,
+    /// Offset index `-o..=o`.
+    pub k: i32,
+    /// q7 sample index `0..m`.
+    pub j: u32,
+    /// IK branch id ([`Branch::id`]).
+    pub branch: u8,
+    /// The node's `L`.
+    pub l: i8,
+    /// Joint angles, rad.
+    pub q: Joints,
+}
+
+/// Marks a missing successor in [`Plan::next`].
+pub const NO_NODE: u32 = u32::MAX;
+
+/// A computed plan: the path, the grid, `d`, and the policy over the reachable nodes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// The robot description planned for.
+    pub robot: RobotSpec,
+    /// The grid.
+    pub grid: GridSpec,
+    /// The successor rule used.
+    pub policy: PolicyRule,
+    /// The limits the DP enforced.
+    pub limits: EnforcedLimits,
+    /// The resampled path, `n + 1` points.
+    pub path: Vec<PathPoint>,
+    /// The q7 samples, rad.
+    pub q7_values_rad: Vec<f64>,
+    /// The guaranteed step bound of this plan (offset indices per sampling step).
+    pub d: i32,
+    /// The best `L` over all start nodes (equals `d` unless `start_q` chose another start).
+    pub d_max: i32,
+    /// Index of the start node in `nodes`.
+    pub start: u32,
+    /// The nodes reachable from the start under the policy, layer by layer.
+    pub nodes: Vec<PlanNode>,
+    /// Successors: node `x` of a layer before the last has `2d + 1` entries starting at
+    /// `x * (2d + 1)`, for `k' = k - d ..= k + d`; [`NO_NODE`] where `k'` is outside `-o..=o`.
+    pub next: Vec<u32>,
+}
+
+impl Plan {
+    /// Number of sampling intervals `n`.
+    pub fn n(&self) -> usize {
+        self.path.len() - 1
+    }
+
+    /// Offset indices per side `o`.
+    pub fn o(&self) -> i32 {
+        self.grid.offset_steps as i32
+    }
+
+    /// The successor of node `x` for the next offset index `k_next` (which must lie within
+    /// `d` of the node's `k` and inside `-o..=o`); `None` otherwise or at the last layer.
+    pub fn successor(&self, x: u32, k_next: i32) -> Option<u32> {
+        let node = self.nodes.get(x as usize)?;
+        let d = self.d;
+        if (k_next - node.k).abs() > d || k_next.abs() > self.o() || node.i as usize >= self.n() {
+            return None;
+        }
+        let w = (2 * d + 1) as usize;
+        let at = x as usize * w + (k_next - node.k + d) as usize;
+        self.next.get(at).copied().filter(|&s| s != NO_NODE)
+    }
+
+    /// `d` in metres per sampling step.
+    pub fn d_m_per_step(&self) -> f64 {
+        f64::from(self.d) * (self.grid.offset_max_m - self.grid.offset_min_m) / (2.0 * self.grid.offset_steps as f64)
+    }
+}
+
+/// Sort key of a successor candidate (smaller is better).
+#[derive(Debug, Clone, Copy, PartialEq, PartialOrd)]
+pub(crate) struct PlanRuleKey(pub(crate) i32, pub(crate) f64);
+
+/// Why planning failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum PlanError {
+    /// A grid parameter is out of range.
+    #[error("invalid grid parameter {field}: {reason}")]
+    InvalidSpec {
+        /// The parameter.
+        field: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The path could not be resampled.
+    #[error(transparent)]
+    Path(#[from] crate::path::PathError),
+    /// The IK cannot handle this robot.
+    #[error(transparent)]
+    Model(#[from] crate::Error),
+    /// `start_q` is not a valid configuration.
+    #[error("start_q: {0}")]
+    StartQ(String),
+    /// A bug: an invariant of the dynamic program did not hold.
+    #[error("internal planner error (please report): {0}")]
+    Internal(String),
+    /// Some sampling point has no node at some offset.
+    #[error(
+        "no IK node at sampling point {i} (t = {t_s:.3} s), offset index {k} ({offset_mm:+.2} mm): \
+         {reason}.\n  Try: {hint}\n  See `flexpath map` for where IK exists over (t, q7) and (t, y, q7)."
+    )]
+    NoNode {
+        /// Sampling point.
+        i: usize,
+        /// Its time.
+        t_s: f64,
+        /// Offset index.
+        k: i32,
+        /// Offset, mm.
+        offset_mm: f64,
+        /// Which filter removed every solution.
+        reason: NoNodeReason,
+        /// What to change.
+        hint: &'static str,
+    },
+    /// No start node can follow the path even at constant offset (`d_max = -1`).
+    #[error(
+        "no plan exists (d_max = -1): at offset 0, no node of sampling point {i} (t = {t_s:.3} s) \
+         has a velocity-feasible successor at point {} among {nodes_here} node(s) reachable from \
+         the start and {nodes_next} node(s) there.\n  Try: a lower speed along the path (longer \
+         path timing), a smaller sampling interval, a velocity scale closer to 1, or turning off \
+         braking margins.\n  See `flexpath map` for where IK exists.",
+        i + 1
+    )]
+    NoPlan {
+        /// The last point reachable at offset 0.
+        i: usize,
+        /// Its time.
+        t_s: f64,
+        /// Nodes of point `i` reachable from the start at offset 0.
+        nodes_here: usize,
+        /// Nodes of point `i + 1` at offset 0.
+        nodes_next: usize,
+    },
+}
+
+/// Which filter removed every IK solution of a grid cell.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NoNodeReason {
+    /// The pose is unreachable for every q7 sample (and branch).
+    NoIk,
+    /// Solutions exist but all lie outside the margin-shrunk limits.
+    OutsideLimits,
+    /// Solutions inside the limits exist but all are near-singular.
+    NearSingular,
+    /// Solutions exist only on branches excluded by `--branches single`.
+    OtherBranch,
+}
+
+impl std::fmt::Display for NoNodeReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::NoIk => "no IK solution for any q7 sample (the pose is out of reach)",
+            Self::OutsideLimits => "IK solutions exist only outside the joint limits shrunk by the braking margins",
+            Self::NearSingular => "IK solutions inside the limits exist only near singularities",
+            Self::OtherBranch => "IK solutions exist only on branches other than the selected one",
+        })
+    }
+}
+
+/// Receives progress from long stages (a progress bar in the CLI). Called from one thread.
+pub trait Progress {
+    /// A stage with `total` steps begins.
+    fn start(&mut self, stage: &'static str, total: u64);
+    /// `done` steps of the current stage are complete.
+    fn advance(&mut self, done: u64);
+    /// The current stage has ended.
+    fn finish(&mut self);
+}
+
+/// A [`Progress`] that ignores everything.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct NoProgress;
+
+impl Progress for NoProgress {
+    fn start(&mut self, _: &'static str, _: u64) {}
+    fn advance(&mut self, _: u64) {}
+    fn finish(&mut self) {}
+}
+
+/// What planning cost.
+#[derive(Debug, Clone, PartialEq, Default, Serialize)]
+pub struct PlanStats {
+    /// Grid slots `(n + 1) (2o + 1) m`.
+    pub grid_cells: u64,
+    /// IK calls made in the backward pass.
+    pub ik_calls: u64,
+    /// Nodes built (IK solutions that passed the limits and singularity filters).
+    pub nodes_built: u64,
+    /// Nodes with `L >= 0`.
+    pub nodes_live: u64,
+    /// Nodes kept in the plan (the policy's closure).
+    pub nodes_kept: u64,
+    /// IK calls made again in the forward pass.
+    pub ik_calls_forward: u64,
+    /// Time of the backward pass (IK and DP), seconds.
+    pub backward_s: f64,
+    /// Of which evaluating the grid's IK, seconds (summed over threads / thread count).
+    pub ik_s: f64,
+    /// Time of the forward pass (policy), seconds.
+    pub forward_s: f64,
+    /// Total, seconds.
+    pub total_s: f64,
+}
+
+/// Plans `path` for `model`: the largest guaranteed step `d` and its policy.
+///
+/// # Errors
+/// [`PlanError`] naming the first sampling point, offset and reason when no plan exists.
+pub fn plan(
+    model: &RobotModel,
+    path: &Path,
+    config: &PlanConfig,
+    progress: &mut dyn Progress,
+) -> Result<(Plan, PlanStats), PlanError> {
+    let t0 = Instant::now();
+    config.grid.validate()?;
+    if let Some(q) = &config.start_q {
+        if let Some(c) = q.iter().position(|v| !v.is_finite()) {
+            return Err(PlanError::StartQ(format!("q[{c}] is not finite")));
+        }
+    }
+    let path = path.resample(config.grid.dt_s)?;
+    let ctx = grid::GridContext::new(model, &path, &config.grid)?;
+    let mut stats = PlanStats {
+        grid_cells: (ctx.n_points * ctx.n_offsets * ctx.m) as u64,
+        ..PlanStats::default()
+    };
+    let backward = dp::backward(&ctx, progress, &mut stats)?;
+    stats.backward_s = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let plan = policy::forward(&ctx, &backward, config, progress, &mut stats)?;
+    stats.forward_s = t1.elapsed().as_secs_f64();
+    stats.total_s = t0.elapsed().as_secs_f64();
+    Ok((plan, stats))
+}
+
+/// Seconds as a `Duration` (for display helpers).
+pub fn secs(s: f64) -> Duration {
+    Duration::from_secs_f64(s.max(0.0))
+}

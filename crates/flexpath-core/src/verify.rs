@@ -1,0 +1,211 @@
+//! An independent check of a plan (written apart from the planner; shares none of its code).
+//!
+//! Walks the closure of the start node under the plan's successor table for every allowed
+//! next offset, and checks for every node reached: its own forward kinematics (a plain 4x4
+//! DH product, not [`crate::kinematics`]) reproduces the adjusted pose `T_i(b_k)` to 1e-9,
+//! it lies inside the enforced position limits, `L >= d`, and for every next offset
+//! `k' in [k - d, k + d]` inside `-o..=o` the successor exists, lies at point `i + 1` and
+//! offset `k'`, and is reached within the enforced velocity limits. By induction this is the
+//! plan's guarantee: any offset sequence with steps of at most `d` can be followed.
+
+use nalgebra::{Matrix4, Vector3};
+
+use crate::plan::{Plan, NO_NODE};
+use crate::robot::RobotSpec;
+use crate::Joints;
+
+/// Position and rotation tolerance of the FK check (DESIGN.md's contract).
+pub const POSE_TOLERANCE: f64 = 1e-9;
+/// Tolerance on limit checks (rad, rad per step).
+pub const LIMIT_TOLERANCE: f64 = 1e-12;
+
+/// What the verifier checked.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct VerifyReport {
+    /// Nodes reached from the start.
+    pub nodes_checked: usize,
+    /// Edges checked (one per node before the last point and allowed next offset).
+    pub edges_checked: usize,
+    /// Nodes in the file that the closure does not reach (0 for plans the planner writes).
+    pub nodes_unreached: usize,
+    /// Largest FK position error, m.
+    pub max_position_error_m: f64,
+    /// Largest FK rotation error, rad.
+    pub max_rotation_error_rad: f64,
+    /// Largest ratio of a joint step to its velocity limit times dt.
+    pub max_velocity_ratio: f64,
+    /// The guaranteed step bound.
+    pub d: i32,
+}
+
+/// The first violation found.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("plan violation at node {node} (point {i}, offset index {k}): {what}")]
+pub struct Violation {
+    /// Node index.
+    pub node: usize,
+    /// Its sampling point.
+    pub i: u32,
+    /// Its offset index.
+    pub k: i32,
+    /// What is wrong.
+    pub what: String,
+}
+
+fn dh_fk(robot: &RobotSpec, q: &Joints) -> Matrix4<f64> {
+    let mut t = Matrix4::identity();
+    for (row, qi) in robot.dh.iter().zip(q) {
+        let (sa, ca) = row.alpha_rad.sin_cos();
+        let (st, ct) = (qi + row.theta_offset_rad).sin_cos();
+        #[rustfmt::skip]
+        let link = Matrix4::new(
+            ct, -st, 0.0, row.a_m,
+            st * ca, ct * ca, -sa, -sa * row.d_m,
+            st * sa, ct * sa, ca, ca * row.d_m,
+            0.0, 0.0, 0.0, 1.0,
+        );
+        t *= link;
+    }
+    let mut flange = Matrix4::identity();
+    flange[(2, 3)] = robot.flange_d_m;
+    t *= flange;
+    if let Some(tool) = &robot.tool {
+        let [w, x, y, z] = tool.rotation_wxyz;
+        let n = (w * w + x * x + y * y + z * z).sqrt();
+        let (w, x, y, z) = (w / n, x / n, y / n, z / n);
+        #[rustfmt::skip]
+        let tt = Matrix4::new(
+            1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y), tool.translation_m[0],
+            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x), tool.translation_m[1],
+            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y), tool.translation_m[2],
+            0.0, 0.0, 0.0, 1.0,
+        );
+        t *= tt;
+    }
+    t
+}
+
+/// Checks `plan`; returns what was checked, or the first violation.
+///
+/// # Errors
+/// The first [`Violation`], naming the node, its point and offset.
+pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
+    let n = plan.path.len() - 1;
+    let o = plan.grid.offset_steps as i32;
+    let d = plan.d;
+    let w = (2 * d + 1) as usize;
+    let lim = &plan.limits;
+    let offsets = plan.grid.offsets_m();
+    let mut report = VerifyReport {
+        nodes_checked: 0,
+        edges_checked: 0,
+        nodes_unreached: 0,
+        max_position_error_m: 0.0,
+        max_rotation_error_rad: 0.0,
+        max_velocity_ratio: 0.0,
+        d,
+    };
+    let fail = |x: usize, what: String| {
+        let nd = plan.nodes.get(x);
+        Violation {
+            node: x,
+            i: nd.map_or(0, |v| v.i),
+            k: nd.map_or(0, |v| v.k),
+            what,
+        }
+    };
+    let start = plan.start as usize;
+    let Some(s) = plan.nodes.get(start) else {
+        return Err(fail(start, "the start node does not exist".into()));
+    };
+    if s.i != 0 || s.k != 0 {
+        return Err(fail(start, "the start node is not at point 0, offset 0".into()));
+    }
+    if d < 0 {
+        return Err(fail(start, format!("d = {d} is negative")));
+    }
+    let mut seen = vec![false; plan.nodes.len()];
+    let mut stack = vec![start];
+    seen[start] = true;
+    while let Some(x) = stack.pop() {
+        let nd = &plan.nodes[x];
+        report.nodes_checked += 1;
+        let i = nd.i as usize;
+        if i > n || nd.k.abs() > o {
+            return Err(fail(x, "indices outside the grid".into()));
+        }
+        if i32::from(nd.l) < d {
+            return Err(fail(x, format!("L = {} < d = {d}", nd.l)));
+        }
+        // Forward kinematics against the adjusted pose.
+        let point = &plan.path[i];
+        let t = dh_fk(&plan.robot, &nd.q);
+        let target_p = point.base_from_target.translation.vector + point.normal * offsets[(nd.k + o) as usize];
+        let p = Vector3::new(t[(0, 3)], t[(1, 3)], t[(2, 3)]);
+        let ep = (p - target_p).norm();
+        let r = t.fixed_view::<3, 3>(0, 0).into_owned();
+        let m = point.base_from_target.rotation.matrix().transpose() * r;
+        let vee = Vector3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]);
+        let er = (0.5 * vee.norm()).atan2(0.5 * (m.trace() - 1.0));
+        report.max_position_error_m = report.max_position_error_m.max(ep);
+        report.max_rotation_error_rad = report.max_rotation_error_rad.max(er);
+        if !(ep <= POSE_TOLERANCE && er <= POSE_TOLERANCE) {
+            return Err(fail(x, format!("FK misses the adjusted pose by {ep:.3e} m / {er:.3e} rad")));
+        }
+        if (nd.q[6] - plan.q7_values_rad[nd.j as usize]).abs() > LIMIT_TOLERANCE {
+            return Err(fail(x, format!("q7 = {} is not the grid value a_{} = {}", nd.q[6], nd.j, plan.q7_values_rad[nd.j as usize])));
+        }
+        for c in 0..7 {
+            if nd.q[c] < lim.q_min_rad[c] - LIMIT_TOLERANCE || nd.q[c] > lim.q_max_rad[c] + LIMIT_TOLERANCE {
+                return Err(fail(
+                    x,
+                    format!("joint {} = {} outside [{}, {}]", c + 1, nd.q[c], lim.q_min_rad[c], lim.q_max_rad[c]),
+                ));
+            }
+        }
+        if i == n {
+            continue;
+        }
+        let dt = plan.path[i + 1].t_s - point.t_s;
+        for (e, kp) in (nd.k - d..=nd.k + d).enumerate() {
+            let succ = plan.next.get(x * w + e).copied().unwrap_or(NO_NODE);
+            if kp.abs() > o {
+                if succ != NO_NODE {
+                    return Err(fail(x, format!("successor given for offset {kp} outside the range")));
+                }
+                continue;
+            }
+            report.edges_checked += 1;
+            let Some(sn) = plan.nodes.get(succ as usize).filter(|_| succ != NO_NODE) else {
+                return Err(fail(x, format!("no successor for next offset {kp}")));
+            };
+            if sn.i as usize != i + 1 || sn.k != kp {
+                return Err(fail(
+                    x,
+                    format!("successor for offset {kp} is node {succ} at point {}, offset {}", sn.i, sn.k),
+                ));
+            }
+            for c in 0..7 {
+                let ratio = (sn.q[c] - nd.q[c]).abs() / (lim.qd_max_rad_s[c] * dt);
+                report.max_velocity_ratio = report.max_velocity_ratio.max(ratio);
+                if (sn.q[c] - nd.q[c]).abs() > lim.qd_max_rad_s[c] * dt + LIMIT_TOLERANCE {
+                    return Err(fail(
+                        x,
+                        format!(
+                            "edge to node {succ} (offset {kp}) moves joint {} by {:.6} rad in {dt} s, limit {:.6}",
+                            c + 1,
+                            (sn.q[c] - nd.q[c]).abs(),
+                            lim.qd_max_rad_s[c] * dt
+                        ),
+                    ));
+                }
+            }
+            if !seen[succ as usize] {
+                seen[succ as usize] = true;
+                stack.push(succ as usize);
+            }
+        }
+    }
+    report.nodes_unreached = seen.iter().filter(|s| !**s).count();
+    Ok(report)
+}
