@@ -67,7 +67,12 @@ pub(crate) struct GridArgs {
     #[arg(long, default_value_t = 360)]
     pub(crate) q7_samples: usize,
     /// Offset range `ymin,ymax`, metres.
-    #[arg(long, value_delimiter = ',', allow_negative_numbers = true, default_value = "-0.02,0.02")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        default_value = "-0.02,0.02"
+    )]
     pub(crate) offset_range: Vec<f64>,
     /// Offset steps o on each side (2o + 1 offsets).
     #[arg(long, default_value_t = 10)]
@@ -101,7 +106,7 @@ pub(crate) struct PlanArgs {
     #[arg(long, value_enum, default_value = "min-motion")]
     pub(crate) policy: PolicyArg,
     /// Start near this configuration (7 comma-separated radians), e.g. the robot's current one.
-    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub(crate) start_q: Option<Vec<f64>>,
     /// Where to write the plan file.
     #[arg(long, short, default_value = "plan.fxp")]
@@ -142,7 +147,7 @@ pub(crate) struct FkArgs {
     #[command(flatten)]
     pub(crate) robot: RobotSelect,
     /// Joint angles in radians, seven comma-separated numbers (single query).
-    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub(crate) q: Option<Vec<f64>>,
     /// Also output the pose of every DH frame.
     #[arg(long)]
@@ -160,7 +165,7 @@ pub(crate) struct IkArgs {
     #[arg(
         long,
         value_delimiter = ',',
-        allow_negative_numbers = true,
+        allow_hyphen_values = true,
         requires = "q7"
     )]
     pub(crate) pose: Option<Vec<f64>>,

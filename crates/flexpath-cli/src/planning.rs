@@ -5,7 +5,9 @@ use std::path::Path as FsPath;
 use anyhow::{bail, Context, Result};
 use flexpath_core::ik::Branch;
 use flexpath_core::path::Path;
-use flexpath_core::plan::{self, Branches, GridSpec, Plan, PlanConfig, PlanStats, PolicyRule, Progress};
+use flexpath_core::plan::{
+    self, Branches, GridSpec, Plan, PlanConfig, PlanStats, PolicyRule, Progress,
+};
 use flexpath_core::verify::verify;
 use flexpath_core::RobotModel;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -23,9 +25,11 @@ impl Progress for Bar {
     fn start(&mut self, stage: &'static str, total: u64) {
         let bar = ProgressBar::new(total);
         bar.set_style(
-            ProgressStyle::with_template("{msg:>28} [{bar:40}] {pos}/{len} points ({elapsed}, eta {eta})")
-                .unwrap_or_else(|_| ProgressStyle::default_bar())
-                .progress_chars("=> "),
+            ProgressStyle::with_template(
+                "{msg:>28} [{bar:40}] {pos}/{len} points ({elapsed}, eta {eta})",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
         );
         bar.set_message(stage);
         self.bar = Some(bar);
@@ -47,8 +51,11 @@ pub(crate) fn load_path(sel: &PathSelect, dt_s: f64) -> Result<Path> {
         return Path::paper_circle(sel.tmax, dt_s).context("built-in path paper-circle");
     }
     let p = FsPath::new(&sel.path);
-    let text = std::fs::read_to_string(p).with_context(|| format!("cannot read path file {}", p.display()))?;
-    let is_json = p.extension().is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    let text = std::fs::read_to_string(p)
+        .with_context(|| format!("cannot read path file {}", p.display()))?;
+    let is_json = p
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"));
     let path = if is_json {
         Path::from_json_str(&text)
     } else {
@@ -111,7 +118,13 @@ pub(crate) struct PlanSummary {
     pub(crate) plan_file_bytes: u64,
 }
 
-pub(crate) fn summary(plan: &Plan, stats: &PlanStats, robot: &RobotModel, out: &FsPath, bytes: u64) -> PlanSummary {
+pub(crate) fn summary(
+    plan: &Plan,
+    stats: &PlanStats,
+    robot: &RobotModel,
+    out: &FsPath,
+    bytes: u64,
+) -> PlanSummary {
     let g = &plan.grid;
     let step_mm = (g.offset_max_m - g.offset_min_m) / (2.0 * g.offset_steps as f64) * 1e3;
     PlanSummary {
@@ -132,7 +145,11 @@ pub(crate) fn summary(plan: &Plan, stats: &PlanStats, robot: &RobotModel, out: &
         d_mm_per_s: f64::from(plan.d) * step_mm / g.dt_s,
         saturated: plan.d == 2 * g.offset_steps as i32,
         stats: stats.clone(),
-        ik_ratio: if stats.ik_s > 0.0 { stats.total_s / stats.ik_s } else { f64::NAN },
+        ik_ratio: if stats.ik_s > 0.0 {
+            stats.total_s / stats.ik_s
+        } else {
+            f64::NAN
+        },
         peak_rss_mib: peak_rss_bytes().map(|b| b as f64 / (1024.0 * 1024.0)),
         plan_file: out.display().to_string(),
         plan_file_bytes: bytes,
@@ -153,11 +170,19 @@ pub(crate) fn print_summary(s: &PlanSummary) {
     println!(
         "  d = {} offset steps{} = {:.3} mm per {} ms step = {:.1} mm/s{}",
         s.d,
-        if s.d != s.d_max { format!(" (d_max = {} at another start)", s.d_max) } else { String::new() },
+        if s.d != s.d_max {
+            format!(" (d_max = {} at another start)", s.d_max)
+        } else {
+            String::new()
+        },
         s.d_mm_per_step,
         (s.dt_s * 1e3).round(),
         s.d_mm_per_s,
-        if s.saturated { " (saturated: any jump across the whole range)" } else { "" }
+        if s.saturated {
+            " (saturated: any jump across the whole range)"
+        } else {
+            ""
+        }
     );
     let st = &s.stats;
     println!(
@@ -196,7 +221,8 @@ pub(crate) fn run_plan(a: &PlanArgs, robot: &RobotModel) -> Result<()> {
     let bytes = plan.to_bytes();
     std::fs::write(&a.out, &bytes).with_context(|| format!("cannot write {}", a.out.display()))?;
     if let Some(p) = &a.export_json {
-        let f = std::fs::File::create(p).with_context(|| format!("cannot write {}", p.display()))?;
+        let f =
+            std::fs::File::create(p).with_context(|| format!("cannot write {}", p.display()))?;
         serde_json::to_writer(std::io::BufWriter::new(f), &plan.export())?;
     }
     let s = summary(&plan, &stats, robot, &a.out, bytes.len() as u64);
@@ -215,7 +241,8 @@ pub(crate) fn run_plan(a: &PlanArgs, robot: &RobotModel) -> Result<()> {
 }
 
 pub(crate) fn load_plan(path: &FsPath) -> Result<Plan> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read plan file {}", path.display()))?;
+    let bytes =
+        std::fs::read(path).with_context(|| format!("cannot read plan file {}", path.display()))?;
     Plan::from_bytes(&bytes).with_context(|| format!("plan file {}", path.display()))
 }
 
@@ -239,7 +266,10 @@ pub(crate) fn run_verify(a: &VerifyArgs) -> Result<bool> {
                     r.max_rotation_error_rad
                 );
                 if r.nodes_unreached > 0 {
-                    println!("note: {} nodes in the file are not reachable from the start", r.nodes_unreached);
+                    println!(
+                        "note: {} nodes in the file are not reachable from the start",
+                        r.nodes_unreached
+                    );
                 }
             }
             Ok(true)

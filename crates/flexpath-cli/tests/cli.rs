@@ -182,3 +182,28 @@ fn robot_files_round_trip_and_errors_name_the_field() {
     assert_eq!(out.status.code(), Some(2));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn comma_lists_may_start_with_a_negative_number() {
+    let out = flexpath(&["fk", "--q", "-0.5,-0.6,0.2,-2.2,0.3,1.7,-0.5"], "");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = flexpath(
+        &[
+            "ik",
+            "--pose",
+            "-1,0,0,0.5,0,1,0,0,0,0,-1,0.3,0,0,0,1",
+            "--q7",
+            "-0.3",
+        ],
+        "",
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

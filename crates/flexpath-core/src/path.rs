@@ -151,7 +151,11 @@ impl Path {
             }
             let ticks = t / COMM_PERIOD_S;
             if (ticks - ticks.round()).abs() > 1e-6 {
-                return Err(row_err(row, t, "time is not a multiple of the 1 ms communication period"));
+                return Err(row_err(
+                    row,
+                    t,
+                    "time is not a multiple of the 1 ms communication period",
+                ));
             }
             if r > 0 && t <= t_s[r - 1] {
                 return Err(row_err(
@@ -160,7 +164,8 @@ impl Path {
                     format!("time does not increase (previous row: {} s)", t_s[r - 1]),
                 ));
             }
-            let rot = UnitQuaternion::new_normalize(Quaternion::new(w, x, y, z)).to_rotation_matrix();
+            let rot =
+                UnitQuaternion::new_normalize(Quaternion::new(w, x, y, z)).to_rotation_matrix();
             let nrm = match normal {
                 Some(ns) => {
                     let v = Vector3::from(ns[r]);
@@ -177,7 +182,10 @@ impl Path {
             };
             points.push(PathPoint {
                 t_s: t,
-                base_from_target: Pose::from_parts(Translation3::from(Vector3::from(position_m[r])), rot),
+                base_from_target: Pose::from_parts(
+                    Translation3::from(Vector3::from(position_m[r])),
+                    rot,
+                ),
                 normal: nrm,
             });
         }
@@ -199,18 +207,29 @@ impl Path {
             .map(str::trim)
             .filter(|l| !l.is_empty() && !l.starts_with('#'));
         let header = lines.next().ok_or(PathError::TooShort(0))?;
-        let cols: Vec<String> = header.split(',').map(|c| c.trim().to_ascii_lowercase()).collect();
+        let cols: Vec<String> = header
+            .split(',')
+            .map(|c| c.trim().to_ascii_lowercase())
+            .collect();
         let base = ["t", "x", "y", "z", "qw", "qx", "qy", "qz"];
         let with_normal = match cols.len() {
             8 if cols.iter().zip(base).all(|(c, b)| c == b) => false,
-            11 if cols.iter().zip(base.iter().chain(&["nx", "ny", "nz"])).all(|(c, b)| c == b) => true,
+            11 if cols
+                .iter()
+                .zip(base.iter().chain(&["nx", "ny", "nz"]))
+                .all(|(c, b)| c == b) =>
+            {
+                true
+            }
             _ => return Err(PathError::Header(header.to_string())),
         };
         let (mut t, mut p, mut q, mut nrm) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for (r, line) in lines.enumerate() {
             let row = r + 1;
-            let vals: Result<Vec<f64>, _> = line.split(',').map(|v| v.trim().parse::<f64>()).collect();
-            let vals = vals.map_err(|e| row_err(row, f64::NAN, format!("not a number: {e} in `{line}`")))?;
+            let vals: Result<Vec<f64>, _> =
+                line.split(',').map(|v| v.trim().parse::<f64>()).collect();
+            let vals =
+                vals.map_err(|e| row_err(row, f64::NAN, format!("not a number: {e} in `{line}`")))?;
             if vals.len() != cols.len() {
                 return Err(row_err(
                     row,
@@ -233,15 +252,25 @@ impl Path {
     /// # Errors
     /// [`PathError`] naming the first bad row.
     pub fn from_json_str(text: &str) -> Result<Self, PathError> {
-        let f: PathFile = serde_json::from_str(text).map_err(|e| PathError::Parse(e.to_string()))?;
-        Self::from_rows(&f.t_s, &f.position_m, &f.quaternion_wxyz, f.normal.as_deref())
+        let f: PathFile =
+            serde_json::from_str(text).map_err(|e| PathError::Parse(e.to_string()))?;
+        Self::from_rows(
+            &f.t_s,
+            &f.position_m,
+            &f.quaternion_wxyz,
+            f.normal.as_deref(),
+        )
     }
 
     /// The path as a JSON file value.
     pub fn to_file(&self) -> PathFile {
         PathFile {
             t_s: self.points.iter().map(|p| p.t_s).collect(),
-            position_m: self.points.iter().map(|p| p.base_from_target.translation.vector.into()).collect(),
+            position_m: self
+                .points
+                .iter()
+                .map(|p| p.base_from_target.translation.vector.into())
+                .collect(),
             quaternion_wxyz: self
                 .points
                 .iter()
@@ -296,6 +325,16 @@ impl Path {
         let t0 = self.points[0].t_s;
         let duration = self.duration_s();
         let n = sample_count(duration, dt_s)?;
+        if n + 1 == self.points.len()
+            && self
+                .points
+                .iter()
+                .enumerate()
+                .all(|(i, p)| (p.t_s - (t0 + i as f64 * dt_s)).abs() < 1e-9)
+        {
+            // Already sampled at dt: keep the poses exactly.
+            return Ok(self.clone());
+        }
         let mut seg = 0usize;
         let mut points = Vec::with_capacity(n + 1);
         for i in 0..=n {
@@ -305,10 +344,20 @@ impl Path {
             }
             let (a, b) = (&self.points[seg], &self.points[seg + 1]);
             let u = ((t - a.t_s) / (b.t_s - a.t_s)).clamp(0.0, 1.0);
+            if !(1e-9..=1.0 - 1e-9).contains(&u) {
+                // On an input sample: keep its pose exactly.
+                let src = if u < 0.5 { a } else { b };
+                points.push(PathPoint { t_s: t, ..*src });
+                continue;
+            }
             let qa = UnitQuaternion::from_rotation_matrix(&a.base_from_target.rotation);
             let qb = UnitQuaternion::from_rotation_matrix(&b.base_from_target.rotation);
-            let q = qa.slerp(&qb, u);
-            let p = a.base_from_target.translation.vector.lerp(&b.base_from_target.translation.vector, u);
+            let q = UnitQuaternion::new_normalize(qa.slerp(&qb, u).into_inner());
+            let p = a
+                .base_from_target
+                .translation
+                .vector
+                .lerp(&b.base_from_target.translation.vector, u);
             let nrm = a.normal.lerp(&b.normal, u);
             let nrm = Unit::try_new(nrm, 1e-9).map_or(a.normal, |v| v.into_inner());
             points.push(PathPoint {
@@ -345,7 +394,9 @@ impl Path {
 /// divides the duration.
 fn sample_count(duration_s: f64, dt_s: f64) -> Result<usize, PathError> {
     if !(dt_s.is_finite() && dt_s >= COMM_PERIOD_S - 1e-12) {
-        return Err(PathError::Interval(format!("dt = {dt_s} s must be at least 0.001 s")));
+        return Err(PathError::Interval(format!(
+            "dt = {dt_s} s must be at least 0.001 s"
+        )));
     }
     let ticks = dt_s / COMM_PERIOD_S;
     if (ticks - ticks.round()).abs() > 1e-6 {
@@ -354,7 +405,9 @@ fn sample_count(duration_s: f64, dt_s: f64) -> Result<usize, PathError> {
         )));
     }
     if !(duration_s.is_finite() && duration_s > 0.0) {
-        return Err(PathError::Interval(format!("duration {duration_s} s must be positive")));
+        return Err(PathError::Interval(format!(
+            "duration {duration_s} s must be positive"
+        )));
     }
     let n = (duration_s / dt_s).round();
     if (n * dt_s - duration_s).abs() > 1e-9 || n < 1.0 {
@@ -387,7 +440,11 @@ mod tests {
         let f = circle.to_file();
         let mut csv = String::from("t,x,y,z,qw,qx,qy,qz,nx,ny,nz\n");
         for i in 0..f.t_s.len() {
-            let (p, q, n) = (f.position_m[i], f.quaternion_wxyz[i], f.normal.as_ref().unwrap()[i]);
+            let (p, q, n) = (
+                f.position_m[i],
+                f.quaternion_wxyz[i],
+                f.normal.as_ref().unwrap()[i],
+            );
             csv += &format!(
                 "{},{},{},{},{},{},{},{},{},{},{}\n",
                 f.t_s[i], p[0], p[1], p[2], q[0], q[1], q[2], q[3], n[0], n[1], n[2]
@@ -417,7 +474,7 @@ mod tests {
             (format!("{head}{ok}0.01,0.5,0,0.1,0,1,0\n"), "row 2", "7 values"),
             (format!("{head}{ok}0.01,0.5,zero,0.1,0,1,0,0\n"), "row 2", "not a number"),
             (
-                format!("t,x,y,z,qw,qx,qy,qz,nx,ny,nz\n0,0.5,0,0.1,0,1,0,0,0,0,-1\n0.01,0.5,0,0.1,0,1,0,0,0,0,0\n"),
+                "t,x,y,z,qw,qx,qy,qz,nx,ny,nz\n0,0.5,0,0.1,0,1,0,0,0,0,-1\n0.01,0.5,0,0.1,0,1,0,0,0,0,0\n".to_string(),
                 "row 2",
                 "normal is zero",
             ),

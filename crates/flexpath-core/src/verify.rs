@@ -119,7 +119,10 @@ pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
         return Err(fail(start, "the start node does not exist".into()));
     };
     if s.i != 0 || s.k != 0 {
-        return Err(fail(start, "the start node is not at point 0, offset 0".into()));
+        return Err(fail(
+            start,
+            "the start node is not at point 0, offset 0".into(),
+        ));
     }
     if d < 0 {
         return Err(fail(start, format!("d = {d} is negative")));
@@ -140,26 +143,48 @@ pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
         // Forward kinematics against the adjusted pose.
         let point = &plan.path[i];
         let t = dh_fk(&plan.robot, &nd.q);
-        let target_p = point.base_from_target.translation.vector + point.normal * offsets[(nd.k + o) as usize];
+        let target_p =
+            point.base_from_target.translation.vector + point.normal * offsets[(nd.k + o) as usize];
         let p = Vector3::new(t[(0, 3)], t[(1, 3)], t[(2, 3)]);
         let ep = (p - target_p).norm();
         let r = t.fixed_view::<3, 3>(0, 0).into_owned();
         let m = point.base_from_target.rotation.matrix().transpose() * r;
-        let vee = Vector3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]);
+        let vee = Vector3::new(
+            m[(2, 1)] - m[(1, 2)],
+            m[(0, 2)] - m[(2, 0)],
+            m[(1, 0)] - m[(0, 1)],
+        );
         let er = (0.5 * vee.norm()).atan2(0.5 * (m.trace() - 1.0));
         report.max_position_error_m = report.max_position_error_m.max(ep);
         report.max_rotation_error_rad = report.max_rotation_error_rad.max(er);
         if !(ep <= POSE_TOLERANCE && er <= POSE_TOLERANCE) {
-            return Err(fail(x, format!("FK misses the adjusted pose by {ep:.3e} m / {er:.3e} rad")));
+            return Err(fail(
+                x,
+                format!("FK misses the adjusted pose by {ep:.3e} m / {er:.3e} rad"),
+            ));
         }
         if (nd.q[6] - plan.q7_values_rad[nd.j as usize]).abs() > LIMIT_TOLERANCE {
-            return Err(fail(x, format!("q7 = {} is not the grid value a_{} = {}", nd.q[6], nd.j, plan.q7_values_rad[nd.j as usize])));
+            return Err(fail(
+                x,
+                format!(
+                    "q7 = {} is not the grid value a_{} = {}",
+                    nd.q[6], nd.j, plan.q7_values_rad[nd.j as usize]
+                ),
+            ));
         }
         for c in 0..7 {
-            if nd.q[c] < lim.q_min_rad[c] - LIMIT_TOLERANCE || nd.q[c] > lim.q_max_rad[c] + LIMIT_TOLERANCE {
+            if nd.q[c] < lim.q_min_rad[c] - LIMIT_TOLERANCE
+                || nd.q[c] > lim.q_max_rad[c] + LIMIT_TOLERANCE
+            {
                 return Err(fail(
                     x,
-                    format!("joint {} = {} outside [{}, {}]", c + 1, nd.q[c], lim.q_min_rad[c], lim.q_max_rad[c]),
+                    format!(
+                        "joint {} = {} outside [{}, {}]",
+                        c + 1,
+                        nd.q[c],
+                        lim.q_min_rad[c],
+                        lim.q_max_rad[c]
+                    ),
                 ));
             }
         }
@@ -171,7 +196,10 @@ pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
             let succ = plan.next.get(x * w + e).copied().unwrap_or(NO_NODE);
             if kp.abs() > o {
                 if succ != NO_NODE {
-                    return Err(fail(x, format!("successor given for offset {kp} outside the range")));
+                    return Err(fail(
+                        x,
+                        format!("successor given for offset {kp} outside the range"),
+                    ));
                 }
                 continue;
             }
@@ -182,7 +210,10 @@ pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
             if sn.i as usize != i + 1 || sn.k != kp {
                 return Err(fail(
                     x,
-                    format!("successor for offset {kp} is node {succ} at point {}, offset {}", sn.i, sn.k),
+                    format!(
+                        "successor for offset {kp} is node {succ} at point {}, offset {}",
+                        sn.i, sn.k
+                    ),
                 ));
             }
             for c in 0..7 {

@@ -13,16 +13,86 @@ use crate::Joints;
 pub(super) struct Backward {
     /// `L` per grid slot, layer after layer (`-1` for no node or no guarantee).
     pub(super) l: Vec<i8>,
-    /// The joint vectors of layer 0 (the start candidates).
-    pub(super) layer0: Layer,
+    /// The joint vectors of the live nodes (`L >= 0`), which are the only candidates of
+    /// any policy.
+    pub(super) live: LiveStore,
     /// `max_s L(0, 0, s)`.
     pub(super) d_max: i8,
+}
+
+/// Joint vectors of the live nodes, compact: per layer, in slot order, with the index of each
+/// cell's first live node.
+#[derive(Debug, Default)]
+pub(super) struct LiveStore {
+    q: Vec<Joints>,
+    /// Per layer and cell (`n_points * cells + 1` entries), the index in `q` of the cell's
+    /// first live node.
+    cell_start: Vec<u32>,
+    cells: usize,
+}
+
+impl LiveStore {
+    fn new(ctx: &GridContext) -> Self {
+        let cells = ctx.n_offsets * ctx.m;
+        Self {
+            q: Vec::new(),
+            cell_start: vec![0; ctx.n_points * cells + 1],
+            cells,
+        }
+    }
+
+    /// Appends the live nodes of layer `i` (layers are added from the last to the first, so
+    /// the store keeps its own per-layer base offsets).
+    fn push_layer(&mut self, i: usize, layer: &Layer, l: &[i8]) {
+        let base = i * self.cells;
+        for cell in 0..self.cells {
+            self.cell_start[base + cell] = self.q.len() as u32;
+            let mut mask = layer.mask[cell];
+            while mask != 0 {
+                let b = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                if l[cell * B + b] >= 0 {
+                    self.q.push(layer.q[cell * B + b]);
+                }
+            }
+        }
+    }
+
+    /// Index in [`LiveStore::all_q`] of the first live node of `cell` in layer `i`.
+    #[inline]
+    pub(super) fn cell_start(&self, i: usize, cell: usize) -> usize {
+        self.cell_start[i * self.cells + cell] as usize
+    }
+
+    /// All stored joint vectors.
+    pub(super) fn all_q(&self) -> &[Joints] {
+        &self.q
+    }
+
+    /// The joint vector of slot `(cell, b)` of layer `i`, which must be live; `l_layer` is
+    /// the layer's `L` row.
+    #[inline]
+    pub(super) fn get(&self, i: usize, cell: usize, b: usize, l_layer: &[i8]) -> &Joints {
+        let start = self.cell_start[i * self.cells + cell] as usize;
+        let before = l_layer[cell * B..cell * B + b]
+            .iter()
+            .filter(|&&v| v >= 0)
+            .count();
+        &self.q[start + before]
+    }
 }
 
 /// `max L'` over the velocity-feasible successors of `q` (at cell `j`) among the nodes of
 /// offset row `kp` of the next layer; `-1` if there is none.
 #[inline]
-fn best_successor(ctx: &GridContext, q: &Joints, kp: usize, j: usize, next: &Layer, l_next: &[i8]) -> i8 {
+fn best_successor(
+    ctx: &GridContext,
+    q: &Joints,
+    kp: usize,
+    j: usize,
+    next: &Layer,
+    l_next: &[i8],
+) -> i8 {
     let mut best = -1i8;
     for jp in ctx.window_of(j) {
         let cell = kp * ctx.m + jp;
@@ -126,6 +196,8 @@ pub(super) fn backward(
             }
         }
     }
+    let mut live = LiveStore::new(ctx);
+    live.push_layer(n, &next, &l[n * slots..]);
     progress.advance(1);
 
     for i in (0..n).rev() {
@@ -150,6 +222,7 @@ pub(super) fn backward(
                 out[b] = node_l(ctx, &cur_ref.q[cell * B + b], kk, j, next_ref, l_next);
             }
         });
+        live.push_layer(i, &cur, &l[i * slots..(i + 1) * slots]);
         std::mem::swap(&mut cur, &mut next);
         progress.advance((n - i + 1) as u64);
     }
@@ -165,7 +238,8 @@ pub(super) fn backward(
     if d_max < 0 {
         return Err(diagnose_no_plan(ctx, &layer0));
     }
-    Ok(Backward { l, layer0, d_max })
+    live.q.shrink_to_fit();
+    Ok(Backward { l, live, d_max })
 }
 
 /// The first failing sampling point: after a failure at `i`, earlier points are checked too
@@ -208,7 +282,10 @@ fn diagnose_no_plan(ctx: &GridContext, layer0: &Layer) -> PlanError {
                 }
                 nodes_next += 1;
                 let cand = q[b];
-                if ctx.window_of(jp).any(|j| reach[j].iter().any(|r| ctx.edge_ok(r, &cand))) {
+                if ctx
+                    .window_of(jp)
+                    .any(|j| reach[j].iter().any(|r| ctx.edge_ok(r, &cand)))
+                {
                     next[jp].push(cand);
                 }
             }

@@ -115,7 +115,10 @@ impl Plan {
     pub fn to_bytes(&self) -> Vec<u8> {
         let header = serde_json::to_vec(&self.header()).unwrap_or_default();
         let mut out = Vec::with_capacity(
-            20 + header.len() + self.path.len() * POINT_BYTES + self.nodes.len() * NODE_BYTES + 4 * self.next.len(),
+            20 + header.len()
+                + self.path.len() * POINT_BYTES
+                + self.nodes.len() * NODE_BYTES
+                + 4 * self.next.len(),
         );
         out.extend_from_slice(MAGIC);
         out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
@@ -124,8 +127,8 @@ impl Plan {
         for p in &self.path {
             let m = pose_to_row_major(&p.base_from_target);
             let vals = [
-                p.t_s, m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10], m[3], m[7], m[11], p.normal.x,
-                p.normal.y, p.normal.z,
+                p.t_s, m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10], m[3], m[7], m[11],
+                p.normal.x, p.normal.y, p.normal.z,
             ];
             for v in vals {
                 out.extend_from_slice(&v.to_le_bytes());
@@ -174,9 +177,14 @@ impl Plan {
             bytes[bytes.len() - 1],
         ]);
         if crc32fast::hash(body) != stored {
-            return Err(corrupt("checksum mismatch (the file was modified or truncated)"));
+            return Err(corrupt(
+                "checksum mismatch (the file was modified or truncated)",
+            ));
         }
-        let mut r = Reader { bytes: body, at: 12 };
+        let mut r = Reader {
+            bytes: body,
+            at: 12,
+        };
         let h_len = r.u32()? as usize;
         let header: PlanHeader =
             serde_json::from_slice(r.take(h_len)?).map_err(|e| corrupt(format!("header: {e}")))?;
@@ -215,9 +223,18 @@ impl Plan {
             for v in &mut q {
                 *v = r.f64()?;
             }
-            nodes.push(PlanNode { i, k, j, branch, l, q });
+            nodes.push(PlanNode {
+                i,
+                k,
+                j,
+                branch,
+                l,
+                q,
+            });
         }
-        let next: Vec<u32> = (0..header.n_next).map(|_| r.u32()).collect::<Result<_, _>>()?;
+        let next: Vec<u32> = (0..header.n_next)
+            .map(|_| r.u32())
+            .collect::<Result<_, _>>()?;
         let plan = Self {
             robot: header.robot,
             grid: header.grid,
@@ -238,7 +255,11 @@ impl Plan {
     /// Structural consistency that every user of a plan relies on (indices in range, layers
     /// in order, table sizes); the verifier checks the kinematics.
     fn check_structure(&self) -> Result<(), PlanFileError> {
-        let n = self.path.len().checked_sub(1).ok_or_else(|| corrupt("empty path"))?;
+        let n = self
+            .path
+            .len()
+            .checked_sub(1)
+            .ok_or_else(|| corrupt("empty path"))?;
         if self.d < 0 || self.d > 2 * self.o() {
             return Err(corrupt(format!("d = {} out of range", self.d)));
         }
@@ -252,7 +273,10 @@ impl Plan {
                 return Err(corrupt(format!("node {x} has invalid indices")));
             }
             if nd.j as usize >= self.q7_values_rad.len() {
-                return Err(corrupt(format!("node {x}: q7 sample {} out of range", nd.j)));
+                return Err(corrupt(format!(
+                    "node {x}: q7 sample {} out of range",
+                    nd.j
+                )));
             }
             prev_i = nd.i;
             if (nd.i as usize) < n {
@@ -262,7 +286,11 @@ impl Plan {
         if self.next.len() != before_last * (2 * self.d as usize + 1) {
             return Err(corrupt("successor table size does not match the nodes"));
         }
-        if let Some(bad) = self.next.iter().find(|&&s| s != NO_NODE && s as usize >= self.nodes.len()) {
+        if let Some(bad) = self
+            .next
+            .iter()
+            .find(|&&s| s != NO_NODE && s as usize >= self.nodes.len())
+        {
             return Err(corrupt(format!("successor index {bad} out of range")));
         }
         Ok(())
@@ -293,7 +321,11 @@ impl Plan {
             offsets_m: self.grid.offsets_m(),
             q7_values_rad: self.q7_values_rad.clone(),
             times_s: self.path.iter().map(|p| p.t_s).collect(),
-            poses: self.path.iter().map(|p| pose_to_row_major(&p.base_from_target)).collect(),
+            poses: self
+                .path
+                .iter()
+                .map(|p| pose_to_row_major(&p.base_from_target))
+                .collect(),
             normals: self.path.iter().map(|p| p.normal.into()).collect(),
             q_min: self.limits.q_min_rad,
             q_max: self.limits.q_max_rad,
@@ -383,7 +415,11 @@ struct Reader<'a> {
 
 impl<'a> Reader<'a> {
     fn take(&mut self, n: usize) -> Result<&'a [u8], PlanFileError> {
-        let end = self.at.checked_add(n).filter(|&e| e <= self.bytes.len()).ok_or_else(|| corrupt("truncated"))?;
+        let end = self
+            .at
+            .checked_add(n)
+            .filter(|&e| e <= self.bytes.len())
+            .ok_or_else(|| corrupt("truncated"))?;
         let s = &self.bytes[self.at..end];
         self.at = end;
         Ok(s)

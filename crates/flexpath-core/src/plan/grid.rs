@@ -91,7 +91,9 @@ impl GridContext {
     /// Weighted joint motion of an edge.
     #[inline]
     pub(super) fn motion(&self, a: &Joints, b: &Joints) -> f64 {
-        (0..7).map(|c| (a[c] - b[c]).powi(2) * self.motion_weight[c]).sum()
+        (0..7)
+            .map(|c| (a[c] - b[c]).powi(2) * self.motion_weight[c])
+            .sum()
     }
 
     /// The q7 samples that can follow sample `j`.
@@ -102,7 +104,13 @@ impl GridContext {
 
     /// Evaluates one cell: writes the node joint vectors into `q` (8 slots) and returns the
     /// branch mask plus the diagnostic class of the cell.
-    pub(super) fn eval_cell(&self, i: usize, kk: usize, j: usize, q: &mut [Joints]) -> (u8, CellClass) {
+    pub(super) fn eval_cell(
+        &self,
+        i: usize,
+        kk: usize,
+        j: usize,
+        q: &mut [Joints],
+    ) -> (u8, CellClass) {
         let pose = self.points[i].adjusted(self.offsets_m[kk]);
         let Ok(sols) = self.ik.solve_near(&pose, self.q7_values[j], 0.0) else {
             return (0, CellClass::NoIk);

@@ -54,7 +54,8 @@ mod branch_label {
 
     pub(super) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Branch, D::Error> {
         let s = String::deserialize(d)?;
-        Branch::from_label(&s).ok_or_else(|| serde::de::Error::custom(format!("unknown branch `{s}`")))
+        Branch::from_label(&s)
+            .ok_or_else(|| serde::de::Error::custom(format!("unknown branch `{s}`")))
     }
 }
 
@@ -127,28 +128,49 @@ impl GridSpec {
     pub fn q7_values_rad(&self, model: &RobotModel) -> Vec<f64> {
         let (lo, hi) = (model.limits().q_min_rad[6], model.limits().q_max_rad[6]);
         let m = self.q7_samples;
-        (0..m).map(|j| lo + j as f64 * (hi - lo) / (m - 1) as f64).collect()
+        (0..m)
+            .map(|j| lo + j as f64 * (hi - lo) / (m - 1) as f64)
+            .collect()
     }
 
     fn validate(&self) -> Result<(), PlanError> {
-        let bad = |field: &'static str, reason: String| Err(PlanError::InvalidSpec { field, reason });
+        let bad =
+            |field: &'static str, reason: String| Err(PlanError::InvalidSpec { field, reason });
         if self.q7_samples < 2 || self.q7_samples > 65_535 {
-            return bad("q7_samples", format!("{} must be in 2..=65535", self.q7_samples));
+            return bad(
+                "q7_samples",
+                format!("{} must be in 2..=65535", self.q7_samples),
+            );
         }
         if self.offset_steps < 1 || self.offset_steps > 60 {
-            return bad("offset_steps", format!("{} must be in 1..=60", self.offset_steps));
+            return bad(
+                "offset_steps",
+                format!("{} must be in 1..=60", self.offset_steps),
+            );
         }
-        if !(self.offset_min_m.is_finite() && self.offset_max_m.is_finite() && self.offset_min_m < self.offset_max_m) {
+        if !(self.offset_min_m.is_finite()
+            && self.offset_max_m.is_finite()
+            && self.offset_min_m < self.offset_max_m)
+        {
             return bad(
                 "offset_range",
-                format!("[{}, {}] must be finite with min < max", self.offset_min_m, self.offset_max_m),
+                format!(
+                    "[{}, {}] must be finite with min < max",
+                    self.offset_min_m, self.offset_max_m
+                ),
             );
         }
         if !(self.velocity_scale > 0.0 && self.velocity_scale <= 1.0) {
-            return bad("velocity_scale", format!("{} must be in (0, 1]", self.velocity_scale));
+            return bad(
+                "velocity_scale",
+                format!("{} must be in (0, 1]", self.velocity_scale),
+            );
         }
         if !(self.singularity_threshold >= 0.0 && self.singularity_threshold < 1.0) {
-            return bad("singularity_threshold", format!("{} must be in [0, 1)", self.singularity_threshold));
+            return bad(
+                "singularity_threshold",
+                format!("{} must be in [0, 1)", self.singularity_threshold),
+            );
         }
         Ok(())
     }
@@ -275,7 +297,8 @@ impl Plan {
 
     /// `d` in metres per sampling step.
     pub fn d_m_per_step(&self) -> f64 {
-        f64::from(self.d) * (self.grid.offset_max_m - self.grid.offset_min_m) / (2.0 * self.grid.offset_steps as f64)
+        f64::from(self.d) * (self.grid.offset_max_m - self.grid.offset_min_m)
+            / (2.0 * self.grid.offset_steps as f64)
     }
 }
 
@@ -364,7 +387,9 @@ impl std::fmt::Display for NoNodeReason {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {
             Self::NoIk => "no IK solution for any q7 sample (the pose is out of reach)",
-            Self::OutsideLimits => "IK solutions exist only outside the joint limits shrunk by the braking margins",
+            Self::OutsideLimits => {
+                "IK solutions exist only outside the joint limits shrunk by the braking margins"
+            }
             Self::NearSingular => "IK solutions inside the limits exist only near singularities",
             Self::OtherBranch => "IK solutions exist only on branches other than the selected one",
         })

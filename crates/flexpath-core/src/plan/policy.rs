@@ -1,9 +1,13 @@
 //! The forward pass: the start node and, for every node reachable under the policy and every
 //! next offset within `d`, the successor to take.
 
+use rayon::prelude::*;
+
 use super::dp::Backward;
-use super::grid::{GridContext, Layer, B};
-use super::{Plan, PlanConfig, PlanError, PlanNode, PlanRuleKey, PlanStats, PolicyRule, Progress, NO_NODE};
+use super::grid::{GridContext, B};
+use super::{
+    Plan, PlanConfig, PlanError, PlanNode, PlanRuleKey, PlanStats, PolicyRule, Progress, NO_NODE,
+};
 use crate::Joints;
 
 /// The start slot in row `k = 0` of layer 0: the largest `L` (ties: nearest the middle of the
@@ -12,29 +16,29 @@ fn choose_start(ctx: &GridContext, bw: &Backward, start_q: Option<&Joints>) -> O
     let kk0 = ctx.spec.offset_steps;
     let lim = &ctx.limits;
     let mid: Joints = std::array::from_fn(|c| 0.5 * (lim.q_min_rad[c] + lim.q_max_rad[c]));
+    let l0 = &bw.l[..ctx.layer_slots()];
     let mut best: Option<(usize, i8, f64)> = None;
     for j in 0..ctx.m {
         let cell = kk0 * ctx.m + j;
         for b in 0..B {
-            if bw.layer0.mask[cell] & (1 << b) == 0 {
-                continue;
-            }
             let slot = cell * B + b;
-            let l = bw.l[slot];
+            let l = l0[slot];
             if l < 0 {
                 continue;
             }
-            let q = &bw.layer0.q[slot];
-            let better = match (start_q, best) {
-                (_, None) => true,
-                (Some(sq), Some((_, _, dist))) => ctx.motion(q, sq) < dist,
-                (None, Some((_, bl, dist))) => l > bl || (l == bl && ctx.motion(q, &mid) < dist),
+            let q = bw.live.get(0, cell, b, l0);
+            let dist = ctx.motion(q, start_q.unwrap_or(&mid));
+            let better = match best {
+                None => true,
+                Some((_, bl, bd)) => {
+                    if start_q.is_some() {
+                        dist < bd
+                    } else {
+                        l > bl || (l == bl && dist < bd)
+                    }
+                }
             };
             if better {
-                let dist = match start_q {
-                    Some(sq) => ctx.motion(q, sq),
-                    None => ctx.motion(q, &mid),
-                };
                 best = Some((slot, l, dist));
             }
         }
@@ -42,48 +46,72 @@ fn choose_start(ctx: &GridContext, bw: &Backward, start_q: Option<&Joints>) -> O
     best.map(|(s, l, _)| (s, l))
 }
 
-/// A cache of the next layer's cells, evaluated on demand (identical to the backward pass's
-/// values: the same deterministic IK on the same inputs).
-struct LazyLayer {
-    layer: Layer,
-    done: Vec<bool>,
-    touched: Vec<usize>,
-    /// Node index in the plan for each slot, `NO_NODE` if not yet a plan node.
-    index: Vec<u32>,
-    indexed: Vec<usize>,
+/// The candidates of one layer: live nodes with `L >= d`, grouped by cell.
+#[derive(Debug, Default)]
+struct Candidates {
+    /// Per cell, the index of its first candidate (`cells + 1` entries).
+    start: Vec<u32>,
+    slot: Vec<u32>,
+    l: Vec<i8>,
+    q: Vec<Joints>,
 }
 
-impl LazyLayer {
-    fn new(ctx: &GridContext) -> Self {
-        Self {
-            layer: Layer::new(ctx),
-            done: vec![false; ctx.n_offsets * ctx.m],
-            touched: Vec::new(),
-            index: vec![NO_NODE; ctx.layer_slots()],
-            indexed: Vec::new(),
+impl Candidates {
+    fn fill(&mut self, ctx: &GridContext, bw: &Backward, i: usize, d: i8) {
+        let slots = ctx.layer_slots();
+        let l_layer = &bw.l[i * slots..(i + 1) * slots];
+        self.start.clear();
+        self.slot.clear();
+        self.l.clear();
+        self.q.clear();
+        let all_q = bw.live.all_q();
+        for cell in 0..ctx.n_offsets * ctx.m {
+            self.start.push(self.slot.len() as u32);
+            let mut at = bw.live.cell_start(i, cell);
+            for (b, &l) in l_layer[cell * B..(cell + 1) * B].iter().enumerate() {
+                if l < 0 {
+                    continue;
+                }
+                if l >= d {
+                    self.slot.push((cell * B + b) as u32);
+                    self.l.push(l);
+                    self.q.push(all_q[at]);
+                }
+                at += 1;
+            }
         }
+        self.start.push(self.slot.len() as u32);
     }
+}
 
-    fn reset(&mut self) {
-        for c in self.touched.drain(..) {
-            self.done[c] = false;
+/// The successor of `node` for next offset row `kp` under `rule`: among the candidates
+/// (`L >= d`) reachable within the velocity limits, the best key. Returns the index into
+/// `cands`.
+fn successor(
+    ctx: &GridContext,
+    cands: &Candidates,
+    rule: PolicyRule,
+    node: &PlanNode,
+    kp: usize,
+) -> Option<usize> {
+    let mut best: Option<(usize, PlanRuleKey)> = None;
+    let window = ctx.window_of(node.j as usize);
+    let (c0, c1) = (kp * ctx.m + window.start(), kp * ctx.m + window.end());
+    for x in cands.start[c0] as usize..cands.start[c1 + 1] as usize {
+        let q = &cands.q[x];
+        if !ctx.edge_ok(&node.q, q) {
+            continue;
         }
-        for s in self.indexed.drain(..) {
-            self.index[s] = NO_NODE;
+        let motion = ctx.motion(&node.q, q);
+        let key = match rule {
+            PolicyRule::MinMotion => PlanRuleKey(0, motion),
+            PolicyRule::MaxL => PlanRuleKey(-i32::from(cands.l[x]), motion),
+        };
+        if best.as_ref().is_none_or(|(_, k)| key < *k) {
+            best = Some((x, key));
         }
     }
-
-    fn cell(&mut self, ctx: &GridContext, i: usize, kk: usize, j: usize, stats: &mut PlanStats) -> usize {
-        let cell = kk * ctx.m + j;
-        if !self.done[cell] {
-            let (mask, _) = ctx.eval_cell(i, kk, j, &mut self.layer.q[cell * B..(cell + 1) * B]);
-            self.layer.mask[cell] = mask;
-            self.done[cell] = true;
-            self.touched.push(cell);
-            stats.ik_calls_forward += 1;
-        }
-        cell
-    }
+    best.map(|(x, _)| x)
 }
 
 pub(super) fn forward(
@@ -97,10 +125,11 @@ pub(super) fn forward(
     let n = ctx.n_points - 1;
     let o = ctx.spec.offset_steps as i32;
     let Some((start_slot, start_l)) = choose_start(ctx, bw, config.start_q.as_ref()) else {
-        return Err(PlanError::Internal("no live start node although d_max >= 0".into()));
+        return Err(PlanError::Internal(
+            "no live start node although d_max >= 0".into(),
+        ));
     };
     let d = i32::from(start_l);
-    let d_i8 = start_l;
     let start_cell = start_slot / B;
     let mut nodes = vec![PlanNode {
         i: 0,
@@ -108,69 +137,67 @@ pub(super) fn forward(
         j: (start_cell % ctx.m) as u32,
         branch: (start_slot % B) as u8,
         l: start_l,
-        q: bw.layer0.q[start_slot],
+        q: *bw.live.get(0, start_cell, start_slot % B, &bw.l[..slots]),
     }];
     let mut next = Vec::new();
-    let mut lazy = LazyLayer::new(ctx);
+    // Plan node index per slot of the layer being built.
+    let mut index = vec![NO_NODE; slots];
+    let mut indexed: Vec<usize> = Vec::new();
     let mut layer_begin = 0usize;
+    let mut cands = Candidates::default();
     progress.start("policy", n as u64);
     for i in 0..n {
-        lazy.reset();
+        for s in indexed.drain(..) {
+            index[s] = NO_NODE;
+        }
         let layer_end = nodes.len();
-        let l_next = &bw.l[(i + 1) * slots..(i + 2) * slots];
-        for x in layer_begin..layer_end {
-            let node = nodes[x];
-            let kk = (node.k + o) as usize;
-            for kp_signed in node.k - d..=node.k + d {
-                if kp_signed.abs() > o {
+        cands.fill(ctx, bw, i + 1, start_l);
+        let cands = &cands;
+        // Choose every successor of this layer in parallel ...
+        let choices: Vec<Result<Vec<u32>, PlanError>> = nodes[layer_begin..layer_end]
+            .par_iter()
+            .map(|node| {
+                (node.k - d..=node.k + d)
+                    .map(|kp| {
+                        if kp.abs() > o {
+                            return Ok(NO_NODE);
+                        }
+                        successor(ctx, cands, config.policy, node, (kp + o) as usize)
+                            .map(|x| x as u32)
+                            .ok_or_else(|| {
+                                PlanError::Internal(format!(
+                                    "node at point {i}, offset {}, q7 sample {} has L = {} >= d = {d} \
+                                     but no successor at offset {kp}",
+                                    node.k, node.j, node.l
+                                ))
+                            })
+                    })
+                    .collect()
+            })
+            .collect();
+        // ... then number the new nodes in a fixed order (deterministic plan files).
+        for row in choices {
+            for x in row? {
+                if x == NO_NODE {
                     next.push(NO_NODE);
                     continue;
                 }
-                let kp = (kp_signed + o) as usize;
-                let mut best: Option<(usize, PlanRuleKey)> = None;
-                for jp in ctx.window_of(node.j as usize) {
-                    let cell = lazy.cell(ctx, i + 1, kp, jp, stats);
-                    let mut mask = lazy.layer.mask[cell];
-                    while mask != 0 {
-                        let b = mask.trailing_zeros() as usize;
-                        mask &= mask - 1;
-                        let slot = cell * B + b;
-                        let lp = l_next[slot];
-                        if lp < d_i8 || !ctx.edge_ok(&node.q, &lazy.layer.q[slot]) {
-                            continue;
-                        }
-                        let motion = ctx.motion(&node.q, &lazy.layer.q[slot]);
-                        let key = match config.policy {
-                            PolicyRule::MinMotion => PlanRuleKey(0, motion),
-                            PolicyRule::MaxL => PlanRuleKey(-i32::from(lp), motion),
-                        };
-                        if best.as_ref().is_none_or(|(_, k)| key < *k) {
-                            best = Some((slot, key));
-                        }
-                    }
-                }
-                let Some((slot, _)) = best else {
-                    return Err(PlanError::Internal(format!(
-                        "node at point {i}, offset {}, q7 sample {} has L = {} >= d = {d} but no \
-                         successor at offset {kp_signed}",
-                        node.k, node.j, node.l
-                    )));
-                };
-                let _ = kk;
-                if lazy.index[slot] == NO_NODE {
+                let x = x as usize;
+                let slot = cands.slot[x] as usize;
+                if index[slot] == NO_NODE {
                     let cell = slot / B;
-                    lazy.index[slot] = nodes.len() as u32;
-                    lazy.indexed.push(slot);
+                    index[slot] = nodes.len() as u32;
+                    indexed.push(slot);
                     nodes.push(PlanNode {
                         i: (i + 1) as u32,
-                        k: kp_signed,
+                        k: (cell / ctx.m) as i32 - o,
                         j: (cell % ctx.m) as u32,
                         branch: (slot % B) as u8,
-                        l: l_next[slot],
-                        q: lazy.layer.q[slot],
+                        l: cands.l[x],
+                        q: cands.q[x],
                     });
                 }
-                next.push(lazy.index[slot]);
+                next.push(index[slot]);
             }
         }
         layer_begin = layer_end;

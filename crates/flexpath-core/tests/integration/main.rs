@@ -5,3 +5,4 @@ mod common;
 mod ik;
 mod jacobian;
 mod oracle;
+mod plan;

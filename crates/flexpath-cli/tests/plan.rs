@@ -1,0 +1,123 @@
+//! End-to-end tests of `flexpath plan` and `flexpath verify`.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn flexpath(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_flexpath"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("flexpath-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn plan_verify_export_and_json_summary() {
+    let dir = temp_dir("plan");
+    let plan = dir.join("p.fxp");
+    let export = dir.join("p.json");
+    let out = flexpath(&[
+        "plan",
+        "--dt",
+        "0.02",
+        "--q7-samples",
+        "240",
+        "--out",
+        plan.to_str().unwrap(),
+        "--export-json",
+        export.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let d = s["d"].as_i64().unwrap();
+    assert!(d > 0 && d < 20, "d = {d}");
+    assert!((s["d_mm_per_step"].as_f64().unwrap() - d as f64 * 2.0).abs() < 1e-9);
+    assert!(s["stats"]["nodes_kept"].as_u64().unwrap() > 0);
+    let e: serde_json::Value = serde_json::from_slice(&std::fs::read(&export).unwrap()).unwrap();
+    assert_eq!(e["d"].as_i64(), Some(d));
+    assert_eq!(e["times_s"].as_array().unwrap().len(), 501);
+
+    let out = flexpath(&["verify", plan.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("verified"));
+
+    // Text summary.
+    let out = flexpath(&[
+        "plan",
+        "--dt",
+        "0.02",
+        "--q7-samples",
+        "240",
+        "--out",
+        plan.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("mm per 20 ms step") && text.contains("peak resident memory"),
+        "{text}"
+    );
+
+    // A corrupted file is refused with a clear message.
+    let mut bytes = std::fs::read(&plan).unwrap();
+    let at = bytes.len() / 3;
+    bytes[at] ^= 1;
+    let bad = dir.join("bad.fxp");
+    std::fs::write(&bad, &bytes).unwrap();
+    let out = flexpath(&["verify", bad.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("checksum"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_path_files_and_impossible_plans_are_explained() {
+    let dir = temp_dir("badpath");
+    let csv = dir.join("path.csv");
+    std::fs::write(
+        &csv,
+        "t,x,y,z,qw,qx,qy,qz\n0,0.5,0,0.1,0,1,0,0\n0.01,0.5,0,0.1,0,1,0.5,0\n",
+    )
+    .unwrap();
+    let out = flexpath(&[
+        "plan",
+        "--path",
+        csv.to_str().unwrap(),
+        "--out",
+        dir.join("x.fxp").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("row 2") && err.contains("quaternion"), "{err}");
+
+    let out = flexpath(&[
+        "plan",
+        "--offset-range",
+        "-0.4,0.4",
+        "--q7-samples",
+        "60",
+        "--out",
+        dir.join("x.fxp").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("sampling point") && err.contains("flexpath map"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -1,0 +1,448 @@
+//! The planner against a brute-force adversary, the verifier against corrupted plans, and
+//! plan files.
+
+use flexpath_core::ik::{Branch, FrankaIk};
+use flexpath_core::path::Path;
+use flexpath_core::plan::file::PlanFileError;
+use flexpath_core::plan::NoProgress;
+use flexpath_core::plan::{
+    plan, Branches, EnforcedLimits, GridSpec, Plan, PlanConfig, PlanError, PolicyRule, NO_NODE,
+};
+use flexpath_core::verify::verify;
+use flexpath_core::{Joints, RobotModel};
+
+/// Every node of a grid, enumerated straight from the IK (independently of the planner):
+/// `nodes[i][kk]` lists the joint vectors at point `i`, offset row `kk`.
+fn enumerate_nodes(model: &RobotModel, path: &Path, spec: &GridSpec) -> Vec<Vec<Vec<Joints>>> {
+    let ik = FrankaIk::new(model).unwrap();
+    let lim = EnforcedLimits::new(model, spec);
+    let o = spec.offset_steps as i32;
+    let q7s = spec.q7_values_rad(model);
+    path.points()
+        .iter()
+        .map(|p| {
+            (-o..=o)
+                .map(|k| {
+                    let pose = p.adjusted(spec.offset_m(k));
+                    let mut v = Vec::new();
+                    for &q7 in &q7s {
+                        for s in ik.solve_near(&pose, q7, 0.0).unwrap() {
+                            let ok_branch = match spec.branches {
+                                Branches::All => true,
+                                Branches::Single(b) => s.branch == b,
+                            };
+                            if lim.contains(&s.q)
+                                && ok_branch
+                                && (spec.singularity_threshold == 0.0
+                                    || s.factors.min() >= spec.singularity_threshold)
+                            {
+                                v.push(s.q);
+                            }
+                        }
+                    }
+                    v
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Can the arm standing on `q` at point `i`, offset row `kk`, follow every remaining offset
+/// sequence with steps of at most `t`? Exhaustive game search (no memoization): for every
+/// next offset, some successor within the velocity limits must win.
+fn wins(
+    nodes: &[Vec<Vec<Joints>>],
+    step: &Joints,
+    i: usize,
+    kk: usize,
+    q: &Joints,
+    t: usize,
+) -> bool {
+    if i + 1 == nodes.len() {
+        return true;
+    }
+    let rows = nodes[i + 1].len();
+    (kk.saturating_sub(t)..=(kk + t).min(rows - 1)).all(|kp| {
+        nodes[i + 1][kp].iter().any(|s| {
+            (0..7).all(|c| (s[c] - q[c]).abs() <= step[c]) && wins(nodes, step, i + 1, kp, s, t)
+        })
+    })
+}
+
+/// The largest `t` (up to 2o) that some start node wins, or -1.
+fn brute_force_d_max(model: &RobotModel, path: &Path, spec: &GridSpec) -> i32 {
+    let nodes = enumerate_nodes(model, path, spec);
+    let lim = EnforcedLimits::new(model, spec);
+    let step: Joints = std::array::from_fn(|c| lim.qd_max_rad_s[c] * spec.dt_s);
+    let kk0 = spec.offset_steps;
+    let mut best = -1;
+    for t in 0..=2 * spec.offset_steps {
+        if nodes[0][kk0]
+            .iter()
+            .any(|q| wins(&nodes, &step, 0, kk0, q, t))
+        {
+            best = t as i32;
+        } else {
+            break;
+        }
+    }
+    best
+}
+
+/// A short arc of the paper circle, `points` samples `dt` apart, traversed at `speed` times
+/// the paper's speed.
+fn short_path(points: usize, dt: f64, speed: f64) -> Path {
+    let full = Path::paper_circle(10.0 / speed, dt).unwrap();
+    let p = &full.points()[..points];
+    let t: Vec<f64> = p.iter().map(|x| x.t_s).collect();
+    let pos: Vec<[f64; 3]> = p
+        .iter()
+        .map(|x| x.base_from_target.translation.vector.into())
+        .collect();
+    let quat: Vec<[f64; 4]> = p
+        .iter()
+        .map(|x| {
+            let q = nalgebra::UnitQuaternion::from_rotation_matrix(&x.base_from_target.rotation);
+            [q.w, q.i, q.j, q.k]
+        })
+        .collect();
+    Path::from_rows(&t, &pos, &quat, None).unwrap()
+}
+
+#[test]
+fn dp_equals_brute_force_adversary_on_tiny_grids() {
+    let model = RobotModel::panda();
+    let mut interesting = 0;
+    let mut seen = Vec::new();
+    for (range_mm, steps, m) in [
+        (6.0, 2, 24),
+        (12.0, 2, 24),
+        (20.0, 3, 16),
+        (30.0, 3, 16),
+        (45.0, 2, 24),
+        (8.0, 3, 20),
+    ] {
+        for branches in [Branches::All, Branches::Single(Branch::from_id(0))] {
+            let spec = GridSpec {
+                dt_s: 0.01,
+                q7_samples: m,
+                offset_min_m: -range_mm * 1e-3,
+                offset_max_m: range_mm * 1e-3,
+                offset_steps: steps,
+                branches,
+                singularity_threshold: 0.05,
+                braking_margins: true,
+                velocity_scale: 1.0,
+            };
+            let path = short_path(4, 0.01, 1.0);
+            let brute = brute_force_d_max(&model, &path, &spec);
+            let cfg = PlanConfig {
+                grid: spec.clone(),
+                ..PlanConfig::default()
+            };
+            let got = match plan(&model, &path, &cfg, &mut NoProgress) {
+                Ok((p, _)) => {
+                    verify(&p).unwrap();
+                    p.d_max
+                }
+                Err(PlanError::NoPlan { .. }) => -1,
+                Err(e) => panic!("{e}"),
+            };
+            assert_eq!(
+                got, brute,
+                "range {range_mm} mm, o {steps}, m {m}, {branches:?}"
+            );
+            if got > 0 && got < 2 * steps as i32 {
+                interesting += 1;
+            }
+            seen.push(got);
+        }
+    }
+    // The comparison proves little if every case saturates or fails.
+    assert!(interesting >= 2, "d_max values {seen:?}");
+}
+
+/// At dt = 10 ms, q7 may move 0.026 rad per step: 360 samples (0.016 rad apart) let it.
+fn paper_spec(m: usize) -> GridSpec {
+    GridSpec {
+        q7_samples: m,
+        ..GridSpec::default()
+    }
+}
+
+fn plan_circle(spec: GridSpec, policy: PolicyRule) -> Plan {
+    let model = RobotModel::panda();
+    let path = Path::paper_circle(10.0, spec.dt_s).unwrap();
+    let cfg = PlanConfig {
+        grid: spec,
+        policy,
+        start_q: None,
+    };
+    plan(&model, &path, &cfg, &mut NoProgress).unwrap().0
+}
+
+#[test]
+fn all_branches_never_do_worse_than_one_and_the_verifier_accepts_both() {
+    for dt in [0.01, 0.02] {
+        let all = plan_circle(
+            GridSpec {
+                dt_s: dt,
+                ..paper_spec(360)
+            },
+            PolicyRule::MinMotion,
+        );
+        let one = plan_circle(
+            GridSpec {
+                dt_s: dt,
+                branches: Branches::Single(Branch::from_id(0)),
+                ..paper_spec(360)
+            },
+            PolicyRule::MinMotion,
+        );
+        assert!(
+            all.d_max >= one.d_max,
+            "dt {dt}: all {} < single {}",
+            all.d_max,
+            one.d_max
+        );
+        assert!(
+            all.d_max < 20,
+            "dt {dt}: saturated configurations prove little"
+        );
+        for p in [&all, &one] {
+            let r = verify(p).unwrap();
+            assert_eq!(r.nodes_unreached, 0);
+            assert_eq!(r.nodes_checked, p.nodes.len());
+        }
+    }
+}
+
+#[test]
+fn max_l_policy_keeps_the_guarantee_too() {
+    let p = plan_circle(paper_spec(360), PolicyRule::MaxL);
+    verify(&p).unwrap();
+}
+
+#[test]
+fn verifier_rejects_corrupted_plans() {
+    let good = plan_circle(paper_spec(360), PolicyRule::MinMotion);
+    assert!(good.d >= 1);
+    let w = (2 * good.d + 1) as usize;
+    let mid = good.nodes.iter().position(|n| n.i == 500).unwrap();
+
+    // A node moved: its joints no longer reproduce the adjusted pose.
+    let mut bad = good.clone();
+    bad.nodes[mid].q[1] += 1e-3;
+    let e = verify(&bad).unwrap_err();
+    assert!(e.what.contains("FK"), "{e}");
+    assert_eq!(e.node, mid);
+
+    // A velocity violation: a successor swapped for a node of the same point and offset far
+    // away in q7.
+    let mut bad = good.clone();
+    let (x, slot, far) = (0..good.nodes.len())
+        .filter(|&x| (good.nodes[x].i as usize) < good.n())
+        .find_map(|x| {
+            let nd = good.nodes[x];
+            (0..w).find_map(|e| {
+                let s = good.next[x * w + e];
+                if s == NO_NODE {
+                    return None;
+                }
+                let sn = good.nodes[s as usize];
+                good.nodes
+                    .iter()
+                    .position(|o| o.i == sn.i && o.k == sn.k && (o.q[6] - nd.q[6]).abs() > 0.2)
+                    .map(|far| (x, x * w + e, far))
+            })
+        })
+        .expect("a layer with two far-apart q7 values");
+    bad.next[slot] = far as u32;
+    let e = verify(&bad).unwrap_err();
+    assert!(e.what.contains("moves joint"), "{e}");
+    assert_eq!(e.node, x);
+
+    // A missing successor.
+    let mut bad = good.clone();
+    let x = bad
+        .nodes
+        .iter()
+        .position(|n| n.i == 300 && n.k.abs() < good.o() - good.d)
+        .unwrap();
+    bad.next[x * w + w / 2] = NO_NODE;
+    let e = verify(&bad).unwrap_err();
+    assert!(e.what.contains("no successor"), "{e}");
+
+    // Limits tighter than the nodes use.
+    let mut bad = good.clone();
+    bad.limits.qd_max_rad_s[0] *= 0.01;
+    assert!(verify(&bad).is_err());
+}
+
+#[test]
+fn plan_files_round_trip_and_reject_corruption() {
+    let p = plan_circle(
+        GridSpec {
+            dt_s: 0.02,
+            ..paper_spec(360)
+        },
+        PolicyRule::MinMotion,
+    );
+    let bytes = p.to_bytes();
+    assert_eq!(Plan::from_bytes(&bytes).unwrap(), p);
+
+    let mut flipped = bytes.clone();
+    let at = bytes.len() / 2;
+    flipped[at] ^= 0x40;
+    assert!(matches!(
+        Plan::from_bytes(&flipped),
+        Err(PlanFileError::Corrupt(_))
+    ));
+    assert!(matches!(
+        Plan::from_bytes(&bytes[..bytes.len() - 100]),
+        Err(PlanFileError::Corrupt(_))
+    ));
+    let mut version = bytes.clone();
+    version[8] = 2;
+    assert_eq!(
+        Plan::from_bytes(&version),
+        Err(PlanFileError::Version { found: 2 })
+    );
+    assert_eq!(
+        Plan::from_bytes(b"not a plan at all"),
+        Err(PlanFileError::NotAPlan)
+    );
+    assert!(Plan::from_bytes(&[]).is_err());
+    p.check_robot(&RobotModel::panda()).unwrap();
+    assert!(matches!(
+        p.check_robot(&RobotModel::fr3()),
+        Err(PlanFileError::WrongRobot { .. })
+    ));
+    // Every byte flipped somewhere is caught (checksum) or refused, never a panic.
+    for at in (0..bytes.len()).step_by(bytes.len() / 97 + 1) {
+        let mut b = bytes.clone();
+        b[at] = b[at].wrapping_add(1);
+        assert!(Plan::from_bytes(&b).is_err(), "byte {at}");
+    }
+}
+
+#[test]
+fn export_json_has_the_documented_schema() {
+    let p = plan_circle(
+        GridSpec {
+            dt_s: 0.02,
+            ..paper_spec(360)
+        },
+        PolicyRule::MinMotion,
+    );
+    let v = serde_json::to_value(p.export()).unwrap();
+    let keys: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
+    let mut want = vec![
+        "format",
+        "version",
+        "d",
+        "offsets_m",
+        "q7_values_rad",
+        "times_s",
+        "poses",
+        "normals",
+        "q_min",
+        "q_max",
+        "qd_max",
+        "start",
+        "nodes",
+    ];
+    want.sort_unstable();
+    let mut got = keys.clone();
+    got.sort_unstable();
+    assert_eq!(got, want);
+    assert_eq!(v["format"], "flexpath-plan-export");
+    assert_eq!(v["version"], 1);
+    let o = p.o() as usize;
+    assert_eq!(v["offsets_m"].as_array().unwrap().len(), 2 * o + 1);
+    assert_eq!(v["poses"][0].as_array().unwrap().len(), 16);
+    let nodes = v["nodes"].as_array().unwrap();
+    assert_eq!(nodes.len(), p.nodes.len());
+    let d = p.d as usize;
+    for nd in nodes {
+        let mut k: Vec<&str> = nd.as_object().unwrap().keys().map(String::as_str).collect();
+        k.sort_unstable();
+        assert_eq!(k, ["L", "branch", "i", "j", "k", "next", "q"]);
+        let next = nd["next"].as_array().unwrap();
+        if nd["i"].as_u64().unwrap() as usize == p.n() {
+            assert!(next.is_empty());
+        } else {
+            assert_eq!(next.len(), 2 * d + 1);
+            let kk = nd["k"].as_i64().unwrap();
+            for (e, s) in next.iter().enumerate() {
+                let kp = kk - d as i64 + e as i64;
+                assert_eq!(s.as_i64().unwrap() == -1, kp.abs() > o as i64);
+            }
+        }
+    }
+}
+
+#[test]
+fn impossible_plans_name_the_point_offset_and_reason() {
+    let model = RobotModel::panda();
+    // Offsets of +-0.5 m leave the workspace.
+    let path = Path::paper_circle(10.0, 0.01).unwrap();
+    let cfg = PlanConfig {
+        grid: GridSpec {
+            offset_min_m: -0.5,
+            offset_max_m: 0.5,
+            ..paper_spec(120)
+        },
+        ..PlanConfig::default()
+    };
+    let e = plan(&model, &path, &cfg, &mut NoProgress).unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e, PlanError::NoNode { i: 0, .. }), "{msg}");
+    assert!(
+        msg.contains("sampling point 0")
+            && msg.contains("offset index")
+            && msg.contains("flexpath map"),
+        "{msg}"
+    );
+
+    // A circle in 0.5 s is far too fast to follow even at constant offset.
+    let path = Path::paper_circle(0.5, 0.01).unwrap();
+    let cfg = PlanConfig {
+        grid: paper_spec(360),
+        ..PlanConfig::default()
+    };
+    let e = plan(&model, &path, &cfg, &mut NoProgress).unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e, PlanError::NoPlan { .. }), "{msg}");
+    assert!(
+        msg.contains("d_max = -1") && msg.contains("velocity-feasible"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn start_q_picks_the_nearest_start_node() {
+    let model = RobotModel::panda();
+    let path = Path::paper_circle(10.0, 0.02).unwrap();
+    let free = plan_circle(
+        GridSpec {
+            dt_s: 0.02,
+            ..paper_spec(360)
+        },
+        PolicyRule::MinMotion,
+    );
+    let mut want = free.nodes[0].q;
+    want[6] = (want[6] + 1.0).min(2.5);
+    let cfg = PlanConfig {
+        grid: GridSpec {
+            dt_s: 0.02,
+            ..paper_spec(360)
+        },
+        policy: PolicyRule::MinMotion,
+        start_q: Some(want),
+    };
+    let (p, _) = plan(&model, &path, &cfg, &mut NoProgress).unwrap();
+    verify(&p).unwrap();
+    assert!((p.nodes[0].q[6] - want[6]).abs() < (free.nodes[0].q[6] - want[6]).abs());
+    assert!(p.d <= p.d_max);
+}
