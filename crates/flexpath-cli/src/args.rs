@@ -30,6 +30,32 @@ pub(crate) enum Command {
     Plan(PlanArgs),
     /// Check a plan file independently of the planner (FK, limits, every allowed edge).
     Verify(VerifyArgs),
+    /// Draw feasibility maps: where IK nodes exist over (t, q7) and (t, y, q7), PNG and SVG.
+    Map(MapArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub(crate) enum MapColorArg {
+    /// Number of IK branches with a node.
+    Branches,
+    /// The dynamic program's L (runs the backward pass too).
+    L,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct MapArgs {
+    #[command(flatten)]
+    pub(crate) robot: RobotSelect,
+    #[command(flatten)]
+    pub(crate) path: PathSelect,
+    #[command(flatten)]
+    pub(crate) grid: GridArgs,
+    /// What the colour shows.
+    #[arg(long, value_enum, default_value = "branches")]
+    pub(crate) color: MapColorArg,
+    /// Directory for the figures.
+    #[arg(long, default_value = "flexpath-map")]
+    pub(crate) out_dir: PathBuf,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]

@@ -104,6 +104,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
             planning::run_plan(&a, &model)?;
             batch::BatchStats { ok: 1, failed: 0 }
         }
+        Command::Map(a) => {
+            let model = load_robot(&a.robot.robot)?;
+            planning::run_map(&a, &model)?;
+            batch::BatchStats { ok: 1, failed: 0 }
+        }
         Command::Verify(a) => {
             let ok = planning::run_verify(&a)?;
             batch::BatchStats {

@@ -13,7 +13,9 @@ use flexpath_core::RobotModel;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
-use crate::args::{BranchesArg, GridArgs, PathSelect, PlanArgs, PolicyArg, VerifyArgs};
+use crate::args::{
+    BranchesArg, GridArgs, MapArgs, MapColorArg, PathSelect, PlanArgs, PolicyArg, VerifyArgs,
+};
 
 /// A progress bar on stderr (drawn only when stderr is a terminal).
 #[derive(Debug, Default)]
@@ -279,4 +281,28 @@ pub(crate) fn run_verify(a: &VerifyArgs) -> Result<bool> {
             Ok(false)
         }
     }
+}
+
+pub(crate) fn run_map(a: &MapArgs, robot: &RobotModel) -> Result<()> {
+    let grid = grid_spec(&a.grid)?;
+    let path = load_path(&a.path, grid.dt_s)?;
+    let with_l = matches!(a.color, MapColorArg::L);
+    let mut bar = Bar::default();
+    let map = plan::feasibility_map(robot, &path, &grid, with_l, &mut bar)?;
+    let color = if with_l {
+        flexpath_report::map::MapColor::L
+    } else {
+        flexpath_report::map::MapColor::Branches
+    };
+    let files = flexpath_report::map::draw_feasibility(&map, color, &a.out_dir)?;
+    let cells = map.branch_count.len();
+    let with_node = map.branch_count.iter().filter(|&&c| c > 0).count();
+    println!(
+        "feasibility map: {with_node} of {cells} grid cells ({:.1} %) have an IK node",
+        100.0 * with_node as f64 / cells as f64
+    );
+    for f in files {
+        println!("  wrote {}", f.display());
+    }
+    Ok(())
 }

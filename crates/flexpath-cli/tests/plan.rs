@@ -121,3 +121,34 @@ fn bad_path_files_and_impossible_plans_are_explained() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn map_writes_png_and_svg_figures() {
+    let dir = temp_dir("map");
+    for color in ["branches", "l"] {
+        let out_dir = dir.join(color);
+        let out = flexpath(&[
+            "map",
+            "--dt",
+            "0.05",
+            "--q7-samples",
+            "120",
+            "--color",
+            color,
+            "--out-dir",
+            out_dir.to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        for name in ["fig3_feasibility_t_q7", "fig4_feasibility_t_y_q7"] {
+            let png = std::fs::read(out_dir.join(format!("{name}.png"))).unwrap();
+            assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+            let svg = std::fs::read_to_string(out_dir.join(format!("{name}.svg"))).unwrap();
+            assert!(svg.contains("<svg") && svg.contains("<rect") && svg.contains("q7 [rad]"));
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -168,10 +168,13 @@ fn no_node(ctx: &GridContext, i: usize, classes: &[CellClass]) -> Option<PlanErr
     })
 }
 
+/// The backward pass. With `strict`, a sampling point without nodes at some offset, or
+/// `d_max = -1`, is an error (planning); without, the table is returned anyway (maps).
 pub(super) fn backward(
     ctx: &GridContext,
     progress: &mut dyn Progress,
     stats: &mut PlanStats,
+    strict: bool,
 ) -> Result<Backward, PlanError> {
     let slots = ctx.layer_slots();
     let n = ctx.n_points - 1;
@@ -184,7 +187,7 @@ pub(super) fn backward(
     let t = Instant::now();
     let classes = next.eval(ctx, n);
     ik_time += t.elapsed().as_secs_f64();
-    if let Some(e) = no_node(ctx, n, &classes) {
+    if let Some(e) = no_node(ctx, n, &classes).filter(|_| strict) {
         progress.finish();
         return Err(first_failure(ctx, n, e));
     }
@@ -204,7 +207,7 @@ pub(super) fn backward(
         let t = Instant::now();
         let classes = cur.eval(ctx, i);
         ik_time += t.elapsed().as_secs_f64();
-        if let Some(e) = no_node(ctx, i, &classes) {
+        if let Some(e) = no_node(ctx, i, &classes).filter(|_| strict) {
             progress.finish();
             return Err(first_failure(ctx, i, e));
         }
@@ -235,7 +238,7 @@ pub(super) fn backward(
     stats.ik_calls = stats.grid_cells;
     stats.ik_s = ik_time;
     stats.nodes_live = l.iter().filter(|&&v| v >= 0).count() as u64;
-    if d_max < 0 {
+    if d_max < 0 && strict {
         return Err(diagnose_no_plan(ctx, &layer0));
     }
     live.q.shrink_to_fit();

@@ -464,7 +464,7 @@ pub fn plan(
         grid_cells: (ctx.n_points * ctx.n_offsets * ctx.m) as u64,
         ..PlanStats::default()
     };
-    let backward = dp::backward(&ctx, progress, &mut stats)?;
+    let backward = dp::backward(&ctx, progress, &mut stats, true)?;
     stats.backward_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
     let plan = policy::forward(&ctx, &backward, config, progress, &mut stats)?;
@@ -476,4 +476,78 @@ pub fn plan(
 /// Seconds as a `Duration` (for display helpers).
 pub fn secs(s: f64) -> Duration {
     Duration::from_secs_f64(s.max(0.0))
+}
+
+/// Where nodes exist over the grid (the paper's Figs. 3 and 4), and optionally their `L`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeasibilityMap {
+    /// Sampling times, seconds (`n + 1`).
+    pub times_s: Vec<f64>,
+    /// Offsets, metres (`2o + 1`, index 0 is `k = -o`).
+    pub offsets_m: Vec<f64>,
+    /// q7 samples, rad (`m`).
+    pub q7_values_rad: Vec<f64>,
+    /// Number of node branches per cell, indexed `(i * (2o + 1) + kk) * m + j`.
+    pub branch_count: Vec<u8>,
+    /// Largest `L` over the cell's branches (`-1`: no node or no guarantee), same indexing;
+    /// present when requested.
+    pub max_l: Option<Vec<i8>>,
+}
+
+impl FeasibilityMap {
+    /// Index of cell `(i, kk, j)`.
+    pub fn cell(&self, i: usize, kk: usize, j: usize) -> usize {
+        (i * self.offsets_m.len() + kk) * self.q7_values_rad.len() + j
+    }
+}
+
+/// Computes the feasibility map of `path` on the grid `spec` (the grid's filters apply:
+/// margin-shrunk limits, singularity threshold, branches). With `with_l`, the backward pass
+/// runs too and each cell gets its best `L`. Never fails for lack of nodes: the map is how
+/// one sees where they are missing.
+///
+/// # Errors
+/// Invalid grid parameters, a path the interval does not fit, or a robot the IK cannot handle.
+pub fn feasibility_map(
+    model: &RobotModel,
+    path: &Path,
+    spec: &GridSpec,
+    with_l: bool,
+    progress: &mut dyn Progress,
+) -> Result<FeasibilityMap, PlanError> {
+    spec.validate()?;
+    let path = path.resample(spec.dt_s)?;
+    let ctx = grid::GridContext::new(model, &path, spec)?;
+    let cells = ctx.n_offsets * ctx.m;
+    let mut branch_count = Vec::with_capacity(ctx.n_points * cells);
+    let mut max_l = None;
+    if with_l {
+        let mut stats = PlanStats::default();
+        let bw = dp::backward(&ctx, progress, &mut stats, false)?;
+        let slots = ctx.layer_slots();
+        let mut l_cells = Vec::with_capacity(ctx.n_points * cells);
+        for i in 0..ctx.n_points {
+            let layer = &bw.l[i * slots..(i + 1) * slots];
+            for c in 0..cells {
+                let l = &layer[c * grid::B..(c + 1) * grid::B];
+                l_cells.push(l.iter().copied().max().unwrap_or(-1));
+            }
+        }
+        max_l = Some(l_cells);
+    }
+    let mut layer = grid::Layer::new(&ctx);
+    progress.start("feasibility map", ctx.n_points as u64);
+    for i in 0..ctx.n_points {
+        layer.eval(&ctx, i);
+        branch_count.extend(layer.mask.iter().map(|m| m.count_ones() as u8));
+        progress.advance((i + 1) as u64);
+    }
+    progress.finish();
+    Ok(FeasibilityMap {
+        times_s: ctx.points.iter().map(|p| p.t_s).collect(),
+        offsets_m: ctx.offsets_m.clone(),
+        q7_values_rad: ctx.q7_values.clone(),
+        branch_count,
+        max_l,
+    })
 }
