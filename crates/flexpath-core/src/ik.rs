@@ -331,6 +331,28 @@ impl FrankaIk {
         Ok(out)
     }
 
+    /// [`FrankaIk::solve_near`] for a pose already known to be valid (finite, proper
+    /// rotation) and a q7 inside the limits: the planner checks its path once, not per call.
+    pub(crate) fn solve_near_prevalidated(
+        &self,
+        base_from_target: &Pose,
+        q7_rad: f64,
+        q1_ref_rad: f64,
+    ) -> IkSolutions {
+        let flange = match &self.tool_from_flange {
+            Some(t) => base_from_target * t,
+            None => *base_from_target,
+        };
+        let mut out = IkSolutions::new();
+        self.solve_flange(
+            &flange,
+            q7_rad.clamp(self.q_min[6], self.q_max[6]),
+            q1_ref_rad,
+            &mut out,
+        );
+        out
+    }
+
     #[inline]
     fn within(&self, i: usize, q: f64) -> bool {
         q >= self.q_min[i] - LIMIT_TOLERANCE_RAD && q <= self.q_max[i] + LIMIT_TOLERANCE_RAD

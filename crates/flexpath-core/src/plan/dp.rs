@@ -24,9 +24,11 @@ pub(super) struct Backward {
 /// cell's first live node.
 #[derive(Debug, Default)]
 pub(super) struct LiveStore {
-    q: Vec<Joints>,
-    /// Per layer and cell (`n_points * cells + 1` entries), the index in `q` of the cell's
-    /// first live node.
+    /// Per layer, the live joint vectors in slot order (one allocation per layer, sized
+    /// exactly: no reallocation copies of the whole store).
+    q: Vec<Vec<Joints>>,
+    /// Per layer and cell (`n_points * cells` entries), the index in the layer's `q` of the
+    /// cell's first live node.
     cell_start: Vec<u32>,
     cells: usize,
 }
@@ -35,8 +37,8 @@ impl LiveStore {
     fn new(ctx: &GridContext) -> Self {
         let cells = ctx.n_offsets * ctx.m;
         Self {
-            q: Vec::new(),
-            cell_start: vec![0; ctx.n_points * cells + 1],
+            q: vec![Vec::new(); ctx.n_points],
+            cell_start: vec![0; ctx.n_points * cells],
             cells,
         }
     }
@@ -45,28 +47,31 @@ impl LiveStore {
     /// the store keeps its own per-layer base offsets).
     fn push_layer(&mut self, i: usize, layer: &Layer, l: &[i8]) {
         let base = i * self.cells;
+        let live = l.iter().filter(|&&v| v >= 0).count();
+        let mut q = Vec::with_capacity(live);
         for cell in 0..self.cells {
-            self.cell_start[base + cell] = self.q.len() as u32;
+            self.cell_start[base + cell] = q.len() as u32;
             let mut mask = layer.mask[cell];
             while mask != 0 {
                 let b = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
                 if l[cell * B + b] >= 0 {
-                    self.q.push(layer.q[cell * B + b]);
+                    q.push(layer.q[cell * B + b]);
                 }
             }
         }
+        self.q[i] = q;
     }
 
-    /// Index in [`LiveStore::all_q`] of the first live node of `cell` in layer `i`.
+    /// Index in [`LiveStore::layer_q`] of the first live node of `cell` in layer `i`.
     #[inline]
     pub(super) fn cell_start(&self, i: usize, cell: usize) -> usize {
         self.cell_start[i * self.cells + cell] as usize
     }
 
-    /// All stored joint vectors.
-    pub(super) fn all_q(&self) -> &[Joints] {
-        &self.q
+    /// The live joint vectors of layer `i`.
+    pub(super) fn layer_q(&self, i: usize) -> &[Joints] {
+        &self.q[i]
     }
 
     /// The joint vector of slot `(cell, b)` of layer `i`, which must be live; `l_layer` is
@@ -78,7 +83,7 @@ impl LiveStore {
             .iter()
             .filter(|&&v| v >= 0)
             .count();
-        &self.q[start + before]
+        &self.q[i][start + before]
     }
 }
 
@@ -241,7 +246,6 @@ pub(super) fn backward(
     if d_max < 0 && strict {
         return Err(diagnose_no_plan(ctx, &layer0));
     }
-    live.q.shrink_to_fit();
     Ok(Backward { l, live, d_max })
 }
 

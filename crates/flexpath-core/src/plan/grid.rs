@@ -43,6 +43,22 @@ impl GridContext {
         let q7_values = spec.q7_values_rad(model);
         let spacing = q7_values[1] - q7_values[0];
         let window = ((step_max[6] / spacing) * (1.0 + 1e-12)).floor() as usize;
+        for (i, p) in path.points().iter().enumerate() {
+            for y in [spec.offset_min_m, spec.offset_max_m] {
+                crate::pose::check_pose(&p.adjusted(y), "path pose").map_err(|e| {
+                    PlanError::InvalidSpec {
+                        field: "path",
+                        reason: format!("sampling point {i}: {e}"),
+                    }
+                })?;
+            }
+            if !(p.normal.iter().all(|v| v.is_finite()) && (p.normal.norm() - 1.0).abs() < 1e-9) {
+                return Err(PlanError::InvalidSpec {
+                    field: "path",
+                    reason: format!("sampling point {i}: the normal is not a unit vector"),
+                });
+            }
+        }
         let o = spec.offset_steps;
         if 2 * o > i8::MAX as usize {
             return Err(PlanError::InvalidSpec {
@@ -112,9 +128,10 @@ impl GridContext {
         q: &mut [Joints],
     ) -> (u8, CellClass) {
         let pose = self.points[i].adjusted(self.offsets_m[kk]);
-        let Ok(sols) = self.ik.solve_near(&pose, self.q7_values[j], 0.0) else {
-            return (0, CellClass::NoIk);
-        };
+        // Poses were validated once in `new`; q7 samples lie inside joint 7's limits.
+        let sols = self
+            .ik
+            .solve_near_prevalidated(&pose, self.q7_values[j], 0.0);
         let mut mask = 0u8;
         let mut class = CellClass::NoIk;
         for s in &sols {

@@ -46,41 +46,51 @@ fn choose_start(ctx: &GridContext, bw: &Backward, start_q: Option<&Joints>) -> O
     best.map(|(s, l, _)| (s, l))
 }
 
-/// The candidates of one layer: live nodes with `L >= d`, grouped by cell.
-#[derive(Debug, Default)]
-struct Candidates {
-    /// Per cell, the index of its first candidate (`cells + 1` entries).
+/// The candidates of one offset row of a layer: live nodes with `L >= d`, grouped by cell.
+#[derive(Debug, Default, Clone)]
+struct RowCandidates {
+    /// Per q7 sample, the index of its first candidate (`m + 1` entries).
     start: Vec<u32>,
     slot: Vec<u32>,
     l: Vec<i8>,
     q: Vec<Joints>,
 }
 
+/// The candidates of one layer, row by row (filled in parallel).
+#[derive(Debug, Default)]
+struct Candidates {
+    rows: Vec<RowCandidates>,
+}
+
 impl Candidates {
     fn fill(&mut self, ctx: &GridContext, bw: &Backward, i: usize, d: i8) {
         let slots = ctx.layer_slots();
         let l_layer = &bw.l[i * slots..(i + 1) * slots];
-        self.start.clear();
-        self.slot.clear();
-        self.l.clear();
-        self.q.clear();
-        let all_q = bw.live.all_q();
-        for cell in 0..ctx.n_offsets * ctx.m {
-            self.start.push(self.slot.len() as u32);
-            let mut at = bw.live.cell_start(i, cell);
-            for (b, &l) in l_layer[cell * B..(cell + 1) * B].iter().enumerate() {
-                if l < 0 {
-                    continue;
+        let all_q = bw.live.layer_q(i);
+        self.rows.resize_with(ctx.n_offsets, RowCandidates::default);
+        self.rows.par_iter_mut().enumerate().for_each(|(kk, row)| {
+            row.start.clear();
+            row.slot.clear();
+            row.l.clear();
+            row.q.clear();
+            for j in 0..ctx.m {
+                let cell = kk * ctx.m + j;
+                row.start.push(row.slot.len() as u32);
+                let mut at = bw.live.cell_start(i, cell);
+                for (b, &l) in l_layer[cell * B..(cell + 1) * B].iter().enumerate() {
+                    if l < 0 {
+                        continue;
+                    }
+                    if l >= d {
+                        row.slot.push((cell * B + b) as u32);
+                        row.l.push(l);
+                        row.q.push(all_q[at]);
+                    }
+                    at += 1;
                 }
-                if l >= d {
-                    self.slot.push((cell * B + b) as u32);
-                    self.l.push(l);
-                    self.q.push(all_q[at]);
-                }
-                at += 1;
             }
-        }
-        self.start.push(self.slot.len() as u32);
+            row.start.push(row.slot.len() as u32);
+        });
     }
 }
 
@@ -89,23 +99,21 @@ impl Candidates {
 /// `cands`.
 fn successor(
     ctx: &GridContext,
-    cands: &Candidates,
+    row: &RowCandidates,
     rule: PolicyRule,
     node: &PlanNode,
-    kp: usize,
 ) -> Option<usize> {
     let mut best: Option<(usize, PlanRuleKey)> = None;
     let window = ctx.window_of(node.j as usize);
-    let (c0, c1) = (kp * ctx.m + window.start(), kp * ctx.m + window.end());
-    for x in cands.start[c0] as usize..cands.start[c1 + 1] as usize {
-        let q = &cands.q[x];
+    for x in row.start[*window.start()] as usize..row.start[window.end() + 1] as usize {
+        let q = &row.q[x];
         if !ctx.edge_ok(&node.q, q) {
             continue;
         }
         let motion = ctx.motion(&node.q, q);
         let key = match rule {
             PolicyRule::MinMotion => PlanRuleKey(0, motion),
-            PolicyRule::MaxL => PlanRuleKey(-i32::from(cands.l[x]), motion),
+            PolicyRule::MaxL => PlanRuleKey(-i32::from(row.l[x]), motion),
         };
         if best.as_ref().is_none_or(|(_, k)| key < *k) {
             best = Some((x, key));
@@ -162,8 +170,9 @@ pub(super) fn forward(
                         if kp.abs() > o {
                             return Ok(NO_NODE);
                         }
-                        successor(ctx, cands, config.policy, node, (kp + o) as usize)
-                            .map(|x| x as u32)
+                        let kk = (kp + o) as usize;
+                        successor(ctx, &cands.rows[kk], config.policy, node)
+                            .map(|x| ((kk as u32) << 24) | x as u32)
                             .ok_or_else(|| {
                                 PlanError::Internal(format!(
                                     "node at point {i}, offset {}, q7 sample {} has L = {} >= d = {d} \
@@ -182,8 +191,9 @@ pub(super) fn forward(
                     next.push(NO_NODE);
                     continue;
                 }
-                let x = x as usize;
-                let slot = cands.slot[x] as usize;
+                let row = &cands.rows[(x >> 24) as usize];
+                let x = (x & 0x00FF_FFFF) as usize;
+                let slot = row.slot[x] as usize;
                 if index[slot] == NO_NODE {
                     let cell = slot / B;
                     index[slot] = nodes.len() as u32;
@@ -193,8 +203,8 @@ pub(super) fn forward(
                         k: (cell / ctx.m) as i32 - o,
                         j: (cell % ctx.m) as u32,
                         branch: (slot % B) as u8,
-                        l: cands.l[x],
-                        q: cands.q[x],
+                        l: row.l[x],
+                        q: row.q[x],
                     });
                 }
                 next.push(index[slot]);
