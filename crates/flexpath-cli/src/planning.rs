@@ -220,14 +220,17 @@ pub(crate) fn run_plan(a: &PlanArgs, robot: &RobotModel) -> Result<()> {
     };
     let mut bar = Bar::default();
     let (plan, stats) = plan::plan(robot, &path, &config, &mut bar)?;
-    let bytes = plan.to_bytes();
-    std::fs::write(&a.out, &bytes).with_context(|| format!("cannot write {}", a.out.display()))?;
+    let file = std::fs::File::create(&a.out)
+        .with_context(|| format!("cannot write {}", a.out.display()))?;
+    plan.write_to(std::io::BufWriter::new(file))
+        .with_context(|| format!("cannot write {}", a.out.display()))?;
+    let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
     if let Some(p) = &a.export_json {
         let f =
             std::fs::File::create(p).with_context(|| format!("cannot write {}", p.display()))?;
         serde_json::to_writer(std::io::BufWriter::new(f), &plan.export())?;
     }
-    let s = summary(&plan, &stats, robot, &a.out, bytes.len() as u64);
+    let s = summary(&plan, &stats, robot, &a.out, bytes);
     if a.json {
         println!("{}", serde_json::to_string_pretty(&s)?);
     } else {

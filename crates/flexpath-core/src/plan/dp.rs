@@ -11,8 +11,9 @@ use crate::Joints;
 /// What the backward pass leaves for the forward pass.
 #[derive(Debug)]
 pub(super) struct Backward {
-    /// `L` per grid slot, layer after layer (`-1` for no node or no guarantee).
-    pub(super) l: Vec<i8>,
+    /// `L` per grid slot, one vector per layer (`-1` for no node or no guarantee); the
+    /// forward pass frees each layer once it is done with it.
+    pub(super) l: Vec<Vec<i8>>,
     /// The joint vectors of the live nodes (`L >= 0`), which are the only candidates of
     /// any policy.
     pub(super) live: LiveStore,
@@ -26,7 +27,7 @@ pub(super) struct Backward {
 pub(super) struct LiveStore {
     /// Per layer, the live joint vectors in slot order (one allocation per layer, sized
     /// exactly: no reallocation copies of the whole store).
-    q: Vec<Vec<Joints>>,
+    pub(super) q: Vec<Vec<Joints>>,
     /// Per layer and cell (`n_points * cells` entries), the index in the layer's `q` of the
     /// cell's first live node.
     cell_start: Vec<u32>,
@@ -183,7 +184,8 @@ pub(super) fn backward(
 ) -> Result<Backward, PlanError> {
     let slots = ctx.layer_slots();
     let n = ctx.n_points - 1;
-    let mut l = vec![-1i8; ctx.n_points * slots];
+    let mut l: Vec<Vec<i8>> = vec![Vec::new(); ctx.n_points];
+    l[n] = vec![-1i8; slots];
     let mut next = Layer::new(ctx);
     let mut cur = Layer::new(ctx);
     let mut ik_time = 0.0;
@@ -200,12 +202,12 @@ pub(super) fn backward(
     for (cell, &mask) in next.mask.iter().enumerate() {
         for b in 0..B {
             if mask & (1 << b) != 0 {
-                l[n * slots + cell * B + b] = ctx.d_sat;
+                l[n][cell * B + b] = ctx.d_sat;
             }
         }
     }
     let mut live = LiveStore::new(ctx);
-    live.push_layer(n, &next, &l[n * slots..]);
+    live.push_layer(n, &next, &l[n]);
     progress.advance(1);
 
     for i in (0..n).rev() {
@@ -217,9 +219,8 @@ pub(super) fn backward(
             return Err(first_failure(ctx, i, e));
         }
         stats.nodes_built += cur.count();
-        let (head, tail) = l.split_at_mut((i + 1) * slots);
-        let l_cur = &mut head[i * slots..];
-        let l_next = &tail[..slots];
+        let mut l_cur = vec![-1i8; slots];
+        let l_next = &l[i + 1];
         let (cur_ref, next_ref) = (&cur, &next);
         l_cur.par_chunks_mut(B).enumerate().for_each(|(cell, out)| {
             let mut mask = cur_ref.mask[cell];
@@ -230,7 +231,8 @@ pub(super) fn backward(
                 out[b] = node_l(ctx, &cur_ref.q[cell * B + b], kk, j, next_ref, l_next);
             }
         });
-        live.push_layer(i, &cur, &l[i * slots..(i + 1) * slots]);
+        live.push_layer(i, &cur, &l_cur);
+        l[i] = l_cur;
         std::mem::swap(&mut cur, &mut next);
         progress.advance((n - i + 1) as u64);
     }
@@ -239,10 +241,10 @@ pub(super) fn backward(
     let layer0 = next;
     let kk0 = ctx.spec.offset_steps;
     let row = kk0 * ctx.m * B..(kk0 + 1) * ctx.m * B;
-    let d_max = l[row].iter().copied().max().unwrap_or(-1);
+    let d_max = l[0][row].iter().copied().max().unwrap_or(-1);
     stats.ik_calls = stats.grid_cells;
     stats.ik_s = ik_time;
-    stats.nodes_live = l.iter().filter(|&&v| v >= 0).count() as u64;
+    stats.nodes_live = l.iter().flatten().filter(|&&v| v >= 0).count() as u64;
     if d_max < 0 && strict {
         return Err(diagnose_no_plan(ctx, &layer0));
     }

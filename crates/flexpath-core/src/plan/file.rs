@@ -113,17 +113,31 @@ impl Plan {
 
     /// The plan in the binary format.
     pub fn to_bytes(&self) -> Vec<u8> {
-        let header = serde_json::to_vec(&self.header()).unwrap_or_default();
-        let mut out = Vec::with_capacity(
-            20 + header.len()
-                + self.path.len() * POINT_BYTES
-                + self.nodes.len() * NODE_BYTES
-                + 4 * self.next.len(),
-        );
-        out.extend_from_slice(MAGIC);
-        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-        out.extend_from_slice(&(header.len() as u32).to_le_bytes());
-        out.extend_from_slice(&header);
+        let mut out = Vec::with_capacity(self.file_size_hint());
+        // Writing into a Vec cannot fail.
+        let _ = self.write_to(&mut out);
+        out
+    }
+
+    fn file_size_hint(&self) -> usize {
+        1024 + self.path.len() * POINT_BYTES + self.nodes.len() * NODE_BYTES + 4 * self.next.len()
+    }
+
+    /// Streams the plan in the binary format (no copy of the whole file in memory).
+    ///
+    /// # Errors
+    /// The writer's I/O errors.
+    pub fn write_to(&self, w: impl std::io::Write) -> std::io::Result<()> {
+        let mut w = CrcWriter {
+            inner: w,
+            crc: crc32fast::Hasher::new(),
+        };
+        let header = serde_json::to_vec(&self.header()).map_err(std::io::Error::other)?;
+        w.write_all(MAGIC)?;
+        w.write_all(&FORMAT_VERSION.to_le_bytes())?;
+        w.write_all(&(header.len() as u32).to_le_bytes())?;
+        w.write_all(&header)?;
+        let mut buf = Vec::with_capacity(64 * 1024);
         for p in &self.path {
             let m = pose_to_row_major(&p.base_from_target);
             let vals = [
@@ -131,26 +145,30 @@ impl Plan {
                 p.normal.x, p.normal.y, p.normal.z,
             ];
             for v in vals {
-                out.extend_from_slice(&v.to_le_bytes());
+                buf.extend_from_slice(&v.to_le_bytes());
             }
+            w.flush_buf(&mut buf)?;
         }
         for nd in &self.nodes {
-            out.extend_from_slice(&nd.i.to_le_bytes());
-            out.extend_from_slice(&nd.k.to_le_bytes());
-            out.extend_from_slice(&nd.j.to_le_bytes());
-            out.push(nd.branch);
-            out.push(nd.l as u8);
-            out.extend_from_slice(&[0, 0]);
+            buf.extend_from_slice(&nd.i.to_le_bytes());
+            buf.extend_from_slice(&nd.k.to_le_bytes());
+            buf.extend_from_slice(&nd.j.to_le_bytes());
+            buf.push(nd.branch);
+            buf.push(nd.l as u8);
+            buf.extend_from_slice(&[0, 0]);
             for v in nd.q {
-                out.extend_from_slice(&v.to_le_bytes());
+                buf.extend_from_slice(&v.to_le_bytes());
             }
+            w.flush_buf(&mut buf)?;
         }
         for s in &self.next {
-            out.extend_from_slice(&s.to_le_bytes());
+            buf.extend_from_slice(&s.to_le_bytes());
+            w.flush_buf(&mut buf)?;
         }
-        let crc = crc32fast::hash(&out);
-        out.extend_from_slice(&crc.to_le_bytes());
-        out
+        w.write_all(&buf)?;
+        let crc = w.crc.clone().finalize();
+        w.inner.write_all(&crc.to_le_bytes())?;
+        w.inner.flush()
     }
 
     /// Reads a plan from the binary format, checking magic, version, checksum and structure.
@@ -433,5 +451,27 @@ impl<'a> Reader<'a> {
         let mut a = [0u8; 8];
         a.copy_from_slice(b);
         Ok(f64::from_le_bytes(a))
+    }
+}
+
+/// Forwards writes and keeps a running CRC-32 of them.
+struct CrcWriter<W: std::io::Write> {
+    inner: W,
+    crc: crc32fast::Hasher,
+}
+
+impl<W: std::io::Write> CrcWriter<W> {
+    fn write_all(&mut self, b: &[u8]) -> std::io::Result<()> {
+        self.crc.update(b);
+        self.inner.write_all(b)
+    }
+
+    /// Writes `buf` out once it holds 60 KiB, and empties it.
+    fn flush_buf(&mut self, buf: &mut Vec<u8>) -> std::io::Result<()> {
+        if buf.len() >= 60 * 1024 {
+            self.write_all(buf)?;
+            buf.clear();
+        }
+        Ok(())
     }
 }

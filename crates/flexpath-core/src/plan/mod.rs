@@ -467,7 +467,7 @@ pub fn plan(
     let backward = dp::backward(&ctx, progress, &mut stats, true)?;
     stats.backward_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let plan = policy::forward(&ctx, &backward, config, progress, &mut stats)?;
+    let plan = policy::forward(&ctx, backward, config, progress, &mut stats)?;
     stats.forward_s = t1.elapsed().as_secs_f64();
     stats.total_s = t0.elapsed().as_secs_f64();
     Ok((plan, stats))
@@ -524,10 +524,9 @@ pub fn feasibility_map(
     if with_l {
         let mut stats = PlanStats::default();
         let bw = dp::backward(&ctx, progress, &mut stats, false)?;
-        let slots = ctx.layer_slots();
         let mut l_cells = Vec::with_capacity(ctx.n_points * cells);
         for i in 0..ctx.n_points {
-            let layer = &bw.l[i * slots..(i + 1) * slots];
+            let layer = &bw.l[i];
             for c in 0..cells {
                 let l = &layer[c * grid::B..(c + 1) * grid::B];
                 l_cells.push(l.iter().copied().max().unwrap_or(-1));

@@ -16,7 +16,7 @@ fn choose_start(ctx: &GridContext, bw: &Backward, start_q: Option<&Joints>) -> O
     let kk0 = ctx.spec.offset_steps;
     let lim = &ctx.limits;
     let mid: Joints = std::array::from_fn(|c| 0.5 * (lim.q_min_rad[c] + lim.q_max_rad[c]));
-    let l0 = &bw.l[..ctx.layer_slots()];
+    let l0 = &bw.l[0];
     let mut best: Option<(usize, i8, f64)> = None;
     for j in 0..ctx.m {
         let cell = kk0 * ctx.m + j;
@@ -64,8 +64,7 @@ struct Candidates {
 
 impl Candidates {
     fn fill(&mut self, ctx: &GridContext, bw: &Backward, i: usize, d: i8) {
-        let slots = ctx.layer_slots();
-        let l_layer = &bw.l[i * slots..(i + 1) * slots];
+        let l_layer = &bw.l[i];
         let all_q = bw.live.layer_q(i);
         self.rows.resize_with(ctx.n_offsets, RowCandidates::default);
         self.rows.par_iter_mut().enumerate().for_each(|(kk, row)| {
@@ -124,7 +123,7 @@ fn successor(
 
 pub(super) fn forward(
     ctx: &GridContext,
-    bw: &Backward,
+    mut bw: Backward,
     config: &PlanConfig,
     progress: &mut dyn Progress,
     stats: &mut PlanStats,
@@ -132,7 +131,7 @@ pub(super) fn forward(
     let slots = ctx.layer_slots();
     let n = ctx.n_points - 1;
     let o = ctx.spec.offset_steps as i32;
-    let Some((start_slot, start_l)) = choose_start(ctx, bw, config.start_q.as_ref()) else {
+    let Some((start_slot, start_l)) = choose_start(ctx, &bw, config.start_q.as_ref()) else {
         return Err(PlanError::Internal(
             "no live start node although d_max >= 0".into(),
         ));
@@ -145,7 +144,7 @@ pub(super) fn forward(
         j: (start_cell % ctx.m) as u32,
         branch: (start_slot % B) as u8,
         l: start_l,
-        q: *bw.live.get(0, start_cell, start_slot % B, &bw.l[..slots]),
+        q: *bw.live.get(0, start_cell, start_slot % B, &bw.l[0]),
     }];
     let mut next = Vec::new();
     // Plan node index per slot of the layer being built.
@@ -159,7 +158,7 @@ pub(super) fn forward(
             index[s] = NO_NODE;
         }
         let layer_end = nodes.len();
-        cands.fill(ctx, bw, i + 1, start_l);
+        cands.fill(ctx, &bw, i + 1, start_l);
         let cands = &cands;
         // Choose every successor of this layer in parallel ...
         let choices: Vec<Result<Vec<u32>, PlanError>> = nodes[layer_begin..layer_end]
@@ -211,6 +210,9 @@ pub(super) fn forward(
             }
         }
         layer_begin = layer_end;
+        // Layer i is done: free its share of the backward pass's memory.
+        bw.l[i] = Vec::new();
+        bw.live.q[i] = Vec::new();
         progress.advance((i + 1) as u64);
     }
     progress.finish();
