@@ -2,8 +2,11 @@
 
 /// Everything that can go wrong in the offline core.
 ///
-/// The variants used by [`crate::ik`] and [`crate::kinematics`] carry no heap data, so
-/// returning them never allocates.
+/// Each module returns its own precise error ([`crate::path::PathError`],
+/// [`crate::plan::PlanError`], [`crate::plan::file::PlanFileError`],
+/// [`crate::verify::Violation`]); all convert into this one with `?`. The variants used by
+/// [`crate::ik`] and [`crate::kinematics`] carry no heap data, so returning them never
+/// allocates.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
 pub enum Error {
@@ -56,6 +59,18 @@ pub enum Error {
         /// The parser's message (it names the line and field).
         message: String,
     },
+    /// A path is invalid (names the row).
+    #[error(transparent)]
+    Path(#[from] crate::path::PathError),
+    /// Planning failed (names the sampling point, offset and reason).
+    #[error(transparent)]
+    Plan(Box<crate::plan::PlanError>),
+    /// A plan file cannot be used.
+    #[error(transparent)]
+    PlanFile(#[from] crate::plan::file::PlanFileError),
+    /// A plan failed verification.
+    #[error(transparent)]
+    Verify(#[from] crate::verify::Violation),
     /// The model's geometry is not the Franka geometry the closed-form IK is derived for.
     #[error("the closed-form IK needs the Franka geometry, but {reason}")]
     UnsupportedGeometry {
@@ -66,3 +81,9 @@ pub enum Error {
 
 /// `Result` with this crate's [`Error`].
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl From<crate::plan::PlanError> for Error {
+    fn from(e: crate::plan::PlanError) -> Self {
+        Self::Plan(Box::new(e))
+    }
+}
