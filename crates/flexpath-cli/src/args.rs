@@ -32,6 +32,51 @@ pub(crate) enum Command {
     Verify(VerifyArgs),
     /// Draw feasibility maps: where IK nodes exist over (t, q7) and (t, y, q7), PNG and SVG.
     Map(MapArgs),
+    /// Run a plan at 1 kHz against a simulated robot: CSV log, summary.json and figures.
+    Simulate(SimulateArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub(crate) enum CompensatorArg {
+    /// The paper's Algorithm 2 with cautionary velocity and smooth stop.
+    Paper,
+    /// Jerk-limited online trajectory generation (the ruckig crate).
+    Ruckig,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct SimulateArgs {
+    /// The plan file.
+    pub(crate) plan: PathBuf,
+    /// Robot model the plan was made for (the plan is refused for another one).
+    #[command(flatten)]
+    pub(crate) robot: RobotSelect,
+    /// Offsets: `zero`, `random` (uniform steps in -S..S), `sine` (breathing), `bang`
+    /// (+-d between the range ends), `zigzag` (+d, -d alternating), or a CSV file with a header
+    /// `t,y` (metres) or `t,k` (offset index).
+    #[arg(long, default_value = "zero")]
+    pub(crate) offsets: String,
+    /// Seed of `random`.
+    #[arg(long, default_value_t = 1)]
+    pub(crate) seed: u64,
+    /// Largest step S of `random`, offset indices (default: the plan's d; at most d).
+    #[arg(long)]
+    pub(crate) step: Option<i32>,
+    /// Amplitude of `sine`, metres.
+    #[arg(long, default_value_t = 0.01)]
+    pub(crate) amplitude: f64,
+    /// Period of `sine`, seconds.
+    #[arg(long, default_value_t = 4.0)]
+    pub(crate) period: f64,
+    /// Motion compensation.
+    #[arg(long, value_enum, default_value = "paper")]
+    pub(crate) compensator: CompensatorArg,
+    /// Output directory.
+    #[arg(long, short, default_value = "flexpath-sim")]
+    pub(crate) out: PathBuf,
+    /// Skip the figures (CSV and summary only).
+    #[arg(long)]
+    pub(crate) no_plots: bool,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]

@@ -4,6 +4,7 @@ mod args;
 mod batch;
 mod kin;
 mod planning;
+mod simulate;
 
 use std::fs::File;
 use std::io::{self, BufRead, BufReader, Write};
@@ -108,6 +109,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let model = load_robot(&a.robot.robot)?;
             planning::run_map(&a, &model)?;
             batch::BatchStats { ok: 1, failed: 0 }
+        }
+        Command::Simulate(a) => {
+            let model = load_robot(&a.robot.robot)?;
+            let s = simulate::run_simulate(&a, &model)?;
+            simulate::print_summary(&s, &a.out);
+            let ok = s.finished && s.cycles_over_limit == 0 && s.fault.is_none();
+            batch::BatchStats {
+                ok: usize::from(ok),
+                failed: usize::from(!ok),
+            }
         }
         Command::Verify(a) => {
             let ok = planning::run_verify(&a)?;

@@ -152,3 +152,79 @@ fn map_writes_png_and_svg_figures() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn simulate_writes_csv_summary_and_figures() {
+    let dir = temp_dir("sim");
+    let plan = dir.join("p.fxp");
+    let out = flexpath(&[
+        "plan",
+        "--dt",
+        "0.02",
+        "--q7-samples",
+        "240",
+        "--out",
+        plan.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    for (comp, offsets) in [("paper", "sine"), ("ruckig", "random")] {
+        let sim = dir.join(comp);
+        let out = flexpath(&[
+            "simulate",
+            plan.to_str().unwrap(),
+            "--compensator",
+            comp,
+            "--offsets",
+            offsets,
+            "--out",
+            sim.to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let s: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(sim.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(s["finished"], true);
+        assert_eq!(s["cycles_over_limit"], 0);
+        assert_eq!(s["compensator"], comp);
+        for key in ["q", "qd", "qdd", "qddd"] {
+            let v = s["max_ratio"][key].as_array().unwrap();
+            assert_eq!(v.len(), 7);
+            assert!(v.iter().all(|x| x.as_f64().unwrap() <= 1.0));
+        }
+        let csv = std::fs::read_to_string(sim.join("sim.csv")).unwrap();
+        let mut lines = csv.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        assert_eq!(header.len(), 1 + 35 + 6 + 3 + 5);
+        assert!(header.contains(&"qddd7") && header.contains(&"error_comp"));
+        assert!(lines.count() as u64 == s["cycles"].as_u64().unwrap());
+        for f in ["fig7_joints", "fig12_path", "fig13_14_errors"] {
+            assert!(
+                std::fs::metadata(sim.join(format!("{f}.png")))
+                    .unwrap()
+                    .len()
+                    > 1000
+            );
+            assert!(
+                std::fs::metadata(sim.join(format!("{f}.svg")))
+                    .unwrap()
+                    .len()
+                    > 1000
+            );
+        }
+    }
+    // A plan is refused for another robot.
+    let out = flexpath(&[
+        "simulate",
+        plan.to_str().unwrap(),
+        "--robot",
+        "fr3",
+        "--out",
+        dir.join("x").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("made for robot"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -4,6 +4,7 @@
 //! font (no system fonts needed): the feasibility maps of the paper's Figs. 3 and 4.
 
 pub mod map;
+pub mod run;
 
 use std::path::PathBuf;
 use std::sync::Once;

@@ -1,0 +1,166 @@
+//! `flexpath simulate`.
+
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use flexpath_core::plan::Plan;
+use flexpath_core::RobotModel;
+use flexpath_report::run::{analyse, draw_run, summarize, write_csv, RunSummary};
+use flexpath_rt::compensation::{Compensator, PaperCompensator, RuckigCompensator};
+use flexpath_rt::executor::Offset;
+use flexpath_rt::{offsets, sim};
+
+use crate::args::{CompensatorArg, SimulateArgs};
+
+fn read_offset_file(plan: &Plan, path: &Path) -> Result<Vec<Offset>> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read offsets file {}", path.display()))?;
+    let mut lines = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'));
+    let header = lines.next().context("offsets file is empty")?;
+    let metres = match header.replace(' ', "").as_str() {
+        "t,y" => true,
+        "t,k" => false,
+        other => {
+            bail!("offsets file header must be `t,y` (metres) or `t,k` (index), got `{other}`")
+        }
+    };
+    let mut samples = Vec::new();
+    for (r, line) in lines.enumerate() {
+        let mut it = line.split(',').map(str::trim);
+        let (Some(t), Some(v), None) = (it.next(), it.next(), it.next()) else {
+            bail!(
+                "offsets file row {}: expected two values, got `{line}`",
+                r + 1
+            );
+        };
+        let t: f64 = t
+            .parse()
+            .with_context(|| format!("offsets file row {}: time `{t}`", r + 1))?;
+        let off = if metres {
+            // NaN is allowed here: the executor holds the previous offset and counts it.
+            Offset::Metres(
+                v.parse()
+                    .with_context(|| format!("offsets file row {}: offset `{v}`", r + 1))?,
+            )
+        } else {
+            Offset::Index(
+                v.parse()
+                    .with_context(|| format!("offsets file row {}: index `{v}`", r + 1))?,
+            )
+        };
+        samples.push((t, off));
+    }
+    Ok(offsets::from_series(plan, &samples))
+}
+
+pub(crate) fn offsets_for(a: &SimulateArgs, plan: &Plan) -> Result<(Vec<Offset>, String)> {
+    Ok(match a.offsets.as_str() {
+        "zero" => (offsets::zero(plan), "zero".into()),
+        "random" => {
+            let s = a.step.unwrap_or(plan.d);
+            if s < 0 || s > plan.d {
+                bail!("--step {s} must be between 0 and the plan's d = {}", plan.d);
+            }
+            (
+                offsets::random(plan, s, a.seed),
+                format!("random steps in -{s}..{s}, seed {}", a.seed),
+            )
+        }
+        "sine" => {
+            if !(a.amplitude.is_finite() && a.period.is_finite() && a.period > 0.0) {
+                bail!("--amplitude must be finite and --period positive");
+            }
+            (
+                offsets::sine(plan, a.amplitude, a.period),
+                format!("sine {:.1} mm, period {} s", a.amplitude * 1e3, a.period),
+            )
+        }
+        "bang" => (
+            offsets::bang(plan),
+            "bang between the range ends at +-d".into(),
+        ),
+        "zigzag" => (offsets::zigzag(plan), "zigzag +d/-d".into()),
+        file => (
+            read_offset_file(plan, Path::new(file))?,
+            format!("file {file}"),
+        ),
+    })
+}
+
+pub(crate) fn run_simulate(a: &SimulateArgs, model: &RobotModel) -> Result<RunSummary> {
+    let plan = crate::planning::load_plan(&a.plan)?;
+    plan.check_robot(model)?;
+    let (seq, label) = offsets_for(a, &plan)?;
+    let q0 = plan.nodes[plan.start as usize].q;
+    let mut comp: Box<dyn Compensator> = match a.compensator {
+        CompensatorArg::Paper => Box::new(PaperCompensator::new(model.limits(), q0)),
+        CompensatorArg::Ruckig => Box::new(RuckigCompensator::new(model.limits(), q0)),
+    };
+    let run = sim::simulate(
+        &plan,
+        model.limits(),
+        comp.as_mut(),
+        &mut sim::sequence(&seq),
+    )?;
+    let errors = analyse(&plan, model, &run);
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    write_csv(&a.out.join("sim.csv"), &run, &errors)?;
+    let summary = summarize(model, &plan, &run, &errors, comp.name(), &label);
+    std::fs::write(
+        a.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)? + "\n",
+    )
+    .with_context(|| format!("cannot write {}", a.out.join("summary.json").display()))?;
+    if !a.no_plots {
+        draw_run(
+            &a.out,
+            model,
+            &run,
+            &errors,
+            &format!("{}, {label}", comp.name()),
+        )?;
+    }
+    Ok(summary)
+}
+
+pub(crate) fn print_summary(s: &RunSummary, out: &Path) {
+    println!(
+        "simulate ({}, offsets {}): {} after {} cycles; {} cycles over a limit",
+        s.compensator,
+        s.offsets,
+        if s.finished {
+            "finished"
+        } else {
+            "DID NOT FINISH"
+        },
+        s.cycles,
+        s.cycles_over_limit
+    );
+    let worst = |v: &[f64; 7]| v.iter().copied().fold(0.0, f64::max);
+    println!(
+        "  largest use of the limits: q {:.3}, qd {:.3}, qdd {:.3}, qddd {:.3}",
+        worst(&s.max_ratio.q),
+        worst(&s.max_ratio.qd),
+        worst(&s.max_ratio.qdd),
+        worst(&s.max_ratio.qddd)
+    );
+    println!(
+        "  position error: max {:.3e} m, RMS {:.3e} m (interpolation max {:.3e}, compensation max {:.3e})",
+        s.error.max_m, s.error.rms_m, s.interpolation_error.max_m, s.compensation_error.max_m
+    );
+    println!(
+        "  offsets clamped {}, held {}; compute per cycle: median {:.2} us, p99 {:.2} us, max {:.2} us",
+        s.clamps, s.holds, s.compute.median_us, s.compute.p99_us, s.compute.max_us
+    );
+    if let Some(f) = &s.fault {
+        println!("  fault: {f}");
+    }
+    println!(
+        "  wrote {}/sim.csv, summary.json and figures",
+        out.display()
+    );
+}

@@ -1,0 +1,570 @@
+//! A simulated (or real) run, analysed: Cartesian errors (the paper's Figs. 13-14), the CSV
+//! log at 1 kHz, `summary.json`, and the figures (Figs. 6/12, 7, 13, 14).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use flexpath_core::kinematics::fk_tool;
+use flexpath_core::plan::Plan;
+use flexpath_core::{Joints, RobotModel};
+use flexpath_rt::sim::RunResult;
+use nalgebra::Vector3;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use serde::Serialize;
+
+use crate::{ensure_font, Error, Result};
+
+/// Cartesian positions and errors of one cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleError {
+    /// Expected target position: nominal path interpolated in time plus the offset
+    /// interpolated between sampling points along the interpolated normal, m.
+    pub expected_m: Vector3<f64>,
+    /// Target position of the commanded joints, m.
+    pub actual_m: Vector3<f64>,
+    /// `|actual - expected|`, m.
+    pub error_m: f64,
+    /// Interpolation error: the executor's reference joints vs the expected path, m.
+    pub interpolation_m: f64,
+    /// Compensation error: the commanded joints vs the reference joints, m.
+    pub compensation_m: f64,
+}
+
+/// The Cartesian errors of every cycle of `run`.
+pub fn analyse(plan: &Plan, model: &RobotModel, run: &RunResult) -> Vec<CycleError> {
+    let n = plan.n();
+    let dt = plan.grid.dt_s;
+    let mut out = Vec::with_capacity(run.log.len());
+    let (mut k_from, mut k_to, mut last_point) = (0i32, 0i32, u32::MAX);
+    for c in &run.log {
+        if c.point != last_point {
+            if last_point != u32::MAX {
+                k_from = k_to;
+            }
+            last_point = c.point;
+        }
+        k_to = c.offset_index;
+        let i = (c.point as usize).min(n);
+        let (expected, _) = if i >= n || c.t_s >= plan.path[n].t_s - 1e-12 {
+            let p = &plan.path[n];
+            (
+                p.base_from_target.translation.vector + p.normal * plan.grid.offset_m(k_to),
+                (),
+            )
+        } else {
+            let (a, b) = (&plan.path[i], &plan.path[i + 1]);
+            let u = ((c.t_s - a.t_s) / dt).clamp(0.0, 1.0);
+            let p = a
+                .base_from_target
+                .translation
+                .vector
+                .lerp(&b.base_from_target.translation.vector, u);
+            let nrm = a.normal.lerp(&b.normal, u).normalize();
+            let y = plan.grid.offset_m(k_from) * (1.0 - u) + plan.grid.offset_m(k_to) * u;
+            (p + nrm * y, ())
+        };
+        let actual = fk_tool(model, &c.q).translation.vector;
+        let reference = fk_tool(model, &c.q_ref).translation.vector;
+        out.push(CycleError {
+            expected_m: expected,
+            actual_m: actual,
+            error_m: (actual - expected).norm(),
+            interpolation_m: (reference - expected).norm(),
+            compensation_m: (actual - reference).norm(),
+        });
+    }
+    out
+}
+
+/// Per-joint maxima of `|value| / limit` (positions: normalized to `[-1, 1]` over the range).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LimitUse {
+    /// Position, `|2q - (max + min)| / (max - min)`.
+    pub q: Joints,
+    /// Velocity.
+    pub qd: Joints,
+    /// Acceleration.
+    pub qdd: Joints,
+    /// Jerk.
+    pub qddd: Joints,
+}
+
+/// Maximum and RMS of an error series, m.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ErrorStats {
+    /// Largest.
+    pub max_m: f64,
+    /// Root mean square.
+    pub rms_m: f64,
+}
+
+fn stats(v: impl Iterator<Item = f64>) -> ErrorStats {
+    let (mut max, mut sum, mut n) = (0.0f64, 0.0, 0usize);
+    for x in v {
+        max = max.max(x);
+        sum += x * x;
+        n += 1;
+    }
+    ErrorStats {
+        max_m: max,
+        rms_m: if n > 0 { (sum / n as f64).sqrt() } else { 0.0 },
+    }
+}
+
+/// Compute time per cycle, microseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ComputeStats {
+    /// Median.
+    pub median_us: f64,
+    /// 99th percentile.
+    pub p99_us: f64,
+    /// Largest.
+    pub max_us: f64,
+}
+
+/// `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunSummary {
+    /// `"paper"` or `"ruckig"`.
+    pub compensator: String,
+    /// How the offsets were made.
+    pub offsets: String,
+    /// The path's end was reached and the motion came to rest.
+    pub finished: bool,
+    /// Cycles run.
+    pub cycles: usize,
+    /// The plan's step bound.
+    pub d: i32,
+    /// Largest ratio of each quantity to its limit, per joint.
+    pub max_ratio: LimitUse,
+    /// Cycles whose command broke any limit.
+    pub cycles_over_limit: u64,
+    /// Total Cartesian error.
+    pub error: ErrorStats,
+    /// Interpolation part.
+    pub interpolation_error: ErrorStats,
+    /// Compensation part.
+    pub compensation_error: ErrorStats,
+    /// Offsets clamped.
+    pub clamps: u64,
+    /// Offsets held (missing or NaN).
+    pub holds: u64,
+    /// Compute time per cycle (executor, compensator, monitor).
+    pub compute: ComputeStats,
+    /// The fault that stopped the run, if any.
+    pub fault: Option<String>,
+}
+
+/// Builds the summary of a run.
+pub fn summarize(
+    model: &RobotModel,
+    plan: &Plan,
+    run: &RunResult,
+    errors: &[CycleError],
+    compensator: &str,
+    offsets: &str,
+) -> RunSummary {
+    let l = model.limits();
+    let mut u = LimitUse {
+        q: [0.0; 7],
+        qd: [0.0; 7],
+        qdd: [0.0; 7],
+        qddd: [0.0; 7],
+    };
+    for c in &run.log {
+        for j in 0..7 {
+            let range = l.q_max_rad[j] - l.q_min_rad[j];
+            u.q[j] = u.q[j].max((2.0 * c.q[j] - (l.q_max_rad[j] + l.q_min_rad[j])).abs() / range);
+            u.qd[j] = u.qd[j].max(c.qd[j].abs() / l.qd_max_rad_s[j]);
+            u.qdd[j] = u.qdd[j].max(c.qdd[j].abs() / l.qdd_max_rad_s2[j]);
+            u.qddd[j] = u.qddd[j].max(c.qddd[j].abs() / l.qddd_max_rad_s3[j]);
+        }
+    }
+    let mut ns: Vec<u32> = run.log.iter().map(|c| c.compute_ns).collect();
+    ns.sort_unstable();
+    let pick = |f: f64| {
+        ns.get(((ns.len() as f64 - 1.0) * f).round() as usize)
+            .map_or(0.0, |&v| f64::from(v) / 1e3)
+    };
+    RunSummary {
+        compensator: compensator.into(),
+        offsets: offsets.into(),
+        finished: run.finished,
+        cycles: run.log.len(),
+        d: plan.d,
+        max_ratio: u,
+        cycles_over_limit: run.violation_cycles,
+        error: stats(errors.iter().map(|e| e.error_m)),
+        interpolation_error: stats(errors.iter().map(|e| e.interpolation_m)),
+        compensation_error: stats(errors.iter().map(|e| e.compensation_m)),
+        clamps: run.clamps,
+        holds: run.holds,
+        compute: ComputeStats {
+            median_us: pick(0.5),
+            p99_us: pick(0.99),
+            max_us: pick(1.0),
+        },
+        fault: run.fault.map(|f| f.to_string()),
+    }
+}
+
+fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
+    move |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Writes the 1 kHz log as CSV (pandas: `pd.read_csv(path)`).
+///
+/// Columns: `t`, `q1..q7`, `qd1..qd7`, `qdd1..qdd7`, `qddd1..qddd7` (commanded, backward
+/// differences), `qref1..qref7` (before compensation), `x,y,z` (target frame of the
+/// commands), `ex,ey,ez` (expected), `error`, `error_interp`, `error_comp` (m),
+/// `point`, `offset_index`, `clamped`, `held`, `violation`.
+///
+/// # Errors
+/// [`Error::Io`].
+pub fn write_csv(path: &Path, run: &RunResult, errors: &[CycleError]) -> Result<()> {
+    let f = std::fs::File::create(path).map_err(io_err(path))?;
+    let mut w = std::io::BufWriter::new(f);
+    let mut header = String::from("t");
+    for name in ["q", "qd", "qdd", "qddd", "qref"] {
+        for j in 1..=7 {
+            header += &format!(",{name}{j}");
+        }
+    }
+    header +=
+        ",x,y,z,ex,ey,ez,error,error_interp,error_comp,point,offset_index,clamped,held,violation\n";
+    w.write_all(header.as_bytes()).map_err(io_err(path))?;
+    for (c, e) in run.log.iter().zip(errors) {
+        let mut line = format!("{:.3}", c.t_s);
+        for arr in [&c.q, &c.qd, &c.qdd, &c.qddd, &c.q_ref] {
+            for v in arr.iter() {
+                line += &format!(",{v:.9e}");
+            }
+        }
+        for v in e.actual_m.iter().chain(e.expected_m.iter()) {
+            line += &format!(",{v:.9e}");
+        }
+        line += &format!(
+            ",{:.6e},{:.6e},{:.6e},{},{},{},{},{}\n",
+            e.error_m,
+            e.interpolation_m,
+            e.compensation_m,
+            c.point,
+            c.offset_index,
+            u8::from(c.clamped),
+            u8::from(c.held),
+            u8::from(c.violation)
+        );
+        w.write_all(line.as_bytes()).map_err(io_err(path))?;
+    }
+    w.flush().map_err(io_err(path))
+}
+
+/// Every `step`-th index so that a series has at most `max` points.
+fn decimate(len: usize, max: usize) -> impl Iterator<Item = usize> {
+    let step = len.div_ceil(max.max(1)).max(1);
+    (0..len).step_by(step)
+}
+
+const JOINT_COLORS: [RGBColor; 7] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+];
+
+type DrawResult<DB> =
+    std::result::Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
+
+/// Fig. 7: q, qd, qdd, qddd of every joint normalized by its limits to [-1, 1].
+fn draw_joints<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    model: &RobotModel,
+    run: &RunResult,
+    title: &str,
+) -> DrawResult<DB> {
+    root.fill(&WHITE)?;
+    let root = root.titled(title, ("sans-serif", 20))?;
+    let l = model.limits();
+    let t_end = run.log.last().map_or(1.0, |c| c.t_s);
+    let panels = root.split_evenly((4, 1));
+    let idx: Vec<usize> = decimate(run.log.len(), 2500).collect();
+    for (p, (name, pick)) in panels.iter().zip([
+        ("q normalized", 0usize),
+        ("qd / qd_max", 1),
+        ("qdd / qdd_max", 2),
+        ("qddd / qddd_max", 3),
+    ]) {
+        let mut chart = ChartBuilder::on(p)
+            .margin(6)
+            .x_label_area_size(28)
+            .y_label_area_size(44)
+            .build_cartesian_2d(0.0..t_end, -1.05..1.05)?;
+        chart
+            .configure_mesh()
+            .x_desc("t [s]")
+            .y_desc(name)
+            .label_style(("sans-serif", 12))
+            .light_line_style(WHITE.mix(0.0))
+            .draw()?;
+        for j in 0..7 {
+            let value = |c: &flexpath_rt::sim::CycleLog| match pick {
+                0 => {
+                    (2.0 * c.q[j] - (l.q_max_rad[j] + l.q_min_rad[j]))
+                        / (l.q_max_rad[j] - l.q_min_rad[j])
+                }
+                1 => c.qd[j] / l.qd_max_rad_s[j],
+                2 => c.qdd[j] / l.qdd_max_rad_s2[j],
+                _ => c.qddd[j] / l.qddd_max_rad_s3[j],
+            };
+            let s = chart.draw_series(LineSeries::new(
+                idx.iter().map(|&x| (run.log[x].t_s, value(&run.log[x]))),
+                JOINT_COLORS[j].stroke_width(1),
+            ))?;
+            if pick == 0 {
+                s.label(format!("joint {}", j + 1)).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 16, y)], JOINT_COLORS[j])
+                });
+            }
+        }
+        if pick == 0 {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(WHITE.mix(0.8))
+                .label_font(("sans-serif", 11))
+                .draw()?;
+        }
+    }
+    root.present()
+}
+
+/// Figs. 6/12: the target path against the expected adjusted path (x-y projection and the
+/// position along the normal direction z over time).
+fn draw_path<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    run: &RunResult,
+    errors: &[CycleError],
+    title: &str,
+) -> DrawResult<DB> {
+    root.fill(&WHITE)?;
+    let root = root.titled(title, ("sans-serif", 20))?;
+    let (left, right) = root.split_horizontally(520);
+    let idx: Vec<usize> = decimate(errors.len(), 3000).collect();
+    let bounds = |f: &dyn Fn(&CycleError) -> f64| {
+        let (lo, hi) = errors
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), e| {
+                (lo.min(f(e)), hi.max(f(e)))
+            });
+        let pad = ((hi - lo) * 0.05).max(1e-3);
+        (lo - pad)..(hi + pad)
+    };
+    let xs = bounds(&|e| e.expected_m.x.min(e.actual_m.x));
+    let ys = bounds(&|e| e.expected_m.y.min(e.actual_m.y));
+    let mut chart = ChartBuilder::on(&left)
+        .margin(8)
+        .x_label_area_size(30)
+        .y_label_area_size(50)
+        .caption("x-y projection", ("sans-serif", 15))
+        .build_cartesian_2d(xs, ys)?;
+    chart
+        .configure_mesh()
+        .x_desc("x [m]")
+        .y_desc("y [m]")
+        .label_style(("sans-serif", 12))
+        .draw()?;
+    chart
+        .draw_series(LineSeries::new(
+            idx.iter()
+                .map(|&i| (errors[i].expected_m.x, errors[i].expected_m.y)),
+            BLUE.stroke_width(3),
+        ))?
+        .label("expected")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLUE));
+    chart
+        .draw_series(LineSeries::new(
+            idx.iter()
+                .map(|&i| (errors[i].actual_m.x, errors[i].actual_m.y)),
+            RED.stroke_width(1),
+        ))?
+        .label("commanded")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], RED));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .label_font(("sans-serif", 12))
+        .draw()?;
+
+    let t_end = run.log.last().map_or(1.0, |c| c.t_s);
+    let zs = bounds(&|e| e.expected_m.z.min(e.actual_m.z));
+    let zs = zs.start.min(
+        errors
+            .iter()
+            .map(|e| e.actual_m.z)
+            .fold(f64::INFINITY, f64::min),
+    )
+        ..zs.end.max(
+            errors
+                .iter()
+                .map(|e| e.actual_m.z.max(e.expected_m.z))
+                .fold(f64::NEG_INFINITY, f64::max),
+        );
+    let mut chart = ChartBuilder::on(&right)
+        .margin(8)
+        .x_label_area_size(30)
+        .y_label_area_size(60)
+        .caption(
+            "height z over time (the offset direction of the paper circle)",
+            ("sans-serif", 15),
+        )
+        .build_cartesian_2d(0.0..t_end, zs)?;
+    chart
+        .configure_mesh()
+        .x_desc("t [s]")
+        .y_desc("z [m]")
+        .label_style(("sans-serif", 12))
+        .draw()?;
+    chart.draw_series(LineSeries::new(
+        idx.iter()
+            .map(|&i| (run.log[i].t_s, errors[i].expected_m.z)),
+        BLUE.stroke_width(3),
+    ))?;
+    chart.draw_series(LineSeries::new(
+        idx.iter().map(|&i| (run.log[i].t_s, errors[i].actual_m.z)),
+        RED.stroke_width(1),
+    ))?;
+    root.present()
+}
+
+/// Figs. 13-14: the Cartesian error over time, total and split.
+fn draw_errors<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    run: &RunResult,
+    errors: &[CycleError],
+    title: &str,
+) -> DrawResult<DB> {
+    root.fill(&WHITE)?;
+    let root = root.titled(title, ("sans-serif", 20))?;
+    let t_end = run.log.last().map_or(1.0, |c| c.t_s);
+    let max = errors
+        .iter()
+        .map(|e| e.error_m.max(e.interpolation_m).max(e.compensation_m))
+        .fold(1e-9, f64::max);
+    let idx: Vec<usize> = decimate(errors.len(), 4000).collect();
+    let panels = root.split_evenly((2, 1));
+    let mut top = ChartBuilder::on(&panels[0])
+        .margin(8)
+        .x_label_area_size(30)
+        .y_label_area_size(70)
+        .caption(
+            "position error |commanded - expected| (Fig. 13)",
+            ("sans-serif", 15),
+        )
+        .build_cartesian_2d(0.0..t_end, 0.0..max * 1.05)?;
+    top.configure_mesh()
+        .x_desc("t [s]")
+        .y_desc("error [m]")
+        .label_style(("sans-serif", 12))
+        .draw()?;
+    top.draw_series(LineSeries::new(
+        idx.iter().map(|&i| (run.log[i].t_s, errors[i].error_m)),
+        BLACK.stroke_width(1),
+    ))?;
+    let mut bottom = ChartBuilder::on(&panels[1])
+        .margin(8)
+        .x_label_area_size(30)
+        .y_label_area_size(70)
+        .caption(
+            "interpolation error and compensation error (Fig. 14)",
+            ("sans-serif", 15),
+        )
+        .build_cartesian_2d(0.0..t_end, 0.0..max * 1.05)?;
+    bottom
+        .configure_mesh()
+        .x_desc("t [s]")
+        .y_desc("error [m]")
+        .label_style(("sans-serif", 12))
+        .draw()?;
+    bottom
+        .draw_series(LineSeries::new(
+            idx.iter()
+                .map(|&i| (run.log[i].t_s, errors[i].compensation_m)),
+            RED.stroke_width(1),
+        ))?
+        .label("compensation")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], RED));
+    bottom
+        .draw_series(LineSeries::new(
+            idx.iter()
+                .map(|&i| (run.log[i].t_s, errors[i].interpolation_m)),
+            BLUE.stroke_width(1),
+        ))?
+        .label("interpolation")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLUE));
+    bottom
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .label_font(("sans-serif", 12))
+        .draw()?;
+    root.present()
+}
+
+/// Writes `fig7_joints`, `fig12_path` and `fig13_14_errors` as PNG and SVG into `dir`.
+///
+/// # Errors
+/// [`Error::Io`] or [`Error::Draw`] naming the file.
+pub fn draw_run(
+    dir: &Path,
+    model: &RobotModel,
+    run: &RunResult,
+    errors: &[CycleError],
+    label: &str,
+) -> Result<Vec<PathBuf>> {
+    ensure_font();
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let mut files = Vec::new();
+    macro_rules! both {
+        ($name:expr, $size:expr, $draw:expr) => {{
+            let png = dir.join(format!("{}.png", $name));
+            $draw(BitMapBackend::new(&png, $size).into_drawing_area()).map_err(|e| {
+                Error::Draw {
+                    path: png.clone(),
+                    message: format!("{e:?}"),
+                }
+            })?;
+            let svg = dir.join(format!("{}.svg", $name));
+            $draw(SVGBackend::new(&svg, $size).into_drawing_area()).map_err(|e| Error::Draw {
+                path: svg.clone(),
+                message: format!("{e:?}"),
+            })?;
+            files.push(png);
+            files.push(svg);
+        }};
+    }
+    both!("fig7_joints", (1100, 1000), |a| draw_joints(
+        a,
+        model,
+        run,
+        &format!("Joint motion normalized by the limits ({label})")
+    ));
+    both!("fig12_path", (1100, 520), |a| draw_path(
+        a,
+        run,
+        errors,
+        &format!("Target path: commanded vs expected ({label})")
+    ));
+    both!("fig13_14_errors", (1100, 700), |a| draw_errors(
+        a,
+        run,
+        errors,
+        &format!("Cartesian error ({label})")
+    ));
+    Ok(files)
+}

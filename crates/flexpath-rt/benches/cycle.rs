@@ -1,0 +1,47 @@
+//! The per-cycle call of the 1 kHz loop: executor step plus compensation.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use flexpath_core::path::Path;
+use flexpath_core::plan::{plan, GridSpec, NoProgress, PlanConfig};
+use flexpath_core::RobotModel;
+use flexpath_rt::compensation::{Compensator, PaperCompensator, RuckigCompensator};
+use flexpath_rt::executor::{Executor, Offset};
+use flexpath_rt::offsets;
+use std::hint::black_box;
+
+fn cycle(c: &mut Criterion) {
+    let model = RobotModel::panda();
+    let path = Path::paper_circle(10.0, 0.01).unwrap();
+    let cfg = PlanConfig {
+        grid: GridSpec {
+            q7_samples: 720,
+            ..GridSpec::default()
+        },
+        ..PlanConfig::default()
+    };
+    let p = plan(&model, &path, &cfg, &mut NoProgress).unwrap().0;
+    let seq = offsets::random(&p, p.d, 1);
+    let q0 = p.nodes[p.start as usize].q;
+    for name in ["paper", "ruckig"] {
+        let mut exec = Executor::new(&p).unwrap();
+        let mut comp: Box<dyn Compensator> = match name {
+            "paper" => Box::new(PaperCompensator::new(model.limits(), q0)),
+            _ => Box::new(RuckigCompensator::new(model.limits(), q0)),
+        };
+        c.bench_function(&format!("cycle {name} (executor + compensation)"), |b| {
+            b.iter(|| {
+                let point = exec.point() as usize;
+                let tick = exec.step(seq.get(point).copied().unwrap_or(Offset::Missing));
+                if tick.finished {
+                    // Start over so every measured cycle is a moving one.
+                    exec = Executor::new(&p).unwrap();
+                }
+                black_box(comp.update(&tick).ok())
+            })
+        });
+    }
+}
+
+criterion_group!(benches, cycle);
+criterion_main!(benches);

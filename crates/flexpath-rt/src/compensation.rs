@@ -1,0 +1,264 @@
+//! Motion compensation: from the executor's reference to a command stream whose velocity,
+//! acceleration and jerk stay inside the robot's limits (DESIGN.md section 6).
+
+use flexpath_core::robot::JointLimits;
+use flexpath_core::Joints;
+use ruckig::{InputParameter, OutputParameter, Result as RuckigResult, Ruckig};
+
+use crate::executor::Tick;
+use crate::{Error, CYCLE_S};
+
+/// Fraction of each limit the compensators aim for, so that rounding never crosses the limit.
+pub const LIMIT_USE: f64 = 0.995;
+
+/// Time constant of the final approach after the last sampling point, seconds.
+pub const SETTLE_S: f64 = 0.05;
+
+/// A commanded joint state.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Command {
+    /// Position, rad.
+    pub q: Joints,
+    /// Velocity, rad/s.
+    pub qd: Joints,
+    /// Acceleration, rad/s^2.
+    pub qdd: Joints,
+}
+
+/// Turns the executor's reference into limit-respecting commands, one 1 ms cycle at a time.
+pub trait Compensator {
+    /// The command for this cycle. Called once per cycle, after [`crate::executor::Executor::step`].
+    ///
+    /// # Errors
+    /// A fault of the underlying generator ([`Error::Ruckig`]).
+    fn update(&mut self, tick: &Tick) -> Result<Command, Error>;
+
+    /// The last command (at rest at the start configuration before the first update).
+    fn current(&self) -> &Command;
+
+    /// Whether the commanded motion has come to rest at the final target.
+    fn at_rest(&self, target: &Joints) -> bool {
+        let c = self.current();
+        (0..7).all(|j| {
+            c.qd[j].abs() < 1e-6 && c.qdd[j].abs() < 1e-3 && (c.q[j] - target[j]).abs() < 1e-7
+        })
+    }
+
+    /// A short name for logs (`"paper"`, `"ruckig"`).
+    fn name(&self) -> &'static str;
+}
+
+/// The acceleration `a` at which `v + a t0 + a |a| / (2 J) = v_target`: the velocity reached
+/// when this cycle's acceleration is then ramped to zero at full jerk (the paper's
+/// "cautionary velocity" read as a bound). Increasing in `a`.
+#[inline]
+fn accel_to_reach(v: f64, v_target: f64, jerk: f64) -> f64 {
+    let t0 = CYCLE_S;
+    let dv = v_target - v;
+    if dv >= 0.0 {
+        jerk * (-t0 + (t0 * t0 + 2.0 * dv / jerk).sqrt())
+    } else {
+        jerk * t0 - (jerk * jerk * t0 * t0 - 2.0 * jerk * dv).sqrt()
+    }
+}
+
+/// The paper's Algorithm 2 (DESIGN.md section 6), per joint and cycle:
+/// 1. desired velocity `qd_d = (q_{i+1} - q_now) / t_r` toward the next sampling point;
+/// 2. the acceleration that reaches `qd_d` without overshoot when ramped down at full jerk;
+/// 3. that acceleration clipped to what the jerk limit allows this cycle, to the acceleration
+///    limit, and to the *cautionary velocity*: the velocity after ramping the acceleration to
+///    zero at full jerk must stay within the velocity limit, so braking can always start in
+///    time;
+/// 4. velocity and position integrated from it.
+///
+/// After the last point the target is held with `t_r = SETTLE_S` until the motion rests
+/// (the smooth stop of eq. 15). The braking margins on the position limits are the
+/// planner's (DESIGN.md section 6). Allocation-free.
+#[derive(Debug, Clone)]
+pub struct PaperCompensator {
+    v_max: Joints,
+    a_max: Joints,
+    j_max: Joints,
+    cmd: Command,
+}
+
+impl PaperCompensator {
+    /// A compensator at rest at `q0` with the robot's `limits`.
+    pub fn new(limits: &JointLimits, q0: Joints) -> Self {
+        Self {
+            v_max: limits.qd_max_rad_s.map(|v| v * LIMIT_USE),
+            a_max: limits.qdd_max_rad_s2.map(|v| v * LIMIT_USE),
+            j_max: limits.qddd_max_rad_s3.map(|v| v * LIMIT_USE),
+            cmd: Command {
+                q: q0,
+                ..Command::default()
+            },
+        }
+    }
+}
+
+impl Compensator for PaperCompensator {
+    fn update(&mut self, tick: &Tick) -> Result<Command, Error> {
+        let t0 = CYCLE_S;
+        let t_r = if tick.finished {
+            SETTLE_S
+        } else {
+            tick.remaining_s + t0
+        };
+        let mut next = self.cmd;
+        for c in 0..7 {
+            let (q, v, a) = (self.cmd.q[c], self.cmd.qd[c], self.cmd.qdd[c]);
+            let (vm, am, jm) = (self.v_max[c], self.a_max[c], self.j_max[c]);
+            let v_des = ((tick.target[c] - q) / t_r).clamp(-vm, vm);
+            let a_goal = accel_to_reach(v, v_des, jm);
+            // Hard: jerk and acceleration limits.
+            let lo = (a - jm * t0).max(-am);
+            let hi = (a + jm * t0).min(am);
+            // Cautionary velocity: after ramping to zero acceleration, |v| <= v_max.
+            let v_lo = accel_to_reach(v, -vm, jm);
+            let v_hi = accel_to_reach(v, vm, jm);
+            let (lo2, hi2) = (lo.max(v_lo), hi.min(v_hi));
+            let a_new = if lo2 <= hi2 {
+                a_goal.clamp(lo2, hi2)
+            } else {
+                // Cannot happen from a state these rules produced; keep jerk and
+                // acceleration and brake as hard as they allow.
+                if v > 0.0 {
+                    lo
+                } else {
+                    hi
+                }
+            };
+            let v_new = v + a_new * t0;
+            next.qdd[c] = a_new;
+            next.qd[c] = v_new;
+            next.q[c] = q + v_new * t0;
+        }
+        self.cmd = next;
+        Ok(next)
+    }
+
+    fn current(&self) -> &Command {
+        &self.cmd
+    }
+
+    fn name(&self) -> &'static str {
+        "paper"
+    }
+}
+
+/// Jerk-limited online trajectory generation with the official `ruckig` crate.
+///
+/// Each cycle, Ruckig gets the last command as its current state and the executor's
+/// reference state for this cycle (position and the segment's velocity) as its target, and
+/// returns the first 1 ms of the time-optimal jerk-limited motion toward it: the classic
+/// online-trajectory-generation filter. (Targeting the next sampling point itself would need
+/// Ruckig's minimum-duration input, which the crate's Rust API does not expose; time-optimal
+/// motion would then arrive early and overshoot.) After the last point the target is the
+/// final configuration at rest.
+///
+/// Allocation: the `ruckig` crate's Rust wrapper copies its outputs into three new `Vec`s on
+/// every `update`; flexpath adds none (`tests/no_alloc.rs` counts exactly three).
+pub struct RuckigCompensator {
+    otg: Ruckig,
+    input: InputParameter,
+    output: OutputParameter,
+    cmd: Command,
+    cycle: u64,
+}
+
+impl std::fmt::Debug for RuckigCompensator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RuckigCompensator")
+            .field("cmd", &self.cmd)
+            .finish()
+    }
+}
+
+impl RuckigCompensator {
+    /// A compensator at rest at `q0` with the robot's `limits`.
+    pub fn new(limits: &JointLimits, q0: Joints) -> Self {
+        let mut input = InputParameter::new(7);
+        input.max_velocity = limits.qd_max_rad_s.map(|v| v * LIMIT_USE).to_vec();
+        input.max_acceleration = limits.qdd_max_rad_s2.map(|v| v * LIMIT_USE).to_vec();
+        input.max_jerk = limits.qddd_max_rad_s3.map(|v| v * LIMIT_USE).to_vec();
+        input.current_position = q0.to_vec();
+        input.target_position = q0.to_vec();
+        Self {
+            otg: Ruckig::new_direct(7, CYCLE_S),
+            input,
+            output: OutputParameter::new_direct(7),
+            cmd: Command {
+                q: q0,
+                ..Command::default()
+            },
+            cycle: 0,
+        }
+    }
+}
+
+impl Compensator for RuckigCompensator {
+    fn update(&mut self, tick: &Tick) -> Result<Command, Error> {
+        self.cycle += 1;
+        self.input.current_position.copy_from_slice(&self.cmd.q);
+        self.input.current_velocity.copy_from_slice(&self.cmd.qd);
+        self.input
+            .current_acceleration
+            .copy_from_slice(&self.cmd.qdd);
+        if tick.finished {
+            self.input.target_position.copy_from_slice(&tick.target);
+            self.input.target_velocity.fill(0.0);
+        } else {
+            self.input.target_position.copy_from_slice(&tick.q_ref);
+            // The DP may use the full velocity limit; Ruckig refuses targets above its own.
+            for c in 0..7 {
+                let vm = self.input.max_velocity[c] * (1.0 - 1e-9);
+                self.input.target_velocity[c] = tick.qd_ref[c].clamp(-vm, vm);
+            }
+        }
+        self.input.target_acceleration.fill(0.0);
+        match self.otg.update(&mut self.input, &mut self.output) {
+            RuckigResult::Working | RuckigResult::Finished => {}
+            other => {
+                let code = other as i32;
+                return Err(Error::Ruckig {
+                    code,
+                    cycle: self.cycle,
+                });
+            }
+        }
+        for c in 0..7 {
+            self.cmd.q[c] = self.output.new_position[c];
+            self.cmd.qd[c] = self.output.new_velocity[c];
+            self.cmd.qdd[c] = self.output.new_acceleration[c];
+        }
+        Ok(self.cmd)
+    }
+
+    fn current(&self) -> &Command {
+        &self.cmd
+    }
+
+    fn name(&self) -> &'static str {
+        "ruckig"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn accel_to_reach_solves_its_equation() {
+        for (v, vt, j) in [
+            (0.0, 1.0, 5000.0),
+            (1.0, -1.0, 3750.0),
+            (0.5, 0.5, 1e4),
+            (-2.0, 2.0, 7500.0),
+        ] {
+            let a = accel_to_reach(v, vt, j);
+            let f = v + a * CYCLE_S + a * a.abs() / (2.0 * j);
+            assert!((f - vt).abs() < 1e-9, "{v} {vt}: {f}");
+        }
+    }
+}

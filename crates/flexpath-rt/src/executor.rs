@@ -1,0 +1,211 @@
+//! The plan executor: per 1 ms cycle, an O(1) look-up in the policy and a linear
+//! interpolation, with the offset clamped to what the plan guarantees.
+
+use flexpath_core::plan::Plan;
+use flexpath_core::Joints;
+
+use crate::{Error, CYCLE_S};
+
+/// The offset read for the next sampling point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Offset {
+    /// Nothing arrived: the offset is held.
+    Missing,
+    /// An offset index `k` (`-o..=o`).
+    Index(i32),
+    /// A length along the normal, metres (quantized to the nearest grid offset).
+    Metres(f64),
+}
+
+/// What one cycle produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tick {
+    /// The cycle index after this step (time `cycle * 1 ms`).
+    pub cycle: u64,
+    /// Interpolated joint reference for this cycle (constant velocity between points), rad.
+    pub q_ref: Joints,
+    /// Its velocity (the segment's constant velocity), rad/s; zero after the end.
+    pub qd_ref: Joints,
+    /// Joint target at the end of the current segment (the next sampling point), rad.
+    pub target: Joints,
+    /// Velocity of the segment after it if the offset stays the same, rad/s (zero at the end).
+    pub next_qd: Joints,
+    /// Time left until the next sampling point, seconds (0 after the end).
+    pub remaining_s: f64,
+    /// The sampling point the current segment started at.
+    pub point: u32,
+    /// Offset index of the current segment's target.
+    pub offset_index: i32,
+    /// This cycle began a segment and consumed an offset.
+    pub new_segment: bool,
+    /// The offset read this cycle was clamped (a jump larger than `d`, or outside the range).
+    pub clamped: bool,
+    /// No valid offset arrived this cycle (missing or NaN): the previous one was held.
+    pub held: bool,
+    /// The path's last sampling point has been reached.
+    pub finished: bool,
+}
+
+/// Executes a plan: build once, call [`Executor::step`] every 1 ms.
+#[derive(Debug, Clone)]
+pub struct Executor<'p> {
+    plan: &'p Plan,
+    cycles_per_step: u32,
+    /// Node at the start of the current segment.
+    from: u32,
+    /// Node at its end.
+    to: u32,
+    /// Cycles done within the segment (0 = at the start, nothing consumed yet).
+    in_step: u32,
+    cycle: u64,
+    offset_lo_m: f64,
+    offset_step_m: f64,
+    finished: bool,
+    clamps: u64,
+    holds: u64,
+}
+
+impl<'p> Executor<'p> {
+    /// Prepares the execution of `plan` from its start node.
+    ///
+    /// # Errors
+    /// [`Error::Interval`] if the sampling interval is not a whole number of cycles,
+    /// [`Error::EmptyPlan`].
+    pub fn new(plan: &'p Plan) -> Result<Self, Error> {
+        let ratio = plan.grid.dt_s / CYCLE_S;
+        if (ratio - ratio.round()).abs() > 1e-6 || ratio < 1.0 {
+            return Err(Error::Interval {
+                dt_s: plan.grid.dt_s,
+            });
+        }
+        if plan.nodes.is_empty() {
+            return Err(Error::EmptyPlan);
+        }
+        let g = &plan.grid;
+        Ok(Self {
+            plan,
+            cycles_per_step: ratio.round() as u32,
+            from: plan.start,
+            to: plan.start,
+            in_step: 0,
+            cycle: 0,
+            offset_lo_m: g.offset_min_m,
+            offset_step_m: (g.offset_max_m - g.offset_min_m) / (2.0 * g.offset_steps as f64),
+            finished: plan.n() == 0,
+            clamps: 0,
+            holds: 0,
+        })
+    }
+
+    /// The joint configuration the robot must be at before the first step (the plan's start).
+    pub fn start_q(&self) -> Joints {
+        self.plan.nodes[self.plan.start as usize].q
+    }
+
+    /// The sampling point the robot is at or moving away from (the next offset read is for
+    /// the point after it).
+    pub fn point(&self) -> u32 {
+        self.plan.nodes[self.from as usize].i
+    }
+
+    /// Offsets clamped so far.
+    pub fn clamp_count(&self) -> u64 {
+        self.clamps
+    }
+
+    /// Offsets held so far (missing or NaN).
+    pub fn hold_count(&self) -> u64 {
+        self.holds
+    }
+
+    /// Number of 1 ms cycles from the start to the last sampling point.
+    pub fn path_cycles(&self) -> u64 {
+        self.plan.n() as u64 * u64::from(self.cycles_per_step)
+    }
+
+    /// Quantizes and clamps an offset read for the point after node `from`; returns
+    /// `(index, clamped, held)`.
+    fn next_index(&self, from: u32, offset: Offset) -> (i32, bool, bool) {
+        let node = self.plan.nodes[from as usize];
+        let o = self.plan.o();
+        let d = self.plan.d;
+        let wanted = match offset {
+            Offset::Missing => return (node.k, false, true),
+            Offset::Index(k) => k,
+            Offset::Metres(y) if y.is_finite() => {
+                let x = ((y - self.offset_lo_m) / self.offset_step_m).round() - f64::from(o);
+                // Saturate huge values instead of overflowing the cast.
+                x.clamp(-1e6, 1e6) as i32
+            }
+            Offset::Metres(_) => return (node.k, false, true),
+        };
+        let k = wanted.clamp(node.k - d, node.k + d).clamp(-o, o);
+        (k, k != wanted, false)
+    }
+
+    /// Advances one cycle. `offset` is consumed when a segment begins (every
+    /// `dt / 1 ms` cycles) and ignored otherwise. Never allocates, never panics.
+    pub fn step(&mut self, offset: Offset) -> Tick {
+        let nodes = &self.plan.nodes;
+        let dt = self.plan.grid.dt_s;
+        let (mut new_segment, mut clamped, mut held) = (false, false, false);
+        if !self.finished && self.in_step == 0 {
+            let (k, c, h) = self.next_index(self.from, offset);
+            clamped = c;
+            held = h;
+            self.clamps += u64::from(c);
+            self.holds += u64::from(h);
+            // The plan guarantees a successor for every k within d; fall back to holding the
+            // node's own offset if a corrupted plan lacks one (the verifier rules this out).
+            let node_k = nodes[self.from as usize].k;
+            self.to = self
+                .plan
+                .successor(self.from, k)
+                .or_else(|| self.plan.successor(self.from, node_k))
+                .unwrap_or(self.from);
+            new_segment = true;
+        }
+        self.cycle += 1;
+        let (a, b) = (&nodes[self.from as usize], &nodes[self.to as usize]);
+        let mut tick = Tick {
+            cycle: self.cycle,
+            q_ref: b.q,
+            qd_ref: [0.0; 7],
+            target: b.q,
+            next_qd: [0.0; 7],
+            remaining_s: 0.0,
+            point: a.i,
+            offset_index: b.k,
+            new_segment,
+            clamped,
+            held,
+            finished: self.finished,
+        };
+        if self.finished {
+            return tick;
+        }
+        self.in_step += 1;
+        let u = f64::from(self.in_step) / f64::from(self.cycles_per_step);
+        for c in 0..7 {
+            tick.q_ref[c] = a.q[c] + (b.q[c] - a.q[c]) * u;
+            tick.qd_ref[c] = (b.q[c] - a.q[c]) / dt;
+        }
+        tick.remaining_s = f64::from(self.cycles_per_step - self.in_step) * CYCLE_S;
+        // Velocity of the following segment if the offset stays as it is.
+        if let Some(after) = self.plan.successor(self.to, b.k) {
+            let nq = &nodes[after as usize].q;
+            for c in 0..7 {
+                tick.next_qd[c] = (nq[c] - b.q[c]) / dt;
+            }
+        }
+        if self.in_step == self.cycles_per_step {
+            self.in_step = 0;
+            self.from = self.to;
+            if nodes[self.from as usize].i as usize >= self.plan.n() {
+                self.finished = true;
+                tick.finished = true;
+            }
+        }
+        tick
+    }
+}

@@ -1,0 +1,50 @@
+//! # flexpath-rt
+//!
+//! The real-time half of flexpath: everything that runs inside the robot's 1 kHz loop.
+//!
+//! - [`executor::Executor`]: built once from a plan; each cycle it takes the newly read offset
+//!   (at sampling points), clamps it to what the plan guarantees, looks up the next node in the
+//!   policy (O(1)) and interpolates the joint reference at constant velocity.
+//! - [`compensation`]: the [`compensation::Compensator`] trait with the paper's Algorithm 2
+//!   ([`compensation::PaperCompensator`]) and jerk-limited online trajectory generation with
+//!   the official `ruckig` crate ([`compensation::RuckigCompensator`]), which keep the
+//!   commanded velocity, acceleration and jerk inside the robot's limits.
+//! - [`monitor::CommandMonitor`]: libfranka's view of a command stream (backward differences
+//!   of the commanded positions at 1 ms) checked against the limits.
+//! - [`sim`]: the loop against a simulated robot that follows the commanded positions.
+//!
+//! After construction, the executor, the paper compensator and the monitor allocate nothing
+//! and cannot panic on any input (`tests/no_alloc.rs`); the `ruckig` crate's Rust wrapper
+//! allocates three small vectors per update (see [`compensation::RuckigCompensator`]).
+
+pub mod compensation;
+pub mod executor;
+pub mod monitor;
+pub mod offsets;
+pub mod sim;
+
+/// The robot's communication period, seconds.
+pub const CYCLE_S: f64 = 0.001;
+
+/// Something the real-time path could not do (plain data: no heap, `Copy`).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// The plan's sampling interval is not a whole number of 1 ms cycles.
+    #[error("the plan's sampling interval {dt_s} s is not a whole number of 1 ms cycles")]
+    Interval {
+        /// The interval.
+        dt_s: f64,
+    },
+    /// The plan has no nodes.
+    #[error("the plan is empty")]
+    EmptyPlan,
+    /// Ruckig returned an error code for this cycle.
+    #[error("ruckig failed with code {code} at cycle {cycle}")]
+    Ruckig {
+        /// Ruckig's result code.
+        code: i32,
+        /// The cycle.
+        cycle: u64,
+    },
+}
