@@ -8,25 +8,32 @@ cargo build --release -q -p flexpath-cli
 bin=target/release/flexpath
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
-printf '| plan | offsets | compensator | finished | cycles over a limit | max error [m] | RMS error [m] | max interpolation [m] | max compensation [m] | p99 compute [us] |\n'
-printf '|---|---|---|---|---|---|---|---|---|---|\n'
-for m in 720 2880; do
-  $bin plan --q7-samples "$m" --out "$out/p.fxp" --json > "$out/plan.json"
+printf '| plan | offsets | compensator, interpolation | cycles over a limit | max error [m] | RMS error [m] | max error after 0.3 s [m] | max interpolation [m] | p99 compute [us] |\n'
+printf '|---|---|---|---|---|---|---|---|---|\n'
+for cfg in "720 10" "720 40"; do
+  set -- $cfg
+  m=$1
+  o=$2
+  $bin plan --q7-samples "$m" --offset-steps "$o" --out "$out/p.fxp" --json > "$out/plan.json"
   d=$(python3 -c "import json;print(json.load(open('$out/plan.json'))['d'])")
   runs=("--offsets zero")
-  for s in $(seq 1 "$d"); do runs+=("--offsets random --step $s --seed 1"); done
+  if [ "$o" = 10 ]; then steps=$(seq 1 "$d"); else steps="1 4 8 $d"; fi
+  for s in $steps; do runs+=("--offsets random --step $s --seed 1"); done
   runs+=("--offsets sine --amplitude 0.01 --period 4")
   for r in "${runs[@]}"; do
-    for c in paper ruckig; do
+    for ci in "paper manifold" "ruckig manifold" "paper joint" "ruckig joint"; do
+      set -- $ci
       # shellcheck disable=SC2086
-      $bin simulate "$out/p.fxp" $r --compensator "$c" --out "$out/s" --no-plots > /dev/null || true
-      python3 - "$m" "$d" "$out/s/summary.json" <<'PY'
+      $bin simulate "$out/p.fxp" $r --compensator "$1" --interpolation "$2" --out "$out/s" --no-plots > /dev/null || true
+      python3 - "$m" "$o" "$d" "$2" "$out/s/summary.json" <<'PY'
 import json, sys
-m, d, f = sys.argv[1], sys.argv[2], sys.argv[3]
+m, o, d, interp, f = sys.argv[1:6]
 s = json.load(open(f))
-print(f"| H, m = {m} (d = {d}) | {s['offsets']} | {s['compensator']} | {s['finished']} | {s['cycles_over_limit']} | "
-      f"{s['error']['max_m']:.2e} | {s['error']['rms_m']:.2e} | {s['interpolation_error']['max_m']:.2e} | "
-      f"{s['compensation_error']['max_m']:.2e} | {s['compute']['p99_us']:.1f} |")
+step = 40 / (2 * int(o))
+fin = "" if s["finished"] else " (did not finish)"
+print(f"| m = {m}, o = {o} ({step:g} mm steps), d = {d} | {s['offsets']} | {s['compensator']}, {interp}{fin} | "
+      f"{s['cycles_over_limit']} | {s['error']['max_m']:.2e} | {s['error']['rms_m']:.2e} | "
+      f"{s['steady_error']['max_m']:.2e} | {s['interpolation_error']['max_m']:.2e} | {s['compute']['p99_us']:.1f} |")
 PY
     done
   done

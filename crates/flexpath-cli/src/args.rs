@@ -44,6 +44,14 @@ pub(crate) enum CompensatorArg {
     Ruckig,
 }
 
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub(crate) enum InterpolationArg {
+    /// Linear in joint space between nodes.
+    Joint,
+    /// On the self-motion manifold (IK per cycle).
+    Manifold,
+}
+
 #[derive(Debug, Args)]
 pub(crate) struct SimulateArgs {
     /// The plan file.
@@ -71,6 +79,14 @@ pub(crate) struct SimulateArgs {
     /// Motion compensation.
     #[arg(long, value_enum, default_value = "paper")]
     pub(crate) compensator: CompensatorArg,
+    /// Joint reference between sampling points: `manifold` (q7 filtered, joints 1-6 by IK of
+    /// the interpolated pose; with `paper`, the compensator tracks this reference) or `joint`
+    /// (linear between nodes, and `paper` aims at the next sampling point: the paper's own).
+    #[arg(long, value_enum, default_value = "manifold")]
+    pub(crate) interpolation: InterpolationArg,
+    /// Time constant of the q7 filter for `--interpolation manifold`, seconds.
+    #[arg(long, default_value_t = 0.05)]
+    pub(crate) q7_filter: f64,
     /// Output directory.
     #[arg(long, short, default_value = "flexpath-sim")]
     pub(crate) out: PathBuf,

@@ -6,11 +6,13 @@ use anyhow::{bail, Context, Result};
 use flexpath_core::plan::Plan;
 use flexpath_core::RobotModel;
 use flexpath_report::run::{analyse, draw_run, summarize, write_csv, RunSummary};
-use flexpath_rt::compensation::{Compensator, PaperCompensator, RuckigCompensator};
-use flexpath_rt::executor::Offset;
+use flexpath_rt::compensation::{
+    Compensator, PaperCompensator, RuckigCompensator, TRACKING_HORIZON_S,
+};
+use flexpath_rt::executor::{Interpolation, Offset};
 use flexpath_rt::{offsets, sim};
 
-use crate::args::{CompensatorArg, SimulateArgs};
+use crate::args::{CompensatorArg, InterpolationArg, SimulateArgs};
 
 fn read_offset_file(plan: &Plan, path: &Path) -> Result<Vec<Offset>> {
     let text = std::fs::read_to_string(path)
@@ -95,15 +97,27 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: &RobotModel) -> Result<RunSu
     plan.check_robot(model)?;
     let (seq, label) = offsets_for(a, &plan)?;
     let q0 = plan.nodes[plan.start as usize].q;
+    let manifold = matches!(a.interpolation, InterpolationArg::Manifold);
     let mut comp: Box<dyn Compensator> = match a.compensator {
+        CompensatorArg::Paper if manifold => {
+            Box::new(PaperCompensator::new(model.limits(), q0).tracking(TRACKING_HORIZON_S))
+        }
         CompensatorArg::Paper => Box::new(PaperCompensator::new(model.limits(), q0)),
         CompensatorArg::Ruckig => Box::new(RuckigCompensator::new(model.limits(), q0)),
     };
-    let run = sim::simulate(
+    let interpolation = if manifold {
+        Interpolation::Manifold {
+            q7_time_constant_s: a.q7_filter,
+        }
+    } else {
+        Interpolation::Joint
+    };
+    let run = sim::simulate_with(
         &plan,
         model.limits(),
         comp.as_mut(),
         &mut sim::sequence(&seq),
+        interpolation,
     )?;
     let errors = analyse(&plan, model, &run);
     std::fs::create_dir_all(&a.out)
@@ -149,8 +163,9 @@ pub(crate) fn print_summary(s: &RunSummary, out: &Path) {
         worst(&s.max_ratio.qddd)
     );
     println!(
-        "  position error: max {:.3e} m, RMS {:.3e} m (interpolation max {:.3e}, compensation max {:.3e})",
-        s.error.max_m, s.error.rms_m, s.interpolation_error.max_m, s.compensation_error.max_m
+        "  position error: max {:.3e} m, RMS {:.3e} m (interpolation max {:.3e}, compensation max {:.3e}); \
+         without the first and last 0.3 s: max {:.3e} m",
+        s.error.max_m, s.error.rms_m, s.interpolation_error.max_m, s.compensation_error.max_m, s.steady_error.max_m
     );
     println!(
         "  offsets clamped {}, held {}; compute per cycle: median {:.2} us, p99 {:.2} us, max {:.2} us",

@@ -331,9 +331,11 @@ impl FrankaIk {
         Ok(out)
     }
 
-    /// [`FrankaIk::solve_near`] for a pose already known to be valid (finite, proper
-    /// rotation) and a q7 inside the limits: the planner checks its path once, not per call.
-    pub(crate) fn solve_near_prevalidated(
+    /// [`FrankaIk::solve_near`] without the input checks, for a pose already known to be
+    /// valid (finite, a proper rotation) and finite arguments: the planner checks its path
+    /// once, not per call. q7 is clamped into joint 7's limits. A non-rotation gives
+    /// meaningless (but finite or empty) results, never a panic.
+    pub fn solve_near_unchecked(
         &self,
         base_from_target: &Pose,
         q7_rad: f64,

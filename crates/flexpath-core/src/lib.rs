@@ -28,6 +28,8 @@ pub mod robot;
 pub mod verify;
 
 pub use error::{Error, Result};
+/// The linear-algebra crate of the public API (poses, Jacobians), re-exported.
+pub use nalgebra;
 pub use pose::Pose;
 pub use robot::RobotModel;
 

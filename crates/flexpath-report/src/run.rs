@@ -123,6 +123,9 @@ pub struct ComputeStats {
     pub max_us: f64,
 }
 
+/// Length of the start and end windows left out of [`RunSummary::steady_error`], seconds.
+pub const TRANSIENT_S: f64 = 0.3;
+
 /// `summary.json`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunSummary {
@@ -142,6 +145,10 @@ pub struct RunSummary {
     pub cycles_over_limit: u64,
     /// Total Cartesian error.
     pub error: ErrorStats,
+    /// The error without the first and last [`TRANSIENT_S`] seconds of the path (the paper
+    /// circle starts and ends at full speed, which a robot starting and ending at rest cannot
+    /// follow exactly).
+    pub steady_error: ErrorStats,
     /// Interpolation part.
     pub interpolation_error: ErrorStats,
     /// Compensation part.
@@ -150,6 +157,9 @@ pub struct RunSummary {
     pub clamps: u64,
     /// Offsets held (missing or NaN).
     pub holds: u64,
+    /// Cycles whose manifold interpolation fell back to the unfiltered q7 or to joint
+    /// interpolation.
+    pub manifold_fallbacks: u64,
     /// Compute time per cycle (executor, compensator, monitor).
     pub compute: ComputeStats,
     /// The fault that stopped the run, if any.
@@ -196,10 +206,20 @@ pub fn summarize(
         max_ratio: u,
         cycles_over_limit: run.violation_cycles,
         error: stats(errors.iter().map(|e| e.error_m)),
+        steady_error: stats(
+            run.log
+                .iter()
+                .zip(errors)
+                .filter(|(c, _)| {
+                    c.t_s >= TRANSIENT_S && c.t_s <= plan.path[plan.n()].t_s - TRANSIENT_S
+                })
+                .map(|(_, e)| e.error_m),
+        ),
         interpolation_error: stats(errors.iter().map(|e| e.interpolation_m)),
         compensation_error: stats(errors.iter().map(|e| e.compensation_m)),
         clamps: run.clamps,
         holds: run.holds,
+        manifold_fallbacks: run.manifold_fallbacks,
         compute: ComputeStats {
             median_us: pick(0.5),
             p99_us: pick(0.99),

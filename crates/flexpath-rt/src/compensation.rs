@@ -11,6 +11,10 @@ use crate::{Error, CYCLE_S};
 /// Fraction of each limit the compensators aim for, so that rounding never crosses the limit.
 pub const LIMIT_USE: f64 = 0.995;
 
+/// Position-correction horizon of [`PaperCompensator::tracking`] that flexpath uses with
+/// the manifold interpolation, seconds.
+pub const TRACKING_HORIZON_S: f64 = 0.03;
+
 /// Time constant of the final approach after the last sampling point, seconds.
 pub const SETTLE_S: f64 = 0.05;
 
@@ -76,6 +80,9 @@ fn accel_to_reach(v: f64, v_target: f64, jerk: f64) -> f64 {
 /// planner's (DESIGN.md section 6). Allocation-free.
 #[derive(Debug, Clone)]
 pub struct PaperCompensator {
+    /// `Some(horizon)`: track the per-cycle reference, `qd_d = qd_ref + (q_ref - q) / horizon`
+    /// (for the manifold interpolation); `None`: aim at the next sampling point (Algorithm 2).
+    tracking_horizon_s: Option<f64>,
     v_max: Joints,
     a_max: Joints,
     j_max: Joints,
@@ -86,6 +93,7 @@ impl PaperCompensator {
     /// A compensator at rest at `q0` with the robot's `limits`.
     pub fn new(limits: &JointLimits, q0: Joints) -> Self {
         Self {
+            tracking_horizon_s: None,
             v_max: limits.qd_max_rad_s.map(|v| v * LIMIT_USE),
             a_max: limits.qdd_max_rad_s2.map(|v| v * LIMIT_USE),
             j_max: limits.qddd_max_rad_s3.map(|v| v * LIMIT_USE),
@@ -94,6 +102,17 @@ impl PaperCompensator {
                 ..Command::default()
             },
         }
+    }
+}
+
+impl PaperCompensator {
+    /// Tracks the executor's per-cycle reference instead of aiming at the next sampling point:
+    /// desired velocity `qd_ref + (q_ref - q) / horizon_s`, then the same jerk, acceleration and
+    /// cautionary-velocity limiting. Use it with [`crate::executor::Interpolation::Manifold`].
+    #[must_use]
+    pub fn tracking(mut self, horizon_s: f64) -> Self {
+        self.tracking_horizon_s = Some(horizon_s.max(CYCLE_S));
+        self
     }
 }
 
@@ -109,7 +128,11 @@ impl Compensator for PaperCompensator {
         for c in 0..7 {
             let (q, v, a) = (self.cmd.q[c], self.cmd.qd[c], self.cmd.qdd[c]);
             let (vm, am, jm) = (self.v_max[c], self.a_max[c], self.j_max[c]);
-            let v_des = ((tick.target[c] - q) / t_r).clamp(-vm, vm);
+            let v_des = match self.tracking_horizon_s {
+                Some(h) if !tick.finished => tick.qd_ref[c] + (tick.q_ref[c] - q) / h,
+                _ => (tick.target[c] - q) / t_r,
+            }
+            .clamp(-vm, vm);
             let a_goal = accel_to_reach(v, v_des, jm);
             // Hard: jerk and acceleration limits.
             let lo = (a - jm * t0).max(-am);

@@ -1,8 +1,10 @@
 //! The plan executor: per 1 ms cycle, an O(1) look-up in the policy and a linear
 //! interpolation, with the offset clamped to what the plan guarantees.
 
+use flexpath_core::ik::FrankaIk;
+use flexpath_core::nalgebra::{UnitQuaternion, Vector3};
 use flexpath_core::plan::Plan;
-use flexpath_core::Joints;
+use flexpath_core::{Joints, Pose, RobotModel};
 
 use crate::{Error, CYCLE_S};
 
@@ -46,10 +48,39 @@ pub struct Tick {
     pub finished: bool,
 }
 
+/// How the joint reference is formed between sampling points.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Interpolation {
+    /// Linear in joint space between the plan's nodes (constant joint velocity), as the paper.
+    Joint,
+    /// On the self-motion manifold: q7 follows the nodes' q7 through a critically damped
+    /// second-order filter with this time constant, and joints 1-6 come from the IK of the
+    /// interpolated target pose at that q7 (on the node's branch), so the reference is exact in
+    /// Cartesian space at every cycle and free of the q7 grid's staircase. Falls back to
+    /// [`Interpolation::Joint`] for a cycle whose IK has no solution on the branch.
+    Manifold {
+        /// Filter time constant, seconds.
+        q7_time_constant_s: f64,
+    },
+}
+
+#[derive(Debug, Clone)]
+struct ManifoldState {
+    ik: FrankaIk,
+    omega: f64,
+    q7: f64,
+    q7_rate: f64,
+    rot_from: UnitQuaternion<f64>,
+    rot_to: UnitQuaternion<f64>,
+    prev_q: Joints,
+    fallbacks: u64,
+}
+
 /// Executes a plan: build once, call [`Executor::step`] every 1 ms.
 #[derive(Debug, Clone)]
 pub struct Executor<'p> {
     plan: &'p Plan,
+    manifold: Option<ManifoldState>,
     cycles_per_step: u32,
     /// Node at the start of the current segment.
     from: u32,
@@ -84,6 +115,7 @@ impl<'p> Executor<'p> {
         let g = &plan.grid;
         Ok(Self {
             plan,
+            manifold: None,
             cycles_per_step: ratio.round() as u32,
             from: plan.start,
             to: plan.start,
@@ -95,6 +127,36 @@ impl<'p> Executor<'p> {
             clamps: 0,
             holds: 0,
         })
+    }
+
+    /// Prepares the execution with the given interpolation.
+    ///
+    /// # Errors
+    /// As [`Executor::new`]; [`Error::EmptyPlan`] also if the plan's robot description is
+    /// not usable by the IK (manifold interpolation).
+    pub fn with_interpolation(plan: &'p Plan, interpolation: Interpolation) -> Result<Self, Error> {
+        let mut e = Self::new(plan)?;
+        if let Interpolation::Manifold { q7_time_constant_s } = interpolation {
+            let model = RobotModel::new(plan.robot.clone()).map_err(|_| Error::EmptyPlan)?;
+            let ik = FrankaIk::new(&model).map_err(|_| Error::EmptyPlan)?;
+            let q0 = e.start_q();
+            e.manifold = Some(ManifoldState {
+                ik,
+                omega: 1.0 / q7_time_constant_s.max(1e-3),
+                q7: q0[6],
+                q7_rate: 0.0,
+                rot_from: UnitQuaternion::identity(),
+                rot_to: UnitQuaternion::identity(),
+                prev_q: q0,
+                fallbacks: 0,
+            });
+        }
+        Ok(e)
+    }
+
+    /// Cycles whose manifold IK had no solution and used joint interpolation instead.
+    pub fn manifold_fallbacks(&self) -> u64 {
+        self.manifold.as_ref().map_or(0, |m| m.fallbacks)
     }
 
     /// The joint configuration the robot must be at before the first step (the plan's start).
@@ -164,6 +226,13 @@ impl<'p> Executor<'p> {
                 .or_else(|| self.plan.successor(self.from, node_k))
                 .unwrap_or(self.from);
             new_segment = true;
+            if let Some(m) = &mut self.manifold {
+                let (a, b) = (&nodes[self.from as usize], &nodes[self.to as usize]);
+                let pa = &self.plan.path[a.i as usize].base_from_target.rotation;
+                let pb = &self.plan.path[b.i as usize].base_from_target.rotation;
+                m.rot_from = UnitQuaternion::from_rotation_matrix(pa);
+                m.rot_to = UnitQuaternion::from_rotation_matrix(pb);
+            }
         }
         self.cycle += 1;
         let (a, b) = (&nodes[self.from as usize], &nodes[self.to as usize]);
@@ -191,6 +260,55 @@ impl<'p> Executor<'p> {
             tick.qd_ref[c] = (b.q[c] - a.q[c]) / dt;
         }
         tick.remaining_s = f64::from(self.cycles_per_step - self.in_step) * CYCLE_S;
+        if let Some(m) = &mut self.manifold {
+            // q7 through a critically damped filter of the joint-interpolated q7.
+            let w = m.omega;
+            let acc = w * w * (tick.q_ref[6] - m.q7) - 2.0 * w * m.q7_rate;
+            m.q7_rate += acc * CYCLE_S;
+            m.q7 += m.q7_rate * CYCLE_S;
+            // The target pose at this cycle: nominal pose interpolated (position linearly,
+            // rotation by slerp) plus the offset interpolated along the interpolated normal.
+            let (pa, pb) = (&self.plan.path[a.i as usize], &self.plan.path[b.i as usize]);
+            let p = pa
+                .base_from_target
+                .translation
+                .vector
+                .lerp(&pb.base_from_target.translation.vector, u);
+            let nrm: Vector3<f64> = pa.normal.lerp(&pb.normal, u);
+            let nrm = nrm / nrm.norm().max(1e-12);
+            let y = self.plan.grid.offset_m(a.k) * (1.0 - u) + self.plan.grid.offset_m(b.k) * u;
+            let rot = m.rot_from.slerp(&m.rot_to, u).to_rotation_matrix();
+            let pose = Pose::from_parts((p + nrm * y).into(), rot);
+            let branch = b.branch;
+            let solve = |q7: f64| {
+                m.ik.solve_near_unchecked(&pose, q7, tick.q_ref[0])
+                    .into_iter()
+                    .find(|s| s.branch.id() == branch)
+            };
+            // The filtered q7 first; if the pose has no solution there on this branch (the
+            // filter lags into an infeasible q7), the unfiltered q7, which pulls the filter
+            // back; joint interpolation only if both fail or the segment changes branch.
+            let found = if a.branch == b.branch {
+                solve(m.q7).or_else(|| {
+                    m.fallbacks += 1;
+                    let s = solve(tick.q_ref[6]);
+                    if s.is_some() {
+                        m.q7 = tick.q_ref[6];
+                    }
+                    s
+                })
+            } else {
+                m.fallbacks += 1;
+                None
+            };
+            if let Some(s) = found {
+                for c in 0..7 {
+                    tick.qd_ref[c] = (s.q[c] - m.prev_q[c]) / CYCLE_S;
+                }
+                tick.q_ref = s.q;
+            }
+            m.prev_q = tick.q_ref;
+        }
         // Velocity of the following segment if the offset stays as it is.
         if let Some(after) = self.plan.successor(self.to, b.k) {
             let nq = &nodes[after as usize].q;

@@ -8,7 +8,7 @@ use flexpath_core::robot::JointLimits;
 use flexpath_core::Joints;
 
 use crate::compensation::Compensator;
-use crate::executor::{Executor, Offset};
+use crate::executor::{Executor, Interpolation, Offset};
 use crate::monitor::CommandMonitor;
 use crate::Error;
 
@@ -59,6 +59,8 @@ pub struct RunResult {
     pub violation_cycles: u64,
     /// The compensator's fault, if it stopped the run.
     pub fault: Option<Error>,
+    /// Cycles whose manifold interpolation fell back (see [`Interpolation::Manifold`]).
+    pub manifold_fallbacks: u64,
 }
 
 /// Runs `plan` to the end against a robot that follows the commands. Every cycle,
@@ -73,7 +75,21 @@ pub fn simulate(
     compensator: &mut dyn Compensator,
     offsets: &mut dyn FnMut(u32, u64) -> Offset,
 ) -> Result<RunResult, Error> {
-    let mut exec = Executor::new(plan)?;
+    simulate_with(plan, limits, compensator, offsets, Interpolation::Joint)
+}
+
+/// [`simulate`] with a choice of interpolation.
+///
+/// # Errors
+/// As [`simulate`].
+pub fn simulate_with(
+    plan: &Plan,
+    limits: &JointLimits,
+    compensator: &mut dyn Compensator,
+    offsets: &mut dyn FnMut(u32, u64) -> Offset,
+    interpolation: Interpolation,
+) -> Result<RunResult, Error> {
+    let mut exec = Executor::with_interpolation(plan, interpolation)?;
     let q0 = exec.start_q();
     let mut monitor = CommandMonitor::new(*limits, q0);
     let settle_cycles = (MAX_SETTLE_S / crate::CYCLE_S) as u64;
@@ -132,6 +148,7 @@ pub fn simulate(
         holds: exec.hold_count(),
         violation_cycles,
         fault,
+        manifold_fallbacks: exec.manifold_fallbacks(),
     })
 }
 

@@ -8,8 +8,10 @@ use std::cell::Cell;
 use flexpath_core::path::Path;
 use flexpath_core::plan::{plan, GridSpec, NoProgress, PlanConfig};
 use flexpath_core::RobotModel;
-use flexpath_rt::compensation::{Compensator, PaperCompensator, RuckigCompensator};
-use flexpath_rt::executor::{Executor, Offset};
+use flexpath_rt::compensation::{
+    Compensator, PaperCompensator, RuckigCompensator, TRACKING_HORIZON_S,
+};
+use flexpath_rt::executor::{Executor, Interpolation, Offset};
 use flexpath_rt::monitor::CommandMonitor;
 use flexpath_rt::offsets;
 

@@ -6,8 +6,10 @@ use std::sync::OnceLock;
 use flexpath_core::path::Path;
 use flexpath_core::plan::{plan, GridSpec, NoProgress, Plan, PlanConfig};
 use flexpath_core::RobotModel;
-use flexpath_rt::compensation::{Compensator, PaperCompensator, RuckigCompensator};
-use flexpath_rt::executor::{Executor, Offset};
+use flexpath_rt::compensation::{
+    Compensator, PaperCompensator, RuckigCompensator, TRACKING_HORIZON_S,
+};
+use flexpath_rt::executor::{Executor, Interpolation, Offset};
 use flexpath_rt::{offsets, sim};
 
 /// The paper circle at dt = 10 ms with 360 q7 samples (d = 1), planned once per test binary.
@@ -25,14 +27,38 @@ fn circle_plan() -> &'static Plan {
 }
 
 fn run(plan: &Plan, seq: &[Offset], which: &str) -> sim::RunResult {
+    run_with(plan, seq, which, Interpolation::Joint)
+}
+
+fn run_with(
+    plan: &Plan,
+    seq: &[Offset],
+    which: &str,
+    interpolation: Interpolation,
+) -> sim::RunResult {
     let model = RobotModel::panda();
     let q0 = plan.nodes[plan.start as usize].q;
+    let manifold = matches!(interpolation, Interpolation::Manifold { .. });
     let mut comp: Box<dyn Compensator> = match which {
+        "paper" if manifold => {
+            Box::new(PaperCompensator::new(model.limits(), q0).tracking(TRACKING_HORIZON_S))
+        }
         "paper" => Box::new(PaperCompensator::new(model.limits(), q0)),
         _ => Box::new(RuckigCompensator::new(model.limits(), q0)),
     };
-    sim::simulate(plan, model.limits(), comp.as_mut(), &mut sim::sequence(seq)).unwrap()
+    sim::simulate_with(
+        plan,
+        model.limits(),
+        comp.as_mut(),
+        &mut sim::sequence(seq),
+        interpolation,
+    )
+    .unwrap()
 }
+
+const MANIFOLD: Interpolation = Interpolation::Manifold {
+    q7_time_constant_s: 0.05,
+};
 
 fn assert_clean(r: &sim::RunResult, what: &str) {
     assert!(r.fault.is_none(), "{what}: {:?}", r.fault);
@@ -58,10 +84,15 @@ fn every_offset_kind_finishes_inside_the_limits_with_both_compensators() {
     for seed in 1..=4 {
         cases.push((format!("random seed {seed}"), offsets::random(p, p.d, seed)));
     }
-    for which in ["paper", "ruckig"] {
+    for (which, interp) in [
+        ("paper", Interpolation::Joint),
+        ("ruckig", Interpolation::Joint),
+        ("paper", MANIFOLD),
+        ("ruckig", MANIFOLD),
+    ] {
         for (name, seq) in &cases {
-            let r = run(p, seq, which);
-            assert_clean(&r, &format!("{which}, {name}"));
+            let r = run_with(p, seq, which, interp);
+            assert_clean(&r, &format!("{which}, {interp:?}, {name}"));
             assert_eq!(
                 r.clamps, 0,
                 "{which}, {name}: generated offsets never need clamping"
@@ -145,4 +176,49 @@ fn the_reference_passes_through_the_plan_nodes_at_sampling_points() {
     }
     let t = exec.step(Offset::Index(3));
     assert!(t.finished && t.qd_ref == [0.0; 7]);
+}
+
+#[test]
+fn manifold_reference_is_exact_in_cartesian_space_and_tracks_closely() {
+    // The headline grid H (720 q7 samples).
+    let model = RobotModel::panda();
+    let path = Path::paper_circle(10.0, 0.01).unwrap();
+    let cfg = PlanConfig {
+        grid: GridSpec {
+            q7_samples: 720,
+            ..GridSpec::default()
+        },
+        ..PlanConfig::default()
+    };
+    let p = &plan(&model, &path, &cfg, &mut NoProgress).unwrap().0;
+    let model = RobotModel::panda();
+    let r = run_with(p, &offsets::zero(p), "paper", MANIFOLD);
+    assert_clean(&r, "manifold zero");
+    assert_eq!(r.manifold_fallbacks, 0);
+    // Away from the start and end (the path begins and ends at full speed), the commanded
+    // flange stays within 0.2 mm of the nominal path at zero offset.
+    let t_end = p.path[p.n()].t_s;
+    let mut worst = 0.0f64;
+    for c in r.log.iter().filter(|c| c.t_s > 0.3 && c.t_s < t_end - 0.3) {
+        let i = ((c.t_s / p.grid.dt_s).floor() as usize).min(p.n() - 1);
+        let u = (c.t_s - p.path[i].t_s) / p.grid.dt_s;
+        let expected = p.path[i]
+            .base_from_target
+            .translation
+            .vector
+            .lerp(&p.path[i + 1].base_from_target.translation.vector, u);
+        let reference = flexpath_core::kinematics::fk(&model, &c.q_ref)
+            .translation
+            .vector;
+        assert!(
+            (reference - expected).norm() < 1e-9,
+            "reference off the path at t = {}",
+            c.t_s
+        );
+        let actual = flexpath_core::kinematics::fk(&model, &c.q)
+            .translation
+            .vector;
+        worst = worst.max((actual - expected).norm());
+    }
+    assert!(worst < 2e-4, "steady tracking error {worst:.2e} m");
 }

@@ -129,9 +129,7 @@ impl GridContext {
     ) -> (u8, CellClass) {
         let pose = self.points[i].adjusted(self.offsets_m[kk]);
         // Poses were validated once in `new`; q7 samples lie inside joint 7's limits.
-        let sols = self
-            .ik
-            .solve_near_prevalidated(&pose, self.q7_values[j], 0.0);
+        let sols = self.ik.solve_near_unchecked(&pose, self.q7_values[j], 0.0);
         let mut mask = 0u8;
         let mut class = CellClass::NoIk;
         for s in &sols {
