@@ -84,6 +84,24 @@ fn per_cycle_calls_do_not_allocate() {
     );
     assert!(exec.clamp_count() >= 1 && exec.hold_count() >= 2);
 
+    // The manifold interpolation (an IK per cycle) with the tracking compensator.
+    let manifold = Interpolation::Manifold {
+        q7_time_constant_s: 0.05,
+    };
+    let mut exec = Executor::with_interpolation(&p, manifold).unwrap();
+    let mut paper = PaperCompensator::new(model.limits(), q0).tracking(TRACKING_HORIZON_S);
+    let before = count();
+    for _ in 0..cycles {
+        let point = exec.point() as usize;
+        let tick = exec.step(seq.get(point).copied().unwrap_or(Offset::Missing));
+        std::hint::black_box(paper.update(&tick).unwrap());
+    }
+    assert_eq!(
+        count() - before,
+        0,
+        "manifold executor + tracking compensator allocated"
+    );
+
     // The ruckig crate's Rust wrapper copies new_position/velocity/acceleration into fresh
     // Vecs on every update: exactly three allocations per cycle, none of them flexpath's.
     let mut exec = Executor::new(&p).unwrap();
