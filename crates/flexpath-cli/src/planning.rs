@@ -192,8 +192,8 @@ pub(crate) fn print_summary(s: &PlanSummary) {
         st.nodes_built, st.nodes_live, st.nodes_kept
     );
     println!(
-        "  time: {:.2} s total = {:.2} s backward (of which IK {:.2} s) + {:.2} s forward; total / IK = {:.2}",
-        st.total_s, st.backward_s, st.ik_s, st.forward_s, s.ik_ratio
+        "  time: {:.2} s total = {:.2} s backward (IK {:.2} s, DP {:.2} s, storing live nodes {:.2} s) + {:.2} s forward; total / IK = {:.2}",
+        st.total_s, st.backward_s, st.ik_s, st.dp_s, st.store_s, st.forward_s, s.ik_ratio
     );
     if let Some(m) = s.peak_rss_mib {
         println!("  peak resident memory: {m:.0} MiB");

@@ -88,8 +88,9 @@ impl LiveStore {
     }
 }
 
-/// `max L'` over the velocity-feasible successors of `q` (at cell `j`) among the nodes of
-/// offset row `kp` of the next layer; `-1` if there is none.
+/// `min(cap, max L')` over the velocity-feasible successors of `q` (at cell `j`) among the
+/// nodes of offset row `kp` of the next layer; `-1` if there is none. The scan stops as soon
+/// as a successor reaches `cap`: the caller only uses the value through a minimum with it.
 #[inline]
 fn best_successor(
     ctx: &GridContext,
@@ -98,6 +99,7 @@ fn best_successor(
     j: usize,
     next: &Layer,
     l_next: &[i8],
+    cap: i8,
 ) -> i8 {
     let mut best = -1i8;
     for jp in ctx.window_of(j) {
@@ -110,8 +112,8 @@ fn best_successor(
             let lp = l_next[slot];
             if lp > best && ctx.edge_ok(q, &next.q[slot]) {
                 best = lp;
-                if best == ctx.d_sat {
-                    return best;
+                if best >= cap {
+                    return cap;
                 }
             }
         }
@@ -123,7 +125,7 @@ fn best_successor(
 /// `-1` if no live successor at the same offset, else the largest `t <= D` with
 /// `min over k' in [k - t, k + t] of B(k') >= t`, scanning `t` upwards.
 fn node_l(ctx: &GridContext, q: &Joints, kk: usize, j: usize, next: &Layer, l_next: &[i8]) -> i8 {
-    let b0 = best_successor(ctx, q, kk, j, next, l_next);
+    let b0 = best_successor(ctx, q, kk, j, next, l_next, ctx.d_sat);
     if b0 < 0 {
         return -1;
     }
@@ -133,13 +135,13 @@ fn node_l(ctx: &GridContext, q: &Joints, kk: usize, j: usize, next: &Layer, l_ne
         let tn = t + 1;
         let step = tn as usize;
         if kk >= step {
-            run_min = run_min.min(best_successor(ctx, q, kk - step, j, next, l_next));
+            run_min = run_min.min(best_successor(ctx, q, kk - step, j, next, l_next, run_min));
             if run_min < tn {
                 return t;
             }
         }
         if kk + step < ctx.n_offsets {
-            run_min = run_min.min(best_successor(ctx, q, kk + step, j, next, l_next));
+            run_min = run_min.min(best_successor(ctx, q, kk + step, j, next, l_next, run_min));
         }
         if run_min < tn {
             return t;
@@ -189,6 +191,8 @@ pub(super) fn backward(
     let mut next = Layer::new(ctx);
     let mut cur = Layer::new(ctx);
     let mut ik_time = 0.0;
+    let mut dp_time = 0.0;
+    let mut store_time = 0.0;
     progress.start("IK grid and dynamic program", ctx.n_points as u64);
 
     let t = Instant::now();
@@ -219,6 +223,7 @@ pub(super) fn backward(
             return Err(first_failure(ctx, i, e));
         }
         stats.nodes_built += cur.count();
+        let t_dp = Instant::now();
         let mut l_cur = vec![-1i8; slots];
         let l_next = &l[i + 1];
         let (cur_ref, next_ref) = (&cur, &next);
@@ -231,8 +236,11 @@ pub(super) fn backward(
                 out[b] = node_l(ctx, &cur_ref.q[cell * B + b], kk, j, next_ref, l_next);
             }
         });
+        dp_time += t_dp.elapsed().as_secs_f64();
+        let t_store = Instant::now();
         live.push_layer(i, &cur, &l_cur);
         l[i] = l_cur;
+        store_time += t_store.elapsed().as_secs_f64();
         std::mem::swap(&mut cur, &mut next);
         progress.advance((n - i + 1) as u64);
     }
@@ -244,6 +252,8 @@ pub(super) fn backward(
     let d_max = l[0][row].iter().copied().max().unwrap_or(-1);
     stats.ik_calls = stats.grid_cells;
     stats.ik_s = ik_time;
+    stats.dp_s = dp_time;
+    stats.store_s = store_time;
     stats.nodes_live = l.iter().flatten().filter(|&&v| v >= 0).count() as u64;
     if d_max < 0 && strict {
         return Err(diagnose_no_plan(ctx, &layer0));

@@ -435,6 +435,10 @@ pub struct PlanStats {
     pub backward_s: f64,
     /// Of which evaluating the grid's IK, seconds (summed over threads / thread count).
     pub ik_s: f64,
+    /// Of which computing `L` (the dynamic program proper), seconds.
+    pub dp_s: f64,
+    /// Of which keeping the live nodes' joint vectors, seconds.
+    pub store_s: f64,
     /// Time of the forward pass (policy), seconds.
     pub forward_s: f64,
     /// Total, seconds.
