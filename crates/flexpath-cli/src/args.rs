@@ -34,6 +34,52 @@ pub(crate) enum Command {
     Map(MapArgs),
     /// Run a plan at 1 kHz against a simulated robot: CSV log, summary.json and figures.
     Simulate(SimulateArgs),
+    /// The baseline: an online Cartesian follower (damped least squares, no look-ahead) along
+    /// the plan's path from the plan's start, stopped at the first limit it would break.
+    Baseline(BaselineArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub(crate) enum NullSpaceArg {
+    /// Minimum-norm joint velocities.
+    None,
+    /// Pull the joints toward the middle of their ranges.
+    Center,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct BaselineArgs {
+    /// The plan file (its path, offsets grid and start configuration are used).
+    pub(crate) plan: PathBuf,
+    #[command(flatten)]
+    pub(crate) robot: RobotSelect,
+    /// Offsets, as for `simulate`.
+    #[arg(long, default_value = "zero")]
+    pub(crate) offsets: String,
+    /// Seed of `random`.
+    #[arg(long, default_value_t = 1)]
+    pub(crate) seed: u64,
+    /// Largest step of `random`.
+    #[arg(long)]
+    pub(crate) step: Option<i32>,
+    /// Amplitude of `sine`, metres.
+    #[arg(long, default_value_t = 0.01)]
+    pub(crate) amplitude: f64,
+    /// Period of `sine`, seconds.
+    #[arg(long, default_value_t = 4.0)]
+    pub(crate) period: f64,
+    /// Slow the path by this factor (>= 1).
+    #[arg(long, default_value_t = 1.0)]
+    pub(crate) time_scale: f64,
+    /// Ramp the path speed in over this many seconds of path time (0: full speed at once).
+    #[arg(long, default_value_t = 0.0)]
+    pub(crate) ramp: f64,
+    /// Null-space term.
+    #[arg(long, value_enum, default_value = "none")]
+    pub(crate) nullspace: NullSpaceArg,
+    /// Output directory.
+    #[arg(long, short, default_value = "flexpath-baseline")]
+    pub(crate) out: PathBuf,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]

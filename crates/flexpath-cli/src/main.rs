@@ -120,6 +120,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 failed: usize::from(!ok),
             }
         }
+        Command::Baseline(a) => {
+            let model = load_robot(&a.robot.robot)?;
+            // Stopping is the baseline's expected outcome, not a failure of the command.
+            simulate::run_baseline(&a, &model)?;
+            batch::BatchStats { ok: 1, failed: 0 }
+        }
         Command::Verify(a) => {
             let ok = planning::run_verify(&a)?;
             batch::BatchStats {

@@ -58,8 +58,29 @@ fn read_offset_file(plan: &Plan, path: &Path) -> Result<Vec<Offset>> {
     Ok(offsets::from_series(plan, &samples))
 }
 
-pub(crate) fn offsets_for(a: &SimulateArgs, plan: &Plan) -> Result<(Vec<Offset>, String)> {
-    Ok(match a.offsets.as_str() {
+/// The offset options shared by `simulate` and `baseline`.
+pub(crate) struct OffsetOptions<'a> {
+    pub(crate) kind: &'a str,
+    pub(crate) seed: u64,
+    pub(crate) step: Option<i32>,
+    pub(crate) amplitude: f64,
+    pub(crate) period: f64,
+}
+
+impl<'a> From<&'a SimulateArgs> for OffsetOptions<'a> {
+    fn from(a: &'a SimulateArgs) -> Self {
+        Self {
+            kind: &a.offsets,
+            seed: a.seed,
+            step: a.step,
+            amplitude: a.amplitude,
+            period: a.period,
+        }
+    }
+}
+
+pub(crate) fn offsets_for(a: &OffsetOptions<'_>, plan: &Plan) -> Result<(Vec<Offset>, String)> {
+    Ok(match a.kind {
         "zero" => (offsets::zero(plan), "zero".into()),
         "random" => {
             let s = a.step.unwrap_or(plan.d);
@@ -95,7 +116,7 @@ pub(crate) fn offsets_for(a: &SimulateArgs, plan: &Plan) -> Result<(Vec<Offset>,
 pub(crate) fn run_simulate(a: &SimulateArgs, model: &RobotModel) -> Result<RunSummary> {
     let plan = crate::planning::load_plan(&a.plan)?;
     plan.check_robot(model)?;
-    let (seq, label) = offsets_for(a, &plan)?;
+    let (seq, label) = offsets_for(&OffsetOptions::from(a), &plan)?;
     let q0 = plan.nodes[plan.start as usize].q;
     let manifold = matches!(a.interpolation, InterpolationArg::Manifold);
     let mut comp: Box<dyn Compensator> = match a.compensator {
@@ -178,4 +199,92 @@ pub(crate) fn print_summary(s: &RunSummary, out: &Path) {
         "  wrote {}/sim.csv, summary.json and figures",
         out.display()
     );
+}
+
+pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) -> Result<bool> {
+    use flexpath_rt::baseline::{run_baseline, BaselineConfig, NullSpace};
+    let plan = crate::planning::load_plan(&a.plan)?;
+    plan.check_robot(model)?;
+    let opts = OffsetOptions {
+        kind: &a.offsets,
+        seed: a.seed,
+        step: a.step,
+        amplitude: a.amplitude,
+        period: a.period,
+    };
+    let (seq, label) = offsets_for(&opts, &plan)?;
+    if !(a.time_scale >= 1.0 && a.time_scale.is_finite()) {
+        bail!("--time-scale must be at least 1");
+    }
+    let cfg = BaselineConfig {
+        time_scale: a.time_scale,
+        ramp_s: a.ramp.max(0.0),
+        nullspace: match a.nullspace {
+            crate::args::NullSpaceArg::None => NullSpace::None,
+            crate::args::NullSpaceArg::Center => NullSpace::Center { gain: 1.0 },
+        },
+        ..BaselineConfig::default()
+    };
+    let result = run_baseline(model, &plan, &seq, &cfg);
+    let run = sim::RunResult {
+        log: result.log,
+        finished: result.stop.is_none(),
+        clamps: 0,
+        holds: 0,
+        violation_cycles: 0,
+        fault: None,
+        manifold_fallbacks: 0,
+    };
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let stop = result.stop.map(|s| {
+        serde_json::json!({
+            "t_s": s.t_s,
+            "path_fraction": s.path_fraction,
+            "joint": s.joint,
+            "limit": s.limit.to_string(),
+        })
+    });
+    let summary = serde_json::json!({
+        "baseline": "damped-least-squares Cartesian follower",
+        "offsets": label,
+        "time_scale": a.time_scale,
+        "ramp_s": a.ramp,
+        "cycles": run.log.len(),
+        "finished": run.finished,
+        "stop": stop,
+    });
+    std::fs::write(
+        a.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)? + "\n",
+    )?;
+    if !run.log.is_empty() {
+        // The analysis assumes the plan's timing; the CSV and figures use the follower's own
+        // commands and times.
+        let errors = vec![flexpath_report::run::CycleError::default(); run.log.len()];
+        write_csv(&a.out.join("baseline.csv"), &run, &errors)?;
+        draw_run(
+            &a.out,
+            model,
+            &run,
+            &errors,
+            &format!("baseline, {label}, time scale {}", a.time_scale),
+        )?;
+    }
+    match result.stop {
+        Some(s) => println!(
+            "baseline ({label}, time scale {}): STOPPED at t = {:.3} s ({:.1} % of the path): joint {} would break its {} limit",
+            a.time_scale,
+            s.t_s,
+            100.0 * s.path_fraction,
+            s.joint,
+            s.limit
+        ),
+        None => println!("baseline ({label}, time scale {}): reached the end of the path", a.time_scale),
+    }
+    println!(
+        "  wrote {}/summary.json, baseline.csv and figures",
+        a.out.display()
+    );
+    Ok(result.stop.is_none())
 }

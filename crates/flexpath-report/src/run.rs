@@ -16,7 +16,7 @@ use serde::Serialize;
 use crate::{ensure_font, Error, Result};
 
 /// Cartesian positions and errors of one cycle.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct CycleError {
     /// Expected target position: nominal path interpolated in time plus the offset
     /// interpolated between sampling points along the interpolated normal, m.

@@ -17,6 +17,7 @@
 //! and cannot panic on any input (`tests/no_alloc.rs`); the `ruckig` crate's Rust wrapper
 //! allocates three small vectors per update (see [`compensation::RuckigCompensator`]).
 
+pub mod baseline;
 pub mod compensation;
 pub mod executor;
 pub mod monitor;

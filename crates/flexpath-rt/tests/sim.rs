@@ -222,3 +222,39 @@ fn manifold_reference_is_exact_in_cartesian_space_and_tracks_closely() {
     }
     assert!(worst < 2e-4, "steady tracking error {worst:.2e} m");
 }
+
+#[test]
+fn the_baseline_stops_where_the_plan_does_not() {
+    use flexpath_rt::baseline::{run_baseline, BaselineConfig, LimitKind};
+    let p = circle_plan();
+    let model = RobotModel::panda();
+    // At full speed from rest, the follower breaks a limit in its first cycle.
+    let r = run_baseline(&model, p, &offsets::zero(p), &BaselineConfig::default());
+    let stop = r.stop.expect("the baseline must stop at full speed");
+    assert!(
+        stop.t_s < 0.01
+            && matches!(
+                stop.limit,
+                LimitKind::Acceleration | LimitKind::Jerk | LimitKind::Velocity
+            )
+    );
+    // Entered smoothly, it follows the nominal path at zero offset...
+    let smooth = BaselineConfig {
+        ramp_s: 0.5,
+        ..BaselineConfig::default()
+    };
+    assert!(run_baseline(&model, p, &offsets::zero(p), &smooth)
+        .stop
+        .is_none());
+    // ...but not breathing offsets, which the plan follows within every limit.
+    let seq = offsets::sine(p, 0.01, 4.0);
+    let b = run_baseline(&model, p, &seq, &smooth);
+    let stop = b
+        .stop
+        .expect("the baseline must stop under breathing offsets");
+    assert!(stop.path_fraction < 1.0);
+    assert_clean(
+        &run_with(p, &seq, "paper", MANIFOLD),
+        "plan under the same offsets",
+    );
+}
