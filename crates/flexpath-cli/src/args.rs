@@ -34,9 +34,25 @@ pub(crate) enum Command {
     Map(MapArgs),
     /// Run a plan at 1 kHz against a simulated robot: CSV log, summary.json and figures.
     Simulate(SimulateArgs),
+    /// Plan the paper circle, verify it, simulate it, run the baseline, and write every figure
+    /// and report.html into flexpath-demo/.
+    Demo(DemoArgs),
     /// The baseline: an online Cartesian follower (damped least squares, no look-ahead) along
     /// the plan's path from the plan's start, stopped at the first limit it would break.
     Baseline(BaselineArgs),
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct DemoArgs {
+    /// Use the headline configuration H (720 q7 samples) instead of the quicker default.
+    #[arg(long)]
+    pub(crate) full: bool,
+    /// A much smaller configuration for tests (20 ms sampling, 240 q7 samples).
+    #[arg(long, hide = true)]
+    pub(crate) quick: bool,
+    /// Output directory.
+    #[arg(long, short, default_value = "flexpath-demo")]
+    pub(crate) out: PathBuf,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]

@@ -2,6 +2,7 @@
 
 mod args;
 mod batch;
+mod demo;
 mod kin;
 mod planning;
 mod simulate;
@@ -119,6 +120,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 ok: usize::from(ok),
                 failed: usize::from(!ok),
             }
+        }
+        Command::Demo(a) => {
+            demo::run_demo(&a)?;
+            batch::BatchStats { ok: 1, failed: 0 }
         }
         Command::Baseline(a) => {
             let model = load_robot(&a.robot.robot)?;

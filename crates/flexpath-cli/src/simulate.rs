@@ -263,11 +263,10 @@ pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) ->
         // commands and times.
         let errors = vec![flexpath_report::run::CycleError::default(); run.log.len()];
         write_csv(&a.out.join("baseline.csv"), &run, &errors)?;
-        draw_run(
+        flexpath_report::run::draw_joints_figure(
             &a.out,
             model,
             &run,
-            &errors,
             &format!("baseline, {label}, time scale {}", a.time_scale),
         )?;
     }

@@ -312,7 +312,7 @@ fn draw_joints<DB: DrawingBackend>(
     root.fill(&WHITE)?;
     let root = root.titled(title, ("sans-serif", 20))?;
     let l = model.limits();
-    let t_end = run.log.last().map_or(1.0, |c| c.t_s);
+    let t_end = run.log.last().map_or(1.0, |c| c.t_s).max(0.01);
     let panels = root.split_evenly((4, 1));
     let idx: Vec<usize> = decimate(run.log.len(), 2500).collect();
     for (p, (name, pick)) in panels.iter().zip([
@@ -384,6 +384,11 @@ fn draw_path<DB: DrawingBackend>(
                 (lo.min(f(e)), hi.max(f(e)))
             });
         let pad = ((hi - lo) * 0.05).max(1e-3);
+        let (lo, hi) = if lo.is_finite() && hi.is_finite() {
+            (lo, hi)
+        } else {
+            (0.0, 0.0)
+        };
         (lo - pad)..(hi + pad)
     };
     let xs = bounds(&|e| e.expected_m.x.min(e.actual_m.x));
@@ -422,7 +427,7 @@ fn draw_path<DB: DrawingBackend>(
         .label_font(("sans-serif", 12))
         .draw()?;
 
-    let t_end = run.log.last().map_or(1.0, |c| c.t_s);
+    let t_end = run.log.last().map_or(1.0, |c| c.t_s).max(0.01);
     let zs = bounds(&|e| e.expected_m.z.min(e.actual_m.z));
     let zs = zs.start.min(
         errors
@@ -472,11 +477,11 @@ fn draw_errors<DB: DrawingBackend>(
 ) -> DrawResult<DB> {
     root.fill(&WHITE)?;
     let root = root.titled(title, ("sans-serif", 20))?;
-    let t_end = run.log.last().map_or(1.0, |c| c.t_s);
+    let t_end = run.log.last().map_or(1.0, |c| c.t_s).max(0.01);
     let max = errors
         .iter()
         .map(|e| e.error_m.max(e.interpolation_m).max(e.compensation_m))
-        .fold(1e-9, f64::max);
+        .fold(1e-6, f64::max);
     let idx: Vec<usize> = decimate(errors.len(), 4000).collect();
     let panels = root.split_evenly((2, 1));
     let mut top = ChartBuilder::on(&panels[0])
@@ -536,6 +541,45 @@ fn draw_errors<DB: DrawingBackend>(
     root.present()
 }
 
+/// Writes only `fig7_joints` (PNG and SVG) into `dir`: for runs without a Cartesian analysis,
+/// such as the baseline.
+///
+/// # Errors
+/// [`Error::Io`] or [`Error::Draw`] naming the file.
+pub fn draw_joints_figure(
+    dir: &Path,
+    model: &RobotModel,
+    run: &RunResult,
+    label: &str,
+) -> Result<Vec<PathBuf>> {
+    ensure_font();
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let title = format!("Joint motion normalized by the limits ({label})");
+    let png = dir.join("fig7_joints.png");
+    draw_joints(
+        BitMapBackend::new(&png, (1100, 1000)).into_drawing_area(),
+        model,
+        run,
+        &title,
+    )
+    .map_err(|e| Error::Draw {
+        path: png.clone(),
+        message: format!("{e:?}"),
+    })?;
+    let svg = dir.join("fig7_joints.svg");
+    draw_joints(
+        SVGBackend::new(&svg, (1100, 1000)).into_drawing_area(),
+        model,
+        run,
+        &title,
+    )
+    .map_err(|e| Error::Draw {
+        path: svg.clone(),
+        message: format!("{e:?}"),
+    })?;
+    Ok(vec![png, svg])
+}
+
 /// Writes `fig7_joints`, `fig12_path` and `fig13_14_errors` as PNG and SVG into `dir`.
 ///
 /// # Errors
@@ -587,4 +631,97 @@ pub fn draw_run(
         &format!("Cartesian error ({label})")
     ));
     Ok(files)
+}
+
+/// Figs. 8-10: one joint's normalized q, qd, qdd, qddd, side by side for several runs (for
+/// example the baseline and the plan). Writes `{name}.png` and `{name}.svg` into `dir`.
+///
+/// # Errors
+/// [`Error::Io`] or [`Error::Draw`].
+pub fn draw_joint_comparison(
+    dir: &Path,
+    name: &str,
+    model: &RobotModel,
+    joint: usize,
+    runs: &[(&str, &RunResult)],
+) -> Result<Vec<PathBuf>> {
+    ensure_font();
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let j = joint.min(6);
+    let l = *model.limits();
+    let png = dir.join(format!("{name}.png"));
+    let size = (520 * runs.len().max(1) as u32, 900);
+    draw_compare(
+        BitMapBackend::new(&png, size).into_drawing_area(),
+        &l,
+        j,
+        runs,
+    )
+    .map_err(|e| Error::Draw {
+        path: png.clone(),
+        message: format!("{e:?}"),
+    })?;
+    let svg = dir.join(format!("{name}.svg"));
+    draw_compare(SVGBackend::new(&svg, size).into_drawing_area(), &l, j, runs).map_err(|e| {
+        Error::Draw {
+            path: svg.clone(),
+            message: format!("{e:?}"),
+        }
+    })?;
+    Ok(vec![png, svg])
+}
+
+fn draw_compare<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    l: &flexpath_core::robot::JointLimits,
+    j: usize,
+    runs: &[(&str, &RunResult)],
+) -> DrawResult<DB> {
+    root.fill(&WHITE)?;
+    let root = root.titled(
+        &format!("Joint {}: normalized q, qd, qdd, qddd", j + 1),
+        ("sans-serif", 20),
+    )?;
+    let cols = root.split_evenly((1, runs.len().max(1)));
+    for (col, (label, run)) in cols.iter().zip(runs) {
+        let rows = col.split_evenly((4, 1));
+        let t_end = run.log.last().map_or(1.0, |c| c.t_s).max(0.01);
+        let idx: Vec<usize> = decimate(run.log.len(), 2500).collect();
+        for (r, (area, name)) in rows.iter().zip(["q", "qd", "qdd", "qddd"]).enumerate() {
+            let mut chart = ChartBuilder::on(area)
+                .margin(6)
+                .caption(
+                    if r == 0 {
+                        (*label).to_string()
+                    } else {
+                        String::new()
+                    },
+                    ("sans-serif", 15),
+                )
+                .x_label_area_size(26)
+                .y_label_area_size(40)
+                .build_cartesian_2d(0.0..t_end, -1.05..1.05)?;
+            chart
+                .configure_mesh()
+                .x_desc("t [s]")
+                .y_desc(name)
+                .label_style(("sans-serif", 11))
+                .draw()?;
+            let value = |c: &flexpath_rt::sim::CycleLog| match r {
+                0 => {
+                    (2.0 * c.q[j] - (l.q_max_rad[j] + l.q_min_rad[j]))
+                        / (l.q_max_rad[j] - l.q_min_rad[j])
+                }
+                1 => c.qd[j] / l.qd_max_rad_s[j],
+                2 => c.qdd[j] / l.qdd_max_rad_s2[j],
+                _ => c.qddd[j] / l.qddd_max_rad_s3[j],
+            };
+            chart.draw_series(LineSeries::new(
+                idx.iter()
+                    .map(|&x| (run.log[x].t_s, value(&run.log[x]).clamp(-1.05, 1.05))),
+                JOINT_COLORS[j].stroke_width(1),
+            ))?;
+        }
+    }
+    root.present()
 }

@@ -1,0 +1,176 @@
+//! `flexpath demo` end to end at a reduced size, and its report in headless Chromium.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn demo_dir() -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("flexpath-demo-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = Command::new(env!("CARGO_BIN_EXE_flexpath"))
+        .args(["demo", "--quick", "--out", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("report:"), "{stdout}");
+    dir
+}
+
+fn files(dir: &Path, ext: &str, out: &mut Vec<PathBuf>) {
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            files(&p, ext, out);
+        } else if p.extension().is_some_and(|x| x == ext) {
+            out.push(p);
+        }
+    }
+}
+
+fn chromium() -> Option<PathBuf> {
+    std::env::var_os("CHROMIUM").map(PathBuf::from).or_else(|| {
+        ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
+            .iter()
+            .map(PathBuf::from)
+            .find(|p| p.exists())
+    })
+}
+
+#[test]
+fn demo_writes_every_output_and_the_report_references_every_figure() {
+    let dir = demo_dir();
+    let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
+    let mut pngs = Vec::new();
+    files(&dir, "png", &mut pngs);
+    assert!(pngs.len() >= 2 + 3 * 6 + 3 + 1, "{} figures", pngs.len());
+    for png in &pngs {
+        let rel = png
+            .strip_prefix(&dir)
+            .unwrap()
+            .to_str()
+            .unwrap()
+            .replace('\\', "/");
+        assert!(
+            std::fs::metadata(png).unwrap().len() > 1000,
+            "{rel} is empty"
+        );
+        assert!(
+            html.contains(&format!("src=\"{rel}\"")),
+            "report.html does not show {rel}"
+        );
+        let svg = png.with_extension("svg");
+        assert!(
+            std::fs::metadata(&svg).unwrap().len() > 1000,
+            "{} missing",
+            svg.display()
+        );
+    }
+    // Every image the report shows exists.
+    for chunk in html.split("src=\"").skip(1) {
+        let rel = &chunk[..chunk.find('"').unwrap()];
+        assert!(dir.join(rel).exists(), "report.html shows a missing {rel}");
+    }
+    for sub in [
+        "sim-paper-zero",
+        "sim-paper-random",
+        "sim-paper-sine",
+        "sim-ruckig-zero",
+        "sim-ruckig-random",
+        "sim-ruckig-sine",
+    ] {
+        for f in ["sim.csv", "summary.json"] {
+            assert!(
+                std::fs::metadata(dir.join(sub).join(f)).unwrap().len() > 100,
+                "{sub}/{f}"
+            );
+        }
+        let s: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join(sub).join("summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(s["finished"], true, "{sub}");
+        assert_eq!(s["cycles_over_limit"], 0, "{sub}");
+    }
+    assert!(std::fs::metadata(dir.join("plan.fxp")).unwrap().len() > 1000);
+    // The summary table says where the baseline stopped.
+    assert!(
+        html.contains("baseline, full speed") && html.contains("stopped at t ="),
+        "baseline stop missing"
+    );
+
+    // The report in headless Chromium: no console errors, every image loaded, a screenshot.
+    let Some(browser) = chromium() else {
+        assert!(
+            std::env::var_os("FLEXPATH_REQUIRE_BROWSER").is_none(),
+            "FLEXPATH_REQUIRE_BROWSER is set but no chromium was found"
+        );
+        eprintln!("\n*** SKIPPED the browser check: no chromium (install Debian's `chromium`, or set CHROMIUM) ***\n");
+        std::fs::remove_dir_all(&dir).unwrap();
+        return;
+    };
+    let profile = dir.join("chromium-profile");
+    let url = format!("file://{}", dir.join("report.html").display());
+    let common = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--enable-logging=stderr",
+        "--v=0",
+        "--virtual-time-budget=10000",
+    ];
+    let out = Command::new(&browser)
+        .args(common)
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .arg("--dump-dom")
+        .arg(&url)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "chromium failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let dom = String::from_utf8_lossy(&out.stdout);
+    let n = html.matches("<img ").count();
+    assert!(
+        dom.contains(&format!("data-images-loaded=\"{n}/{n}\"")),
+        "not every image loaded: {}",
+        dom.lines()
+            .find(|l| l.contains("data-images-loaded"))
+            .unwrap_or("no marker")
+    );
+    let log = String::from_utf8_lossy(&out.stderr);
+    for line in log.lines().filter(|l| l.contains("CONSOLE")) {
+        assert!(
+            !line.to_lowercase().contains("error"),
+            "console error: {line}"
+        );
+    }
+    let shot = dir.join("report.png");
+    let out = Command::new(&browser)
+        .args(common)
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .arg(format!("--screenshot={}", shot.display()))
+        .arg("--window-size=1280,4000")
+        .arg(&url)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let png = std::fs::read(&shot).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(png.len() > 20_000, "screenshot looks empty");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
