@@ -9,8 +9,7 @@ use flexpath_core::verify::verify;
 use flexpath_core::RobotModel;
 use flexpath_report::html::{write_report, Figure, Row};
 use flexpath_report::run::{
-    analyse, draw_joint_comparison, draw_joints_figure, draw_run, summarize, write_csv, CycleError,
-    RunSummary,
+    analyse, draw_joint_comparison, draw_joints_figure, draw_run, summarize, write_csv, RunSummary,
 };
 use flexpath_rt::baseline::{run_baseline, BaselineConfig, BaselineResult};
 use flexpath_rt::compensation::{
@@ -97,7 +96,9 @@ fn baseline_case(
     let dir = format!("baseline-{name}/");
     let path = out.join(&dir);
     std::fs::create_dir_all(&path)?;
-    let errors = vec![CycleError::default(); run.log.len()];
+    let errors = flexpath_report::run::errors_from_positions(
+        &flexpath_rt::baseline::baseline_errors(model, &b),
+    );
     write_csv(&path.join("baseline.csv"), &run, &errors)?;
     draw_joints_figure(&path, model, &run, &format!("baseline, {label}"))?;
     Ok((dir, b, run))

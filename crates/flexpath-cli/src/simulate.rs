@@ -227,7 +227,7 @@ pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) ->
     };
     let result = run_baseline(model, &plan, &seq, &cfg);
     let run = sim::RunResult {
-        log: result.log,
+        log: result.log.clone(),
         finished: result.stop.is_none(),
         clamps: 0,
         holds: 0,
@@ -245,8 +245,11 @@ pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) ->
             "limit": s.limit.to_string(),
         })
     });
+    let errs = flexpath_rt::baseline::baseline_errors(model, &result);
+    let max_err = errs.iter().map(|(a, e)| (a - e).norm()).fold(0.0, f64::max);
     let summary = serde_json::json!({
         "baseline": "damped-least-squares Cartesian follower",
+        "max_error_m": max_err,
         "offsets": label,
         "time_scale": a.time_scale,
         "ramp_s": a.ramp,
@@ -261,7 +264,9 @@ pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) ->
     if !run.log.is_empty() {
         // The analysis assumes the plan's timing; the CSV and figures use the follower's own
         // commands and times.
-        let errors = vec![flexpath_report::run::CycleError::default(); run.log.len()];
+        let errors = flexpath_report::run::errors_from_positions(
+            &flexpath_rt::baseline::baseline_errors(model, &result),
+        );
         write_csv(&a.out.join("baseline.csv"), &run, &errors)?;
         flexpath_report::run::draw_joints_figure(
             &a.out,

@@ -31,6 +31,21 @@ pub struct CycleError {
     pub compensation_m: f64,
 }
 
+/// Cycle errors from `(actual, expected)` positions (for runs that are not plan executions,
+/// such as the baseline: the whole error counts as compensation, none as interpolation).
+pub fn errors_from_positions(pairs: &[(Vector3<f64>, Vector3<f64>)]) -> Vec<CycleError> {
+    pairs
+        .iter()
+        .map(|(a, e)| CycleError {
+            expected_m: *e,
+            actual_m: *a,
+            error_m: (a - e).norm(),
+            interpolation_m: 0.0,
+            compensation_m: (a - e).norm(),
+        })
+        .collect()
+}
+
 /// The Cartesian errors of every cycle of `run`.
 pub fn analyse(plan: &Plan, model: &RobotModel, run: &RunResult) -> Vec<CycleError> {
     let n = plan.n();

@@ -99,6 +99,9 @@ pub struct StopReport {
 pub struct BaselineResult {
     /// Every cycle up to the stop (the breaking command is not included).
     pub log: Vec<CycleLog>,
+    /// The target position of each logged cycle (the adjusted path at the follower's path
+    /// time), metres.
+    pub target_m: Vec<Vector3<f64>>,
     /// The first limit it would have broken, or `None` if it reached the end.
     pub stop: Option<StopReport>,
 }
@@ -175,6 +178,7 @@ pub fn run_baseline(
     let mut monitor = CommandMonitor::new(*limits, q0);
     let mut q = q0;
     let mut log = Vec::with_capacity(cycles as usize);
+    let mut target_m = Vec::with_capacity(cycles as usize);
     let mid: Joints = std::array::from_fn(|c| 0.5 * (limits.q_min_rad[c] + limits.q_max_rad[c]));
     for cycle in 1..=cycles {
         let t = cycle as f64 * CYCLE_S;
@@ -229,6 +233,7 @@ pub fn run_baseline(
             };
             return BaselineResult {
                 log,
+                target_m,
                 stop: Some(StopReport {
                     t_s: t,
                     path_fraction: (tau / duration).clamp(0.0, 1.0),
@@ -238,6 +243,7 @@ pub fn run_baseline(
             };
         }
         q = q_new;
+        target_m.push(p_goal);
         log.push(CycleLog {
             t_s: t,
             q,
@@ -253,5 +259,29 @@ pub fn run_baseline(
             compute_ns: 0,
         });
     }
-    BaselineResult { log, stop: None }
+    BaselineResult {
+        log,
+        target_m,
+        stop: None,
+    }
+}
+
+/// The Cartesian error of every logged cycle of a baseline run (against its own target).
+pub fn baseline_errors(
+    model: &RobotModel,
+    result: &BaselineResult,
+) -> Vec<(Vector3<f64>, Vector3<f64>)> {
+    result
+        .log
+        .iter()
+        .zip(&result.target_m)
+        .map(|(c, t)| {
+            (
+                flexpath_core::kinematics::fk_tool(model, &c.q)
+                    .translation
+                    .vector,
+                *t,
+            )
+        })
+        .collect()
 }
