@@ -65,8 +65,13 @@ pub(crate) enum NullSpaceArg {
 
 #[derive(Debug, Args)]
 pub(crate) struct BaselineArgs {
-    /// The plan file (its path, offsets grid and start configuration are used).
-    pub(crate) plan: PathBuf,
+    /// A plan file (its path, offset grid and start configuration are used); without one,
+    /// the path given by --path is planned first (grid options as for `plan`) to get them.
+    pub(crate) plan: Option<PathBuf>,
+    #[command(flatten)]
+    pub(crate) path: PathSelect,
+    #[command(flatten)]
+    pub(crate) grid: GridArgs,
     #[command(flatten)]
     pub(crate) robot: RobotSelect,
     /// Offsets, as for `simulate`.

@@ -203,7 +203,28 @@ pub(crate) fn print_summary(s: &RunSummary, out: &Path) {
 
 pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) -> Result<bool> {
     use flexpath_rt::baseline::{run_baseline, BaselineConfig, NullSpace};
-    let plan = crate::planning::load_plan(&a.plan)?;
+    let plan = match &a.plan {
+        Some(f) => crate::planning::load_plan(f)?,
+        None => {
+            let grid = crate::planning::grid_spec(&a.grid)?;
+            let path = crate::planning::load_path(&a.path, grid.dt_s)?;
+            let cfg = flexpath_core::plan::PlanConfig {
+                grid,
+                ..flexpath_core::plan::PlanConfig::default()
+            };
+            let (p, _) = flexpath_core::plan::plan(
+                model,
+                &path,
+                &cfg,
+                &mut crate::planning::Bar::default(),
+            )?;
+            println!(
+                "planned the path for its start configuration and offset grid (d = {})",
+                p.d
+            );
+            p
+        }
+    };
     plan.check_robot(model)?;
     let opts = OffsetOptions {
         kind: &a.offsets,

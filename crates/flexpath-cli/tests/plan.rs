@@ -228,3 +228,32 @@ fn simulate_writes_csv_summary_and_figures() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("made for robot"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn baseline_reports_where_it_stops() {
+    let dir = temp_dir("baseline");
+    let out = flexpath(&[
+        "baseline",
+        "--path",
+        "paper-circle",
+        "--dt",
+        "0.02",
+        "--q7-samples",
+        "240",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("STOPPED at t ="));
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["finished"], false);
+    assert!(s["stop"]["joint"].as_u64().unwrap() >= 1);
+    assert!(["position", "velocity", "acceleration", "jerk"]
+        .contains(&s["stop"]["limit"].as_str().unwrap()));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
