@@ -266,33 +266,35 @@ pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) ->
             "limit": s.limit.to_string(),
         })
     });
-    let errs = flexpath_rt::baseline::baseline_errors(model, &result);
-    let max_err = errs.iter().map(|(a, e)| (a - e).norm()).fold(0.0, f64::max);
-    let summary = serde_json::json!({
-        "baseline": "damped-least-squares Cartesian follower",
-        "max_error_m": max_err,
-        "offsets": label,
-        "time_scale": a.time_scale,
-        "ramp_s": a.ramp,
-        "cycles": run.log.len(),
-        "finished": run.finished,
-        "stop": stop,
-    });
+    // The same CSV, summary and figures as `simulate` (errors against the follower's own
+    // target; all of it counts as compensation error), plus the stop report.
+    let errors = flexpath_report::run::errors_from_positions(
+        &flexpath_rt::baseline::baseline_errors(model, &result),
+    );
+    let mut summary = serde_json::to_value(summarize(
+        model,
+        &plan,
+        &run,
+        &errors,
+        "baseline (damped least squares)",
+        &label,
+    ))?;
+    if let Some(obj) = summary.as_object_mut() {
+        obj.insert("time_scale".into(), serde_json::json!(a.time_scale));
+        obj.insert("ramp_s".into(), serde_json::json!(a.ramp));
+        obj.insert("stop".into(), stop.unwrap_or(serde_json::Value::Null));
+    }
     std::fs::write(
         a.out.join("summary.json"),
         serde_json::to_string_pretty(&summary)? + "\n",
     )?;
-    if !run.log.is_empty() {
-        // The analysis assumes the plan's timing; the CSV and figures use the follower's own
-        // commands and times.
-        let errors = flexpath_report::run::errors_from_positions(
-            &flexpath_rt::baseline::baseline_errors(model, &result),
-        );
-        write_csv(&a.out.join("baseline.csv"), &run, &errors)?;
-        flexpath_report::run::draw_joints_figure(
+    write_csv(&a.out.join("baseline.csv"), &run, &errors)?;
+    if run.log.len() >= 2 {
+        draw_run(
             &a.out,
             model,
             &run,
+            &errors,
             &format!("baseline, {label}, time scale {}", a.time_scale),
         )?;
     }
