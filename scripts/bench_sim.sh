@@ -20,6 +20,7 @@ for cfg in "720 10" "720 40"; do
   if [ "$o" = 10 ]; then steps=$(seq 1 "$d"); else steps="1 4 8 $d"; fi
   for s in $steps; do runs+=("--offsets random --step $s --seed 1"); done
   runs+=("--offsets sine --amplitude 0.01 --period 4")
+  runs+=("--offsets random-m --step-mm 0.5 --seed 1")
   for r in "${runs[@]}"; do
     for ci in "paper manifold" "ruckig manifold" "paper joint" "ruckig joint"; do
       set -- $ci

@@ -126,7 +126,8 @@ pub(crate) struct SimulateArgs {
     /// Robot model the plan was made for (the plan is refused for another one).
     #[command(flatten)]
     pub(crate) robot: RobotSelect,
-    /// Offsets: `zero`, `random` (uniform steps in -S..S), `sine` (breathing), `bang`
+    /// Offsets: `zero`, `random` (uniform steps in -S..S indices), `random-m` (a random walk
+    /// in metres, steps up to --step-mm), `sine` (breathing, in metres), `bang`
     /// (+-d between the range ends), `zigzag` (+d, -d alternating), or a CSV file with a header
     /// `t,y` (metres) or `t,k` (offset index).
     #[arg(long, default_value = "zero")]
@@ -137,6 +138,9 @@ pub(crate) struct SimulateArgs {
     /// Largest step S of `random`, offset indices (default: the plan's d; at most d).
     #[arg(long)]
     pub(crate) step: Option<i32>,
+    /// Largest step of `random-m` (a random walk in metres), millimetres per sampling step.
+    #[arg(long, default_value_t = 0.5)]
+    pub(crate) step_mm: f64,
     /// Amplitude of `sine`, metres.
     #[arg(long, default_value_t = 0.01)]
     pub(crate) amplitude: f64,

@@ -218,37 +218,42 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         &slow,
         "zero, half speed, 0.5 s ramp",
     )?;
-    let sine = &seqs[2].1;
     let smooth = BaselineConfig {
         ramp_s: 0.5,
         ..BaselineConfig::default()
     };
+    // Offsets that step by d between the range ends: the plan's guarantee, the follower's end.
+    let bang = offsets::bang(&p);
     let (b_sine_dir, b_sine, b_sine_run) = baseline_case(
         &model,
         &p,
         out,
-        "sine",
-        sine,
+        "bang",
+        &bang,
         &smooth,
-        "sine 10 mm, 0.5 s ramp",
+        "offsets stepping by d, 0.5 s ramp",
+    )?;
+    let plan_bang = simulate_case(
+        &model,
+        &p,
+        out,
+        "paper",
+        "bang",
+        &bang,
+        "bang between the range ends at +-d",
     )?;
     let joint = b_sine.stop.map_or(7, |s| s.joint);
-    let plan_sine = sims
-        .iter()
-        .find(|s| s.dir == "sim-paper-sine/")
-        .map(|s| &s.run);
-    if let Some(ps) = plan_sine {
-        draw_joint_comparison(
-            out,
-            "fig8_10_joint_compare",
-            &model,
-            joint - 1,
-            &[
-                ("baseline (sine offsets)", &b_sine_run),
-                ("plan (paper compensator, same offsets)", ps),
-            ],
-        )?;
-    }
+    draw_joint_comparison(
+        out,
+        "fig8_10_joint_compare",
+        &model,
+        joint - 1,
+        &[
+            ("baseline (offsets stepping by d)", &b_sine_run),
+            ("plan (paper compensator, same offsets)", &plan_bang.run),
+        ],
+    )?;
+    sims.push(plan_bang);
     stages.inc(1);
 
     stages.set_message("report");
@@ -312,7 +317,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     for (label, b) in [
         ("baseline, full speed", &b_fast),
         ("baseline, half speed with ramp", &b_slow),
-        ("baseline, breathing offsets", &b_sine),
+        ("baseline, offsets stepping by d", &b_sine),
     ] {
         rows.push(Row {
             label: label.into(),
@@ -372,15 +377,11 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
             "baseline under breathing offsets",
         ),
     ];
-    if plan_sine.is_some() {
-        base_figs.push(figure(
-            "",
-            "fig8_10_joint_compare",
-            &format!(
-                "joint {joint}: baseline against the plan under the same offsets (Figs. 8-10)"
-            ),
-        ));
-    }
+    base_figs.push(figure(
+        "",
+        "fig8_10_joint_compare",
+        &format!("joint {joint}: baseline against the plan under the same offsets (Figs. 8-10)"),
+    ));
     sections.push((
         "Baseline: online Cartesian follower (Figs. 8-10)".to_string(),
         base_figs,
@@ -417,7 +418,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     }
     println!("  baseline full speed: {}", stop_text(&b_fast));
     println!("  baseline half speed: {}", stop_text(&b_slow));
-    println!("  baseline breathing:  {}", stop_text(&b_sine));
+    println!("  baseline, offsets stepping by d: {}", stop_text(&b_sine));
     println!("  report: {}", out.join("report.html").display());
     Ok(())
 }

@@ -63,6 +63,7 @@ pub(crate) struct OffsetOptions<'a> {
     pub(crate) kind: &'a str,
     pub(crate) seed: u64,
     pub(crate) step: Option<i32>,
+    pub(crate) step_mm: f64,
     pub(crate) amplitude: f64,
     pub(crate) period: f64,
 }
@@ -73,6 +74,7 @@ impl<'a> From<&'a SimulateArgs> for OffsetOptions<'a> {
             kind: &a.offsets,
             seed: a.seed,
             step: a.step,
+            step_mm: a.step_mm,
             amplitude: a.amplitude,
             period: a.period,
         }
@@ -90,6 +92,15 @@ pub(crate) fn offsets_for(a: &OffsetOptions<'_>, plan: &Plan) -> Result<(Vec<Off
             (
                 offsets::random(plan, s, a.seed),
                 format!("random steps in -{s}..{s}, seed {}", a.seed),
+            )
+        }
+        "random-m" => {
+            if !(a.step_mm.is_finite() && a.step_mm >= 0.0) {
+                bail!("--step-mm must be a non-negative number");
+            }
+            (
+                offsets::random_metres(plan, a.step_mm * 1e-3, a.seed),
+                format!("random walk, steps up to {} mm, seed {}", a.step_mm, a.seed),
             )
         }
         "sine" => {
@@ -230,6 +241,7 @@ pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) ->
         kind: &a.offsets,
         seed: a.seed,
         step: a.step,
+        step_mm: 0.5,
         amplitude: a.amplitude,
         period: a.period,
     };

@@ -47,8 +47,8 @@ fn demo_writes_every_output_and_the_report_references_every_figure() {
     let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
     let mut pngs = Vec::new();
     files(&dir, "png", &mut pngs);
-    // 2 maps, 3 per simulation x 6, 3 baselines, 1 comparison.
-    let expected = 2 + 3 * 6 + 3 + 1;
+    // 2 maps, 3 per simulation x 7, 3 baselines, 1 comparison.
+    let expected = 2 + 3 * 7 + 3 + 1;
     assert!(pngs.len() >= expected, "{} figures", pngs.len());
     for png in &pngs {
         let rel = png

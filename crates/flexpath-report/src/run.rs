@@ -18,8 +18,8 @@ use crate::{ensure_font, Error, Result};
 /// Cartesian positions and errors of one cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct CycleError {
-    /// Expected target position: nominal path interpolated in time plus the offset
-    /// interpolated between sampling points along the interpolated normal, m.
+    /// Expected target position: nominal path interpolated in time plus the requested offset
+    /// (interpolated linearly between sampling points) along the interpolated normal, m.
     pub expected_m: Vector3<f64>,
     /// Target position of the commanded joints, m.
     pub actual_m: Vector3<f64>,
@@ -51,22 +51,11 @@ pub fn analyse(plan: &Plan, model: &RobotModel, run: &RunResult) -> Vec<CycleErr
     let n = plan.n();
     let dt = plan.grid.dt_s;
     let mut out = Vec::with_capacity(run.log.len());
-    let (mut k_from, mut k_to, mut last_point) = (0i32, 0i32, u32::MAX);
     for c in &run.log {
-        if c.point != last_point {
-            if last_point != u32::MAX {
-                k_from = k_to;
-            }
-            last_point = c.point;
-        }
-        k_to = c.offset_index;
         let i = (c.point as usize).min(n);
-        let (expected, _) = if i >= n || c.t_s >= plan.path[n].t_s - 1e-12 {
+        let expected = if i >= n || c.t_s >= plan.path[n].t_s - 1e-12 {
             let p = &plan.path[n];
-            (
-                p.base_from_target.translation.vector + p.normal * plan.grid.offset_m(k_to),
-                (),
-            )
+            p.base_from_target.translation.vector + p.normal * c.offset_m
         } else {
             let (a, b) = (&plan.path[i], &plan.path[i + 1]);
             let u = ((c.t_s - a.t_s) / dt).clamp(0.0, 1.0);
@@ -76,8 +65,7 @@ pub fn analyse(plan: &Plan, model: &RobotModel, run: &RunResult) -> Vec<CycleErr
                 .vector
                 .lerp(&b.base_from_target.translation.vector, u);
             let nrm = a.normal.lerp(&b.normal, u).normalize();
-            let y = plan.grid.offset_m(k_from) * (1.0 - u) + plan.grid.offset_m(k_to) * u;
-            (p + nrm * y, ())
+            p + nrm * c.offset_m
         };
         let actual = fk_tool(model, &c.q).translation.vector;
         let reference = fk_tool(model, &c.q_ref).translation.vector;
@@ -256,7 +244,7 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
 /// Columns: `t`, `q1..q7`, `qd1..qd7`, `qdd1..qdd7`, `qddd1..qddd7` (commanded, backward
 /// differences), `qref1..qref7` (before compensation), `x,y,z` (target frame of the
 /// commands), `ex,ey,ez` (expected), `error`, `error_interp`, `error_comp` (m),
-/// `point`, `offset_index`, `clamped`, `held`, `violation`.
+/// `point`, `offset_index`, `offset_m` (requested offset), `clamped`, `held`, `violation`.
 ///
 /// # Errors
 /// [`Error::Io`].
@@ -283,12 +271,13 @@ pub fn write_csv(path: &Path, run: &RunResult, errors: &[CycleError]) -> Result<
             line += &format!(",{v:.9e}");
         }
         line += &format!(
-            ",{:.6e},{:.6e},{:.6e},{},{},{},{},{}\n",
+            ",{:.6e},{:.6e},{:.6e},{},{},{:.9e},{},{},{}\n",
             e.error_m,
             e.interpolation_m,
             e.compensation_m,
             c.point,
             c.offset_index,
+            c.offset_m,
             u8::from(c.clamped),
             u8::from(c.held),
             u8::from(c.violation)

@@ -253,6 +253,7 @@ pub fn run_baseline(
             q_ref: q,
             point: ((tau / plan.grid.dt_s).floor() as u32).min(plan.n() as u32),
             offset_index: 0,
+            offset_m: 0.0,
             clamped: false,
             held: false,
             violation: false,

@@ -38,6 +38,11 @@ pub struct Tick {
     pub point: u32,
     /// Offset index of the current segment's target.
     pub offset_index: i32,
+    /// The requested offset at this cycle, metres: interpolated linearly between the offsets
+    /// read at the segment's two sampling points (an offset given in metres is kept as it is,
+    /// within half an offset step of the grid value the plan follows; an index or a clamped
+    /// value gives the grid offset).
+    pub offset_m: f64,
     /// This cycle began a segment and consumed an offset.
     pub new_segment: bool,
     /// The offset read this cycle was clamped (a jump larger than `d`, or outside the range).
@@ -91,6 +96,9 @@ pub struct Executor<'p> {
     cycle: u64,
     offset_lo_m: f64,
     offset_step_m: f64,
+    /// Requested offsets at the segment's start and end, metres.
+    y_from: f64,
+    y_to: f64,
     finished: bool,
     clamps: u64,
     holds: u64,
@@ -123,6 +131,8 @@ impl<'p> Executor<'p> {
             cycle: 0,
             offset_lo_m: g.offset_min_m,
             offset_step_m: (g.offset_max_m - g.offset_min_m) / (2.0 * g.offset_steps as f64),
+            y_from: g.offset_m(0),
+            y_to: g.offset_m(0),
             finished: plan.n() == 0,
             clamps: 0,
             holds: 0,
@@ -215,6 +225,18 @@ impl<'p> Executor<'p> {
             let (k, c, h) = self.next_index(self.from, offset);
             clamped = c;
             held = h;
+            let grid_y = self.plan.grid.offset_m(k);
+            self.y_from = self.y_to;
+            let last = nodes[self.from as usize].i as usize + 1 >= self.plan.n();
+            self.y_to = match offset {
+                // The path ends on a plan node: at the last point, the grid offset.
+                _ if last => grid_y,
+                Offset::Metres(y) if y.is_finite() && !c => y.clamp(
+                    grid_y - 0.5 * self.offset_step_m,
+                    grid_y + 0.5 * self.offset_step_m,
+                ),
+                _ => grid_y,
+            };
             self.clamps += u64::from(c);
             self.holds += u64::from(h);
             // The plan guarantees a successor for every k within d; fall back to holding the
@@ -245,6 +267,7 @@ impl<'p> Executor<'p> {
             remaining_s: 0.0,
             point: a.i,
             offset_index: b.k,
+            offset_m: self.y_to,
             new_segment,
             clamped,
             held,
@@ -255,6 +278,7 @@ impl<'p> Executor<'p> {
         }
         self.in_step += 1;
         let u = f64::from(self.in_step) / f64::from(self.cycles_per_step);
+        tick.offset_m = self.y_from * (1.0 - u) + self.y_to * u;
         for c in 0..7 {
             tick.q_ref[c] = a.q[c] + (b.q[c] - a.q[c]) * u;
             tick.qd_ref[c] = (b.q[c] - a.q[c]) / dt;
@@ -276,7 +300,7 @@ impl<'p> Executor<'p> {
                 .lerp(&pb.base_from_target.translation.vector, u);
             let nrm: Vector3<f64> = pa.normal.lerp(&pb.normal, u);
             let nrm = nrm / nrm.norm().max(1e-12);
-            let y = self.plan.grid.offset_m(a.k) * (1.0 - u) + self.plan.grid.offset_m(b.k) * u;
+            let y = tick.offset_m;
             let rot = m.rot_from.slerp(&m.rot_to, u).to_rotation_matrix();
             let pose = Pose::from_parts((p + nrm * y).into(), rot);
             let branch = b.branch;

@@ -25,20 +25,42 @@ pub fn random(plan: &Plan, step: i32, seed: u64) -> Vec<Offset> {
         .collect()
 }
 
-/// Breathing: `y(t) = amplitude sin(2 pi t / period)`, quantized to the grid and rate-limited
-/// to `d` indices per sampling step.
+/// A random walk in metres, as a noisy sensor would report it: at each sampling point a step
+/// drawn uniformly from `-max_step_m..=max_step_m` (seeded), kept inside the offset range and
+/// within `d` offset steps per sampling step.
+pub fn random_metres(plan: &Plan, max_step_m: f64, seed: u64) -> Vec<Offset> {
+    let g = &plan.grid;
+    let step_m = (g.offset_max_m - g.offset_min_m) / (2.0 * g.offset_steps as f64);
+    let cap = (f64::from(plan.d) * step_m).min(max_step_m.abs());
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut y = g.offset_m(0);
+    (0..plan.n())
+        .map(|_| {
+            let s = if cap > 0.0 {
+                rng.random_range(-cap..=cap)
+            } else {
+                0.0
+            };
+            y = (y + s).clamp(g.offset_min_m, g.offset_max_m);
+            Offset::Metres(y)
+        })
+        .collect()
+}
+
+/// Breathing: `y(t) = amplitude sin(2 pi t / period)` in metres (as a sensor would report
+/// it), kept inside the offset range and rate-limited to `d` offset steps per sampling step.
 pub fn sine(plan: &Plan, amplitude_m: f64, period_s: f64) -> Vec<Offset> {
     let g = &plan.grid;
     let step_m = (g.offset_max_m - g.offset_min_m) / (2.0 * g.offset_steps as f64);
-    let o = plan.o();
-    let mut k = 0i32;
+    let max_change = f64::from(plan.d) * step_m;
+    let mut y = g.offset_m(0);
     plan.path[1..]
         .iter()
         .map(|p| {
-            let y = amplitude_m * (2.0 * std::f64::consts::PI * p.t_s / period_s).sin();
-            let want = (((y - g.offset_min_m) / step_m).round() as i32 - o).clamp(-o, o);
-            k += (want - k).clamp(-plan.d, plan.d);
-            Offset::Index(k)
+            let want = (amplitude_m * (2.0 * std::f64::consts::PI * p.t_s / period_s).sin())
+                .clamp(g.offset_min_m, g.offset_max_m);
+            y += (want - y).clamp(-max_change, max_change);
+            Offset::Metres(y)
         })
         .collect()
 }

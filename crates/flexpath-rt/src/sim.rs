@@ -34,6 +34,8 @@ pub struct CycleLog {
     pub point: u32,
     /// Offset index of the segment's target.
     pub offset_index: i32,
+    /// The requested offset at this cycle, metres (see [`crate::executor::Tick::offset_m`]).
+    pub offset_m: f64,
     /// The offset read this cycle was clamped.
     pub clamped: bool,
     /// No valid offset arrived this cycle.
@@ -122,6 +124,7 @@ pub fn simulate_with(
             q_ref: tick.q_ref,
             point: tick.point,
             offset_index: tick.offset_index,
+            offset_m: tick.offset_m,
             clamped: tick.clamped,
             held: tick.held,
             violation: d.any_violation(),

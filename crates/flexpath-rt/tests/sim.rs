@@ -221,6 +221,29 @@ fn manifold_reference_is_exact_in_cartesian_space_and_tracks_closely() {
         worst = worst.max((actual - expected).norm());
     }
     assert!(worst < 2e-4, "steady tracking error {worst:.2e} m");
+
+    // Breathing as a sensor reports it (+-10 mm at 0.25 Hz, in metres): within 0.2 mm of the
+    // requested path after the start transient, the goal.
+    let seq = offsets::sine(p, 0.01, 4.0);
+    let r = run_with(p, &seq, "paper", MANIFOLD);
+    assert_clean(&r, "manifold sine");
+    let mut worst = 0.0f64;
+    for c in r.log.iter().filter(|c| c.t_s > 0.3 && c.t_s < t_end - 0.3) {
+        let i = ((c.t_s / p.grid.dt_s).floor() as usize).min(p.n() - 1);
+        let u = (c.t_s - p.path[i].t_s) / p.grid.dt_s;
+        let (a, b) = (&p.path[i], &p.path[i + 1]);
+        let expected = a
+            .base_from_target
+            .translation
+            .vector
+            .lerp(&b.base_from_target.translation.vector, u)
+            + a.normal.lerp(&b.normal, u).normalize() * c.offset_m;
+        let actual = flexpath_core::kinematics::fk(&model, &c.q)
+            .translation
+            .vector;
+        worst = worst.max((actual - expected).norm());
+    }
+    assert!(worst < 2e-4, "breathing tracking error {worst:.2e} m");
 }
 
 #[test]
@@ -246,12 +269,13 @@ fn the_baseline_stops_where_the_plan_does_not() {
     assert!(run_baseline(&model, p, &offsets::zero(p), &smooth)
         .stop
         .is_none());
-    // ...but not breathing offsets, which the plan follows within every limit.
-    let seq = offsets::sine(p, 0.01, 4.0);
+    // ...but not offsets that step by d between the range ends, which the plan follows
+    // within every limit.
+    let seq = offsets::bang(p);
     let b = run_baseline(&model, p, &seq, &smooth);
     let stop = b
         .stop
-        .expect("the baseline must stop under breathing offsets");
+        .expect("the baseline must stop under stepping offsets");
     assert!(stop.path_fraction < 1.0);
     assert_clean(
         &run_with(p, &seq, "paper", MANIFOLD),
