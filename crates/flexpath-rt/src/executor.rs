@@ -274,6 +274,12 @@ impl<'p> Executor<'p> {
             finished: self.finished,
         };
         if self.finished {
+            // With the manifold interpolation, rest where the last reference was (exact pose,
+            // filtered q7) instead of jumping along the self-motion to the node's own q7.
+            if let Some(m) = &self.manifold {
+                tick.q_ref = m.prev_q;
+                tick.target = m.prev_q;
+            }
             return tick;
         }
         self.in_step += 1;
