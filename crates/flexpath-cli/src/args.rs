@@ -74,21 +74,8 @@ pub(crate) struct BaselineArgs {
     pub(crate) grid: GridArgs,
     #[command(flatten)]
     pub(crate) robot: RobotSelect,
-    /// Offsets, as for `simulate`.
-    #[arg(long, default_value = "zero")]
-    pub(crate) offsets: String,
-    /// Seed of `random`.
-    #[arg(long, default_value_t = 1)]
-    pub(crate) seed: u64,
-    /// Largest step of `random`.
-    #[arg(long)]
-    pub(crate) step: Option<i32>,
-    /// Amplitude of `sine`, metres.
-    #[arg(long, default_value_t = 0.01)]
-    pub(crate) amplitude: f64,
-    /// Period of `sine`, seconds.
-    #[arg(long, default_value_t = 4.0)]
-    pub(crate) period: f64,
+    #[command(flatten)]
+    pub(crate) offsets: OffsetArgs,
     /// Slow the path by this factor (>= 1).
     #[arg(long, default_value_t = 1.0)]
     pub(crate) time_scale: f64,
@@ -101,6 +88,32 @@ pub(crate) struct BaselineArgs {
     /// Output directory.
     #[arg(long, short, default_value = "flexpath-baseline")]
     pub(crate) out: PathBuf,
+}
+
+/// The offset sequence of `simulate` and `baseline`.
+#[derive(Debug, Args)]
+pub(crate) struct OffsetArgs {
+    /// Offsets: `zero`, `random` (uniform steps in -S..S indices), `random-m` (a random walk
+    /// in metres, steps up to --step-mm), `sine` (breathing, in metres), `bang`
+    /// (+-d between the range ends), `zigzag` (+d, -d alternating), or a CSV file with a header
+    /// `t,y` (metres) or `t,k` (offset index).
+    #[arg(long, default_value = "zero")]
+    pub(crate) offsets: String,
+    /// Seed of `random`.
+    #[arg(long, default_value_t = 1)]
+    pub(crate) seed: u64,
+    /// Largest step S of `random`, offset indices (default: the plan's d; at most d).
+    #[arg(long)]
+    pub(crate) step: Option<i32>,
+    /// Largest step of `random-m` (a random walk in metres), millimetres per sampling step.
+    #[arg(long, default_value_t = 0.5)]
+    pub(crate) step_mm: f64,
+    /// Amplitude of `sine`, metres.
+    #[arg(long, default_value_t = 0.01)]
+    pub(crate) amplitude: f64,
+    /// Period of `sine`, seconds.
+    #[arg(long, default_value_t = 4.0)]
+    pub(crate) period: f64,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -126,27 +139,8 @@ pub(crate) struct SimulateArgs {
     /// Robot model the plan was made for (the plan is refused for another one).
     #[command(flatten)]
     pub(crate) robot: RobotSelect,
-    /// Offsets: `zero`, `random` (uniform steps in -S..S indices), `random-m` (a random walk
-    /// in metres, steps up to --step-mm), `sine` (breathing, in metres), `bang`
-    /// (+-d between the range ends), `zigzag` (+d, -d alternating), or a CSV file with a header
-    /// `t,y` (metres) or `t,k` (offset index).
-    #[arg(long, default_value = "zero")]
-    pub(crate) offsets: String,
-    /// Seed of `random`.
-    #[arg(long, default_value_t = 1)]
-    pub(crate) seed: u64,
-    /// Largest step S of `random`, offset indices (default: the plan's d; at most d).
-    #[arg(long)]
-    pub(crate) step: Option<i32>,
-    /// Largest step of `random-m` (a random walk in metres), millimetres per sampling step.
-    #[arg(long, default_value_t = 0.5)]
-    pub(crate) step_mm: f64,
-    /// Amplitude of `sine`, metres.
-    #[arg(long, default_value_t = 0.01)]
-    pub(crate) amplitude: f64,
-    /// Period of `sine`, seconds.
-    #[arg(long, default_value_t = 4.0)]
-    pub(crate) period: f64,
+    #[command(flatten)]
+    pub(crate) offsets: OffsetArgs,
     /// Motion compensation.
     #[arg(long, value_enum, default_value = "paper")]
     pub(crate) compensator: CompensatorArg,

@@ -12,7 +12,7 @@ use flexpath_rt::compensation::{
 use flexpath_rt::executor::{Interpolation, Offset};
 use flexpath_rt::{offsets, sim};
 
-use crate::args::{CompensatorArg, InterpolationArg, SimulateArgs};
+use crate::args::{CompensatorArg, InterpolationArg, OffsetArgs, SimulateArgs};
 
 fn read_offset_file(plan: &Plan, path: &Path) -> Result<Vec<Offset>> {
     let text = std::fs::read_to_string(path)
@@ -58,31 +58,8 @@ fn read_offset_file(plan: &Plan, path: &Path) -> Result<Vec<Offset>> {
     Ok(offsets::from_series(plan, &samples))
 }
 
-/// The offset options shared by `simulate` and `baseline`.
-pub(crate) struct OffsetOptions<'a> {
-    pub(crate) kind: &'a str,
-    pub(crate) seed: u64,
-    pub(crate) step: Option<i32>,
-    pub(crate) step_mm: f64,
-    pub(crate) amplitude: f64,
-    pub(crate) period: f64,
-}
-
-impl<'a> From<&'a SimulateArgs> for OffsetOptions<'a> {
-    fn from(a: &'a SimulateArgs) -> Self {
-        Self {
-            kind: &a.offsets,
-            seed: a.seed,
-            step: a.step,
-            step_mm: a.step_mm,
-            amplitude: a.amplitude,
-            period: a.period,
-        }
-    }
-}
-
-pub(crate) fn offsets_for(a: &OffsetOptions<'_>, plan: &Plan) -> Result<(Vec<Offset>, String)> {
-    Ok(match a.kind {
+pub(crate) fn offsets_for(a: &OffsetArgs, plan: &Plan) -> Result<(Vec<Offset>, String)> {
+    Ok(match a.offsets.as_str() {
         "zero" => (offsets::zero(plan), "zero".into()),
         "random" => {
             let s = a.step.unwrap_or(plan.d);
@@ -127,7 +104,7 @@ pub(crate) fn offsets_for(a: &OffsetOptions<'_>, plan: &Plan) -> Result<(Vec<Off
 pub(crate) fn run_simulate(a: &SimulateArgs, model: &RobotModel) -> Result<RunSummary> {
     let plan = crate::planning::load_plan(&a.plan)?;
     plan.check_robot(model)?;
-    let (seq, label) = offsets_for(&OffsetOptions::from(a), &plan)?;
+    let (seq, label) = offsets_for(&a.offsets, &plan)?;
     let q0 = plan.nodes[plan.start as usize].q;
     let manifold = matches!(a.interpolation, InterpolationArg::Manifold);
     let mut comp: Box<dyn Compensator> = match a.compensator {
@@ -237,15 +214,7 @@ pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) ->
         }
     };
     plan.check_robot(model)?;
-    let opts = OffsetOptions {
-        kind: &a.offsets,
-        seed: a.seed,
-        step: a.step,
-        step_mm: 0.5,
-        amplitude: a.amplitude,
-        period: a.period,
-    };
-    let (seq, label) = offsets_for(&opts, &plan)?;
+    let (seq, label) = offsets_for(&a.offsets, &plan)?;
     if !(a.time_scale >= 1.0 && a.time_scale.is_finite()) {
         bail!("--time-scale must be at least 1");
     }

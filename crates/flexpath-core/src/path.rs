@@ -35,6 +35,20 @@ pub struct PathPoint {
 }
 
 impl PathPoint {
+    /// Position (linear) and unit normal (linear, renormalized) a fraction `u` of the way from
+    /// this point to `next`: how the executor, the analysis and the baseline interpolate the
+    /// nominal path between sampling points.
+    pub fn lerp_position_normal(&self, next: &PathPoint, u: f64) -> (Vector3<f64>, Vector3<f64>) {
+        let p = self
+            .base_from_target
+            .translation
+            .vector
+            .lerp(&next.base_from_target.translation.vector, u);
+        let n = self.normal.lerp(&next.normal, u);
+        let len = n.norm();
+        (p, if len > 1e-12 { n / len } else { self.normal })
+    }
+
     /// The target pose shifted by `offset_m` along the normal: `(R, p + y n)`.
     pub fn adjusted(&self, offset_m: f64) -> Pose {
         let mut p = self.base_from_target;

@@ -59,12 +59,7 @@ pub fn analyse(plan: &Plan, model: &RobotModel, run: &RunResult) -> Vec<CycleErr
         } else {
             let (a, b) = (&plan.path[i], &plan.path[i + 1]);
             let u = ((c.t_s - a.t_s) / dt).clamp(0.0, 1.0);
-            let p = a
-                .base_from_target
-                .translation
-                .vector
-                .lerp(&b.base_from_target.translation.vector, u);
-            let nrm = a.normal.lerp(&b.normal, u).normalize();
+            let (p, nrm) = a.lerp_position_normal(b, u);
             p + nrm * c.offset_m
         };
         let actual = fk_tool(model, &c.q).translation.vector;

@@ -129,13 +129,7 @@ fn target(plan: &Plan, offsets_m: &[f64], tau: f64) -> (Vector3<f64>, UnitQuater
     let i = (x.floor() as usize).min(n.saturating_sub(1));
     let u = x - i as f64;
     let (a, b) = (&plan.path[i], &plan.path[i + 1]);
-    let p = a
-        .base_from_target
-        .translation
-        .vector
-        .lerp(&b.base_from_target.translation.vector, u);
-    let nrm = a.normal.lerp(&b.normal, u);
-    let nrm = nrm / nrm.norm().max(1e-12);
+    let (p, nrm) = a.lerp_position_normal(b, u);
     let y = offsets_m[i] * (1.0 - u) + offsets_m[i + 1] * u;
     let qa = UnitQuaternion::from_rotation_matrix(&a.base_from_target.rotation);
     let qb = UnitQuaternion::from_rotation_matrix(&b.base_from_target.rotation);

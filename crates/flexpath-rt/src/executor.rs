@@ -2,7 +2,7 @@
 //! interpolation, with the offset clamped to what the plan guarantees.
 
 use flexpath_core::ik::FrankaIk;
-use flexpath_core::nalgebra::{UnitQuaternion, Vector3};
+use flexpath_core::nalgebra::UnitQuaternion;
 use flexpath_core::plan::Plan;
 use flexpath_core::{Joints, Pose, RobotModel};
 
@@ -299,13 +299,7 @@ impl<'p> Executor<'p> {
             // The target pose at this cycle: nominal pose interpolated (position linearly,
             // rotation by slerp) plus the offset interpolated along the interpolated normal.
             let (pa, pb) = (&self.plan.path[a.i as usize], &self.plan.path[b.i as usize]);
-            let p = pa
-                .base_from_target
-                .translation
-                .vector
-                .lerp(&pb.base_from_target.translation.vector, u);
-            let nrm: Vector3<f64> = pa.normal.lerp(&pb.normal, u);
-            let nrm = nrm / nrm.norm().max(1e-12);
+            let (p, nrm) = pa.lerp_position_normal(pb, u);
             let y = tick.offset_m;
             let rot = m.rot_from.slerp(&m.rot_to, u).to_rotation_matrix();
             let pose = Pose::from_parts((p + nrm * y).into(), rot);
