@@ -19,6 +19,16 @@ use flexpath_core::RobotModel;
 
 use crate::args::{BatchInput, Cli, Command, SpecFormat};
 
+/// Reads a text file; also says whether its name ends in `.json` (the other format otherwise).
+pub(crate) fn read_text_file(path: &Path, what: &str) -> Result<(String, bool)> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read {what} {}", path.display()))?;
+    let is_json = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    Ok((text, is_json))
+}
+
 fn load_robot(name: &str) -> Result<RobotModel> {
     if let Some(m) = RobotModel::builtin_by_name(name) {
         return Ok(m);
@@ -27,11 +37,7 @@ fn load_robot(name: &str) -> Result<RobotModel> {
     if !path.exists() {
         bail!("unknown robot `{name}`: use `panda`, `fr3`, or the path of a robot file (.toml or .json)");
     }
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read robot file {}", path.display()))?;
-    let is_json = path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    let (text, is_json) = read_text_file(path, "robot file")?;
     let model = if is_json {
         RobotModel::from_json_str(&text)
     } else {

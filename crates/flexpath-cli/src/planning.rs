@@ -53,11 +53,7 @@ pub(crate) fn load_path(sel: &PathSelect, dt_s: f64) -> Result<Path> {
         return Path::paper_circle(sel.tmax, dt_s).context("built-in path paper-circle");
     }
     let p = FsPath::new(&sel.path);
-    let text = std::fs::read_to_string(p)
-        .with_context(|| format!("cannot read path file {}", p.display()))?;
-    let is_json = p
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    let (text, is_json) = crate::read_text_file(p, "path file")?;
     let path = if is_json {
         Path::from_json_str(&text)
     } else {

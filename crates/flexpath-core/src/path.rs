@@ -13,7 +13,7 @@
 
 use std::f64::consts::PI;
 
-use nalgebra::{Matrix3, Quaternion, Rotation3, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::pose::Pose;
@@ -367,13 +367,7 @@ impl Path {
             let qa = UnitQuaternion::from_rotation_matrix(&a.base_from_target.rotation);
             let qb = UnitQuaternion::from_rotation_matrix(&b.base_from_target.rotation);
             let q = UnitQuaternion::new_normalize(qa.slerp(&qb, u).into_inner());
-            let p = a
-                .base_from_target
-                .translation
-                .vector
-                .lerp(&b.base_from_target.translation.vector, u);
-            let nrm = a.normal.lerp(&b.normal, u);
-            let nrm = Unit::try_new(nrm, 1e-9).map_or(a.normal, |v| v.into_inner());
+            let (p, nrm) = a.lerp_position_normal(b, u);
             points.push(PathPoint {
                 t_s: t,
                 base_from_target: Pose::from_parts(Translation3::from(p), q.to_rotation_matrix()),
