@@ -39,6 +39,77 @@ pub struct JointLimits {
     pub qdd_max_rad_s2: Joints,
     /// Jerk limits (symmetric), rad/s^3.
     pub qddd_max_rad_s3: Joints,
+    /// Position-dependent velocity limits (libfranka's FR3 model), one per joint; `None`:
+    /// the velocity limit is `qd_max_rad_s` everywhere.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub qd_position_based: Option<[PositionVelocityLimit; DOF]>,
+}
+
+/// libfranka's position-dependent velocity limit of one joint (the FR3's
+/// `<position_based_velocity_limits>`): near a position limit the allowed speed toward it
+/// shrinks so that the joint can always brake in time,
+///
+/// ```text
+/// upper(q) = min(qd_max, max(0, -velocity_offset + sqrt(max(0, 2 deceleration (q_upper - q)))))
+/// lower(q) = max(-qd_max, min(0, velocity_offset - sqrt(max(0, 2 deceleration (q - q_lower)))))
+/// ```
+///
+/// (`q_upper`, `q_lower` are the robot's own position limits, which may be a little wider
+/// than the [`JointLimits`] a plan keeps to.) For joint 7 of the FR3:
+/// `upper(q) = min(5.26, max(0, -0.35 + sqrt(34 (3.0196 - q))))`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PositionVelocityLimit {
+    /// Lower position limit of the curve, rad.
+    pub q_lower_rad: f64,
+    /// Upper position limit of the curve, rad.
+    pub q_upper_rad: f64,
+    /// Velocity offset, rad/s.
+    pub velocity_offset_rad_s: f64,
+    /// Deceleration of the curve, rad/s^2.
+    pub deceleration_rad_s2: f64,
+}
+
+impl PositionVelocityLimit {
+    /// The largest allowed velocity at `q` (at most `qd_max`, at least 0), rad/s.
+    pub fn upper_rad_s(&self, qd_max: f64, q: f64) -> f64 {
+        let s = (2.0 * self.deceleration_rad_s2 * (self.q_upper_rad - q)).max(0.0);
+        (s.sqrt() - self.velocity_offset_rad_s).max(0.0).min(qd_max)
+    }
+
+    /// The smallest allowed velocity at `q` (at least `-qd_max`, at most 0), rad/s.
+    pub fn lower_rad_s(&self, qd_max: f64, q: f64) -> f64 {
+        let s = (2.0 * self.deceleration_rad_s2 * (q - self.q_lower_rad)).max(0.0);
+        (self.velocity_offset_rad_s - s.sqrt())
+            .min(0.0)
+            .max(-qd_max)
+    }
+
+    /// Whether velocity `v` is allowed at `q` by the curve (not by `qd_max`), without a square
+    /// root: `v > 0` needs `(v + offset)^2 <= 2 deceleration (q_upper - q)`, and
+    /// symmetrically for `v < 0`. False for NaN.
+    #[inline]
+    pub fn allows(&self, q: f64, v: f64) -> bool {
+        if v > 0.0 {
+            let s = v + self.velocity_offset_rad_s;
+            s * s <= 2.0 * self.deceleration_rad_s2 * (self.q_upper_rad - q)
+        } else if v < 0.0 {
+            let s = -v + self.velocity_offset_rad_s;
+            s * s <= 2.0 * self.deceleration_rad_s2 * (q - self.q_lower_rad)
+        } else {
+            v == 0.0
+        }
+    }
+
+    /// The curve for velocities scaled by `scale` (`scale * upper(q)`): the offset scales by
+    /// `scale`, the deceleration by `scale^2`.
+    pub fn scaled(&self, scale: f64) -> Self {
+        Self {
+            velocity_offset_rad_s: self.velocity_offset_rad_s * scale,
+            deceleration_rad_s2: self.deceleration_rad_s2 * scale * scale,
+            ..*self
+        }
+    }
 }
 
 impl JointLimits {
@@ -46,6 +117,22 @@ impl JointLimits {
     /// Feed it uniform random numbers to sample configurations uniformly in the limits.
     pub fn from_unit(&self, u: &Joints) -> Joints {
         std::array::from_fn(|i| self.q_min_rad[i] + u[i] * (self.q_max_rad[i] - self.q_min_rad[i]))
+    }
+
+    /// The largest allowed velocity of joint `c` at position `q`, rad/s.
+    pub fn qd_upper_rad_s(&self, c: usize, q: f64) -> f64 {
+        match &self.qd_position_based {
+            Some(pb) => pb[c].upper_rad_s(self.qd_max_rad_s[c], q),
+            None => self.qd_max_rad_s[c],
+        }
+    }
+
+    /// The smallest allowed velocity of joint `c` at position `q`, rad/s.
+    pub fn qd_lower_rad_s(&self, c: usize, q: f64) -> f64 {
+        match &self.qd_position_based {
+            Some(pb) => pb[c].lower_rad_s(self.qd_max_rad_s[c], q),
+            None => -self.qd_max_rad_s[c],
+        }
     }
 
     /// Whether every joint of `q` lies within `[q_min - tol, q_max + tol]`.
@@ -121,6 +208,30 @@ const FRANKA_DH: [DhRow; DOF] = {
     ]
 };
 
+/// The FR3's position-dependent velocity limits: `(lower, upper, velocity_offset,
+/// deceleration)` per joint from the `<limit>` and `<position_based_velocity_limits>` of the FR3
+/// URDF (libfranka's test model; libfranka's `computeUpperLimitsJointVelocity` hardcodes the
+/// same curves, e.g. `34 = 2 * 17` for joint 7).
+const FR3_POSITION_VELOCITY_LIMITS: [PositionVelocityLimit; DOF] = {
+    const fn pv(q_lower_rad: f64, q_upper_rad: f64, off: f64, dec: f64) -> PositionVelocityLimit {
+        PositionVelocityLimit {
+            q_lower_rad,
+            q_upper_rad,
+            velocity_offset_rad_s: off,
+            deceleration_rad_s2: dec,
+        }
+    }
+    [
+        pv(-2.7501, 2.7501, 0.30, 6.0),
+        pv(-1.7918, 1.7918, 0.20, 2.585),
+        pv(-2.9065, 2.9065, 0.20, 3.5),
+        pv(-3.0481, -0.1458, 0.30, 4.0),
+        pv(-2.8101, 2.8101, 0.35, 17.0),
+        pv(0.54092, 4.5205, 0.35, 5.5),
+        pv(-3.0196, 3.0196, 0.35, 17.0),
+    ]
+};
+
 impl RobotModel {
     /// Validates a description and builds the model.
     ///
@@ -164,15 +275,17 @@ impl RobotModel {
                 qd_max_rad_s: [2.1750, 2.1750, 2.1750, 2.1750, 2.6100, 2.6100, 2.6100],
                 qdd_max_rad_s2: [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0],
                 qddd_max_rad_s3: [7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0],
+                qd_position_based: None,
             },
             tool: None,
         })
     }
 
-    /// The Franka Research 3: Panda geometry, FR3 limits (Franka's FR3 datasheet).
-    ///
-    /// The position-dependent velocity limits of joints 5-7 are not modelled yet: the
-    /// constant `qd_max` here is the datasheet maximum.
+    /// The Franka Research 3: Panda geometry, FR3 limits: positions from Franka's FR3
+    /// datasheet, velocity, acceleration and jerk as libfranka checks them for the FR3
+    /// (`kMaxJointAcceleration`, `kMaxJointJerk`), and the position-dependent velocity limits
+    /// of every joint with the constants of the FR3 URDF that libfranka reads
+    /// (`<position_based_velocity_limits>`; see [`PositionVelocityLimit`]).
     pub fn fr3() -> Self {
         Self::builtin(RobotSpec {
             name: "fr3".into(),
@@ -184,6 +297,7 @@ impl RobotModel {
                 qd_max_rad_s: [2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26],
                 qdd_max_rad_s2: [10.0; DOF],
                 qddd_max_rad_s3: [5000.0; DOF],
+                qd_position_based: Some(FR3_POSITION_VELOCITY_LIMITS),
             },
             tool: None,
         })
@@ -328,6 +442,38 @@ fn validate(spec: &RobotSpec) -> Result<()> {
             }
         }
     }
+    if let Some(pb) = &l.qd_position_based {
+        for (i, p) in pb.iter().enumerate() {
+            let field = |name: &str| format!("limits.qd_position_based[{i}].{name}");
+            if !(p.q_lower_rad.is_finite()
+                && p.q_upper_rad.is_finite()
+                && p.q_lower_rad < p.q_upper_rad)
+            {
+                return Err(invalid(
+                    field("q_lower_rad"),
+                    format!(
+                        "{} must be finite and below q_upper_rad = {}",
+                        p.q_lower_rad, p.q_upper_rad
+                    ),
+                ));
+            }
+            if !(p.velocity_offset_rad_s.is_finite() && p.velocity_offset_rad_s >= 0.0) {
+                return Err(invalid(
+                    field("velocity_offset_rad_s"),
+                    format!(
+                        "{} must be finite and not negative",
+                        p.velocity_offset_rad_s
+                    ),
+                ));
+            }
+            if !(p.deceleration_rad_s2.is_finite() && p.deceleration_rad_s2 > 0.0) {
+                return Err(invalid(
+                    field("deceleration_rad_s2"),
+                    format!("{} must be finite and positive", p.deceleration_rad_s2),
+                ));
+            }
+        }
+    }
     if let Some(t) = &spec.tool {
         if !t.translation_m.iter().all(|v| v.is_finite()) {
             return Err(invalid("tool.translation_m", "must be finite"));
@@ -381,6 +527,56 @@ mod tests {
         });
         let e = RobotModel::new(spec).unwrap_err();
         assert!(e.to_string().contains("tool.rotation_wxyz"), "{e}");
+
+        let mut spec = RobotModel::fr3().spec().clone();
+        spec.limits.qd_position_based.as_mut().unwrap()[4].deceleration_rad_s2 = 0.0;
+        let e = RobotModel::new(spec).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("qd_position_based[4].deceleration_rad_s2"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn position_based_velocity_limits_follow_libfranka() {
+        let l = *RobotModel::fr3().limits();
+        // Joint 7 as libfranka writes it: min(5.26, max(0, -0.35 + sqrt(34 (3.0196 - q)))).
+        for q in [-3.0f64, -1.0, 0.0, 2.0, 2.9, 3.0, 3.0159] {
+            let want = (-0.35 + (34.0 * (3.0196 - q)).sqrt()).clamp(0.0, 5.26);
+            assert!((l.qd_upper_rad_s(6, q) - want).abs() < 1e-12, "{q}");
+            let want_lo = (0.35 - (34.0 * (3.0196 + q)).sqrt()).clamp(-5.26, 0.0);
+            assert!((l.qd_lower_rad_s(6, -q) - (-want)).abs() < 1e-12, "{q}");
+            assert!((l.qd_lower_rad_s(6, q) - want_lo).abs() < 1e-12, "{q}");
+        }
+        // `allows` agrees with the curves everywhere, for every joint.
+        let pb = l.qd_position_based.unwrap();
+        for c in 0..DOF {
+            for i in 0..=200 {
+                let q =
+                    pb[c].q_lower_rad + (pb[c].q_upper_rad - pb[c].q_lower_rad) * i as f64 / 200.0;
+                let (hi, lo) = (pb[c].upper_rad_s(1e9, q), pb[c].lower_rad_s(1e9, q));
+                for v in [
+                    hi * 0.999,
+                    hi * 1.001 + 1e-9,
+                    lo * 0.999,
+                    lo * 1.001 - 1e-9,
+                    0.0,
+                ] {
+                    assert_eq!(
+                        pb[c].allows(q, v),
+                        v <= hi && v >= lo,
+                        "joint {c} q {q} v {v}"
+                    );
+                }
+            }
+        }
+        // Scaling the curve scales the velocity.
+        let s = pb[0].scaled(0.5);
+        assert!((s.upper_rad_s(9.0, 1.0) - 0.5 * pb[0].upper_rad_s(9.0, 1.0)).abs() < 1e-12);
+        // The Panda has none: the constant limit everywhere.
+        let p = *RobotModel::panda().limits();
+        assert_eq!(p.qd_upper_rad_s(6, 2.89), p.qd_max_rad_s[6]);
     }
 
     #[test]

@@ -231,6 +231,27 @@ pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
                     ));
                 }
             }
+            if let Some(pb) = &lim.qd_position_based {
+                for c in 0..7 {
+                    let v = (sn.q[c] - nd.q[c]) / dt;
+                    let slack = LIMIT_TOLERANCE / dt;
+                    let hi = pb[c]
+                        .upper_rad_s(f64::INFINITY, nd.q[c])
+                        .min(pb[c].upper_rad_s(f64::INFINITY, sn.q[c]));
+                    let lo = pb[c]
+                        .lower_rad_s(f64::INFINITY, nd.q[c])
+                        .max(pb[c].lower_rad_s(f64::INFINITY, sn.q[c]));
+                    if !(v <= hi + slack && v >= lo - slack) {
+                        return Err(fail(
+                            x,
+                            format!(
+                                "edge to node {succ} (offset {kp}) moves joint {} at {v:.6} rad/s, outside the position-dependent limits [{lo:.6}, {hi:.6}] rad/s",
+                                c + 1
+                            ),
+                        ));
+                    }
+                }
+            }
             if !seen[succ as usize] {
                 seen[succ as usize] = true;
                 stack.push(succ as usize);

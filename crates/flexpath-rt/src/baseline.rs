@@ -241,6 +241,7 @@ pub fn run_baseline(
         log.push(CycleLog {
             t_s: t,
             q,
+            q_measured: q,
             qd: d.qd,
             qdd: d.qdd,
             qddd: d.qddd,

@@ -66,6 +66,71 @@ fn accel_to_reach(v: f64, v_target: f64, jerk: f64) -> f64 {
     }
 }
 
+/// The velocity bounds of joint `c` at `q`: `[-v_max, v_max]`, narrowed by the robot's
+/// position-dependent limits (used at [`LIMIT_USE`] of their value).
+#[inline]
+fn velocity_bounds(limits: &JointLimits, v_max: &Joints, c: usize, q: f64) -> (f64, f64) {
+    match &limits.qd_position_based {
+        None => (-v_max[c], v_max[c]),
+        Some(pb) => (
+            pb[c].lower_rad_s(v_max[c], q) * LIMIT_USE,
+            pb[c].upper_rad_s(v_max[c], q) * LIMIT_USE,
+        ),
+    }
+}
+
+/// One cycle of the per-joint law of Algorithm 2: from velocity `v` and acceleration `a`,
+/// the acceleration that heads for `v_des` without overshoot, clipped to the jerk and
+/// acceleration limits and to the cautionary velocity bounds `v_bounds`. Returns the new
+/// acceleration and velocity.
+#[inline]
+fn joint_step(v: f64, a: f64, v_des: f64, v_bounds: (f64, f64), am: f64, jm: f64) -> (f64, f64) {
+    let t0 = CYCLE_S;
+    let a_goal = accel_to_reach(v, v_des, jm);
+    // Hard: jerk and acceleration limits.
+    let lo = (a - jm * t0).max(-am);
+    let hi = (a + jm * t0).min(am);
+    // Cautionary velocity: after ramping to zero acceleration, the velocity stays in bounds.
+    let v_lo = accel_to_reach(v, v_bounds.0, jm);
+    let v_hi = accel_to_reach(v, v_bounds.1, jm);
+    let (lo2, hi2) = (lo.max(v_lo), hi.min(v_hi));
+    let a_new = if lo2 <= hi2 {
+        a_goal.clamp(lo2, hi2)
+    } else if v > 0.0 {
+        // Cannot happen from a state these rules produced; keep jerk and acceleration and
+        // brake as hard as they allow.
+        lo
+    } else {
+        hi
+    };
+    (a_new, v + a_new * t0)
+}
+
+/// The next command of a clean stop: every joint decelerates to rest as fast as the jerk and
+/// acceleration limits allow (used at [`LIMIT_USE`]), without overshooting zero velocity.
+/// Pure and allocation-free; call it once per cycle, starting from the last command, until the
+/// velocities are zero.
+pub fn brake(cmd: &Command, limits: &JointLimits) -> Command {
+    let mut next = *cmd;
+    for c in 0..7 {
+        let am = limits.qdd_max_rad_s2[c] * LIMIT_USE;
+        let jm = limits.qddd_max_rad_s3[c] * LIMIT_USE;
+        let vm = limits.qd_max_rad_s[c];
+        let (v, a) = (cmd.qd[c], cmd.qdd[c]);
+        let (a_new, mut v_new) = joint_step(v, a, 0.0, (-vm, vm), am, jm);
+        let mut a_new = a_new;
+        // Land exactly at rest once the remaining velocity is below one cycle's change.
+        if v_new.abs() < 1e-9 && a.abs() <= jm * CYCLE_S {
+            v_new = 0.0;
+            a_new = 0.0;
+        }
+        next.qdd[c] = a_new;
+        next.qd[c] = v_new;
+        next.q[c] = cmd.q[c] + v_new * CYCLE_S;
+    }
+    next
+}
+
 /// The paper's Algorithm 2 (DESIGN.md section 6), per joint and cycle:
 /// 1. desired velocity `qd_d = (q_{i+1} - q_now) / t_r` toward the next sampling point;
 /// 2. the acceleration that reaches `qd_d` without overshoot when ramped down at full jerk;
@@ -83,6 +148,7 @@ pub struct PaperCompensator {
     /// `Some(horizon)`: track the per-cycle reference, `qd_d = qd_ref + (q_ref - q) / horizon`
     /// (for the manifold interpolation); `None`: aim at the next sampling point (Algorithm 2).
     tracking_horizon_s: Option<f64>,
+    limits: JointLimits,
     v_max: Joints,
     a_max: Joints,
     j_max: Joints,
@@ -94,6 +160,7 @@ impl PaperCompensator {
     pub fn new(limits: &JointLimits, q0: Joints) -> Self {
         Self {
             tracking_horizon_s: None,
+            limits: *limits,
             v_max: limits.qd_max_rad_s.map(|v| v * LIMIT_USE),
             a_max: limits.qdd_max_rad_s2.map(|v| v * LIMIT_USE),
             j_max: limits.qddd_max_rad_s3.map(|v| v * LIMIT_USE),
@@ -118,44 +185,26 @@ impl PaperCompensator {
 
 impl Compensator for PaperCompensator {
     fn update(&mut self, tick: &Tick) -> Result<Command, Error> {
-        let t0 = CYCLE_S;
         let t_r = if tick.finished {
             SETTLE_S
         } else {
-            tick.remaining_s + t0
+            tick.remaining_s + CYCLE_S
         };
         let mut next = self.cmd;
         for c in 0..7 {
             let (q, v, a) = (self.cmd.q[c], self.cmd.qd[c], self.cmd.qdd[c]);
-            let (vm, am, jm) = (self.v_max[c], self.a_max[c], self.j_max[c]);
+            let (am, jm) = (self.a_max[c], self.j_max[c]);
+            // Velocity bounds here: the constant limit, or the position-dependent one.
+            let (v_min, v_max) = velocity_bounds(&self.limits, &self.v_max, c, q);
             let v_des = match self.tracking_horizon_s {
                 Some(h) if !tick.finished => tick.qd_ref[c] + (tick.q_ref[c] - q) / h,
                 _ => (tick.target[c] - q) / t_r,
             }
-            .clamp(-vm, vm);
-            let a_goal = accel_to_reach(v, v_des, jm);
-            // Hard: jerk and acceleration limits.
-            let lo = (a - jm * t0).max(-am);
-            let hi = (a + jm * t0).min(am);
-            // Cautionary velocity: after ramping to zero acceleration, |v| <= v_max.
-            let v_lo = accel_to_reach(v, -vm, jm);
-            let v_hi = accel_to_reach(v, vm, jm);
-            let (lo2, hi2) = (lo.max(v_lo), hi.min(v_hi));
-            let a_new = if lo2 <= hi2 {
-                a_goal.clamp(lo2, hi2)
-            } else {
-                // Cannot happen from a state these rules produced; keep jerk and
-                // acceleration and brake as hard as they allow.
-                if v > 0.0 {
-                    lo
-                } else {
-                    hi
-                }
-            };
-            let v_new = v + a_new * t0;
+            .clamp(v_min, v_max);
+            let (a_new, v_new) = joint_step(v, a, v_des, (v_min, v_max), am, jm);
             next.qdd[c] = a_new;
             next.qd[c] = v_new;
-            next.q[c] = q + v_new * t0;
+            next.q[c] = q + v_new * CYCLE_S;
         }
         self.cmd = next;
         Ok(next)
@@ -183,6 +232,8 @@ impl Compensator for PaperCompensator {
 /// Allocation: the `ruckig` crate's Rust wrapper copies its outputs into three new `Vec`s on
 /// every `update`; flexpath adds none (`tests/no_alloc.rs` counts exactly three).
 pub struct RuckigCompensator {
+    limits: JointLimits,
+    v_max: Joints,
     otg: Ruckig,
     input: InputParameter,
     output: OutputParameter,
@@ -208,6 +259,8 @@ impl RuckigCompensator {
         input.current_position = q0.to_vec();
         input.target_position = q0.to_vec();
         Self {
+            limits: *limits,
+            v_max: limits.qd_max_rad_s.map(|v| v * LIMIT_USE),
             otg: Ruckig::new_direct(7, CYCLE_S),
             input,
             output: OutputParameter::new_direct(7),
@@ -237,6 +290,18 @@ impl Compensator for RuckigCompensator {
             for c in 0..7 {
                 let vm = self.input.max_velocity[c] * (1.0 - 1e-9);
                 self.input.target_velocity[c] = tick.qd_ref[c].clamp(-vm, vm);
+            }
+        }
+        if self.limits.qd_position_based.is_some() {
+            // The crate's Rust API has one symmetric velocity limit per joint: use the
+            // position-dependent bound in the direction the joint is asked to move.
+            for c in 0..7 {
+                let (lo, hi) = velocity_bounds(&self.limits, &self.v_max, c, self.cmd.q[c]);
+                let toward = self.input.target_position[c] - self.cmd.q[c];
+                let bound = if toward >= 0.0 { hi } else { -lo };
+                self.input.max_velocity[c] = bound.max(1e-6);
+                let vm = self.input.max_velocity[c] * (1.0 - 1e-9);
+                self.input.target_velocity[c] = self.input.target_velocity[c].clamp(-vm, vm);
             }
         }
         self.input.target_acceleration.fill(0.0);

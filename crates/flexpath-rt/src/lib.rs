@@ -11,6 +11,10 @@
 //!   commanded velocity, acceleration and jerk inside the robot's limits.
 //! - [`monitor::CommandMonitor`]: libfranka's view of a command stream (backward differences
 //!   of the commanded positions at 1 ms) checked against the limits.
+//! - [`control`]: the one 1 kHz loop for the simulated and the real robot ([`control::RobotIo`]),
+//!   with clean, limit-respecting stops on Ctrl-C, lost offsets or faults.
+//! - [`udp`]: live offsets over UDP (a documented 32-byte datagram), received without
+//!   blocking or allocating.
 //! - [`sim`]: the loop against a simulated robot that follows the commanded positions.
 //!
 //! After construction, the executor, the paper compensator and the monitor allocate nothing
@@ -19,10 +23,12 @@
 
 pub mod baseline;
 pub mod compensation;
+pub mod control;
 pub mod executor;
 pub mod monitor;
 pub mod offsets;
 pub mod sim;
+pub mod udp;
 
 /// The robot's communication period, seconds.
 pub const CYCLE_S: f64 = 0.001;

@@ -84,7 +84,14 @@ impl CommandMonitor {
             if !(q[c] >= l.q_min_rad[c] && q[c] <= l.q_max_rad[c]) {
                 d.q_violation |= bit;
             }
-            if !within(d.qd[c], l.qd_max_rad_s[c] * tol) {
+            // The velocity limit at the last commanded position (libfranka evaluates the
+            // FR3's position-dependent limits there).
+            let (v_lo, v_hi) = (
+                l.qd_lower_rad_s(c, prev.q[c]),
+                l.qd_upper_rad_s(c, prev.q[c]),
+            );
+            let slack = l.qd_max_rad_s[c] * self.rel_tol;
+            if !(d.qd[c] <= v_hi + slack && d.qd[c] >= v_lo - slack) {
                 d.qd_violation |= bit;
             }
             if !within(d.qdd[c], l.qdd_max_rad_s2[c] * tol) {

@@ -1,15 +1,15 @@
 //! The 1 kHz loop against a simulated robot that follows the commanded positions exactly
 //! (the paper's simulated experiment), with the command stream checked as libfranka would.
 
-use std::time::Instant;
+use std::sync::atomic::AtomicBool;
 
 use flexpath_core::plan::Plan;
 use flexpath_core::robot::JointLimits;
 use flexpath_core::Joints;
 
 use crate::compensation::Compensator;
+use crate::control::{self, FollowingRobot, RunOptions, RunOutcome, StopReason};
 use crate::executor::{Executor, Interpolation, Offset};
-use crate::monitor::CommandMonitor;
 use crate::Error;
 
 /// Longest time allowed to come to rest after the last sampling point, seconds.
@@ -22,6 +22,9 @@ pub struct CycleLog {
     pub t_s: f64,
     /// Commanded position, rad.
     pub q: Joints,
+    /// Measured position at the start of the cycle, rad (a simulated robot that follows the
+    /// commands reports the previous command).
+    pub q_measured: Joints,
     /// Backward-difference velocity of the commands, rad/s.
     pub qd: Joints,
     /// Backward-difference acceleration, rad/s^2.
@@ -92,67 +95,35 @@ pub fn simulate_with(
     interpolation: Interpolation,
 ) -> Result<RunResult, Error> {
     let mut exec = Executor::with_interpolation(plan, interpolation)?;
-    let q0 = exec.start_q();
-    let mut monitor = CommandMonitor::new(*limits, q0);
-    let settle_cycles = (MAX_SETTLE_S / crate::CYCLE_S) as u64;
-    let mut log = Vec::with_capacity((exec.path_cycles() + settle_cycles) as usize);
-    let (mut violation_cycles, mut fault) = (0u64, None);
-    let mut extra = 0u64;
-    let mut finished = false;
-    let mut cycle = 0u64;
-    loop {
-        let offset = offsets(exec.point(), cycle);
-        let t = Instant::now();
-        let tick = exec.step(offset);
-        let cmd = match compensator.update(&tick) {
-            Ok(c) => c,
-            Err(e) => {
-                fault = Some(e);
-                break;
-            }
-        };
-        let d = monitor.push(&cmd.q);
-        let compute_ns = t.elapsed().as_nanos().min(u128::from(u32::MAX)) as u32;
-        cycle += 1;
-        violation_cycles += u64::from(d.any_violation());
-        log.push(CycleLog {
-            t_s: cycle as f64 * crate::CYCLE_S,
-            q: cmd.q,
-            qd: d.qd,
-            qdd: d.qdd,
-            qddd: d.qddd,
-            q_ref: tick.q_ref,
-            point: tick.point,
-            offset_index: tick.offset_index,
-            offset_m: tick.offset_m,
-            clamped: tick.clamped,
-            held: tick.held,
-            violation: d.any_violation(),
-            compute_ns,
-        });
-        if tick.finished {
-            // At rest both in the compensator's state and in the command stream itself.
-            let stream_rest =
-                d.qd.iter().all(|v| v.abs() < 1e-6) && d.qdd.iter().all(|v| v.abs() < 1e-3);
-            if compensator.at_rest(&tick.target) && stream_rest {
-                finished = true;
-                break;
-            }
-            extra += 1;
-            if extra > settle_cycles {
-                break;
-            }
+    let mut robot = FollowingRobot::new(exec.start_q());
+    let never = AtomicBool::new(false);
+    let out = control::run(
+        &mut exec,
+        limits,
+        compensator,
+        &mut robot,
+        &mut |point, cycle| offsets(point, cycle),
+        &never,
+        &RunOptions::default(),
+    );
+    Ok(RunResult::from(out))
+}
+
+impl From<RunOutcome> for RunResult {
+    fn from(out: RunOutcome) -> Self {
+        Self {
+            finished: out.stop == StopReason::Finished,
+            fault: match out.stop {
+                StopReason::Compensator(e) => Some(e),
+                _ => None,
+            },
+            log: out.log,
+            clamps: out.clamps,
+            holds: out.holds,
+            violation_cycles: out.violation_cycles,
+            manifold_fallbacks: out.manifold_fallbacks,
         }
     }
-    Ok(RunResult {
-        log,
-        finished,
-        clamps: exec.clamp_count(),
-        holds: exec.hold_count(),
-        violation_cycles,
-        fault,
-        manifold_fallbacks: exec.manifold_fallbacks(),
-    })
 }
 
 /// An offset callback over a precomputed sequence (entry `i` is the offset for point `i + 1`).

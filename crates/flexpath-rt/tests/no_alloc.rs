@@ -11,9 +11,12 @@ use flexpath_core::RobotModel;
 use flexpath_rt::compensation::{
     Compensator, PaperCompensator, RuckigCompensator, TRACKING_HORIZON_S,
 };
+use flexpath_rt::control::{self, OffsetSource, RobotIo, RobotState, RunOptions, StopReason};
 use flexpath_rt::executor::{Executor, Interpolation, Offset};
 use flexpath_rt::monitor::CommandMonitor;
 use flexpath_rt::offsets;
+use flexpath_rt::udp::{Datagram, UdpOffsets};
+use std::sync::atomic::AtomicBool;
 
 struct Counting;
 
@@ -117,6 +120,121 @@ fn per_cycle_calls_do_not_allocate() {
         3 * n,
         "ruckig wrapper allocations per update"
     );
+}
+
+/// A robot that follows the commands and counts, from the second cycle on, the allocations
+/// made between two of its reads: the whole loop body of `control::run`.
+struct CountingRobot {
+    q: flexpath_core::Joints,
+    mark: Option<usize>,
+    allocated_in_loop: usize,
+    cycles: usize,
+}
+
+impl RobotIo for CountingRobot {
+    type Error = std::convert::Infallible;
+    fn read(&mut self) -> Result<RobotState, Self::Error> {
+        let now = count();
+        if let Some(m) = self.mark {
+            self.allocated_in_loop += now - m;
+        }
+        self.cycles += 1;
+        let state = RobotState {
+            q_measured: self.q,
+            period_cycles: if self.cycles % 97 == 0 { 2 } else { 1 },
+        };
+        self.mark = Some(count());
+        Ok(state)
+    }
+    fn write(&mut self, q: &flexpath_core::Joints, _finished: bool) -> Result<(), Self::Error> {
+        self.q = *q;
+        Ok(())
+    }
+}
+
+#[test]
+fn the_control_loop_with_live_udp_offsets_does_not_allocate() {
+    let model = RobotModel::panda();
+    let path = Path::paper_circle(4.0, 0.02).unwrap();
+    let cfg = PlanConfig {
+        grid: GridSpec {
+            dt_s: 0.02,
+            q7_samples: 240,
+            ..GridSpec::default()
+        },
+        ..PlanConfig::default()
+    };
+    let p = plan(&model, &path, &cfg, &mut NoProgress).unwrap().0;
+    let q0 = p.nodes[p.start as usize].q;
+    let mut udp = UdpOffsets::bind("127.0.0.1:0".parse().unwrap(), None).unwrap();
+    let addr = udp.local_addr().unwrap();
+    // A sender that keeps sending valid, malformed and out-of-order datagrams for a while
+    // and then goes silent, so that the run ends with a clean stop.
+    let sender = std::thread::spawn(move || {
+        let s = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        for seq in 1..400u64 {
+            let d = Datagram {
+                seq,
+                sent_unix_ns: 0,
+                offset: Offset::Metres(0.004 * (seq as f64 * 0.05).sin()),
+            };
+            s.send_to(&d.encode(), addr).unwrap();
+            s.send_to(b"garbage", addr).unwrap();
+            s.send_to(&Datagram { seq: 0, ..d }.encode(), addr).unwrap();
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+    });
+    // Wait for the first datagram, as `flexpath run` does.
+    while !udp.has_offset() {
+        udp.drain(0);
+        std::thread::yield_now();
+    }
+    let mut exec = Executor::new(&p).unwrap();
+    let mut paper = PaperCompensator::new(model.limits(), q0);
+    let mut robot = CountingRobot {
+        q: q0,
+        mark: None,
+        allocated_in_loop: 0,
+        cycles: 0,
+    };
+    let stop = AtomicBool::new(false);
+    // Pace the loop at about 1 kHz with a sleep inside the offset poll (no allocation).
+    let mut source = Paced(&mut udp);
+    let out = control::run(
+        &mut exec,
+        model.limits(),
+        &mut paper,
+        &mut robot,
+        &mut source,
+        &stop,
+        &RunOptions::default(),
+    );
+    sender.join().unwrap();
+    assert!(robot.cycles > 500, "{}", robot.cycles);
+    assert_eq!(robot.allocated_in_loop, 0, "the control loop allocated");
+    assert!(
+        matches!(out.stop, StopReason::OffsetsLost { .. }),
+        "{}",
+        out.stop
+    );
+    assert_eq!(out.violation_cycles, 0);
+    let st = udp.stats();
+    assert!(
+        st.accepted > 100 && st.malformed > 100 && st.out_of_order > 100,
+        "{st:?}"
+    );
+}
+
+struct Paced<'a>(&'a mut UdpOffsets);
+
+impl OffsetSource for Paced<'_> {
+    fn poll(&mut self, point: u32, cycle: u64) -> Offset {
+        std::thread::sleep(std::time::Duration::from_micros(900));
+        self.0.poll(point, cycle)
+    }
+    fn silent_cycles(&self, cycle: u64) -> Option<u64> {
+        self.0.silent_cycles(cycle)
+    }
 }
 
 #[test]

@@ -94,12 +94,20 @@ impl GridContext {
         kk as i32 - self.spec.offset_steps as i32
     }
 
-    /// Whether an edge between two joint vectors respects the velocity limits.
+    /// Whether an edge from `a` (at one sampling point) to `b` (at the next) respects the
+    /// velocity limits, the position-dependent ones included.
     #[inline(always)]
     pub(super) fn edge_ok(&self, a: &Joints, b: &Joints) -> bool {
         let mut ok = true;
         for c in 0..7 {
             ok &= (a[c] - b[c]).abs() <= self.step_max[c];
+        }
+        if ok && self.limits.qd_position_based.is_some() {
+            for c in 0..7 {
+                ok &= self
+                    .limits
+                    .edge_in_position_based(c, a[c], b[c], self.spec.dt_s);
+            }
         }
         ok
     }

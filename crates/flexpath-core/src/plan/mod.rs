@@ -29,7 +29,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::ik::Branch;
 use crate::path::{Path, PathPoint};
-use crate::robot::{RobotModel, RobotSpec};
+use crate::robot::{PositionVelocityLimit, RobotModel, RobotSpec};
 use crate::{Joints, DOF};
 
 pub use file::{ExportNode, PlanExport};
@@ -196,30 +196,84 @@ pub struct EnforcedLimits {
     pub q_max_rad: Joints,
     /// Velocity limits, rad/s.
     pub qd_max_rad_s: Joints,
+    /// The robot's position-dependent velocity limits, scaled like `qd_max_rad_s`: every edge
+    /// keeps its velocity inside them at both ends (absent for robots without them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub qd_position_based: Option<[PositionVelocityLimit; DOF]>,
 }
 
 impl EnforcedLimits {
     /// The limits for `model` under `grid`'s margins and velocity scale.
+    ///
+    /// The braking margin of a joint keeps every node from where braking at the acceleration
+    /// limit from the fastest allowed velocity could cross the position limit: `qd^2 / (2
+    /// qdd_max)` with a constant velocity limit; with position-dependent limits, the margin
+    /// that the curve leaves necessary (found on a 1e-4 rad scan), which is much smaller
+    /// where the curve's deceleration is below the acceleration limit.
     pub fn new(model: &RobotModel, grid: &GridSpec) -> Self {
         let l = model.limits();
-        let qd: Joints = std::array::from_fn(|c| l.qd_max_rad_s[c] * grid.velocity_scale);
-        let margin: Joints = std::array::from_fn(|c| {
-            if grid.braking_margins {
-                qd[c] * qd[c] / (2.0 * l.qdd_max_rad_s2[c])
-            } else {
-                0.0
+        let scale = grid.velocity_scale;
+        let qd: Joints = std::array::from_fn(|c| l.qd_max_rad_s[c] * scale);
+        let pb = l.qd_position_based.map(|pb| pb.map(|p| p.scaled(scale)));
+        let mut q_min_rad = l.q_min_rad;
+        let mut q_max_rad = l.q_max_rad;
+        if grid.braking_margins {
+            for c in 0..DOF {
+                let a = l.qdd_max_rad_s2[c];
+                match &pb {
+                    None => {
+                        let margin = qd[c] * qd[c] / (2.0 * a);
+                        q_min_rad[c] += margin;
+                        q_max_rad[c] -= margin;
+                    }
+                    Some(pb) => {
+                        let (lo, hi) = (l.q_min_rad[c], l.q_max_rad[c]);
+                        let steps = ((hi - lo) / 1e-4).ceil() as usize;
+                        let at = |i: usize| lo + (hi - lo) * i as f64 / steps as f64;
+                        // Upper: the largest q whose allowed speed cannot stop before q_max.
+                        let brakes_up = |q: f64| {
+                            let v = pb[c].upper_rad_s(qd[c], q);
+                            v * v / (2.0 * a) <= hi - q
+                        };
+                        let brakes_down = |q: f64| {
+                            let v = pb[c].lower_rad_s(qd[c], q);
+                            v * v / (2.0 * a) <= q - lo
+                        };
+                        if let Some(i) = (0..=steps).rev().find(|&i| !brakes_up(at(i))) {
+                            q_max_rad[c] = at(i) - 1e-4;
+                        }
+                        if let Some(i) = (0..=steps).find(|&i| !brakes_down(at(i))) {
+                            q_min_rad[c] = at(i) + 1e-4;
+                        }
+                    }
+                }
             }
-        });
+        }
         Self {
-            q_min_rad: std::array::from_fn(|c| l.q_min_rad[c] + margin[c]),
-            q_max_rad: std::array::from_fn(|c| l.q_max_rad[c] - margin[c]),
+            q_min_rad,
+            q_max_rad,
             qd_max_rad_s: qd,
+            qd_position_based: pb,
         }
     }
 
     /// Whether `q` lies inside the position limits.
     pub fn contains(&self, q: &Joints) -> bool {
         (0..DOF).all(|c| q[c] >= self.q_min_rad[c] && q[c] <= self.q_max_rad[c])
+    }
+
+    /// Whether the velocity of joint `c` on an edge from `a` to `b` taking `dt_s` lies inside
+    /// the position-dependent velocity limits at both ends (always true without them; the
+    /// constant limit `qd_max_rad_s` is checked separately).
+    #[inline]
+    pub fn edge_in_position_based(&self, c: usize, a: f64, b: f64, dt_s: f64) -> bool {
+        match &self.qd_position_based {
+            None => true,
+            Some(pb) => {
+                let v = (b - a) / dt_s;
+                pb[c].allows(a, v) && pb[c].allows(b, v)
+            }
+        }
     }
 }
 

@@ -1,0 +1,316 @@
+//! One 1 kHz loop for the simulated and the real robot.
+//!
+//! [`run`] drives anything that implements [`RobotIo`]: [`FollowingRobot`] (the simulation,
+//! a robot that follows the commands exactly) or the Franka arm over FCI (`flexpath-franka`).
+//! Each cycle it reads the robot, takes the newest offset from an [`OffsetSource`], steps the
+//! executor and the compensator, checks the command as libfranka does and writes it. It stops
+//! the motion cleanly, decelerating within the limits ([`crate::compensation::brake`]), when
+//! asked to (a flag set by a Ctrl-C handler), when live offsets stop arriving for longer than
+//! [`RunOptions::offset_timeout_s`], or when the compensator faults; a fault of the robot
+//! ends the run at once (the robot has already stopped itself).
+//!
+//! Per cycle the loop allocates nothing: the log's capacity is reserved up front for the
+//! path, the settling time and a stop.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use flexpath_core::robot::JointLimits;
+use flexpath_core::Joints;
+
+use crate::compensation::{brake, Command, Compensator};
+use crate::executor::{Executor, Offset};
+use crate::monitor::CommandMonitor;
+use crate::sim::{CycleLog, MAX_SETTLE_S};
+use crate::{Error, CYCLE_S};
+
+/// What the robot reports at the start of a cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotState {
+    /// Measured joint positions, rad.
+    pub q_measured: Joints,
+    /// 1 ms cycles since the previous state: 1 normally, more after lost packets.
+    pub period_cycles: u32,
+}
+
+/// A robot driven by joint position commands at 1 kHz.
+pub trait RobotIo {
+    /// What went wrong on the robot's side, in words when displayed.
+    type Error: std::fmt::Display;
+
+    /// Waits for the robot's next state.
+    ///
+    /// # Errors
+    /// The robot faulted or the connection broke; the run ends.
+    fn read(&mut self) -> Result<RobotState, Self::Error>;
+
+    /// Answers the last state with the commanded joint positions; `finished` ends the motion
+    /// (the command is then at rest).
+    ///
+    /// # Errors
+    /// As [`RobotIo::read`].
+    fn write(&mut self, q: &Joints, finished: bool) -> Result<(), Self::Error>;
+}
+
+/// A simulated robot that follows every command exactly (the paper's simulated experiment).
+#[derive(Debug, Clone)]
+pub struct FollowingRobot {
+    q: Joints,
+}
+
+impl FollowingRobot {
+    /// A robot at rest at `q0`.
+    pub fn new(q0: Joints) -> Self {
+        Self { q: q0 }
+    }
+}
+
+impl RobotIo for FollowingRobot {
+    type Error = std::convert::Infallible;
+
+    fn read(&mut self) -> Result<RobotState, Self::Error> {
+        Ok(RobotState {
+            q_measured: self.q,
+            period_cycles: 1,
+        })
+    }
+
+    fn write(&mut self, q: &Joints, _finished: bool) -> Result<(), Self::Error> {
+        self.q = *q;
+        Ok(())
+    }
+}
+
+/// Where the offsets come from.
+pub trait OffsetSource {
+    /// The newest offset for the next segment; called every cycle (the executor uses it when
+    /// a segment begins). `point` is the sampling point the current segment started at.
+    fn poll(&mut self, point: u32, cycle: u64) -> Offset;
+
+    /// For live sources: cycles since a valid offset last arrived (`None` for precomputed
+    /// sources, which never go silent). Called after [`OffsetSource::poll`].
+    fn silent_cycles(&self, _cycle: u64) -> Option<u64> {
+        None
+    }
+}
+
+impl<F: FnMut(u32, u64) -> Offset> OffsetSource for F {
+    fn poll(&mut self, point: u32, cycle: u64) -> Offset {
+        self(point, cycle)
+    }
+}
+
+/// Options of [`run`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunOptions {
+    /// Stop when a live offset source has been silent for longer than this, seconds.
+    pub offset_timeout_s: f64,
+    /// Longest time allowed to come to rest after the last sampling point, seconds.
+    pub max_settle_s: f64,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            offset_timeout_s: 0.1,
+            max_settle_s: MAX_SETTLE_S,
+        }
+    }
+}
+
+/// Why a run ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StopReason {
+    /// The path's last point was reached and the motion came to rest.
+    Finished,
+    /// The motion did not come to rest within [`RunOptions::max_settle_s`] after the end.
+    NotSettled,
+    /// The stop flag was raised (Ctrl-C); the motion was braked to rest.
+    Interrupted,
+    /// Live offsets stopped arriving; the motion was braked to rest.
+    OffsetsLost {
+        /// Silence when the stop began, seconds.
+        silent_s: f64,
+    },
+    /// The compensator faulted; the motion was braked to rest.
+    Compensator(Error),
+    /// The robot reported an error (in words); it stops by itself.
+    Robot(String),
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Finished => write!(f, "finished the path and came to rest"),
+            Self::NotSettled => write!(f, "did not come to rest after the path's end"),
+            Self::Interrupted => write!(f, "interrupted (Ctrl-C): braked to rest"),
+            Self::OffsetsLost { silent_s } => write!(
+                f,
+                "offsets stopped arriving ({:.0} ms without one): braked to rest",
+                silent_s * 1e3
+            ),
+            Self::Compensator(e) => write!(f, "compensator fault ({e}): braked to rest"),
+            Self::Robot(e) => write!(f, "robot error: {e}"),
+        }
+    }
+}
+
+/// What a run did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunOutcome {
+    /// Every cycle, in order.
+    pub log: Vec<CycleLog>,
+    /// Why it ended.
+    pub stop: StopReason,
+    /// Offsets clamped.
+    pub clamps: u64,
+    /// Offsets held.
+    pub holds: u64,
+    /// Cycles whose command broke any limit.
+    pub violation_cycles: u64,
+    /// Cycles whose manifold interpolation fell back.
+    pub manifold_fallbacks: u64,
+    /// Time the stop (braking) began, seconds, for runs that did not finish the path.
+    pub braking_from_s: Option<f64>,
+}
+
+/// The state of the command stream as the robot sees it (backward differences), which is
+/// where braking must start from: a generator's internal acceleration (Ruckig's, say) can
+/// differ from the differenced one.
+fn stream_state(monitor: &CommandMonitor) -> Command {
+    let d = monitor.last();
+    Command {
+        q: d.q,
+        qd: d.qd,
+        qdd: d.qdd,
+    }
+}
+
+/// Cycles reserved in the log for braking to rest.
+const BRAKE_RESERVE: u64 = 3000;
+
+/// Runs the plan behind `exec` on `robot`; see the module documentation.
+pub fn run<R: RobotIo>(
+    exec: &mut Executor<'_>,
+    limits: &JointLimits,
+    compensator: &mut dyn Compensator,
+    robot: &mut R,
+    offsets: &mut dyn OffsetSource,
+    stop: &AtomicBool,
+    options: &RunOptions,
+) -> RunOutcome {
+    let q0 = exec.start_q();
+    let mut monitor = CommandMonitor::new(*limits, q0);
+    let settle_cycles = (options.max_settle_s / CYCLE_S) as u64;
+    let timeout_cycles = (options.offset_timeout_s / CYCLE_S).ceil() as u64;
+    let mut log = Vec::with_capacity((exec.path_cycles() + settle_cycles + BRAKE_RESERVE) as usize);
+    let mut violation_cycles = 0u64;
+    let mut cycle = 0u64;
+    let mut after_end = 0u64;
+    // Some(reason) once braking has begun.
+    let mut braking: Option<StopReason> = None;
+    let mut braking_from_s = None;
+    let mut brake_cmd = Command::default();
+    let outcome_stop: StopReason = 'run: loop {
+        let state = match robot.read() {
+            Ok(s) => s,
+            Err(e) => break 'run StopReason::Robot(e.to_string()),
+        };
+        let mut done = false;
+        let mut last_q = monitor.last().q;
+        for _ in 0..state.period_cycles.max(1) {
+            let t = Instant::now();
+            let offset = offsets.poll(exec.point(), cycle);
+            if braking.is_none() {
+                if stop.load(Ordering::Relaxed) {
+                    braking = Some(StopReason::Interrupted);
+                } else if let Some(s) = offsets.silent_cycles(cycle) {
+                    if s > timeout_cycles {
+                        braking = Some(StopReason::OffsetsLost {
+                            silent_s: s as f64 * CYCLE_S,
+                        });
+                    }
+                }
+                if braking.is_some() {
+                    brake_cmd = stream_state(&monitor);
+                    braking_from_s = Some(cycle as f64 * CYCLE_S);
+                }
+            }
+            let tick = exec.step(if braking.is_some() {
+                Offset::Missing
+            } else {
+                offset
+            });
+            let cmd = if braking.is_some() {
+                brake_cmd = brake(&brake_cmd, limits);
+                brake_cmd
+            } else {
+                match compensator.update(&tick) {
+                    Ok(c) => c,
+                    Err(e) => {
+                        braking = Some(StopReason::Compensator(e));
+                        braking_from_s = Some(cycle as f64 * CYCLE_S);
+                        brake_cmd = brake(&stream_state(&monitor), limits);
+                        brake_cmd
+                    }
+                }
+            };
+            let d = monitor.push(&cmd.q);
+            let compute_ns = t.elapsed().as_nanos().min(u128::from(u32::MAX)) as u32;
+            cycle += 1;
+            violation_cycles += u64::from(d.any_violation());
+            if log.len() < log.capacity() {
+                log.push(CycleLog {
+                    t_s: cycle as f64 * CYCLE_S,
+                    q: cmd.q,
+                    q_measured: state.q_measured,
+                    qd: d.qd,
+                    qdd: d.qdd,
+                    qddd: d.qddd,
+                    q_ref: tick.q_ref,
+                    point: tick.point,
+                    offset_index: tick.offset_index,
+                    offset_m: tick.offset_m,
+                    clamped: tick.clamped,
+                    held: tick.held,
+                    violation: d.any_violation(),
+                    compute_ns,
+                });
+            }
+            last_q = cmd.q;
+            let stream_rest =
+                d.qd.iter().all(|v| v.abs() < 1e-6) && d.qdd.iter().all(|v| v.abs() < 1e-3);
+            if braking.is_some() {
+                if stream_rest && brake_cmd.qd.iter().all(|v| v.abs() < 1e-9) {
+                    done = true;
+                    break;
+                }
+            } else if tick.finished {
+                if compensator.at_rest(&tick.target) && stream_rest {
+                    done = true;
+                    break;
+                }
+                after_end += 1;
+                if after_end > settle_cycles {
+                    braking = Some(StopReason::NotSettled);
+                    brake_cmd = stream_state(&monitor);
+                }
+            }
+        }
+        if let Err(e) = robot.write(&last_q, done) {
+            break 'run StopReason::Robot(e.to_string());
+        }
+        if done {
+            break 'run braking.take().unwrap_or(StopReason::Finished);
+        }
+    };
+    RunOutcome {
+        log,
+        stop: outcome_stop,
+        clamps: exec.clamp_count(),
+        holds: exec.hold_count(),
+        violation_cycles,
+        manifold_fallbacks: exec.manifold_fallbacks(),
+        braking_from_s,
+    }
+}

@@ -1,0 +1,325 @@
+//! Live offsets over UDP, for a sensor process on the same machine (or, named explicitly,
+//! another interface).
+//!
+//! # The datagram
+//! 32 bytes, little-endian, one offset per datagram, sent once per sampling point or faster:
+//!
+//! | bytes | type | field |
+//! |---|---|---|
+//! | 0..4 | `[u8; 4]` | magic `FPO1` |
+//! | 4..8 | `u32` | kind: 0 = metres along the path normal, 1 = offset index `k` |
+//! | 8..16 | `u64` | sequence number, strictly increasing per sender |
+//! | 16..24 | `u64` | send time, nanoseconds since the Unix epoch (0: unknown, never stale) |
+//! | 24..32 | `f64` | the offset: metres, or the index as a whole number |
+//!
+//! From Python: `struct.pack("<4sIQQd", b"FPO1", 0, seq, time.time_ns(), y_m)`.
+//!
+//! # What is dropped (and counted)
+//! Datagrams of another length, magic or kind (*malformed*); a non-finite value or an index
+//! that is not a whole number (*non-finite*); a sequence number not above the last accepted
+//! one (*out of order*, duplicates included); a send time older than the receiver's clock by
+//! more than the maximum age (*stale*; both clocks must agree, as they do on one machine). The
+//! newest accepted offset is what the executor reads at each sampling point.
+//!
+//! # Real time
+//! The socket is non-blocking; each cycle [`UdpOffsets::poll`] drains at most
+//! [`MAX_DATAGRAMS_PER_POLL`] datagrams into a buffer on the stack. Nothing is allocated per
+//! datagram and nothing waits.
+
+use std::net::{IpAddr, Ipv4Addr, SocketAddr, UdpSocket};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use crate::control::OffsetSource;
+use crate::executor::Offset;
+
+/// The datagram's first four bytes.
+pub const MAGIC: [u8; 4] = *b"FPO1";
+/// The datagram's length, bytes.
+pub const DATAGRAM_LEN: usize = 32;
+/// Most datagrams read per cycle (the rest wait for the next cycle).
+pub const MAX_DATAGRAMS_PER_POLL: usize = 64;
+
+/// One offset message.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Datagram {
+    /// Sequence number.
+    pub seq: u64,
+    /// Send time, ns since the Unix epoch (0: unknown).
+    pub sent_unix_ns: u64,
+    /// The offset ([`Offset::Metres`] or [`Offset::Index`]).
+    pub offset: Offset,
+}
+
+/// Why a datagram was dropped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Drop {
+    /// Wrong length, magic or kind.
+    Malformed,
+    /// NaN, infinite, or a fractional index.
+    NonFinite,
+    /// Sequence number not above the last accepted one.
+    OutOfOrder,
+    /// Older than the maximum age.
+    Stale,
+}
+
+impl Datagram {
+    /// The 32 bytes of this datagram. [`Offset::Missing`] is not a message and encodes as a
+    /// NaN in metres (which receivers drop).
+    pub fn encode(&self) -> [u8; DATAGRAM_LEN] {
+        let (kind, value) = match self.offset {
+            Offset::Metres(y) => (0u32, y),
+            Offset::Index(k) => (1u32, f64::from(k)),
+            Offset::Missing => (0u32, f64::NAN),
+        };
+        let mut b = [0u8; DATAGRAM_LEN];
+        b[0..4].copy_from_slice(&MAGIC);
+        b[4..8].copy_from_slice(&kind.to_le_bytes());
+        b[8..16].copy_from_slice(&self.seq.to_le_bytes());
+        b[16..24].copy_from_slice(&self.sent_unix_ns.to_le_bytes());
+        b[24..32].copy_from_slice(&value.to_le_bytes());
+        b
+    }
+
+    /// Parses a datagram (without the order and age checks, which need the receiver's state).
+    ///
+    /// # Errors
+    /// [`Drop::Malformed`] or [`Drop::NonFinite`].
+    pub fn decode(bytes: &[u8]) -> Result<Self, Drop> {
+        let b: &[u8; DATAGRAM_LEN] = bytes.try_into().map_err(|_| Drop::Malformed)?;
+        if b[0..4] != MAGIC {
+            return Err(Drop::Malformed);
+        }
+        let word = |r: std::ops::Range<usize>| {
+            let mut a = [0u8; 8];
+            a.copy_from_slice(&b[r]);
+            a
+        };
+        let kind = u32::from_le_bytes([b[4], b[5], b[6], b[7]]);
+        let seq = u64::from_le_bytes(word(8..16));
+        let sent_unix_ns = u64::from_le_bytes(word(16..24));
+        let value = f64::from_le_bytes(word(24..32));
+        if !value.is_finite() {
+            return Err(Drop::NonFinite);
+        }
+        let offset = match kind {
+            0 => Offset::Metres(value),
+            1 => {
+                if value.fract() != 0.0 || value.abs() > f64::from(i16::MAX) {
+                    return Err(Drop::NonFinite);
+                }
+                Offset::Index(value as i32)
+            }
+            _ => return Err(Drop::Malformed),
+        };
+        Ok(Self {
+            seq,
+            sent_unix_ns,
+            offset,
+        })
+    }
+}
+
+/// Counters of a receiver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct UdpStats {
+    /// Datagrams read from the socket.
+    pub received: u64,
+    /// Accepted.
+    pub accepted: u64,
+    /// Dropped: wrong length, magic or kind.
+    pub malformed: u64,
+    /// Dropped: non-finite value or fractional index.
+    pub non_finite: u64,
+    /// Dropped: sequence number not above the last accepted one.
+    pub out_of_order: u64,
+    /// Dropped: older than the maximum age.
+    pub stale: u64,
+}
+
+/// The receiving end: a non-blocking UDP socket and the newest accepted offset.
+#[derive(Debug)]
+pub struct UdpOffsets {
+    socket: UdpSocket,
+    max_age_ns: Option<u64>,
+    last_seq: Option<u64>,
+    newest: Offset,
+    last_accept_cycle: Option<u64>,
+    last_cycle: u64,
+    stats: UdpStats,
+}
+
+/// Parses `udp://HOST:PORT` (or `udp://:PORT`, or `udp://PORT`: loopback).
+///
+/// # Errors
+/// A message saying what is wrong.
+pub fn parse_udp_url(url: &str) -> Result<SocketAddr, String> {
+    let rest = url
+        .strip_prefix("udp://")
+        .ok_or_else(|| format!("`{url}` is not a udp://HOST:PORT address"))?;
+    let loopback = IpAddr::V4(Ipv4Addr::LOCALHOST);
+    if let Ok(port) = rest.trim_start_matches(':').parse::<u16>() {
+        return Ok(SocketAddr::new(loopback, port));
+    }
+    rest.parse::<SocketAddr>()
+        .map_err(|e| format!("`{url}`: {e} (expected udp://127.0.0.1:PORT)"))
+}
+
+impl UdpOffsets {
+    /// Binds a non-blocking receiver at `addr`. `max_age`: drop datagrams whose send time is
+    /// older than this (None: no age check).
+    ///
+    /// # Errors
+    /// The socket could not be bound or made non-blocking.
+    pub fn bind(addr: SocketAddr, max_age: Option<Duration>) -> std::io::Result<Self> {
+        let socket = UdpSocket::bind(addr)?;
+        socket.set_nonblocking(true)?;
+        Ok(Self {
+            socket,
+            max_age_ns: max_age.map(|d| d.as_nanos().min(u128::from(u64::MAX)) as u64),
+            last_seq: None,
+            newest: Offset::Missing,
+            last_accept_cycle: None,
+            last_cycle: 0,
+            stats: UdpStats::default(),
+        })
+    }
+
+    /// The bound address (to learn the port after binding port 0).
+    ///
+    /// # Errors
+    /// As [`UdpSocket::local_addr`].
+    pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    /// The counters so far.
+    pub fn stats(&self) -> UdpStats {
+        self.stats
+    }
+
+    /// The newest accepted offset ([`Offset::Missing`] before the first).
+    pub fn newest(&self) -> Offset {
+        self.newest
+    }
+
+    /// Whether any datagram has been accepted yet.
+    pub fn has_offset(&self) -> bool {
+        self.stats.accepted > 0
+    }
+
+    /// Reads what has arrived (at most [`MAX_DATAGRAMS_PER_POLL`]) without waiting; `cycle`
+    /// dates accepted ones for [`OffsetSource::silent_cycles`].
+    pub fn drain(&mut self, cycle: u64) {
+        self.last_cycle = cycle;
+        // Larger than a datagram, so that a longer one shows as such.
+        let mut buf = [0u8; 2 * DATAGRAM_LEN];
+        for _ in 0..MAX_DATAGRAMS_PER_POLL {
+            let n = match self.socket.recv(&mut buf) {
+                Ok(n) => n,
+                // WouldBlock: nothing more; any other error: try again next cycle.
+                Err(_) => break,
+            };
+            self.stats.received += 1;
+            match self.accept(&buf[..n]) {
+                Ok(offset) => {
+                    self.stats.accepted += 1;
+                    self.newest = offset;
+                    self.last_accept_cycle = Some(cycle);
+                }
+                Err(Drop::Malformed) => self.stats.malformed += 1,
+                Err(Drop::NonFinite) => self.stats.non_finite += 1,
+                Err(Drop::OutOfOrder) => self.stats.out_of_order += 1,
+                Err(Drop::Stale) => self.stats.stale += 1,
+            }
+        }
+    }
+
+    fn accept(&mut self, bytes: &[u8]) -> Result<Offset, Drop> {
+        let d = Datagram::decode(bytes)?;
+        if self.last_seq.is_some_and(|last| d.seq <= last) {
+            return Err(Drop::OutOfOrder);
+        }
+        if let (Some(max_age), true) = (self.max_age_ns, d.sent_unix_ns != 0) {
+            let now = SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .map_or(0, |t| t.as_nanos().min(u128::from(u64::MAX)) as u64);
+            if now.saturating_sub(d.sent_unix_ns) > max_age {
+                return Err(Drop::Stale);
+            }
+        }
+        self.last_seq = Some(d.seq);
+        Ok(d.offset)
+    }
+}
+
+impl OffsetSource for UdpOffsets {
+    fn poll(&mut self, _point: u32, cycle: u64) -> Offset {
+        self.drain(cycle);
+        self.newest
+    }
+
+    fn silent_cycles(&self, cycle: u64) -> Option<u64> {
+        Some(cycle.saturating_sub(self.last_accept_cycle.unwrap_or(0)))
+    }
+}
+
+/// The current time in ns since the Unix epoch (for senders' time stamps).
+pub fn unix_now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |t| t.as_nanos().min(u128::from(u64::MAX)) as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn datagrams_round_trip() {
+        for offset in [
+            Offset::Metres(-0.0123),
+            Offset::Index(-7),
+            Offset::Index(10),
+        ] {
+            let d = Datagram {
+                seq: 42,
+                sent_unix_ns: 1_700_000_000_000_000_000,
+                offset,
+            };
+            assert_eq!(Datagram::decode(&d.encode()), Ok(d));
+        }
+        let mut b = Datagram {
+            seq: 1,
+            sent_unix_ns: 0,
+            offset: Offset::Metres(0.0),
+        }
+        .encode();
+        assert_eq!(Datagram::decode(&b[..31]), Err(Drop::Malformed));
+        b[4] = 9;
+        assert_eq!(Datagram::decode(&b), Err(Drop::Malformed));
+        b[4] = 1;
+        b[24..32].copy_from_slice(&0.5f64.to_le_bytes());
+        assert_eq!(Datagram::decode(&b), Err(Drop::NonFinite));
+        b[0] = b'X';
+        assert_eq!(Datagram::decode(&b), Err(Drop::Malformed));
+    }
+
+    #[test]
+    fn urls() {
+        assert_eq!(
+            parse_udp_url("udp://127.0.0.1:9000"),
+            Ok("127.0.0.1:9000".parse().unwrap())
+        );
+        assert_eq!(
+            parse_udp_url("udp://:9001"),
+            Ok("127.0.0.1:9001".parse().unwrap())
+        );
+        assert_eq!(
+            parse_udp_url("udp://0.0.0.0:9002"),
+            Ok("0.0.0.0:9002".parse().unwrap())
+        );
+        assert!(parse_udp_url("tcp://1.2.3.4:5").is_err());
+        assert!(parse_udp_url("udp://nonsense").is_err());
+    }
+}

@@ -1,0 +1,264 @@
+//! The control loop's stops (Ctrl-C, lost offsets, robot faults) and the UDP receiver.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use std::net::UdpSocket;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use flexpath_core::path::Path;
+use flexpath_core::plan::{plan, NoProgress, Plan, PlanConfig};
+use flexpath_core::{Joints, RobotModel};
+use flexpath_rt::compensation::{Compensator, PaperCompensator, RuckigCompensator};
+use flexpath_rt::control::{
+    self, FollowingRobot, OffsetSource, RobotIo, RobotState, RunOptions, RunOutcome, StopReason,
+};
+use flexpath_rt::executor::{Executor, Offset};
+use flexpath_rt::udp::{unix_now_ns, Datagram, UdpOffsets};
+
+fn circle_plan() -> &'static Plan {
+    static PLAN: OnceLock<Plan> = OnceLock::new();
+    PLAN.get_or_init(|| {
+        let model = RobotModel::panda();
+        let path = Path::paper_circle(6.0, 0.01).unwrap();
+        plan(&model, &path, &PlanConfig::default(), &mut NoProgress)
+            .unwrap()
+            .0
+    })
+}
+
+fn compensator(which: &str, q0: Joints) -> Box<dyn Compensator> {
+    let l = *RobotModel::panda().limits();
+    match which {
+        "paper" => Box::new(PaperCompensator::new(&l, q0)),
+        _ => Box::new(RuckigCompensator::new(&l, q0)),
+    }
+}
+
+fn run_on<R: RobotIo>(
+    robot: &mut R,
+    which: &str,
+    offsets: &mut dyn OffsetSource,
+    stop: &AtomicBool,
+) -> RunOutcome {
+    let p = circle_plan();
+    let mut exec = Executor::new(p).unwrap();
+    let mut comp = compensator(which, exec.start_q());
+    control::run(
+        &mut exec,
+        RobotModel::panda().limits(),
+        comp.as_mut(),
+        robot,
+        offsets,
+        stop,
+        &RunOptions::default(),
+    )
+}
+
+/// The run ended at rest: the last commands do not move and the stream kept its limits.
+fn assert_clean_stop(out: &RunOutcome) {
+    for (i, c) in out.log.iter().enumerate().filter(|(_, c)| c.violation) {
+        eprintln!(
+            "violation at cycle {i}: qd {:?} qdd {:?} qddd {:?}",
+            c.qd, c.qdd, c.qddd
+        );
+    }
+    assert_eq!(out.violation_cycles, 0, "{}", out.stop);
+    let last = out.log.last().unwrap();
+    assert!(
+        last.qd.iter().all(|v| v.abs() < 1e-6) && last.qdd.iter().all(|v| v.abs() < 1e-3),
+        "not at rest: qd {:?} qdd {:?}",
+        last.qd,
+        last.qdd
+    );
+}
+
+#[test]
+fn ctrl_c_mid_run_brakes_to_rest_within_limits() {
+    for which in ["paper", "ruckig"] {
+        let stop = AtomicBool::new(false);
+        // Offsets stepping by d every sampling point, so that the arm moves fast when stopped.
+        let d = circle_plan().d;
+        let offsets = |point: u32, cycle: u64| {
+            if cycle == 2500 {
+                stop.store(true, Ordering::Relaxed);
+            }
+            Offset::Index(if (point / 4) % 2 == 0 { d } else { -d })
+        };
+        let mut robot = FollowingRobot::new(circle_plan().nodes[circle_plan().start as usize].q);
+        let stop_ref = &stop;
+        let out = {
+            let mut src = |p: u32, c: u64| offsets(p, c);
+            run_on(&mut robot, which, &mut src, stop_ref)
+        };
+        assert_eq!(out.stop, StopReason::Interrupted, "{which}");
+        assert_clean_stop(&out);
+        let t_stop = out.braking_from_s.unwrap();
+        let t_end = out.log.last().unwrap().t_s;
+        assert!((t_stop - 2.5).abs() < 0.01, "{t_stop}");
+        assert!(
+            t_end - t_stop < 1.0,
+            "{which}: braking took {} s",
+            t_end - t_stop
+        );
+        // The motion was under way when the stop came.
+        let at_stop = &out.log[2499];
+        assert!(
+            at_stop.qd.iter().any(|v| v.abs() > 0.05),
+            "{:?}",
+            at_stop.qd
+        );
+    }
+}
+
+/// A live source that stops sending after `silent_after` cycles.
+struct Dying {
+    silent_after: u64,
+}
+
+impl OffsetSource for Dying {
+    fn poll(&mut self, _point: u32, cycle: u64) -> Offset {
+        if cycle < self.silent_after {
+            Offset::Metres(0.002)
+        } else {
+            Offset::Missing
+        }
+    }
+    fn silent_cycles(&self, cycle: u64) -> Option<u64> {
+        Some(cycle.saturating_sub(self.silent_after))
+    }
+}
+
+#[test]
+fn lost_offsets_stop_the_motion_cleanly() {
+    for which in ["paper", "ruckig"] {
+        let mut robot = FollowingRobot::new(circle_plan().nodes[circle_plan().start as usize].q);
+        let never = AtomicBool::new(false);
+        let out = run_on(&mut robot, which, &mut Dying { silent_after: 3000 }, &never);
+        match out.stop {
+            StopReason::OffsetsLost { silent_s } => {
+                assert!((silent_s - 0.101).abs() < 0.002, "{silent_s}")
+            }
+            ref other => panic!("{which}: {other}"),
+        }
+        assert_clean_stop(&out);
+        assert!(out.log.len() < 3200 + 1000, "{}", out.log.len());
+    }
+}
+
+/// A robot that faults after some cycles, and one that loses packets.
+struct Faulty {
+    inner: FollowingRobot,
+    cycles: u32,
+}
+
+impl RobotIo for Faulty {
+    type Error = String;
+    fn read(&mut self) -> Result<RobotState, String> {
+        self.cycles += 1;
+        if self.cycles == 1500 {
+            return Err("joint_velocity_violation".into());
+        }
+        let mut s = self.inner.read().unwrap();
+        if self.cycles % 50 == 0 {
+            s.period_cycles = 3;
+        }
+        Ok(s)
+    }
+    fn write(&mut self, q: &Joints, finished: bool) -> Result<(), String> {
+        self.inner.write(q, finished).unwrap();
+        Ok(())
+    }
+}
+
+#[test]
+fn robot_faults_end_the_run_and_lost_packets_advance_time() {
+    let q0 = circle_plan().nodes[circle_plan().start as usize].q;
+    let mut robot = Faulty {
+        inner: FollowingRobot::new(q0),
+        cycles: 0,
+    };
+    let never = AtomicBool::new(false);
+    let out = run_on(
+        &mut robot,
+        "paper",
+        &mut |_p: u32, _c: u64| Offset::Index(0),
+        &never,
+    );
+    assert_eq!(
+        out.stop,
+        StopReason::Robot("joint_velocity_violation".into())
+    );
+    // 1499 reads, every 50th worth three cycles.
+    assert_eq!(out.log.len(), 1499 + 2 * 29);
+    assert_eq!(out.violation_cycles, 0);
+}
+
+#[test]
+fn udp_receiver_drops_bad_datagrams_and_never_blocks() {
+    let mut rx = UdpOffsets::bind(
+        "127.0.0.1:0".parse().unwrap(),
+        Some(Duration::from_millis(500)),
+    )
+    .unwrap();
+    let addr = rx.local_addr().unwrap();
+    // Nothing sent yet: returns at once with nothing.
+    let t = Instant::now();
+    for c in 0..1000 {
+        assert_eq!(rx.poll(0, c), Offset::Missing);
+    }
+    assert!(
+        t.elapsed() < Duration::from_secs(1),
+        "polling an empty socket waited"
+    );
+    assert_eq!(rx.silent_cycles(1000), Some(1000));
+
+    let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let now = unix_now_ns();
+    let dg = |seq: u64, t: u64, y: f64| {
+        Datagram {
+            seq,
+            sent_unix_ns: t,
+            offset: Offset::Metres(y),
+        }
+        .encode()
+    };
+    tx.send_to(&dg(5, now, 0.003), addr).unwrap(); // accepted
+    tx.send_to(&dg(4, now, 0.009), addr).unwrap(); // out of order
+    tx.send_to(&dg(5, now, 0.009), addr).unwrap(); // duplicate
+    tx.send_to(&dg(6, now - 2_000_000_000, 0.009), addr)
+        .unwrap(); // stale (2 s old)
+    tx.send_to(&dg(7, now, f64::NAN), addr).unwrap(); // non-finite
+    tx.send_to(&dg(8, now, f64::INFINITY), addr).unwrap(); // non-finite
+    tx.send_to(b"FPO1 too short", addr).unwrap(); // malformed
+    tx.send_to(&[0u8; 100], addr).unwrap(); // malformed (too long)
+    let mut bad_magic = dg(9, now, 0.009);
+    bad_magic[0] = b'X';
+    tx.send_to(&bad_magic, addr).unwrap(); // malformed
+    tx.send_to(&dg(10, 0, -0.004), addr).unwrap(); // accepted (no time stamp)
+    tx.send_to(
+        &Datagram {
+            seq: 11,
+            sent_unix_ns: now,
+            offset: Offset::Index(-3),
+        }
+        .encode(),
+        addr,
+    )
+    .unwrap(); // accepted
+    tx.send_to(&dg(3, now, 0.009), addr).unwrap(); // out of order
+    std::thread::sleep(Duration::from_millis(20));
+    let got = rx.poll(0, 2000);
+    let st = rx.stats();
+    assert_eq!(st.received, 12, "{st:?}");
+    assert_eq!(st.accepted, 3, "{st:?}");
+    assert_eq!(st.out_of_order, 3, "{st:?}");
+    assert_eq!(st.stale, 1, "{st:?}");
+    assert_eq!(st.non_finite, 2, "{st:?}");
+    assert_eq!(st.malformed, 3, "{st:?}");
+    assert_eq!(got, Offset::Index(-3), "the newest accepted offset");
+    assert_eq!(rx.silent_cycles(2010), Some(10));
+    // Nothing new: the newest stays, the silence grows.
+    assert_eq!(rx.poll(0, 2100), Offset::Index(-3));
+    assert_eq!(rx.silent_cycles(2100), Some(100));
+}
