@@ -37,9 +37,90 @@ pub(crate) enum Command {
     /// Plan the paper circle, verify it, simulate it, run the baseline, and write every figure
     /// and report.html into flexpath-demo/.
     Demo(DemoArgs),
+    /// Run a plan on a Franka arm (FR3 or Panda) over FCI, with offsets from a precomputed
+    /// kind or live over UDP; writes the same log and summary as `simulate`.
+    ///
+    /// SAFETY: the arm moves. Keep the user stop button in reach.
+    Run(RunArgs),
+    /// Send offsets over UDP to `flexpath run` (for tests and for wiring a sensor): a sine,
+    /// a CSV file, or numbers read from stdin.
+    SendOffsets(SendOffsetsArgs),
     /// The baseline: an online Cartesian follower (damped least squares, no look-ahead) along
     /// the plan's path from the plan's start, stopped at the first limit it would break.
     Baseline(BaselineArgs),
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct RunArgs {
+    /// The plan file (made for this robot: `flexpath plan --robot fr3` for an FR3).
+    pub(crate) plan: PathBuf,
+    /// The robot's address (FCI port 1337), e.g. 172.16.0.2.
+    #[arg(long)]
+    pub(crate) robot_ip: String,
+    /// Robot model, if not the plan's own (the plan is refused for another one).
+    #[arg(long, value_name = "panda|fr3|FILE")]
+    pub(crate) robot: Option<String>,
+    /// Offsets: as for `simulate`, or `udp://127.0.0.1:PORT` for live offsets (see
+    /// `send-offsets`; the receiver binds loopback unless another address is named).
+    #[command(flatten)]
+    pub(crate) offsets: OffsetArgs,
+    /// Stop (braking within the limits) when live offsets stop arriving for this long, ms.
+    #[arg(long, default_value_t = 100.0)]
+    pub(crate) offset_timeout_ms: f64,
+    /// Drop live offsets whose time stamp is older than this, ms (0: no age check).
+    #[arg(long, default_value_t = 100.0)]
+    pub(crate) offset_max_age_ms: f64,
+    /// Wait at most this long for the first live offset before moving, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    pub(crate) wait_offsets_s: f64,
+    /// Motion compensation.
+    #[arg(long, value_enum, default_value = "paper")]
+    pub(crate) compensator: CompensatorArg,
+    /// Joint reference between sampling points (as for `simulate`).
+    #[arg(long, value_enum, default_value = "manifold")]
+    pub(crate) interpolation: InterpolationArg,
+    /// Time constant of the q7 filter for `--interpolation manifold`, seconds.
+    #[arg(long, default_value_t = 0.05)]
+    pub(crate) q7_filter: f64,
+    /// Fraction of the velocity, acceleration and jerk limits for the move to the start.
+    #[arg(long, default_value_t = 0.1)]
+    pub(crate) move_speed: f64,
+    /// Move to the plan's start without asking.
+    #[arg(long)]
+    pub(crate) yes: bool,
+    /// Do not require real-time scheduling (for simulators only; a real arm needs it).
+    #[arg(long)]
+    pub(crate) no_realtime: bool,
+    /// Output directory.
+    #[arg(long, short, default_value = "flexpath-run")]
+    pub(crate) out: PathBuf,
+    /// Skip the figures (CSV and summary only).
+    #[arg(long)]
+    pub(crate) no_plots: bool,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct SendOffsetsArgs {
+    /// Where to send: udp://HOST:PORT (udp://:PORT is loopback).
+    pub(crate) to: String,
+    /// A sine `AMPLITUDE_M,PERIOD_S` (breathing), e.g. 0.005,4.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, conflicts_with_all = ["csv", "stdin"])]
+    pub(crate) sine: Option<Vec<f64>>,
+    /// A CSV file with header `t,y` (metres) or `t,k` (index), sent at its times.
+    #[arg(long, conflicts_with = "stdin")]
+    pub(crate) csv: Option<PathBuf>,
+    /// Read one offset in metres per line from stdin and send each at once.
+    #[arg(long)]
+    pub(crate) stdin: bool,
+    /// Datagrams per second for `--sine`.
+    #[arg(long, default_value_t = 200.0)]
+    pub(crate) rate_hz: f64,
+    /// Stop after this long, seconds (default: the CSV's end; forever for `--sine`).
+    #[arg(long)]
+    pub(crate) duration_s: Option<f64>,
+    /// Wait this long before the first datagram, seconds.
+    #[arg(long, default_value_t = 0.0)]
+    pub(crate) delay_s: f64,
 }
 
 #[derive(Debug, Args)]

@@ -5,6 +5,7 @@ mod batch;
 mod demo;
 mod kin;
 mod planning;
+mod robot_run;
 mod simulate;
 
 use std::fs::File;
@@ -29,7 +30,7 @@ pub(crate) fn read_text_file(path: &Path, what: &str) -> Result<(String, bool)> 
     Ok((text, is_json))
 }
 
-fn load_robot(name: &str) -> Result<RobotModel> {
+pub(crate) fn load_robot(name: &str) -> Result<RobotModel> {
     if let Some(m) = RobotModel::builtin_by_name(name) {
         return Ok(m);
     }
@@ -126,6 +127,17 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 ok: usize::from(ok),
                 failed: usize::from(!ok),
             }
+        }
+        Command::Run(a) => {
+            let ok = robot_run::run_robot(&a)?;
+            batch::BatchStats {
+                ok: usize::from(ok),
+                failed: usize::from(!ok),
+            }
+        }
+        Command::SendOffsets(a) => {
+            robot_run::send_offsets(&a)?;
+            batch::BatchStats { ok: 1, failed: 0 }
         }
         Command::Demo(a) => {
             demo::run_demo(&a)?;

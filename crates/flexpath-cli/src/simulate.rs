@@ -101,13 +101,16 @@ pub(crate) fn offsets_for(a: &OffsetArgs, plan: &Plan) -> Result<(Vec<Offset>, S
     })
 }
 
-pub(crate) fn run_simulate(a: &SimulateArgs, model: &RobotModel) -> Result<RunSummary> {
-    let plan = crate::planning::load_plan(&a.plan)?;
-    plan.check_robot(model)?;
-    let (seq, label) = offsets_for(&a.offsets, &plan)?;
-    let q0 = plan.nodes[plan.start as usize].q;
-    let manifold = matches!(a.interpolation, InterpolationArg::Manifold);
-    let mut comp: Box<dyn Compensator> = match a.compensator {
+/// The compensator and interpolation the flags ask for, at rest at `q0`.
+pub(crate) fn compensator_for(
+    compensator: CompensatorArg,
+    interpolation: InterpolationArg,
+    q7_filter_s: f64,
+    model: &RobotModel,
+    q0: flexpath_core::Joints,
+) -> (Box<dyn Compensator>, Interpolation) {
+    let manifold = matches!(interpolation, InterpolationArg::Manifold);
+    let comp: Box<dyn Compensator> = match compensator {
         CompensatorArg::Paper if manifold => {
             Box::new(PaperCompensator::new(model.limits(), q0).tracking(TRACKING_HORIZON_S))
         }
@@ -116,11 +119,21 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: &RobotModel) -> Result<RunSu
     };
     let interpolation = if manifold {
         Interpolation::Manifold {
-            q7_time_constant_s: a.q7_filter,
+            q7_time_constant_s: q7_filter_s,
         }
     } else {
         Interpolation::Joint
     };
+    (comp, interpolation)
+}
+
+pub(crate) fn run_simulate(a: &SimulateArgs, model: &RobotModel) -> Result<RunSummary> {
+    let plan = crate::planning::load_plan(&a.plan)?;
+    plan.check_robot(model)?;
+    let (seq, label) = offsets_for(&a.offsets, &plan)?;
+    let q0 = plan.nodes[plan.start as usize].q;
+    let (mut comp, interpolation) =
+        compensator_for(a.compensator, a.interpolation, a.q7_filter, model, q0);
     let run = sim::simulate_with(
         &plan,
         model.limits(),

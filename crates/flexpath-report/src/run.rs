@@ -97,6 +97,13 @@ pub struct ErrorStats {
     pub rms_m: f64,
 }
 
+impl ErrorStats {
+    /// Largest and RMS of a series of distances.
+    pub fn of(v: impl Iterator<Item = f64>) -> Self {
+        stats(v)
+    }
+}
+
 fn stats(v: impl Iterator<Item = f64>) -> ErrorStats {
     let (mut max, mut sum, mut n) = (0.0f64, 0.0, 0usize);
     for x in v {
@@ -247,17 +254,17 @@ pub fn write_csv(path: &Path, run: &RunResult, errors: &[CycleError]) -> Result<
     let f = std::fs::File::create(path).map_err(io_err(path))?;
     let mut w = std::io::BufWriter::new(f);
     let mut header = String::from("t");
-    for name in ["q", "qd", "qdd", "qddd", "qref"] {
+    for name in ["q", "qd", "qdd", "qddd", "qref", "qmeas"] {
         for j in 1..=7 {
             header += &format!(",{name}{j}");
         }
     }
     header +=
-        ",x,y,z,ex,ey,ez,error,error_interp,error_comp,point,offset_index,clamped,held,violation\n";
+        ",x,y,z,ex,ey,ez,error,error_interp,error_comp,point,offset_index,offset_m,clamped,held,violation\n";
     w.write_all(header.as_bytes()).map_err(io_err(path))?;
     for (c, e) in run.log.iter().zip(errors) {
         let mut line = format!("{:.3}", c.t_s);
-        for arr in [&c.q, &c.qd, &c.qdd, &c.qddd, &c.q_ref] {
+        for arr in [&c.q, &c.qd, &c.qdd, &c.qddd, &c.q_ref, &c.q_measured] {
             for v in arr.iter() {
                 line += &format!(",{v:.9e}");
             }

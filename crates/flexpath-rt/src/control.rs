@@ -172,6 +172,9 @@ pub struct RunOutcome {
     pub manifold_fallbacks: u64,
     /// Time the stop (braking) began, seconds, for runs that did not finish the path.
     pub braking_from_s: Option<f64>,
+    /// Cycles the robot reported as lost (a state arriving more than 1 ms after the last):
+    /// the loop steps through them and sends the newest command.
+    pub lost_cycles: u64,
 }
 
 /// The state of the command stream as the robot sees it (backward differences), which is
@@ -199,8 +202,9 @@ pub fn run<R: RobotIo>(
     stop: &AtomicBool,
     options: &RunOptions,
 ) -> RunOutcome {
-    let q0 = exec.start_q();
-    let mut monitor = CommandMonitor::new(*limits, q0);
+    // The stream continues from the compensator's state (on a robot: its last commanded
+    // position, which can differ a little from the plan's start).
+    let mut monitor = CommandMonitor::new(*limits, compensator.current().q);
     let settle_cycles = (options.max_settle_s / CYCLE_S) as u64;
     let timeout_cycles = (options.offset_timeout_s / CYCLE_S).ceil() as u64;
     let mut log = Vec::with_capacity((exec.path_cycles() + settle_cycles + BRAKE_RESERVE) as usize);
@@ -211,12 +215,14 @@ pub fn run<R: RobotIo>(
     let mut braking: Option<StopReason> = None;
     let mut braking_from_s = None;
     let mut brake_cmd = Command::default();
+    let mut lost_cycles = 0u64;
     let outcome_stop: StopReason = 'run: loop {
         let state = match robot.read() {
             Ok(s) => s,
             Err(e) => break 'run StopReason::Robot(e.to_string()),
         };
         let mut done = false;
+        lost_cycles += u64::from(state.period_cycles.max(1) - 1);
         let mut last_q = monitor.last().q;
         for _ in 0..state.period_cycles.max(1) {
             let t = Instant::now();
@@ -312,5 +318,6 @@ pub fn run<R: RobotIo>(
         violation_cycles,
         manifold_fallbacks: exec.manifold_fallbacks(),
         braking_from_s,
+        lost_cycles,
     }
 }

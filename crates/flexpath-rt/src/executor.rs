@@ -53,6 +53,28 @@ pub struct Tick {
     pub finished: bool,
 }
 
+impl Tick {
+    /// A tick that holds `target` after the end of a path: compensators then move to it and
+    /// come to rest there (used to move to a plan's start).
+    pub fn rest_at(target: Joints) -> Self {
+        Self {
+            cycle: 0,
+            q_ref: target,
+            qd_ref: [0.0; 7],
+            target,
+            next_qd: [0.0; 7],
+            remaining_s: 0.0,
+            point: 0,
+            offset_index: 0,
+            offset_m: 0.0,
+            new_segment: false,
+            clamped: false,
+            held: false,
+            finished: true,
+        }
+    }
+}
+
 /// How the joint reference is formed between sampling points.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Interpolation {

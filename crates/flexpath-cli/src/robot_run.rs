@@ -1,0 +1,393 @@
+//! `flexpath run` (a plan on a Franka arm over FCI) and `flexpath send-offsets`.
+
+use std::io::{BufRead, IsTerminal, Write};
+use std::net::UdpSocket;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use flexpath_core::kinematics::fk_tool;
+use flexpath_core::RobotModel;
+use flexpath_franka::Arm;
+use flexpath_report::run::{analyse, draw_run, summarize, write_csv, ErrorStats, RunSummary};
+use flexpath_rt::control::{OffsetSource, RunOptions, StopReason};
+use flexpath_rt::executor::{Executor, Offset};
+use flexpath_rt::sim::{self, RunResult};
+use flexpath_rt::udp::{parse_udp_url, unix_now_ns, Datagram, UdpOffsets, UdpStats};
+use serde::Serialize;
+
+use crate::args::{RunArgs, SendOffsetsArgs};
+
+/// `summary.json` of a run on the robot: the simulation's summary plus what only a robot has.
+#[derive(Debug, Serialize)]
+struct RobotRunSummary {
+    #[serde(flatten)]
+    summary: RunSummary,
+    /// Why the run ended, in words.
+    stop: String,
+    /// The robot's error, if it reported one.
+    robot_error: Option<String>,
+    /// Time braking began (Ctrl-C, lost offsets), seconds.
+    braking_from_s: Option<f64>,
+    /// The robot's address and model.
+    robot_ip: String,
+    robot: String,
+    /// Largest |measured q (cycle k) - commanded q (cycle k - 1)| per joint, rad.
+    tracking_max_rad: [f64; 7],
+    /// Cartesian error of the flange computed (with flexpath's FK) from the measured joints,
+    /// against the expected adjusted path one cycle earlier.
+    measured_error: ErrorStats,
+    /// Live-offset counters (for `udp://` offsets).
+    udp: Option<UdpStats>,
+    /// Cycles the robot reported lost (states more than 1 ms apart).
+    lost_cycles: u64,
+    /// The move to the start: duration and largest joint distance.
+    move_to_start_s: f64,
+    move_to_start_rad: f64,
+}
+
+pub(crate) fn run_robot(a: &RunArgs) -> Result<bool> {
+    let plan = crate::planning::load_plan(&a.plan)?;
+    let model = match &a.robot {
+        Some(r) => crate::load_robot(r)?,
+        None => RobotModel::new(plan.robot.clone()).context("the plan's robot description")?,
+    };
+    plan.check_robot(&model)?;
+
+    // Ctrl-C (and SIGTERM) raise a flag; the loops brake to rest when they see it.
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("cannot install the Ctrl-C handler")?;
+    }
+
+    // Offsets: live over UDP, or one of the precomputed kinds.
+    let live = a.offsets.offsets.starts_with("udp://");
+    let mut udp = None;
+    let mut seq = Vec::new();
+    let label;
+    if live {
+        let addr = parse_udp_url(&a.offsets.offsets).map_err(anyhow::Error::msg)?;
+        let max_age = (a.offset_max_age_ms > 0.0)
+            .then(|| Duration::from_secs_f64(a.offset_max_age_ms * 1e-3));
+        udp = Some(
+            UdpOffsets::bind(addr, max_age)
+                .with_context(|| format!("cannot listen for offsets on {addr}"))?,
+        );
+        if !addr.ip().is_loopback() {
+            eprintln!("flexpath run: listening for offsets on {addr} (not loopback: any host that reaches it can move the arm)");
+        }
+        label = format!("live {}", a.offsets.offsets);
+    } else {
+        let (s, l) = crate::simulate::offsets_for(&a.offsets, &plan)?;
+        seq = s;
+        label = l;
+    }
+
+    let arm = Arm::connect(&a.robot_ip, !a.no_realtime)
+        .with_context(|| format!("cannot connect to the robot at {}", a.robot_ip))?;
+    arm.check_plan_robot(model.name())?;
+    let q_start = plan.nodes[plan.start as usize].q;
+    let now = arm.state()?;
+    let (far_joint, far) = (0..7)
+        .map(|c| (c, (now.q[c] - q_start[c]).abs()))
+        .fold((0, 0.0), |b, x| if x.1 > b.1 { x } else { b });
+
+    // Wait for the sensor before anything moves.
+    if let Some(rx) = udp.as_mut() {
+        let deadline = Instant::now() + Duration::from_secs_f64(a.wait_offsets_s.max(0.0));
+        eprintln!(
+            "flexpath run: waiting up to {} s for the first offset on {}",
+            a.wait_offsets_s, a.offsets.offsets
+        );
+        while !rx.has_offset() {
+            if Instant::now() > deadline || stop.load(Ordering::Relaxed) {
+                bail!(
+                    "no valid offset arrived on {} within {} s (received {:?}); nothing moved",
+                    a.offsets.offsets,
+                    a.wait_offsets_s,
+                    rx.stats()
+                );
+            }
+            rx.drain(0);
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    let (mut move_s, mut move_rad) = (0.0, 0.0);
+    if far > 1e-3 {
+        if !a.yes {
+            confirm(&format!(
+                "The arm is {far:.3} rad from the plan's start (joint {}). Move there now at {:.0} % of the limits? Type yes: ",
+                far_joint + 1,
+                a.move_speed * 100.0
+            ))?;
+        }
+        let r = arm.move_to(q_start, model.limits(), a.move_speed, &stop)?;
+        (move_s, move_rad) = (r.duration_s, r.distance_rad);
+        eprintln!("flexpath run: moved to the start ({move_rad:.3} rad in {move_s:.1} s)");
+    }
+
+    let (mut comp, interpolation) = crate::simulate::compensator_for(
+        a.compensator,
+        a.interpolation,
+        a.q7_filter,
+        &model,
+        arm.state()?.q_d,
+    );
+    let mut exec = Executor::with_interpolation(&plan, interpolation)?;
+    let options = RunOptions {
+        offset_timeout_s: a.offset_timeout_ms * 1e-3,
+        ..RunOptions::default()
+    };
+    eprintln!(
+        "flexpath run: running {} ({:.1} s, d = {}), offsets {label}; Ctrl-C stops",
+        a.plan.display(),
+        plan.path[plan.n()].t_s,
+        plan.d
+    );
+    let outcome = match udp.as_mut() {
+        Some(rx) => arm.run(
+            &mut exec,
+            model.limits(),
+            comp.as_mut(),
+            rx as &mut dyn OffsetSource,
+            &stop,
+            &options,
+        )?,
+        None => {
+            let mut src = sim::sequence(&seq);
+            arm.run(
+                &mut exec,
+                model.limits(),
+                comp.as_mut(),
+                &mut src,
+                &stop,
+                &options,
+            )?
+        }
+    };
+
+    // The log is written whatever happened.
+    let stop_reason = outcome.stop.clone();
+    let braking_from_s = outcome.braking_from_s;
+    let lost_cycles = outcome.lost_cycles;
+    let result = RunResult::from(outcome);
+    let errors = analyse(&plan, &model, &result);
+    let mut tracking = [0.0f64; 7];
+    let mut measured = Vec::with_capacity(result.log.len());
+    for (k, c) in result.log.iter().enumerate().skip(1) {
+        let prev = &result.log[k - 1];
+        for j in 0..7 {
+            tracking[j] = tracking[j].max((c.q_measured[j] - prev.q[j]).abs());
+        }
+        let p = fk_tool(&model, &c.q_measured).translation.vector;
+        measured.push((p - errors[k - 1].expected_m).norm());
+    }
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    write_csv(&a.out.join("run.csv"), &result, &errors)?;
+    let summary = RobotRunSummary {
+        summary: summarize(&model, &plan, &result, &errors, comp.name(), &label),
+        stop: stop_reason.to_string(),
+        robot_error: match &stop_reason {
+            StopReason::Robot(e) => Some(e.clone()),
+            _ => None,
+        },
+        braking_from_s,
+        robot_ip: a.robot_ip.clone(),
+        robot: arm.model_name().to_string(),
+        tracking_max_rad: tracking,
+        measured_error: ErrorStats::of(measured.into_iter()),
+        udp: udp.as_ref().map(UdpOffsets::stats),
+        lost_cycles,
+        move_to_start_s: move_s,
+        move_to_start_rad: move_rad,
+    };
+    std::fs::write(
+        a.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)? + "\n",
+    )
+    .with_context(|| format!("cannot write {}", a.out.join("summary.json").display()))?;
+    if !a.no_plots {
+        draw_run(
+            &a.out,
+            &model,
+            &result,
+            &errors,
+            &format!("{} on {}, {label}", comp.name(), arm.model_name()),
+        )?;
+    }
+    let s = &summary.summary;
+    println!(
+        "run ({} on {} at {}, offsets {label}): {}; {} cycles, {} over a limit",
+        s.compensator, summary.robot, a.robot_ip, summary.stop, s.cycles, s.cycles_over_limit
+    );
+    println!(
+        "  commanded position error: max {:.3e} m (steady {:.3e} m); measured flange error: max {:.3e} m, RMS {:.3e} m",
+        s.error.max_m, s.steady_error.max_m, summary.measured_error.max_m, summary.measured_error.rms_m
+    );
+    println!(
+        "  tracking (measured vs commanded joints): max {:.2e} rad; offsets clamped {}, held {}; cycles lost by the robot link {}",
+        tracking.iter().copied().fold(0.0, f64::max),
+        s.clamps,
+        s.holds,
+        summary.lost_cycles
+    );
+    if let Some(st) = &summary.udp {
+        println!(
+            "  udp: {} received, {} accepted, {} malformed, {} non-finite, {} out of order, {} stale",
+            st.received, st.accepted, st.malformed, st.non_finite, st.out_of_order, st.stale
+        );
+    }
+    println!(
+        "  wrote {}/run.csv, summary.json and figures",
+        a.out.display()
+    );
+    Ok(stop_reason == StopReason::Finished && s.cycles_over_limit == 0)
+}
+
+/// Asks on the terminal; anything but `yes` (or `y`) aborts.
+fn confirm(question: &str) -> Result<()> {
+    let stdin = std::io::stdin();
+    if !stdin.is_terminal() {
+        bail!("{question}\n  (no terminal to answer on: pass --yes to move without asking)");
+    }
+    eprint!("{question}");
+    std::io::stderr().flush()?;
+    let mut line = String::new();
+    stdin.lock().read_line(&mut line)?;
+    match line.trim() {
+        "yes" | "y" => Ok(()),
+        _ => bail!("not confirmed; nothing moved"),
+    }
+}
+
+pub(crate) fn send_offsets(a: &SendOffsetsArgs) -> Result<()> {
+    let to = parse_udp_url(&a.to).map_err(anyhow::Error::msg)?;
+    let bind = if to.ip().is_loopback() {
+        "127.0.0.1:0"
+    } else {
+        "0.0.0.0:0"
+    };
+    let socket = UdpSocket::bind(bind).context("cannot open a UDP socket")?;
+    std::thread::sleep(Duration::from_secs_f64(a.delay_s.max(0.0)));
+    let mut seq = 0u64;
+    let mut send = |offset: Offset| -> Result<()> {
+        seq += 1;
+        let d = Datagram {
+            seq,
+            sent_unix_ns: unix_now_ns(),
+            offset,
+        };
+        socket
+            .send_to(&d.encode(), to)
+            .with_context(|| format!("cannot send to {to}"))?;
+        Ok(())
+    };
+    let t0 = Instant::now();
+    let over = |t: f64| a.duration_s.is_some_and(|d| t >= d);
+    if let Some(sine) = &a.sine {
+        let [amp, period] = sine[..] else {
+            bail!("--sine needs AMPLITUDE_M,PERIOD_S, e.g. 0.005,4");
+        };
+        if !(amp.is_finite() && period.is_finite() && period > 0.0) {
+            bail!("--sine needs a finite amplitude and a positive period, got {amp},{period}");
+        }
+        if !(a.rate_hz.is_finite() && a.rate_hz > 0.0) {
+            bail!("--rate-hz must be positive");
+        }
+        let dt = 1.0 / a.rate_hz;
+        let mut k = 0u64;
+        loop {
+            let t = k as f64 * dt;
+            if over(t) {
+                break;
+            }
+            // Sleep until the sample's time (no drift).
+            let wait = t - t0.elapsed().as_secs_f64();
+            if wait > 0.0 {
+                std::thread::sleep(Duration::from_secs_f64(wait));
+            }
+            send(Offset::Metres(
+                amp * (2.0 * std::f64::consts::PI * t / period).sin(),
+            ))?;
+            k += 1;
+        }
+    } else if let Some(path) = &a.csv {
+        let samples = read_series(path)?;
+        for (t, off) in samples {
+            if over(t) {
+                break;
+            }
+            let wait = t - t0.elapsed().as_secs_f64();
+            if wait > 0.0 {
+                std::thread::sleep(Duration::from_secs_f64(wait));
+            }
+            send(off)?;
+        }
+    } else if a.stdin {
+        for (n, line) in std::io::stdin().lock().lines().enumerate() {
+            let line = line?;
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let y: f64 = line
+                .parse()
+                .with_context(|| format!("stdin line {}: `{line}` is not a number", n + 1))?;
+            send(Offset::Metres(y))?;
+            if over(t0.elapsed().as_secs_f64()) {
+                break;
+            }
+        }
+    } else {
+        bail!("say what to send: --sine AMPLITUDE_M,PERIOD_S, --csv FILE or --stdin");
+    }
+    eprintln!(
+        "flexpath send-offsets: sent {seq} datagrams to {to} in {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// A CSV with header `t,y` (metres) or `t,k` (index).
+fn read_series(path: &std::path::Path) -> Result<Vec<(f64, Offset)>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut lines = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'));
+    let header = lines.next().context("the CSV is empty")?;
+    let metres = match header.replace(' ', "").as_str() {
+        "t,y" => true,
+        "t,k" => false,
+        other => bail!("CSV header must be `t,y` (metres) or `t,k` (index), got `{other}`"),
+    };
+    let mut out = Vec::new();
+    for (r, line) in lines.enumerate() {
+        let (t, v) = line
+            .split_once(',')
+            .with_context(|| format!("row {}: expected `t,value`, got `{line}`", r + 1))?;
+        let t: f64 = t
+            .trim()
+            .parse()
+            .with_context(|| format!("row {}: time `{t}`", r + 1))?;
+        let v = v.trim();
+        let off = if metres {
+            Offset::Metres(
+                v.parse()
+                    .with_context(|| format!("row {}: offset `{v}`", r + 1))?,
+            )
+        } else {
+            Offset::Index(
+                v.parse()
+                    .with_context(|| format!("row {}: index `{v}`", r + 1))?,
+            )
+        };
+        out.push((t, off));
+    }
+    Ok(out)
+}

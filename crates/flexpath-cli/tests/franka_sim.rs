@@ -1,0 +1,231 @@
+//! End to end on loopback: `flexpath run` drives franka-sim (an FR3 in MuJoCo speaking FCI
+//! v10) with offsets streamed over UDP by `flexpath send-offsets`; then a second run is
+//! interrupted with SIGINT and must stop cleanly and still write its log.
+//!
+//! Needs `FLEXPATH_FRANKA_SIM=DIR` with `DIR/venv/bin/python` (franka-sim 1.1.7) and
+//! `DIR/fr3.xml`, as `scripts/franka_sim/setup.sh DIR` makes them; `.ci/run` does. Without it
+//! the test says so loudly and passes, unless `FLEXPATH_REQUIRE_FRANKA_SIM=1`.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+fn flexpath() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_flexpath"))
+}
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// The simulator process; killed (by its process id) when dropped.
+struct Sim(Child);
+
+impl Drop for Sim {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn start_sim(dir: &Path) -> Sim {
+    let mut child = Command::new(dir.join("venv/bin/python"))
+        .arg(repo_root().join("scripts/franka_sim/serve.py"))
+        .env("FR3_MJCF", dir.join("fr3.xml"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("start franka-sim");
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if line.contains("flexpath-sim-ready") {
+                let _ = tx.send(());
+            }
+        }
+    });
+    let sim = Sim(child);
+    rx.recv_timeout(Duration::from_secs(60))
+        .expect("franka-sim did not start within 60 s");
+    sim
+}
+
+/// Waits for a child with a deadline; kills it if it overruns.
+fn wait_bounded(child: &mut Child, limit: Duration, what: &str) -> std::process::ExitStatus {
+    let t = Instant::now();
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        if t.elapsed() > limit {
+            let _ = child.kill();
+            panic!("{what} did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+fn max_of(v: &serde_json::Value) -> f64 {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn flexpath_run_drives_franka_sim_with_live_offsets() {
+    let Some(dir) = std::env::var_os("FLEXPATH_FRANKA_SIM").map(PathBuf::from) else {
+        assert!(
+            std::env::var_os("FLEXPATH_REQUIRE_FRANKA_SIM").is_none(),
+            "FLEXPATH_REQUIRE_FRANKA_SIM is set but FLEXPATH_FRANKA_SIM is not"
+        );
+        eprintln!(
+            "\n*** SKIPPED: the franka-sim end-to-end test needs FLEXPATH_FRANKA_SIM=DIR \
+             (scripts/franka_sim/setup.sh DIR) ***\n"
+        );
+        return;
+    };
+    let tmp = std::env::temp_dir().join(format!("flexpath-franka-sim-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp).unwrap();
+
+    // The paper circle planned for the FR3 (its own limits, position-dependent velocity
+    // limits included): it plans at full size, no shrinking needed.
+    let plan = tmp.join("fr3.flexplan");
+    let out = flexpath()
+        .args(["plan", "--robot", "fr3", "--out"])
+        .arg(&plan)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    let _sim = start_sim(&dir);
+
+    // 1. A whole run with breathing offsets (+-5 mm at 0.25 Hz) streamed over UDP.
+    let port = 47_000 + (std::process::id() % 1000) as u16;
+    let url = format!("udp://127.0.0.1:{port}");
+    let mut sender = flexpath()
+        .args([
+            "send-offsets",
+            &url,
+            "--sine",
+            "0.005,4",
+            "--duration-s",
+            "40",
+        ])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let run1 = tmp.join("run1");
+    let mut run = flexpath()
+        .arg("run")
+        .arg(&plan)
+        .args([
+            "--robot-ip",
+            "127.0.0.1",
+            "--offsets",
+            &url,
+            "--yes",
+            "--no-realtime",
+        ])
+        .arg("--out")
+        .arg(&run1)
+        .spawn()
+        .unwrap();
+    let status = wait_bounded(&mut run, Duration::from_secs(120), "flexpath run");
+    let _ = sender.kill();
+    let _ = sender.wait();
+    assert!(status.success(), "flexpath run failed: {status}");
+    let s = summary(&run1);
+    assert_eq!(s["finished"], true, "{s:#}");
+    assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
+    assert_eq!(s["stop"], "finished the path and came to rest");
+    assert!(
+        s["udp"]["accepted"].as_u64().unwrap() > 1000,
+        "{:#}",
+        s["udp"]
+    );
+    // The path is 10 s long: at least that many 1 ms cycles ran.
+    assert!(s["cycles"].as_u64().unwrap() >= 10_000, "{s:#}");
+    // The simulated arm's measured joints track the commands: its PD controller lags by a
+    // few milliradians at the path's speed (measured 5e-3 to 1.2e-2 rad).
+    let tracking = max_of(&s["tracking_max_rad"]);
+    assert!(tracking < 2e-2, "tracking {tracking} rad");
+    // Every libfranka rule held on the command stream (checked again from the CSV).
+    let csv = std::fs::read_to_string(run1.join("run.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let viol = header.iter().position(|h| *h == "violation").unwrap();
+    let mut rows = 0;
+    for l in lines {
+        let f: Vec<&str> = l.split(',').collect();
+        assert_eq!(f.len(), header.len(), "ragged CSV row");
+        assert_eq!(f[viol], "0", "{l}");
+        rows += 1;
+    }
+    assert_eq!(rows, s["cycles"].as_u64().unwrap());
+
+    // 2. Ctrl-C in the middle of a run: braked to rest, log written.
+    let run2 = tmp.join("run2");
+    let mut run = flexpath()
+        .arg("run")
+        .arg(&plan)
+        .args([
+            "--robot-ip",
+            "127.0.0.1",
+            "--offsets",
+            "sine",
+            "--yes",
+            "--no-realtime",
+        ])
+        .arg("--out")
+        .arg(&run2)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = run.stderr.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            eprintln!("{line}");
+            if line.contains("Ctrl-C stops") {
+                let _ = tx.send(());
+            }
+        }
+    });
+    rx.recv_timeout(Duration::from_secs(60))
+        .expect("the second run did not start");
+    std::thread::sleep(Duration::from_secs(3));
+    let kill = Command::new("kill")
+        .args(["-INT", &run.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let status = wait_bounded(
+        &mut run,
+        Duration::from_secs(30),
+        "interrupted flexpath run",
+    );
+    assert_eq!(status.code(), Some(1), "an interrupted run exits with 1");
+    let s = summary(&run2);
+    assert_eq!(s["finished"], false);
+    assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
+    assert_eq!(s["stop"], "interrupted (Ctrl-C): braked to rest");
+    let braking_from = s["braking_from_s"].as_f64().unwrap();
+    let cycles = s["cycles"].as_u64().unwrap() as f64;
+    assert!(braking_from > 2.0 && braking_from < 6.0, "{braking_from}");
+    assert!(cycles * 1e-3 - braking_from < 1.0, "braking took too long");
+    let _ = std::fs::remove_dir_all(&tmp);
+}
