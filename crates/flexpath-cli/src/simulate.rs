@@ -193,6 +193,13 @@ pub(crate) fn print_summary(s: &RunSummary, out: &Path) {
         "  offsets clamped {}, held {}; compute per cycle: median {:.2} us, p99 {:.2} us, max {:.2} us",
         s.clamps, s.holds, s.compute.median_us, s.compute.p99_us, s.compute.max_us
     );
+    let b = &s.offset_bound;
+    if b.max_m > 0.0 {
+        println!(
+            "  unavoidable under these offsets (estimate): {:.3e} m at t = {:.2} s (offset velocity step {:.3} m/s, tool acceleration along the normal at most {:.1} m/s^2)",
+            b.max_m, b.t_s, b.dv_m_s, b.accel_m_s2
+        );
+    }
     if let Some(f) = &s.fault {
         println!("  fault: {f}");
     }

@@ -197,9 +197,21 @@ fn simulate_writes_csv_summary_and_figures() {
         let csv = std::fs::read_to_string(sim.join("sim.csv")).unwrap();
         let mut lines = csv.lines();
         let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-        assert_eq!(header.len(), 1 + 35 + 6 + 3 + 5);
+        // t, q/qd/qdd/qddd/qref/qmeas x 7, x y z ex ey ez, three errors, point, offset index,
+        // offset in metres, three flags.
+        assert_eq!(header.len(), 1 + 42 + 6 + 3 + 6);
         assert!(header.contains(&"qddd7") && header.contains(&"error_comp"));
-        assert!(lines.count() as u64 == s["cycles"].as_u64().unwrap());
+        assert!(header.contains(&"qmeas7") && header.contains(&"offset_m"));
+        let mut rows = 0u64;
+        for l in lines {
+            assert_eq!(l.split(',').count(), header.len(), "ragged row: {l}");
+            rows += 1;
+        }
+        assert_eq!(rows, s["cycles"].as_u64().unwrap());
+        // The estimate of the unavoidable error never exceeds what the run achieved.
+        let bound = s["offset_bound"]["max_m"].as_f64().unwrap();
+        let achieved = s["steady_error"]["max_m"].as_f64().unwrap();
+        assert!(bound <= achieved, "bound {bound} > achieved {achieved}");
         for f in ["fig7_joints", "fig12_path", "fig13_14_errors"] {
             assert!(
                 std::fs::metadata(sim.join(format!("{f}.png")))

@@ -119,6 +119,90 @@ pub fn shift_jacobian(j: &Jacobian, from: &Vector3<f64>, to: &Vector3<f64>) -> J
     out
 }
 
+/// The Jacobian of the tool frame's origin (the flange's if no tool is configured).
+pub fn tool_jacobian(model: &RobotModel, q: &Joints) -> (Pose, Jacobian) {
+    let (base_from_flange, j) = jacobian(model, q);
+    match model.flange_from_tool() {
+        None => (base_from_flange, j),
+        Some(flange_from_tool) => {
+            let base_from_tool = base_from_flange * flange_from_tool;
+            let j = shift_jacobian(
+                &j,
+                &base_from_flange.translation.vector,
+                &base_from_tool.translation.vector,
+            );
+            (base_from_tool, j)
+        }
+    }
+}
+
+/// The largest linear acceleration of the tool origin along the unit direction `dir` (base
+/// axes) that joint accelerations within `|qdd_c| <= qdd_max_c` can produce with zero angular
+/// acceleration, m/s^2, from rest (the velocity-product term `Jdot qd` left out). This is a
+/// linear program in seven variables: the accelerations doing it form the line
+/// `x0 + s z` (`x0` the least-norm solution of `J x = (dir, 0)`, `z` the null vector of `J`),
+/// and the answer is `1 / min_s max_c |x0_c + s z_c| / qdd_max_c`, found exactly among the
+/// breakpoints of that piecewise-linear function. Infinite at a singular configuration (where
+/// the answer is not this program's), so that bounds built on it stay lower bounds.
+pub fn max_tool_acceleration_along(
+    model: &RobotModel,
+    q: &Joints,
+    dir: &Vector3<f64>,
+    qdd_max: &Joints,
+) -> f64 {
+    let (_, j) = tool_jacobian(model, q);
+    let jjt: Matrix6<f64> = j * j.transpose();
+    let Some(chol) = jjt.cholesky() else {
+        return f64::INFINITY;
+    };
+    let mut b = nalgebra::Vector6::zeros();
+    b.fixed_rows_mut::<3>(0).copy_from(dir);
+    let x0 = j.transpose() * chol.solve(&b);
+    // Null vector: signed 6x6 minors (the generalized cross product of the rows).
+    let mut z = [0.0; DOF];
+    for (c, zc) in z.iter_mut().enumerate() {
+        let mut m = Matrix6::zeros();
+        for (k, col) in (0..DOF).filter(|&k| k != c).enumerate() {
+            m.set_column(k, &j.column(col));
+        }
+        let sign = if c % 2 == 0 { 1.0 } else { -1.0 };
+        *zc = sign * m.determinant();
+    }
+    let zn = z.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if zn.is_nan() || zn <= 1e-12 {
+        return f64::INFINITY;
+    }
+    let z: [f64; DOF] = z.map(|v| v / zn);
+    let f = |s: f64| {
+        (0..DOF)
+            .map(|c| (x0[c] + s * z[c]).abs() / qdd_max[c])
+            .fold(0.0, f64::max)
+    };
+    // The minimum of a max of |affine| functions lies where two of them are equal (with
+    // either sign) or where one is zero.
+    let mut best = f(0.0);
+    for c in 0..DOF {
+        if z[c] != 0.0 {
+            best = best.min(f(-x0[c] / z[c]));
+        }
+        for k in c + 1..DOF {
+            let (ac, bc) = (x0[c] / qdd_max[c], z[c] / qdd_max[c]);
+            let (ak, bk) = (x0[k] / qdd_max[k], z[k] / qdd_max[k]);
+            for sign in [1.0, -1.0] {
+                let den = bc - sign * bk;
+                if den.abs() > 1e-15 {
+                    best = best.min(f((sign * ak - ac) / den));
+                }
+            }
+        }
+    }
+    if best > 0.0 {
+        1.0 / best
+    } else {
+        f64::INFINITY
+    }
+}
+
 /// Yoshikawa's manipulability `sqrt(det(J J^T))`; 0 when `J J^T` is not positive definite.
 pub fn manipulability(j: &Jacobian) -> f64 {
     let jjt: Matrix6<f64> = j * j.transpose();

@@ -169,6 +169,88 @@ pub struct RunSummary {
     pub compute: ComputeStats,
     /// The fault that stopped the run, if any.
     pub fault: Option<String>,
+    /// An estimate of the error the offsets themselves make unavoidable (see
+    /// [`offset_bound`]), over the same window as `steady_error`.
+    pub offset_bound: OffsetBound,
+}
+
+/// An estimate of the position error that no controller which follows the offsets as they
+/// arrive can avoid: at each sampling point the requested offset's velocity along the normal
+/// changes by `dv` (it is linear between sampling points, and the change is known only when
+/// it happens). A tool that was moving with the old velocity can accelerate along the normal
+/// by at most `A` (from the joint acceleration limits at that configuration, orientation held:
+/// [`flexpath_core::kinematics::max_tool_acceleration_along`]), so within the following
+/// segment of length `dt` it falls behind by at least `max over tau <= dt of (dv tau - A
+/// tau^2 / 2)`: `dv^2 / (2 A)` if it can match the new velocity within the segment, `dv dt - A
+/// dt^2 / 2` otherwise. The estimate leaves out jerk limits and the acceleration the path
+/// itself needs (both would make it larger) and velocity-product terms, and assumes the tool
+/// was on the path at the change; it is physics, not a proof.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct OffsetBound {
+    /// The largest estimate over the sampling points, m.
+    pub max_m: f64,
+    /// Where, seconds (0 if no sampling point was in the window).
+    pub t_s: f64,
+    /// The offset velocity step there, m/s.
+    pub dv_m_s: f64,
+    /// The tool's acceleration capacity along the normal there, m/s^2.
+    pub accel_m_s2: f64,
+}
+
+/// [`OffsetBound`] of a run, over the sampling points at least [`TRANSIENT_S`] from the path's
+/// ends.
+pub fn offset_bound(plan: &Plan, model: &RobotModel, run: &RunResult) -> OffsetBound {
+    let mut out = OffsetBound {
+        max_m: 0.0,
+        t_s: 0.0,
+        dv_m_s: 0.0,
+        accel_m_s2: f64::INFINITY,
+    };
+    let dt = plan.grid.dt_s;
+    let k = (dt / 1e-3).round() as usize;
+    let t_end = plan.path[plan.n()].t_s;
+    // The log entry at the end of cycle i * k is at time i * dt.
+    let at = |i: usize| (i * k).checked_sub(1).and_then(|e| run.log.get(e));
+    let y = |i: usize| {
+        if i == 0 {
+            at(1).map(|_| 0.0)
+        } else {
+            at(i).map(|c| c.offset_m)
+        }
+    };
+    for i in 1..plan.n() {
+        let t = i as f64 * dt;
+        if t < TRANSIENT_S || t > t_end - TRANSIENT_S {
+            continue;
+        }
+        let (Some(c), Some(y0), Some(y1), Some(y2)) = (at(i), y(i - 1), y(i), y(i + 1)) else {
+            continue;
+        };
+        let dv = ((y2 - y1) - (y1 - y0)).abs() / dt;
+        if dv == 0.0 {
+            continue;
+        }
+        let a = flexpath_core::kinematics::max_tool_acceleration_along(
+            model,
+            &c.q,
+            &plan.path[i].normal,
+            &model.limits().qdd_max_rad_s2,
+        );
+        let e = if dv / a <= dt {
+            dv * dv / (2.0 * a)
+        } else {
+            dv * dt - a * dt * dt / 2.0
+        };
+        if e > out.max_m {
+            out = OffsetBound {
+                max_m: e,
+                t_s: t,
+                dv_m_s: dv,
+                accel_m_s2: a,
+            };
+        }
+    }
+    out
 }
 
 /// Builds the summary of a run.
@@ -231,6 +313,7 @@ pub fn summarize(
             max_us: pick(1.0),
         },
         fault: run.fault.map(|f| f.to_string()),
+        offset_bound: offset_bound(plan, model, run),
     }
 }
 
@@ -244,7 +327,8 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
 /// Writes the 1 kHz log as CSV (pandas: `pd.read_csv(path)`).
 ///
 /// Columns: `t`, `q1..q7`, `qd1..qd7`, `qdd1..qdd7`, `qddd1..qddd7` (commanded, backward
-/// differences), `qref1..qref7` (before compensation), `x,y,z` (target frame of the
+/// differences), `qref1..qref7` (before compensation), `qmeas1..qmeas7` (measured; the
+/// commands themselves in a simulation), `x,y,z` (target frame of the
 /// commands), `ex,ey,ez` (expected), `error`, `error_interp`, `error_comp` (m),
 /// `point`, `offset_index`, `offset_m` (requested offset), `clamped`, `held`, `violation`.
 ///

@@ -77,3 +77,60 @@ fn determinant_of_j6_has_the_closed_form_of_ik_md() {
         }
     }
 }
+
+/// The tool-acceleration capacity against an independent solution of the same linear
+/// program: the null vector from the eigen-decomposition of `J^T J`, the least-norm solution
+/// from the SVD pseudo-inverse, and a fine scan along the null direction.
+#[test]
+fn tool_acceleration_capacity_solves_its_linear_program() {
+    use flexpath_core::kinematics::max_tool_acceleration_along;
+    use nalgebra::{SMatrix, SVector, Vector6};
+    let m = RobotModel::panda();
+    let a_max = m.limits().qdd_max_rad_s2;
+    let mut rng = rng(31);
+    let mut checked = 0;
+    for _ in 0..300 {
+        let q = random_q(&m, &mut rng);
+        let (_, j) = jacobian(&m, &q);
+        if sigma_min_j6(&j) < 0.05 {
+            continue;
+        }
+        let dir = Vector3::new(
+            rand::Rng::random_range(&mut rng, -1.0..1.0),
+            rand::Rng::random_range(&mut rng, -1.0..1.0),
+            rand::Rng::random_range(&mut rng, -1.0..1.0),
+        )
+        .normalize();
+        let cap = max_tool_acceleration_along(&m, &q, &dir, &a_max);
+        let jtj: SMatrix<f64, 7, 7> = j.transpose() * j;
+        let eig = jtj.symmetric_eigen();
+        let k = eig.eigenvalues.imin();
+        let z: SVector<f64, 7> = eig.eigenvectors.column(k).into_owned();
+        let b = Vector6::new(dir.x, dir.y, dir.z, 0.0, 0.0, 0.0);
+        let x0 = j.svd(true, true).pseudo_inverse(1e-12).unwrap() * b;
+        let f = |s: f64| {
+            (0..DOF)
+                .map(|c| (x0[c] + s * z[c]).abs() / a_max[c])
+                .fold(0.0, f64::max)
+        };
+        // Coarse scan, then a fine one around the best point.
+        let (mut best_s, mut best) = (0.0, f(0.0));
+        for i in -20_000..=20_000 {
+            let s = i as f64 * 1e-3;
+            if f(s) < best {
+                (best_s, best) = (s, f(s));
+            }
+        }
+        for i in -2000..=2000 {
+            let s = best_s + i as f64 * 1e-6;
+            best = best.min(f(s));
+        }
+        let scan = 1.0 / best;
+        assert!(
+            (cap - scan).abs() <= 1e-4 * scan && cap >= scan * (1.0 - 1e-12),
+            "capacity {cap} vs scan {scan}"
+        );
+        checked += 1;
+    }
+    assert!(checked > 80, "{checked}");
+}
