@@ -43,5 +43,30 @@ fn cycle(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, cycle);
+/// The live-offset receive path per cycle: an empty socket, and one datagram waiting.
+fn udp(c: &mut Criterion) {
+    use flexpath_rt::control::OffsetSource;
+    use flexpath_rt::udp::{Datagram, UdpOffsets};
+    let mut rx = UdpOffsets::bind("127.0.0.1:0".parse().unwrap(), None).unwrap();
+    let addr = rx.local_addr().unwrap();
+    let tx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    c.bench_function("udp poll, nothing arrived", |b| {
+        b.iter(|| black_box(rx.poll(0, 0)))
+    });
+    let mut seq = 0u64;
+    c.bench_function("udp poll, one datagram (send included)", |b| {
+        b.iter(|| {
+            seq += 1;
+            let d = Datagram {
+                seq,
+                sent_unix_ns: 0,
+                offset: Offset::Metres(0.001),
+            };
+            tx.send_to(&d.encode(), addr).unwrap();
+            black_box(rx.poll(0, seq))
+        })
+    });
+}
+
+criterion_group!(benches, cycle, udp);
 criterion_main!(benches);
