@@ -217,9 +217,10 @@ pub(crate) enum InterpolationArg {
 pub(crate) struct SimulateArgs {
     /// The plan file.
     pub(crate) plan: PathBuf,
-    /// Robot model the plan was made for (the plan is refused for another one).
-    #[command(flatten)]
-    pub(crate) robot: RobotSelect,
+    /// Robot model, if not the plan's own (`panda`, `fr3` or a robot file; the plan is
+    /// refused for another robot).
+    #[arg(long, value_name = "panda|fr3|FILE")]
+    pub(crate) robot: Option<String>,
     #[command(flatten)]
     pub(crate) offsets: OffsetArgs,
     /// Motion compensation.

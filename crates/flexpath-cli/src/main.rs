@@ -119,8 +119,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
             batch::BatchStats { ok: 1, failed: 0 }
         }
         Command::Simulate(a) => {
-            let model = load_robot(&a.robot.robot)?;
-            let s = simulate::run_simulate(&a, &model)?;
+            let model = a.robot.as_deref().map(load_robot).transpose()?;
+            let s = simulate::run_simulate(&a, model.as_ref())?;
             simulate::print_summary(&s, &a.out);
             let ok = s.finished && s.cycles_over_limit == 0 && s.fault.is_none();
             batch::BatchStats {

@@ -127,8 +127,17 @@ pub(crate) fn compensator_for(
     (comp, interpolation)
 }
 
-pub(crate) fn run_simulate(a: &SimulateArgs, model: &RobotModel) -> Result<RunSummary> {
+/// Runs `simulate`; the robot is the plan's own unless `model` is given.
+pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Result<RunSummary> {
     let plan = crate::planning::load_plan(&a.plan)?;
+    let own;
+    let model = match model {
+        Some(m) => m,
+        None => {
+            own = RobotModel::new(plan.robot.clone()).context("the plan's robot description")?;
+            &own
+        }
+    };
     plan.check_robot(model)?;
     let (seq, label) = offsets_for(&a.offsets, &plan)?;
     let q0 = plan.nodes[plan.start as usize].q;

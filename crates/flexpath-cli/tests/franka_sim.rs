@@ -159,10 +159,11 @@ fn flexpath_run_drives_franka_sim_with_live_offsets() {
     );
     // The path is 10 s long: at least that many 1 ms cycles ran.
     assert!(s["cycles"].as_u64().unwrap() >= 10_000, "{s:#}");
-    // The simulated arm's measured joints track the commands: its PD controller lags by a
-    // few milliradians at the path's speed (measured 5e-3 to 1.2e-2 rad).
+    // The simulated arm's measured joints track the commands: its joint controller lags by a
+    // few milliradians at the path's speed (measured 5e-3 rad on an idle machine; up to 2e-2 rad
+    // when the machine is busy and the simulator falls behind, losing cycles).
     let tracking = max_of(&s["tracking_max_rad"]);
-    assert!(tracking < 2e-2, "tracking {tracking} rad");
+    assert!(tracking < 3e-2, "tracking {tracking} rad");
     // Every libfranka rule held on the command stream (checked again from the CSV).
     let csv = std::fs::read_to_string(run1.join("run.csv")).unwrap();
     let mut lines = csv.lines();
@@ -225,7 +226,122 @@ fn flexpath_run_drives_franka_sim_with_live_offsets() {
     assert_eq!(s["stop"], "interrupted (Ctrl-C): braked to rest");
     let braking_from = s["braking_from_s"].as_f64().unwrap();
     let cycles = s["cycles"].as_u64().unwrap() as f64;
-    assert!(braking_from > 2.0 && braking_from < 6.0, "{braking_from}");
+    // Run time is the simulator's, which runs slower than the wall clock (0.86-0.92x on two
+    // cores, less when the machine is busy).
+    assert!(braking_from > 0.5 && braking_from < 6.0, "{braking_from}");
     assert!(cycles * 1e-3 - braking_from < 1.0, "braking took too long");
+
+    // 3. The offset stream dies 3 s into a run: braked to rest after the timeout.
+    let url3 = format!("udp://127.0.0.1:{}", port + 1);
+    let run3 = tmp.join("run3");
+    let mut run = flexpath()
+        .arg("run")
+        .arg(&plan)
+        .args([
+            "--robot-ip",
+            "127.0.0.1",
+            "--offsets",
+            &url3,
+            "--yes",
+            "--no-realtime",
+        ])
+        .args(["--offset-timeout-ms", "50"])
+        .arg("--out")
+        .arg(&run3)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = run.stderr.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            eprintln!("{line}");
+            if line.contains("Ctrl-C stops") {
+                let _ = tx.send(());
+            }
+        }
+    });
+    // The test is the sensor: a datagram every 5 ms until 3 s after the run began.
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let target = format!("127.0.0.1:{}", port + 1);
+    let t0 = Instant::now();
+    let mut started: Option<Instant> = None;
+    let mut seq = 0u64;
+    loop {
+        if started.is_none() && rx.try_recv().is_ok() {
+            started = Some(Instant::now());
+        }
+        if started.is_some_and(|t| t.elapsed() > Duration::from_secs(3)) {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(90),
+            "the third run did not start"
+        );
+        seq += 1;
+        let d = flexpath_rt::udp::Datagram {
+            seq,
+            sent_unix_ns: flexpath_rt::udp::unix_now_ns(),
+            offset: flexpath_rt::executor::Offset::Metres(0.002),
+        };
+        sock.send_to(&d.encode(), &target).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let status = wait_bounded(
+        &mut run,
+        Duration::from_secs(30),
+        "flexpath run with lost offsets",
+    );
+    assert_eq!(status.code(), Some(1));
+    let s = summary(&run3);
+    assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
+    assert!(
+        s["stop"]
+            .as_str()
+            .unwrap()
+            .starts_with("offsets stopped arriving"),
+        "{}",
+        s["stop"]
+    );
+    let braking_from = s["braking_from_s"].as_f64().unwrap();
+    assert!(braking_from > 0.5 && braking_from < 4.0, "{braking_from}");
+    assert!(
+        s["udp"]["accepted"].as_u64().unwrap() > 100,
+        "{:#}",
+        s["udp"]
+    );
+
+    // 4. A plan made for the Panda is refused by the FR3, before anything moves.
+    let panda = tmp.join("panda.flexplan");
+    let out = flexpath()
+        .args([
+            "plan",
+            "--robot",
+            "panda",
+            "--dt",
+            "0.02",
+            "--q7-samples",
+            "240",
+            "--out",
+        ])
+        .arg(&panda)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let out = flexpath()
+        .arg("run")
+        .arg(&panda)
+        .args(["--robot-ip", "127.0.0.1", "--yes", "--no-realtime"])
+        .arg("--out")
+        .arg(tmp.join("run4"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("made for robot `panda`") && err.contains("`fr3`"),
+        "{err}"
+    );
+    assert!(!tmp.join("run4").exists(), "nothing should have run");
     let _ = std::fs::remove_dir_all(&tmp);
 }

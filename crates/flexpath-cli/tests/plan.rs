@@ -269,3 +269,131 @@ fn baseline_reports_where_it_stops() {
         .contains(&s["stop"]["limit"].as_str().unwrap()));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_plan_runs_on_its_own_robot_and_is_refused_for_another() {
+    let dir = temp_dir("fr3");
+    let plan = dir.join("fr3.fxp");
+    let out = flexpath(&[
+        "plan",
+        "--robot",
+        "fr3",
+        "--dt",
+        "0.02",
+        "--q7-samples",
+        "240",
+        "--out",
+        plan.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Without --robot, simulate uses the plan's robot (the FR3, with its limits).
+    let sim = dir.join("sim");
+    let out = flexpath(&[
+        "simulate",
+        plan.to_str().unwrap(),
+        "--offsets",
+        "sine",
+        "--no-plots",
+        "--out",
+        sim.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(sim.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["cycles_over_limit"], 0);
+    // Named as another robot, it is refused with both names.
+    let out = flexpath(&[
+        "simulate",
+        plan.to_str().unwrap(),
+        "--robot",
+        "panda",
+        "--out",
+        sim.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("fr3") && err.contains("panda"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn send_offsets_sends_csv_and_stdin_as_datagrams() {
+    use flexpath_rt::executor::Offset;
+    use flexpath_rt::udp::Datagram;
+    use std::io::Write;
+    let rx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    rx.set_read_timeout(Some(std::time::Duration::from_secs(10)))
+        .unwrap();
+    let url = format!("udp://{}", rx.local_addr().unwrap());
+    let dir = temp_dir("send");
+    let csv = dir.join("y.csv");
+    std::fs::write(&csv, "t,y\n0.0,0.001\n0.01,-0.002\n0.02,0.003\n").unwrap();
+    let out = flexpath(&["send-offsets", &url, "--csv", csv.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut buf = [0u8; 64];
+    let mut got = Vec::new();
+    for _ in 0..3 {
+        let n = rx.recv(&mut buf).unwrap();
+        got.push(Datagram::decode(&buf[..n]).unwrap());
+    }
+    assert_eq!(
+        got.iter().map(|d| d.offset).collect::<Vec<_>>(),
+        vec![
+            Offset::Metres(0.001),
+            Offset::Metres(-0.002),
+            Offset::Metres(0.003)
+        ]
+    );
+    assert!(got.windows(2).all(|w| w[1].seq > w[0].seq));
+    assert!(got.iter().all(|d| d.sent_unix_ns > 0));
+
+    let mut child = Command::new(env!("CARGO_BIN_EXE_flexpath"))
+        .args(["send-offsets", &url, "--stdin"])
+        .stdin(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(b"0.004\n# a comment\n-0.005\n")
+        .unwrap();
+    assert!(child.wait().unwrap().success());
+    for want in [0.004, -0.005] {
+        let n = rx.recv(&mut buf).unwrap();
+        assert_eq!(
+            Datagram::decode(&buf[..n]).unwrap().offset,
+            Offset::Metres(want)
+        );
+    }
+    // A bad line is named.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_flexpath"))
+        .args(["send-offsets", &url, "--stdin"])
+        .stdin(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(b"0.001\nabc\n")
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("line 2"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
