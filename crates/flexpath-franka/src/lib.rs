@@ -146,19 +146,25 @@ impl Arm {
         stop: &AtomicBool,
     ) -> Result<MoveReport, Error> {
         let slow = scaled_limits(limits, speed_fraction.clamp(1e-3, 1.0));
-        let start = self.robot.read_once()?.q_d;
-        let distance_rad = (0..7)
-            .map(|c| (goal[c] - start[c]).abs())
-            .fold(0.0, f64::max);
-        let mut comp = PaperCompensator::new(&slow, start);
         let tick = Tick::rest_at(goal);
         let mut motion = self
             .robot
             .start_joint_position_control(MoveControllerMode::JointImpedance)?;
+        // Start from the robot's commanded position as the motion sees it.
+        let first = motion.read_once()?;
+        let start = first.0.q_d;
+        let distance_rad = (0..7)
+            .map(|c| (goal[c] - start[c]).abs())
+            .fold(0.0, f64::max);
+        let mut comp = PaperCompensator::new(&slow, start);
+        let mut pending = Some(first);
         let mut cycles = 0u64;
         let mut braking: Option<Command> = None;
         loop {
-            let (_state, period) = motion.read_once()?;
+            let (_state, period) = match pending.take() {
+                Some(p) => p,
+                None => motion.read_once()?,
+            };
             let steps = (period.as_secs_f64() * 1e3).round().max(1.0) as u64;
             let mut cmd = *comp.current();
             let mut done = false;
@@ -255,6 +261,7 @@ impl RobotIo for FciIo<'_> {
         let (state, period) = self.motion.read_once()?;
         Ok(RobotState {
             q_measured: state.q,
+            q_commanded: state.q_d,
             // Zero on the first read; more than one after lost packets.
             period_cycles: (period.as_secs_f64() * 1e3).round().max(1.0) as u32,
         })

@@ -50,6 +50,10 @@ pub trait Compensator {
 
     /// A short name for logs (`"paper"`, `"ruckig"`).
     fn name(&self) -> &'static str;
+
+    /// Puts the compensator at rest at `q` (where a robot's motion actually starts: its last
+    /// commanded position). Allocation-free.
+    fn reset_at_rest(&mut self, q: Joints);
 }
 
 /// The acceleration `a` at which `v + a t0 + a |a| / (2 J) = v_target`: the velocity reached
@@ -217,6 +221,13 @@ impl Compensator for PaperCompensator {
     fn name(&self) -> &'static str {
         "paper"
     }
+
+    fn reset_at_rest(&mut self, q: Joints) {
+        self.cmd = Command {
+            q,
+            ..Command::default()
+        };
+    }
 }
 
 /// Jerk-limited online trajectory generation with the official `ruckig` crate.
@@ -329,6 +340,13 @@ impl Compensator for RuckigCompensator {
 
     fn name(&self) -> &'static str {
         "ruckig"
+    }
+
+    fn reset_at_rest(&mut self, q: Joints) {
+        self.cmd = Command {
+            q,
+            ..Command::default()
+        };
     }
 }
 

@@ -29,6 +29,9 @@ use crate::{Error, CYCLE_S};
 pub struct RobotState {
     /// Measured joint positions, rad.
     pub q_measured: Joints,
+    /// The robot's last commanded joint positions (libfranka's `q_d`), rad: a motion's command
+    /// stream continues from here.
+    pub q_commanded: Joints,
     /// 1 ms cycles since the previous state: 1 normally, more after lost packets.
     pub period_cycles: u32,
 }
@@ -71,6 +74,7 @@ impl RobotIo for FollowingRobot {
     fn read(&mut self) -> Result<RobotState, Self::Error> {
         Ok(RobotState {
             q_measured: self.q,
+            q_commanded: self.q,
             period_cycles: 1,
         })
     }
@@ -216,11 +220,19 @@ pub fn run<R: RobotIo>(
     let mut braking_from_s = None;
     let mut brake_cmd = Command::default();
     let mut lost_cycles = 0u64;
+    let mut first = true;
     let outcome_stop: StopReason = 'run: loop {
         let state = match robot.read() {
             Ok(s) => s,
             Err(e) => break 'run StopReason::Robot(e.to_string()),
         };
+        if first {
+            // Continue exactly from where the robot's stream stands (a robot holding still
+            // between motions may have moved its q_d a little since the compensator was made).
+            first = false;
+            compensator.reset_at_rest(state.q_commanded);
+            monitor = CommandMonitor::new(*limits, state.q_commanded);
+        }
         let mut done = false;
         lost_cycles += u64::from(state.period_cycles.max(1) - 1);
         let mut last_q = monitor.last().q;

@@ -262,3 +262,23 @@ fn udp_receiver_drops_bad_datagrams_and_never_blocks() {
     assert_eq!(rx.poll(0, 2100), Offset::Index(-3));
     assert_eq!(rx.silent_cycles(2100), Some(100));
 }
+
+#[test]
+fn the_stream_continues_from_the_robots_commanded_position() {
+    // A robot that held still between motions with its q_d 0.1 mrad away from the plan's
+    // start: a stream starting at the plan's start would step 0.1 rad/s in its first cycle.
+    let mut q0 = circle_plan().nodes[circle_plan().start as usize].q;
+    q0[0] += 1e-4;
+    let mut robot = FollowingRobot::new(q0);
+    let never = AtomicBool::new(false);
+    let out = run_on(
+        &mut robot,
+        "paper",
+        &mut |_p: u32, _c: u64| Offset::Index(0),
+        &never,
+    );
+    assert_eq!(out.stop, StopReason::Finished);
+    assert_eq!(out.violation_cycles, 0);
+    // The first command is one jerk-limited cycle from the robot's position (j dt^3 = 7.5e-6).
+    assert!((out.log[0].q[0] - q0[0]).abs() < 1e-5);
+}

@@ -141,6 +141,7 @@ impl RobotIo for CountingRobot {
         self.cycles += 1;
         let state = RobotState {
             q_measured: self.q,
+            q_commanded: self.q,
             period_cycles: if self.cycles % 97 == 0 { 2 } else { 1 },
         };
         self.mark = Some(count());
