@@ -10,7 +10,7 @@
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
 fn flexpath() -> Command {
@@ -21,13 +21,17 @@ fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
-/// The simulator process; killed (by its process id) when dropped.
-struct Sim(Child);
+/// The simulator process (killed by its process id when dropped) and the motion-limit
+/// violations its own checker reported on stderr.
+struct Sim {
+    child: Child,
+    violations: Arc<Mutex<Vec<String>>>,
+}
 
 impl Drop for Sim {
     fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
+        let _ = self.child.kill();
+        let _ = self.child.wait();
     }
 }
 
@@ -36,10 +40,21 @@ fn start_sim(dir: &Path) -> Sim {
         .arg(repo_root().join("scripts/franka_sim/serve.py"))
         .env("FR3_MJCF", dir.join("fr3.xml"))
         .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
+        .stderr(Stdio::piped())
         .spawn()
         .expect("start franka-sim");
     let stdout = child.stdout.take().unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let violations = Arc::new(Mutex::new(Vec::new()));
+    let found = Arc::clone(&violations);
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            eprintln!("franka-sim: {line}");
+            if line.contains("limit violated") {
+                found.lock().unwrap().push(line);
+            }
+        }
+    });
     let (tx, rx) = mpsc::channel();
     std::thread::spawn(move || {
         for line in BufReader::new(stdout).lines().map_while(Result::ok) {
@@ -48,7 +63,7 @@ fn start_sim(dir: &Path) -> Sim {
             }
         }
     });
-    let sim = Sim(child);
+    let sim = Sim { child, violations };
     rx.recv_timeout(Duration::from_secs(60))
         .expect("franka-sim did not start within 60 s");
     sim
@@ -81,6 +96,25 @@ fn max_of(v: &serde_json::Value) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// `... = 7305.77 rad/s^3, limit 5000 rad/s^3 ...` -> 1.46.
+fn jerk_ratio(line: &str) -> Option<f64> {
+    let value: f64 = line
+        .split(" = ")
+        .nth(1)?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()?;
+    let limit: f64 = line
+        .rsplit(", limit ")
+        .next()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()?;
+    Some(value.abs() / limit)
+}
+
 #[test]
 fn flexpath_run_drives_franka_sim_with_live_offsets() {
     let Some(dir) = std::env::var_os("FLEXPATH_FRANKA_SIM").map(PathBuf::from) else {
@@ -111,7 +145,7 @@ fn flexpath_run_drives_franka_sim_with_live_offsets() {
         String::from_utf8_lossy(&out.stderr)
     );
 
-    let _sim = start_sim(&dir);
+    let sim = start_sim(&dir);
 
     // 1. A whole run with breathing offsets (+-5 mm at 0.25 Hz) streamed over UDP.
     let port = 47_000 + (std::process::id() % 1000) as u16;
@@ -343,5 +377,30 @@ fn flexpath_run_drives_franka_sim_with_live_offsets() {
         "{err}"
     );
     assert!(!tmp.join("run4").exists(), "nothing should have run");
+
+    // franka-sim's own checker (its differencing of the stream as received, against the FR3's
+    // limits; not enforced, so that a report does not abort the run) checks flexpath's command
+    // streams with code nobody here wrote. No position, velocity or acceleration report is
+    // allowed. When the machine is busy, the simulator's and the client's cycle timing
+    // sometimes disagree for a cycle and it reports a jerk step; a few of those, below twice
+    // the limit, are tolerated (an idle machine shows none).
+    let v = sim.violations.lock().unwrap().clone();
+    let jerk_only = v.iter().all(|l| {
+        l.contains("acceleration_discontinuity") && jerk_ratio(l).is_some_and(|r| r < 2.0)
+    });
+    assert!(jerk_only && v.len() <= 5, "franka-sim reported: {v:#?}");
+    if !v.is_empty() {
+        eprintln!(
+            "note: franka-sim reported {} jerk step(s) below 2x the limit: {v:#?}",
+            v.len()
+        );
+    }
     let _ = std::fs::remove_dir_all(&tmp);
+}
+
+#[test]
+fn jerk_reports_are_parsed() {
+    let l = "WARNING:franka_sim.motion_limits:motion limit violated: joint_motion_generator_acceleration_discontinuity: q_c joint 1 = 7305.77 rad/s^3, limit 5000 rad/s^3 (not enforced)";
+    assert!((jerk_ratio(l).unwrap() - 1.461154).abs() < 1e-6);
+    assert_eq!(jerk_ratio("nothing here"), None);
 }

@@ -151,20 +151,22 @@ impl Arm {
             .robot
             .start_joint_position_control(MoveControllerMode::JointImpedance)?;
         // Start from the robot's commanded position as the motion sees it.
-        let first = motion.read_once()?;
-        let start = first.0.q_d;
+        let start = motion.read_once()?.0.q_d;
         let distance_rad = (0..7)
             .map(|c| (goal[c] - start[c]).abs())
             .fold(0.0, f64::max);
         let mut comp = PaperCompensator::new(&slow, start);
-        let mut pending = Some(first);
+        // The first commands are the start itself (the robot takes the first as the motion's
+        // start at rest).
+        motion.write_once(&JointPositions::new(start), None)?;
+        for _ in 1..flexpath_rt::control::START_HOLD_CYCLES {
+            motion.read_once()?;
+            motion.write_once(&JointPositions::new(start), None)?;
+        }
         let mut cycles = 0u64;
         let mut braking: Option<Command> = None;
         loop {
-            let (_state, period) = match pending.take() {
-                Some(p) => p,
-                None => motion.read_once()?,
-            };
+            let (_state, period) = motion.read_once()?;
             let steps = (period.as_secs_f64() * 1e3).round().max(1.0) as u64;
             let mut cmd = *comp.current();
             let mut done = false;

@@ -193,6 +193,9 @@ fn stream_state(monitor: &CommandMonitor) -> Command {
     }
 }
 
+/// States a motion answers with the start position before the plan begins (at rest).
+pub const START_HOLD_CYCLES: u32 = 5;
+
 /// Cycles reserved in the log for braking to rest.
 const BRAKE_RESERVE: u64 = 3000;
 
@@ -220,18 +223,27 @@ pub fn run<R: RobotIo>(
     let mut braking_from_s = None;
     let mut brake_cmd = Command::default();
     let mut lost_cycles = 0u64;
-    let mut first = true;
+    let mut hold = START_HOLD_CYCLES;
     let outcome_stop: StopReason = 'run: loop {
         let state = match robot.read() {
             Ok(s) => s,
             Err(e) => break 'run StopReason::Robot(e.to_string()),
         };
-        if first {
+        if hold > 0 {
             // Continue exactly from where the robot's stream stands (a robot holding still
-            // between motions may have moved its q_d a little since the compensator was made).
-            first = false;
-            compensator.reset_at_rest(state.q_commanded);
-            monitor = CommandMonitor::new(*limits, state.q_commanded);
+            // between motions may have moved its q_d a little since the compensator was made),
+            // and answer the motion's first states with that position itself: a motion starts
+            // at rest where the robot is (the robot takes its first command as the start).
+            if hold == START_HOLD_CYCLES {
+                compensator.reset_at_rest(state.q_commanded);
+                monitor = CommandMonitor::new(*limits, state.q_commanded);
+            }
+            hold -= 1;
+            let q = monitor.last().q;
+            if let Err(e) = robot.write(&q, false) {
+                break 'run StopReason::Robot(e.to_string());
+            }
+            continue;
         }
         let mut done = false;
         lost_cycles += u64::from(state.period_cycles.max(1) - 1);

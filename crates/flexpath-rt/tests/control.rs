@@ -189,8 +189,9 @@ fn robot_faults_end_the_run_and_lost_packets_advance_time() {
         out.stop,
         StopReason::Robot("joint_velocity_violation".into())
     );
-    // 1499 reads, every 50th worth three cycles.
-    assert_eq!(out.log.len(), 1499 + 2 * 29);
+    // 1499 reads: the first five answered with the robot's own position (not path cycles),
+    // the rest one cycle each, every 50th worth three.
+    assert_eq!(out.log.len(), 1494 + 2 * 29);
     assert_eq!(out.violation_cycles, 0);
 }
 
