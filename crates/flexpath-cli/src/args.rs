@@ -73,15 +73,8 @@ pub(crate) struct RunArgs {
     /// Wait at most this long for the first live offset before moving, seconds.
     #[arg(long, default_value_t = 10.0)]
     pub(crate) wait_offsets_s: f64,
-    /// Motion compensation.
-    #[arg(long, value_enum, default_value = "paper")]
-    pub(crate) compensator: CompensatorArg,
-    /// Joint reference between sampling points (as for `simulate`).
-    #[arg(long, value_enum, default_value = "manifold")]
-    pub(crate) interpolation: InterpolationArg,
-    /// Time constant of the q7 filter for `--interpolation manifold`, seconds.
-    #[arg(long, default_value_t = 0.05)]
-    pub(crate) q7_filter: f64,
+    #[command(flatten)]
+    pub(crate) exec: ExecArgs,
     /// Fraction of the velocity, acceleration and jerk limits for the move to the start.
     #[arg(long, default_value_t = 0.1)]
     pub(crate) move_speed: f64,
@@ -213,16 +206,9 @@ pub(crate) enum InterpolationArg {
     Manifold,
 }
 
+/// How a plan is executed (`simulate` and `run`).
 #[derive(Debug, Args)]
-pub(crate) struct SimulateArgs {
-    /// The plan file.
-    pub(crate) plan: PathBuf,
-    /// Robot model, if not the plan's own (`panda`, `fr3` or a robot file; the plan is
-    /// refused for another robot).
-    #[arg(long, value_name = "panda|fr3|FILE")]
-    pub(crate) robot: Option<String>,
-    #[command(flatten)]
-    pub(crate) offsets: OffsetArgs,
+pub(crate) struct ExecArgs {
     /// Motion compensation.
     #[arg(long, value_enum, default_value = "paper")]
     pub(crate) compensator: CompensatorArg,
@@ -234,6 +220,20 @@ pub(crate) struct SimulateArgs {
     /// Time constant of the q7 filter for `--interpolation manifold`, seconds.
     #[arg(long, default_value_t = 0.05)]
     pub(crate) q7_filter: f64,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct SimulateArgs {
+    /// The plan file.
+    pub(crate) plan: PathBuf,
+    /// Robot model, if not the plan's own (`panda`, `fr3` or a robot file; the plan is
+    /// refused for another robot).
+    #[arg(long, value_name = "panda|fr3|FILE")]
+    pub(crate) robot: Option<String>,
+    #[command(flatten)]
+    pub(crate) offsets: OffsetArgs,
+    #[command(flatten)]
+    pub(crate) exec: ExecArgs,
     /// Output directory.
     #[arg(long, short, default_value = "flexpath-sim")]
     pub(crate) out: PathBuf,

@@ -129,13 +129,8 @@ pub(crate) fn run_robot(a: &RunArgs) -> Result<bool> {
         eprintln!("flexpath run: moved to the start ({move_rad:.3} rad in {move_s:.1} s)");
     }
 
-    let (mut comp, interpolation) = crate::simulate::compensator_for(
-        a.compensator,
-        a.interpolation,
-        a.q7_filter,
-        &model,
-        arm.state()?.q_d,
-    );
+    let (mut comp, interpolation) =
+        crate::simulate::compensator_for(&a.exec, &model, arm.state()?.q_d);
     let mut exec = Executor::with_interpolation(&plan, interpolation)?;
     let options = RunOptions {
         offset_timeout_s: a.offset_timeout_ms * 1e-3,
@@ -316,7 +311,7 @@ pub(crate) fn send_offsets(a: &SendOffsetsArgs) -> Result<()> {
             k += 1;
         }
     } else if let Some(path) = &a.csv {
-        let samples = read_series(path)?;
+        let samples = crate::simulate::read_offset_series(path)?;
         for (t, off) in samples {
             if over(t) {
                 break;
@@ -350,44 +345,4 @@ pub(crate) fn send_offsets(a: &SendOffsetsArgs) -> Result<()> {
         t0.elapsed().as_secs_f64()
     );
     Ok(())
-}
-
-/// A CSV with header `t,y` (metres) or `t,k` (index).
-fn read_series(path: &std::path::Path) -> Result<Vec<(f64, Offset)>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut lines = text
-        .lines()
-        .map(str::trim)
-        .filter(|l| !l.is_empty() && !l.starts_with('#'));
-    let header = lines.next().context("the CSV is empty")?;
-    let metres = match header.replace(' ', "").as_str() {
-        "t,y" => true,
-        "t,k" => false,
-        other => bail!("CSV header must be `t,y` (metres) or `t,k` (index), got `{other}`"),
-    };
-    let mut out = Vec::new();
-    for (r, line) in lines.enumerate() {
-        let (t, v) = line
-            .split_once(',')
-            .with_context(|| format!("row {}: expected `t,value`, got `{line}`", r + 1))?;
-        let t: f64 = t
-            .trim()
-            .parse()
-            .with_context(|| format!("row {}: time `{t}`", r + 1))?;
-        let v = v.trim();
-        let off = if metres {
-            Offset::Metres(
-                v.parse()
-                    .with_context(|| format!("row {}: offset `{v}`", r + 1))?,
-            )
-        } else {
-            Offset::Index(
-                v.parse()
-                    .with_context(|| format!("row {}: index `{v}`", r + 1))?,
-            )
-        };
-        out.push((t, off));
-    }
-    Ok(out)
 }

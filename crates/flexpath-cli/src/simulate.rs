@@ -12,9 +12,15 @@ use flexpath_rt::compensation::{
 use flexpath_rt::executor::{Interpolation, Offset};
 use flexpath_rt::{offsets, sim};
 
-use crate::args::{CompensatorArg, InterpolationArg, OffsetArgs, SimulateArgs};
+use crate::args::{CompensatorArg, ExecArgs, InterpolationArg, OffsetArgs, SimulateArgs};
 
 fn read_offset_file(plan: &Plan, path: &Path) -> Result<Vec<Offset>> {
+    Ok(offsets::from_series(plan, &read_offset_series(path)?))
+}
+
+/// An offsets file: a CSV with header `t,y` (metres) or `t,k` (offset index), one sample a row
+/// (`nan` in metres is allowed: the executor holds the previous offset and counts it).
+pub(crate) fn read_offset_series(path: &Path) -> Result<Vec<(f64, Offset)>> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read offsets file {}", path.display()))?;
     let mut lines = text
@@ -55,7 +61,7 @@ fn read_offset_file(plan: &Plan, path: &Path) -> Result<Vec<Offset>> {
         };
         samples.push((t, off));
     }
-    Ok(offsets::from_series(plan, &samples))
+    Ok(samples)
 }
 
 pub(crate) fn offsets_for(a: &OffsetArgs, plan: &Plan) -> Result<(Vec<Offset>, String)> {
@@ -103,14 +109,12 @@ pub(crate) fn offsets_for(a: &OffsetArgs, plan: &Plan) -> Result<(Vec<Offset>, S
 
 /// The compensator and interpolation the flags ask for, at rest at `q0`.
 pub(crate) fn compensator_for(
-    compensator: CompensatorArg,
-    interpolation: InterpolationArg,
-    q7_filter_s: f64,
+    a: &ExecArgs,
     model: &RobotModel,
     q0: flexpath_core::Joints,
 ) -> (Box<dyn Compensator>, Interpolation) {
-    let manifold = matches!(interpolation, InterpolationArg::Manifold);
-    let comp: Box<dyn Compensator> = match compensator {
+    let manifold = matches!(a.interpolation, InterpolationArg::Manifold);
+    let comp: Box<dyn Compensator> = match a.compensator {
         CompensatorArg::Paper if manifold => {
             Box::new(PaperCompensator::new(model.limits(), q0).tracking(TRACKING_HORIZON_S))
         }
@@ -119,7 +123,7 @@ pub(crate) fn compensator_for(
     };
     let interpolation = if manifold {
         Interpolation::Manifold {
-            q7_time_constant_s: q7_filter_s,
+            q7_time_constant_s: a.q7_filter,
         }
     } else {
         Interpolation::Joint
@@ -141,8 +145,7 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
     plan.check_robot(model)?;
     let (seq, label) = offsets_for(&a.offsets, &plan)?;
     let q0 = plan.nodes[plan.start as usize].q;
-    let (mut comp, interpolation) =
-        compensator_for(a.compensator, a.interpolation, a.q7_filter, model, q0);
+    let (mut comp, interpolation) = compensator_for(&a.exec, model, q0);
     let run = sim::simulate_with(
         &plan,
         model.limits(),

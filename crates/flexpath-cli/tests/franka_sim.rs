@@ -96,6 +96,32 @@ fn max_of(v: &serde_json::Value) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// Starts `flexpath run PLAN` on the simulator with `extra` options; the receiver gets a
+/// message when the plan (not the move to its start) begins.
+fn spawn_run(plan: &Path, extra: &[&str], out: &Path) -> (Child, mpsc::Receiver<()>) {
+    let mut run = flexpath()
+        .arg("run")
+        .arg(plan)
+        .args(["--robot-ip", "127.0.0.1", "--yes", "--no-realtime"])
+        .args(extra)
+        .arg("--out")
+        .arg(out)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = run.stderr.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            eprintln!("{line}");
+            if line.contains("Ctrl-C stops") {
+                let _ = tx.send(());
+            }
+        }
+    });
+    (run, rx)
+}
+
 /// `... = 7305.77 rad/s^3, limit 5000 rad/s^3 ...` -> 1.46.
 fn jerk_ratio(line: &str) -> Option<f64> {
     let value: f64 = line
@@ -163,21 +189,7 @@ fn flexpath_run_drives_franka_sim_with_live_offsets() {
         .spawn()
         .unwrap();
     let run1 = tmp.join("run1");
-    let mut run = flexpath()
-        .arg("run")
-        .arg(&plan)
-        .args([
-            "--robot-ip",
-            "127.0.0.1",
-            "--offsets",
-            &url,
-            "--yes",
-            "--no-realtime",
-        ])
-        .arg("--out")
-        .arg(&run1)
-        .spawn()
-        .unwrap();
+    let (mut run, _started) = spawn_run(&plan, &["--offsets", &url], &run1);
     let status = wait_bounded(&mut run, Duration::from_secs(120), "flexpath run");
     let _ = sender.kill();
     let _ = sender.wait();
@@ -214,32 +226,7 @@ fn flexpath_run_drives_franka_sim_with_live_offsets() {
 
     // 2. Ctrl-C in the middle of a run: braked to rest, log written.
     let run2 = tmp.join("run2");
-    let mut run = flexpath()
-        .arg("run")
-        .arg(&plan)
-        .args([
-            "--robot-ip",
-            "127.0.0.1",
-            "--offsets",
-            "sine",
-            "--yes",
-            "--no-realtime",
-        ])
-        .arg("--out")
-        .arg(&run2)
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stderr = run.stderr.take().unwrap();
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            eprintln!("{line}");
-            if line.contains("Ctrl-C stops") {
-                let _ = tx.send(());
-            }
-        }
-    });
+    let (mut run, rx) = spawn_run(&plan, &["--offsets", "sine"], &run2);
     rx.recv_timeout(Duration::from_secs(60))
         .expect("the second run did not start");
     std::thread::sleep(Duration::from_secs(3));
@@ -268,33 +255,11 @@ fn flexpath_run_drives_franka_sim_with_live_offsets() {
     // 3. The offset stream dies 3 s into a run: braked to rest after the timeout.
     let url3 = format!("udp://127.0.0.1:{}", port + 1);
     let run3 = tmp.join("run3");
-    let mut run = flexpath()
-        .arg("run")
-        .arg(&plan)
-        .args([
-            "--robot-ip",
-            "127.0.0.1",
-            "--offsets",
-            &url3,
-            "--yes",
-            "--no-realtime",
-        ])
-        .args(["--offset-timeout-ms", "50"])
-        .arg("--out")
-        .arg(&run3)
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stderr = run.stderr.take().unwrap();
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            eprintln!("{line}");
-            if line.contains("Ctrl-C stops") {
-                let _ = tx.send(());
-            }
-        }
-    });
+    let (mut run, rx) = spawn_run(
+        &plan,
+        &["--offsets", &url3, "--offset-timeout-ms", "50"],
+        &run3,
+    );
     // The test is the sensor: a datagram every 5 ms until 3 s after the run began.
     let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let target = format!("127.0.0.1:{}", port + 1);
