@@ -220,6 +220,11 @@ pub(crate) struct ExecArgs {
     /// Time constant of the q7 filter for `--interpolation manifold`, seconds.
     #[arg(long, default_value_t = 0.05)]
     pub(crate) q7_filter: f64,
+    /// Fraction (0, 1] of the robot's acceleration and jerk limits the compensator may use
+    /// (default: 1 for `simulate`; 0.9 for `run`, which leaves room for timing jitter on a real
+    /// robot). Velocity limits are the plan's.
+    #[arg(long)]
+    pub(crate) limit_use: Option<f64>,
 }
 
 #[derive(Debug, Args)]

@@ -19,6 +19,10 @@ use serde::Serialize;
 
 use crate::args::{RunArgs, SendOffsetsArgs};
 
+/// The fraction of the acceleration and jerk limits `run` lets the compensator use by default:
+/// a margin for timing jitter between the control PC and the robot.
+const RUN_LIMIT_USE: f64 = 0.9;
+
 /// `summary.json` of a run on the robot: the simulation's summary plus what only a robot has.
 #[derive(Debug, Serialize)]
 struct RobotRunSummary {
@@ -130,7 +134,7 @@ pub(crate) fn run_robot(a: &RunArgs) -> Result<bool> {
     }
 
     let (mut comp, interpolation) =
-        crate::simulate::compensator_for(&a.exec, &model, arm.state()?.q_d);
+        crate::simulate::compensator_for(&a.exec, &model, arm.state()?.q_d, RUN_LIMIT_USE)?;
     let mut exec = Executor::with_interpolation(&plan, interpolation)?;
     let options = RunOptions {
         offset_timeout_s: a.offset_timeout_ms * 1e-3,

@@ -108,18 +108,32 @@ pub(crate) fn offsets_for(a: &OffsetArgs, plan: &Plan) -> Result<(Vec<Offset>, S
 }
 
 /// The compensator and interpolation the flags ask for, at rest at `q0`.
+///
+/// `default_limit_use`: the fraction of the acceleration and jerk limits the compensator may
+/// use unless `--limit-use` says otherwise.
 pub(crate) fn compensator_for(
     a: &ExecArgs,
     model: &RobotModel,
     q0: flexpath_core::Joints,
-) -> (Box<dyn Compensator>, Interpolation) {
+    default_limit_use: f64,
+) -> Result<(Box<dyn Compensator>, Interpolation)> {
+    let f = a.limit_use.unwrap_or(default_limit_use);
+    if !(f > 0.0 && f <= 1.0) {
+        bail!("--limit-use must be in (0, 1], got {f}");
+    }
+    let l = model.limits();
+    let limits = flexpath_core::robot::JointLimits {
+        qdd_max_rad_s2: l.qdd_max_rad_s2.map(|v| v * f),
+        qddd_max_rad_s3: l.qddd_max_rad_s3.map(|v| v * f),
+        ..*l
+    };
     let manifold = matches!(a.interpolation, InterpolationArg::Manifold);
     let comp: Box<dyn Compensator> = match a.compensator {
         CompensatorArg::Paper if manifold => {
-            Box::new(PaperCompensator::new(model.limits(), q0).tracking(TRACKING_HORIZON_S))
+            Box::new(PaperCompensator::new(&limits, q0).tracking(TRACKING_HORIZON_S))
         }
-        CompensatorArg::Paper => Box::new(PaperCompensator::new(model.limits(), q0)),
-        CompensatorArg::Ruckig => Box::new(RuckigCompensator::new(model.limits(), q0)),
+        CompensatorArg::Paper => Box::new(PaperCompensator::new(&limits, q0)),
+        CompensatorArg::Ruckig => Box::new(RuckigCompensator::new(&limits, q0)),
     };
     let interpolation = if manifold {
         Interpolation::Manifold {
@@ -128,7 +142,7 @@ pub(crate) fn compensator_for(
     } else {
         Interpolation::Joint
     };
-    (comp, interpolation)
+    Ok((comp, interpolation))
 }
 
 /// Runs `simulate`; the robot is the plan's own unless `model` is given.
@@ -145,7 +159,7 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
     plan.check_robot(model)?;
     let (seq, label) = offsets_for(&a.offsets, &plan)?;
     let q0 = plan.nodes[plan.start as usize].q;
-    let (mut comp, interpolation) = compensator_for(&a.exec, model, q0);
+    let (mut comp, interpolation) = compensator_for(&a.exec, model, q0, 1.0)?;
     let run = sim::simulate_with(
         &plan,
         model.limits(),

@@ -309,6 +309,17 @@ fn a_plan_runs_on_its_own_robot_and_is_refused_for_another() {
     let s: serde_json::Value =
         serde_json::from_slice(&std::fs::read(sim.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s["cycles_over_limit"], 0);
+    // A limit fraction outside (0, 1] is refused.
+    let out = flexpath(&[
+        "simulate",
+        plan.to_str().unwrap(),
+        "--limit-use",
+        "1.5",
+        "--out",
+        sim.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--limit-use"));
     // Named as another robot, it is refused with both names.
     let out = flexpath(&[
         "simulate",
