@@ -170,7 +170,8 @@ pub(crate) struct OffsetArgs {
     /// Offsets: `zero`, `random` (uniform steps in -S..S indices), `random-m` (a random walk
     /// in metres, steps up to --step-mm), `sine` (breathing, in metres), `bang`
     /// (+-d between the range ends), `zigzag` (+d, -d alternating), or a CSV file with a header
-    /// `t,y` (metres) or `t,k` (offset index).
+    /// `t,y` (metres) or `t,k` (offset index); for `run` also `udp://127.0.0.1:PORT`, live
+    /// offsets from a sensor (see `send-offsets`).
     #[arg(long, default_value = "zero")]
     pub(crate) offsets: String,
     /// Seed of `random`.

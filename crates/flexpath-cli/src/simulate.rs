@@ -100,6 +100,9 @@ pub(crate) fn offsets_for(a: &OffsetArgs, plan: &Plan) -> Result<(Vec<Offset>, S
             "bang between the range ends at +-d".into(),
         ),
         "zigzag" => (offsets::zigzag(plan), "zigzag +d/-d".into()),
+        live if live.starts_with("udp://") => {
+            bail!("live offsets ({live}) are for `flexpath run`; give a precomputed kind or a file")
+        }
         file => (
             read_offset_file(plan, Path::new(file))?,
             format!("file {file}"),
