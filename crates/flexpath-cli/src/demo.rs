@@ -66,10 +66,7 @@ fn simulate_case(
     std::fs::create_dir_all(&path)?;
     write_csv(&path.join("sim.csv"), &run, &errors)?;
     let summary = summarize(model, p, &run, &errors, c.name(), label);
-    std::fs::write(
-        path.join("summary.json"),
-        serde_json::to_string_pretty(&summary)? + "\n",
-    )?;
+    crate::write_summary(&path, &summary)?;
     draw_run(&path, model, &run, &errors, &format!("{comp}, {label}"))?;
     Ok(SimCase { dir, summary, run })
 }

@@ -30,6 +30,13 @@ pub(crate) fn read_text_file(path: &Path, what: &str) -> Result<(String, bool)> 
     Ok((text, is_json))
 }
 
+/// Writes `value` as pretty JSON (with a final newline) to `dir/summary.json`.
+pub(crate) fn write_summary(dir: &Path, value: &impl serde::Serialize) -> Result<()> {
+    let path = dir.join("summary.json");
+    std::fs::write(&path, serde_json::to_string_pretty(value)? + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
 pub(crate) fn load_robot(name: &str) -> Result<RobotModel> {
     if let Some(m) = RobotModel::builtin_by_name(name) {
         return Ok(m);

@@ -204,11 +204,7 @@ pub(crate) fn run_robot(a: &RunArgs) -> Result<bool> {
         move_to_start_s: move_s,
         move_to_start_rad: move_rad,
     };
-    std::fs::write(
-        a.out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)? + "\n",
-    )
-    .with_context(|| format!("cannot write {}", a.out.join("summary.json").display()))?;
+    crate::write_summary(&a.out, &summary)?;
     if !a.no_plots {
         draw_run(
             &a.out,

@@ -175,11 +175,7 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     write_csv(&a.out.join("sim.csv"), &run, &errors)?;
     let summary = summarize(model, &plan, &run, &errors, comp.name(), &label);
-    std::fs::write(
-        a.out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)? + "\n",
-    )
-    .with_context(|| format!("cannot write {}", a.out.join("summary.json").display()))?;
+    crate::write_summary(&a.out, &summary)?;
     if !a.no_plots {
         draw_run(
             &a.out,
@@ -314,10 +310,7 @@ pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) ->
         obj.insert("ramp_s".into(), serde_json::json!(a.ramp));
         obj.insert("stop".into(), stop.unwrap_or(serde_json::Value::Null));
     }
-    std::fs::write(
-        a.out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)? + "\n",
-    )?;
+    crate::write_summary(&a.out, &summary)?;
     write_csv(&a.out.join("baseline.csv"), &run, &errors)?;
     if run.log.len() >= 2 {
         draw_run(

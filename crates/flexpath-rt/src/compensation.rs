@@ -121,8 +121,7 @@ pub fn brake(cmd: &Command, limits: &JointLimits) -> Command {
         let jm = limits.qddd_max_rad_s3[c] * LIMIT_USE;
         let vm = limits.qd_max_rad_s[c];
         let (v, a) = (cmd.qd[c], cmd.qdd[c]);
-        let (a_new, mut v_new) = joint_step(v, a, 0.0, (-vm, vm), am, jm);
-        let mut a_new = a_new;
+        let (mut a_new, mut v_new) = joint_step(v, a, 0.0, (-vm, vm), am, jm);
         // Land exactly at rest once the remaining velocity is below one cycle's change.
         if v_new.abs() < 1e-9 && a.abs() <= jm * CYCLE_S {
             v_new = 0.0;

@@ -49,10 +49,9 @@ fn count() -> usize {
     ALLOCATIONS.with(Cell::get)
 }
 
-#[test]
-fn per_cycle_calls_do_not_allocate() {
-    let model = RobotModel::panda();
-    let path = Path::paper_circle(10.0, 0.02).unwrap();
+/// The paper circle of `t_max_s` seconds at 20 ms sampling with 240 q7 samples.
+fn small_plan(model: &RobotModel, t_max_s: f64) -> flexpath_core::plan::Plan {
+    let path = Path::paper_circle(t_max_s, 0.02).unwrap();
     let cfg = PlanConfig {
         grid: GridSpec {
             dt_s: 0.02,
@@ -61,7 +60,13 @@ fn per_cycle_calls_do_not_allocate() {
         },
         ..PlanConfig::default()
     };
-    let p = plan(&model, &path, &cfg, &mut NoProgress).unwrap().0;
+    plan(model, &path, &cfg, &mut NoProgress).unwrap().0
+}
+
+#[test]
+fn per_cycle_calls_do_not_allocate() {
+    let model = RobotModel::panda();
+    let p = small_plan(&model, 10.0);
     let mut seq = offsets::random(&p, p.d, 7);
     seq[5] = Offset::Metres(f64::NAN);
     seq[9] = Offset::Missing;
@@ -156,16 +161,7 @@ impl RobotIo for CountingRobot {
 #[test]
 fn the_control_loop_with_live_udp_offsets_does_not_allocate() {
     let model = RobotModel::panda();
-    let path = Path::paper_circle(4.0, 0.02).unwrap();
-    let cfg = PlanConfig {
-        grid: GridSpec {
-            dt_s: 0.02,
-            q7_samples: 240,
-            ..GridSpec::default()
-        },
-        ..PlanConfig::default()
-    };
-    let p = plan(&model, &path, &cfg, &mut NoProgress).unwrap().0;
+    let p = small_plan(&model, 4.0);
     let q0 = p.nodes[p.start as usize].q;
     let mut udp = UdpOffsets::bind("127.0.0.1:0".parse().unwrap(), None).unwrap();
     let addr = udp.local_addr().unwrap();
