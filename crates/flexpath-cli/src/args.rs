@@ -240,6 +240,10 @@ pub(crate) struct SimulateArgs {
     pub(crate) offsets: OffsetArgs,
     #[command(flatten)]
     pub(crate) exec: ExecArgs,
+    /// Request a stop at this time, seconds (as Ctrl-C would on a robot): the arm decelerates
+    /// along the path to rest at the current offset.
+    #[arg(long, value_name = "SECONDS")]
+    pub(crate) stop_at: Option<f64>,
     /// Output directory.
     #[arg(long, short, default_value = "flexpath-sim")]
     pub(crate) out: PathBuf,

@@ -81,15 +81,7 @@ fn baseline_case(
     label: &str,
 ) -> Result<(String, BaselineResult, sim::RunResult)> {
     let b = run_baseline(model, p, seq, cfg);
-    let run = sim::RunResult {
-        log: b.log.clone(),
-        finished: b.stop.is_none(),
-        clamps: 0,
-        holds: 0,
-        violation_cycles: 0,
-        fault: None,
-        manifold_fallbacks: 0,
-    };
+    let run = b.to_run();
     let dir = format!("baseline-{name}/");
     let path = out.join(&dir);
     std::fs::create_dir_all(&path)?;

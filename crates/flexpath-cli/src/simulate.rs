@@ -163,12 +163,22 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
     let (seq, label) = offsets_for(&a.offsets, &plan)?;
     let q0 = plan.nodes[plan.start as usize].q;
     let (mut comp, interpolation) = compensator_for(&a.exec, model, q0, 1.0)?;
-    let run = sim::simulate_with(
+    if let Some(t) = a.stop_at {
+        if !(t.is_finite() && t >= 0.0) {
+            bail!("--stop-at must be a time in seconds, at least 0, got {t}");
+        }
+    }
+    let options = flexpath_rt::control::RunOptions {
+        stop_at_s: a.stop_at,
+        ..flexpath_rt::control::RunOptions::default()
+    };
+    let run = sim::simulate_opts(
         &plan,
         model.limits(),
         comp.as_mut(),
         &mut sim::sequence(&seq),
         interpolation,
+        &options,
     )?;
     let errors = analyse(&plan, model, &run);
     std::fs::create_dir_all(&a.out)
@@ -210,9 +220,39 @@ pub(crate) fn print_summary(s: &RunSummary, out: &Path) {
         worst(&s.max_ratio.qddd)
     );
     println!(
-        "  position error: max {:.3e} m, RMS {:.3e} m (interpolation max {:.3e}, compensation max {:.3e}); \
-         without the first and last 0.3 s: max {:.3e} m",
-        s.error.max_m, s.error.rms_m, s.interpolation_error.max_m, s.compensation_error.max_m, s.steady_error.max_m
+        "  distance from the offset path over the whole run: max {:.3e} m, RMS {:.3e} m; \
+         time-indexed error max {:.3e} m (steady part {:.3e} m; interpolation max {:.3e}, compensation max {:.3e})",
+        s.path_distance.max_m,
+        s.path_distance.rms_m,
+        s.error.max_m,
+        s.steady_error.max_m,
+        s.interpolation_error.max_m,
+        s.compensation_error.max_m
+    );
+    let m = &s.smoothness;
+    println!(
+        "  smoothness: p99 of max_j |qdd|/limit {:.4}, of max_j |qddd|/limit {:.4} (steady {:.4} / {:.4}); \
+         acceleration sign changes per s (steady) {:.0}..{:.0}",
+        m.qdd_p99,
+        m.qddd_p99,
+        m.steady_qdd_p99,
+        m.steady_qddd_p99,
+        m.steady_qdd_sign_changes_per_s.iter().copied().fold(f64::INFINITY, f64::min),
+        m.steady_qdd_sign_changes_per_s.iter().copied().fold(0.0, f64::max)
+    );
+    println!(
+        "  duration {:.3} s for a {:.3} s path (+{:.3} s); stop: {} (mode {}{})",
+        s.duration.run_s,
+        s.duration.path_s,
+        s.duration.extra_s,
+        s.stop.reason,
+        s.stop.mode,
+        match (s.stop.requested_at_s, s.stop.time_to_rest_s, s.stop.max_path_distance_m) {
+            (Some(r), Some(t), Some(d)) => format!(
+                ", requested at {r:.3} s, at rest {t:.3} s later, at most {d:.3e} m from the path meanwhile"
+            ),
+            _ => String::new(),
+        }
     );
     println!(
         "  offsets clamped {}, held {}; compute per cycle: median {:.2} us, p99 {:.2} us, max {:.2} us",
@@ -273,15 +313,7 @@ pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) ->
         ..BaselineConfig::default()
     };
     let result = run_baseline(model, &plan, &seq, &cfg);
-    let run = sim::RunResult {
-        log: result.log.clone(),
-        finished: result.stop.is_none(),
-        clamps: 0,
-        holds: 0,
-        violation_cycles: 0,
-        fault: None,
-        manifold_fallbacks: 0,
-    };
+    let run = result.to_run();
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     let stop = result.stop.map(|s| {

@@ -57,6 +57,100 @@ impl PathPoint {
     }
 }
 
+/// The smooth interpolation of a path between two sampling points, in the segment's own
+/// parameter `u` in `[0, 1]` (path time `t_i + u dt`).
+///
+/// Position and normal: cubic Hermite with Catmull-Rom tangents (central differences of the
+/// neighbouring points, one-sided at the path's ends), so the position is `C1` across sampling
+/// points and its acceleration has no impulse at each point as linear interpolation does (a
+/// chord polyline of the paper circle turns its velocity by 6 mrad at every point, an impulse
+/// ten times the circle's own centripetal acceleration at 1 ms). Rotation: the same Hermite
+/// form on the rotation vector relative to the segment's first pose, `R(u) = R_i exp(w(u))`
+/// with `w(1) = log(R_i^T R_{i+1})`, so both sampling points are met exactly and a rotation at
+/// a constant rate (the paper circle) is reproduced exactly.
+///
+/// Built once per segment (allocation-free); shared by the executor, the run analysis and the
+/// baseline, so all of them mean the same path between sampling points.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathSegment {
+    p: [Vector3<f64>; 4],
+    n: [Vector3<f64>; 4],
+    r0: Rotation3<f64>,
+    w: [Vector3<f64>; 3],
+}
+
+/// Hermite basis `(h00, h10, h01, h11)` at `u`.
+#[inline]
+fn hermite(u: f64) -> [f64; 4] {
+    let (u2, u3) = (u * u, u * u * u);
+    [
+        2.0 * u3 - 3.0 * u2 + 1.0,
+        u3 - 2.0 * u2 + u,
+        -2.0 * u3 + 3.0 * u2,
+        u3 - u2,
+    ]
+}
+
+impl PathSegment {
+    /// The segment from point `i` to point `i + 1` of `points` (`i` is clamped to the last
+    /// segment; a path has at least two points).
+    pub fn new(points: &[PathPoint], i: usize) -> Self {
+        let last = points.len().saturating_sub(1);
+        let i = i.min(last.saturating_sub(1));
+        let at = |x: usize| &points[x.min(last)];
+        let (a, b) = (at(i), at(i + 1));
+        let pos = |q: &PathPoint| q.base_from_target.translation.vector;
+        // Tangents per segment: central differences inside, one-sided at the ends.
+        let tangent = |x: usize, f: &dyn Fn(&PathPoint) -> Vector3<f64>| {
+            if x == 0 {
+                f(at(1)) - f(at(0))
+            } else if x >= last {
+                f(at(last)) - f(at(last - 1))
+            } else {
+                (f(at(x + 1)) - f(at(x - 1))) / 2.0
+            }
+        };
+        let nrm = |q: &PathPoint| q.normal;
+        let rot = |x: usize| at(x).base_from_target.rotation;
+        // Body-frame rotation vector of segment x (x + 1 <= last).
+        let omega = |x: usize| (rot(x).inverse() * rot(x + 1)).scaled_axis();
+        let w_i = omega(i);
+        let w_prev = if i == 0 { w_i } else { omega(i - 1) };
+        let w_next = if i + 2 > last { w_i } else { omega(i + 1) };
+        Self {
+            p: [pos(a), pos(b), tangent(i, &pos), tangent(i + 1, &pos)],
+            n: [nrm(a), nrm(b), tangent(i, &nrm), tangent(i + 1, &nrm)],
+            r0: rot(i),
+            w: [0.5 * (w_prev + w_i), w_i, 0.5 * (w_i + w_next)],
+        }
+    }
+
+    /// Position (m) and unit normal at `u`.
+    #[inline]
+    pub fn position_normal(&self, u: f64) -> (Vector3<f64>, Vector3<f64>) {
+        let h = hermite(u);
+        let p = self.p[0] * h[0] + self.p[2] * h[1] + self.p[1] * h[2] + self.p[3] * h[3];
+        let n = self.n[0] * h[0] + self.n[2] * h[1] + self.n[1] * h[2] + self.n[3] * h[3];
+        let len = n.norm();
+        (p, if len > 1e-12 { n / len } else { self.n[0] })
+    }
+
+    /// Rotation at `u`.
+    #[inline]
+    pub fn rotation(&self, u: f64) -> Rotation3<f64> {
+        let h = hermite(u);
+        let w = self.w[0] * h[1] + self.w[1] * h[2] + self.w[2] * h[3];
+        self.r0 * Rotation3::from_scaled_axis(w)
+    }
+
+    /// The target pose at `u` shifted by `offset_m` along the interpolated normal.
+    #[inline]
+    pub fn adjusted_pose(&self, u: f64, offset_m: f64) -> Pose {
+        let (p, n) = self.position_normal(u);
+        Pose::from_parts(Translation3::from(p + n * offset_m), self.rotation(u))
+    }
+}
+
 /// What is wrong with a path; `row` is the 1-based data row (not counting the header).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
@@ -429,6 +523,57 @@ fn sample_count(duration_s: f64, dt_s: f64) -> Result<usize, PathError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn smooth_segments_meet_the_points_are_c1_and_follow_the_circle() {
+        let dt = 0.01;
+        let p = Path::paper_circle(10.0, dt).unwrap();
+        let pts = p.points();
+        let circle = |t: f64| {
+            let th = 2.0 * PI * t / 10.0 - PI;
+            Vector3::new(0.6 + 0.1 * th.cos(), 0.1 * th.sin(), 0.1)
+        };
+        let (mut worst, mut worst_end) = (0.0f64, 0.0f64);
+        for i in [0usize, 1, 10, 500, 998, 999] {
+            let seg = PathSegment::new(pts, i);
+            // Both ends exactly.
+            let (a, _) = seg.position_normal(0.0);
+            let (b, _) = seg.position_normal(1.0);
+            assert!((a - pts[i].base_from_target.translation.vector).norm() < 1e-15);
+            assert!((b - pts[i + 1].base_from_target.translation.vector).norm() < 1e-15);
+            let ra = seg.rotation(0.0);
+            let rb = seg.rotation(1.0);
+            assert!((ra.matrix() - pts[i].base_from_target.rotation.matrix()).norm() < 1e-12);
+            assert!((rb.matrix() - pts[i + 1].base_from_target.rotation.matrix()).norm() < 1e-12);
+            for k in 0..=20 {
+                let u = f64::from(k) / 20.0;
+                let t = (i as f64 + u) * dt;
+                let (x, n) = seg.position_normal(u);
+                if i == 0 || i == 999 {
+                    worst_end = worst_end.max((x - circle(t)).norm());
+                } else {
+                    worst = worst.max((x - circle(t)).norm());
+                }
+                assert!((n - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-15);
+                // The rotation turns at the circle's constant rate.
+                let th = 2.0 * PI * t / 10.0 - PI;
+                let r = seg.rotation(u);
+                assert!((r.matrix()[(0, 0)] - th.cos()).abs() < 1e-12, "{i} {u}");
+                assert!((r.matrix()[(1, 0)] - th.sin()).abs() < 1e-12, "{i} {u}");
+            }
+        }
+        // Chords of a 0.1 m circle at 6.3 mrad per point leave it by 5e-7 m; the cubic by far
+        // less (one-sided tangents at the two ends cost a little more there).
+        assert!(worst < 1e-9, "{worst}");
+        assert!(worst_end < 5e-7, "{worst_end}");
+        // C1 across a sampling point: one-sided derivatives agree.
+        let h = 1e-6;
+        let left = PathSegment::new(pts, 499);
+        let right = PathSegment::new(pts, 500);
+        let dl = (left.position_normal(1.0).0 - left.position_normal(1.0 - h).0) / h;
+        let dr = (right.position_normal(h).0 - right.position_normal(0.0).0) / h;
+        assert!((dl - dr).norm() < 1e-9 * dl.norm().max(1.0) + 1e-9, "{dl} {dr}");
+    }
 
     #[test]
     fn paper_circle_matches_eq_9() {

@@ -5,6 +5,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use flexpath_core::kinematics::fk_tool;
+use flexpath_core::path::PathSegment;
 use flexpath_core::plan::Plan;
 use flexpath_core::{Joints, RobotModel};
 use flexpath_rt::sim::RunResult;
@@ -29,6 +30,9 @@ pub struct CycleError {
     pub interpolation_m: f64,
     /// Compensation error: the commanded joints vs the reference joints, m.
     pub compensation_m: f64,
+    /// Distance of the commanded target position from the offset path (the nominal path
+    /// shifted by this cycle's requested offset), wherever along the path it is closest, m.
+    pub path_m: f64,
 }
 
 /// Cycle errors from `(actual, expected)` positions (for runs that are not plan executions,
@@ -42,34 +46,70 @@ pub fn errors_from_positions(pairs: &[(Vector3<f64>, Vector3<f64>)]) -> Vec<Cycl
             error_m: (a - e).norm(),
             interpolation_m: 0.0,
             compensation_m: (a - e).norm(),
+            path_m: (a - e).norm(),
         })
         .collect()
 }
 
-/// The Cartesian errors of every cycle of `run`.
-pub fn analyse(plan: &Plan, model: &RobotModel, run: &RunResult) -> Vec<CycleError> {
+/// The offset path at path time `s_s`: the smooth nominal path ([`PathSegment`], as the
+/// executor interpolates it) shifted by `offset_m` along its normal, m.
+pub fn offset_path_at(plan: &Plan, s_s: f64, offset_m: f64) -> Vector3<f64> {
     let n = plan.n();
+    let x = (s_s / plan.grid.dt_s).clamp(0.0, n as f64);
+    let i = (x.floor() as usize).min(n.saturating_sub(1));
+    let (p, nrm) = PathSegment::new(&plan.path, i).position_normal(x - i as f64);
+    p + nrm * offset_m
+}
+
+/// Distance from `x` to the offset path (offset `offset_m`) within two sampling intervals of
+/// path time `s_s`: a scan at a twentieth of an interval, then a golden-section refinement.
+pub fn distance_to_offset_path(plan: &Plan, x: &Vector3<f64>, s_s: f64, offset_m: f64) -> f64 {
     let dt = plan.grid.dt_s;
+    let end = plan.path[plan.n()].t_s;
+    let f = |s: f64| (offset_path_at(plan, s.clamp(0.0, end), offset_m) - x).norm();
+    let h = dt / 20.0;
+    let (mut best_s, mut best) = (s_s, f(s_s));
+    for k in -40..=40 {
+        let s = s_s + f64::from(k) * h;
+        let v = f(s);
+        if v < best {
+            best = v;
+            best_s = s;
+        }
+    }
+    let (mut a, mut b) = (best_s - h, best_s + h);
+    let g = 0.5 * (5f64.sqrt() - 1.0);
+    for _ in 0..40 {
+        let (c, d) = (b - g * (b - a), a + g * (b - a));
+        if f(c) < f(d) {
+            b = d;
+        } else {
+            a = c;
+        }
+    }
+    best.min(f(0.5 * (a + b)))
+}
+
+/// The Cartesian errors of every cycle of `run`: against the offset path at the cycle's path
+/// time (time-indexed) and wherever along the path it is closest.
+pub fn analyse(plan: &Plan, model: &RobotModel, run: &RunResult) -> Vec<CycleError> {
     let mut out = Vec::with_capacity(run.log.len());
     for c in &run.log {
-        let i = (c.point as usize).min(n);
-        let expected = if i >= n || c.t_s >= plan.path[n].t_s - 1e-12 {
-            let p = &plan.path[n];
-            p.base_from_target.translation.vector + p.normal * c.offset_m
-        } else {
-            let (a, b) = (&plan.path[i], &plan.path[i + 1]);
-            let u = ((c.t_s - a.t_s) / dt).clamp(0.0, 1.0);
-            let (p, nrm) = a.lerp_position_normal(b, u);
-            p + nrm * c.offset_m
-        };
+        let expected = offset_path_at(plan, c.s_s, c.offset_m);
         let actual = fk_tool(model, &c.q).translation.vector;
         let reference = fk_tool(model, &c.q_ref).translation.vector;
+        let error_m = (actual - expected).norm();
         out.push(CycleError {
             expected_m: expected,
             actual_m: actual,
-            error_m: (actual - expected).norm(),
+            error_m,
             interpolation_m: (reference - expected).norm(),
             compensation_m: (actual - reference).norm(),
+            path_m: if error_m < 1e-9 {
+                error_m
+            } else {
+                distance_to_offset_path(plan, &actual, c.s_s, c.offset_m)
+            },
         });
     }
     out
@@ -128,8 +168,107 @@ pub struct ComputeStats {
     pub max_us: f64,
 }
 
-/// Length of the start and end windows left out of [`RunSummary::steady_error`], seconds.
-pub const TRANSIENT_S: f64 = 0.3;
+/// Whether a cycle is in the steady part of a run: the path rate at 1, between the start and
+/// end ramps (and before any stop).
+pub fn is_steady(c: &flexpath_rt::sim::CycleLog) -> bool {
+    c.rate >= 1.0 - 1e-12
+}
+
+/// How smooth the commands are: per cycle, the largest ratio over the joints of the
+/// (backward-difference) acceleration and jerk to their limits, and how often each joint's
+/// acceleration changes sign.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Smoothness {
+    /// 99th percentile over the whole run of `max_j |qdd_j| / qdd_max_j`.
+    pub qdd_p99: f64,
+    /// 99th percentile over the whole run of `max_j |qddd_j| / qddd_max_j`.
+    pub qddd_p99: f64,
+    /// The same over the steady part (path rate 1).
+    pub steady_qdd_p99: f64,
+    /// The same over the steady part.
+    pub steady_qddd_p99: f64,
+    /// Sign changes of each joint's acceleration per second in the steady part (values below
+    /// 0.1 % of the limit count as zero and change nothing).
+    pub steady_qdd_sign_changes_per_s: Joints,
+}
+
+/// [`Smoothness`] of a run.
+pub fn smoothness(model: &RobotModel, run: &RunResult) -> Smoothness {
+    let l = model.limits();
+    let ratio = |c: &flexpath_rt::sim::CycleLog, jerk: bool| {
+        (0..7)
+            .map(|j| {
+                if jerk {
+                    c.qddd[j].abs() / l.qddd_max_rad_s3[j]
+                } else {
+                    c.qdd[j].abs() / l.qdd_max_rad_s2[j]
+                }
+            })
+            .fold(0.0, f64::max)
+    };
+    let p99 = |mut v: Vec<f64>| {
+        if v.is_empty() {
+            return 0.0;
+        }
+        v.sort_by(f64::total_cmp);
+        v[((v.len() as f64 - 1.0) * 0.99).round() as usize]
+    };
+    let steady: Vec<&flexpath_rt::sim::CycleLog> = run.log.iter().filter(|c| is_steady(c)).collect();
+    let mut changes = [0.0; 7];
+    for j in 0..7 {
+        let mut last = 0.0f64;
+        let mut n = 0u64;
+        for c in &steady {
+            let v = c.qdd[j];
+            if v.abs() < 1e-3 * l.qdd_max_rad_s2[j] {
+                continue;
+            }
+            if last != 0.0 && v.signum() != last {
+                n += 1;
+            }
+            last = v.signum();
+        }
+        changes[j] = n as f64 / (steady.len().max(1) as f64 * flexpath_rt::CYCLE_S);
+    }
+    Smoothness {
+        qdd_p99: p99(run.log.iter().map(|c| ratio(c, false)).collect()),
+        qddd_p99: p99(run.log.iter().map(|c| ratio(c, true)).collect()),
+        steady_qdd_p99: p99(steady.iter().map(|c| ratio(c, false)).collect()),
+        steady_qddd_p99: p99(steady.iter().map(|c| ratio(c, true)).collect()),
+        steady_qdd_sign_changes_per_s: changes,
+    }
+}
+
+/// How a run ended and how it came to rest.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StopSummary {
+    /// Why it ended, in words.
+    pub reason: String,
+    /// `"end"` (the end ramp at the last point), `"path"` (a requested stop, decelerated along
+    /// the path), `"joints"` (every joint braked on its own: a fault, or a stop along the path
+    /// that did not come to rest in time), `"robot"` (the robot stopped itself).
+    pub mode: String,
+    /// When the stop was requested, seconds (`None` for a run that ran to the end).
+    pub requested_at_s: Option<f64>,
+    /// When the motion was at rest, seconds.
+    pub at_rest_s: f64,
+    /// From the request to rest, seconds (`None` without a request).
+    pub time_to_rest_s: Option<f64>,
+    /// Largest distance from the offset path between the request and rest, m (`None` without
+    /// a request).
+    pub max_path_distance_m: Option<f64>,
+}
+
+/// Wall time of a run against the path's own duration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Duration {
+    /// The run, from the first moving cycle to rest, seconds.
+    pub run_s: f64,
+    /// The path at its own speed, seconds.
+    pub path_s: f64,
+    /// `run_s - path_s` (the cost of starting and ending at rest, and of settling).
+    pub extra_s: f64,
+}
 
 /// `summary.json`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -148,16 +287,24 @@ pub struct RunSummary {
     pub max_ratio: LimitUse,
     /// Cycles whose command broke any limit.
     pub cycles_over_limit: u64,
-    /// Total Cartesian error.
+    /// Distance of the commanded flange (target frame) from the offset path, over the whole
+    /// run (start, end and any stop included): the figure a person reads first.
+    pub path_distance: ErrorStats,
+    /// Total Cartesian error against the offset path at the cycle's path time (time-indexed),
+    /// over the whole run.
     pub error: ErrorStats,
-    /// The error without the first and last [`TRANSIENT_S`] seconds of the path (the paper
-    /// circle starts and ends at full speed, which a robot starting and ending at rest cannot
-    /// follow exactly).
+    /// The time-indexed error in the steady part (path rate 1, between the ramps).
     pub steady_error: ErrorStats,
     /// Interpolation part.
     pub interpolation_error: ErrorStats,
     /// Compensation part.
     pub compensation_error: ErrorStats,
+    /// Accelerations and jerks of the commands.
+    pub smoothness: Smoothness,
+    /// How long the run took.
+    pub duration: Duration,
+    /// How it ended.
+    pub stop: StopSummary,
     /// Offsets clamped.
     pub clamps: u64,
     /// Offsets held (missing or NaN).
@@ -170,7 +317,7 @@ pub struct RunSummary {
     /// The fault that stopped the run, if any.
     pub fault: Option<String>,
     /// An estimate of the error the offsets themselves make unavoidable (see
-    /// [`offset_bound`]), over the same window as `steady_error`.
+    /// [`offset_bound`]), over the steady part.
     pub offset_bound: OffsetBound,
 }
 
@@ -197,8 +344,8 @@ pub struct OffsetBound {
     pub accel_m_s2: f64,
 }
 
-/// [`OffsetBound`] of a run, over the sampling points at least [`TRANSIENT_S`] from the path's
-/// ends.
+/// [`OffsetBound`] of a run, over the sampling points the run passed in its steady part
+/// (path rate 1).
 pub fn offset_bound(plan: &Plan, model: &RobotModel, run: &RunResult) -> OffsetBound {
     let mut out = OffsetBound {
         max_m: 0.0,
@@ -207,10 +354,17 @@ pub fn offset_bound(plan: &Plan, model: &RobotModel, run: &RunResult) -> OffsetB
         accel_m_s2: f64::INFINITY,
     };
     let dt = plan.grid.dt_s;
-    let k = (dt / 1e-3).round() as usize;
-    let t_end = plan.path[plan.n()].t_s;
-    // The log entry at the end of cycle i * k is at time i * dt.
-    let at = |i: usize| (i * k).checked_sub(1).and_then(|e| run.log.get(e));
+    let n = plan.n();
+    // The log entry at which the path time reached each sampling point.
+    let mut reached = vec![None; n + 1];
+    let mut next = 0usize;
+    for (e, c) in run.log.iter().enumerate() {
+        while next <= n && c.s_s >= next as f64 * dt - 1e-9 {
+            reached[next] = Some(e);
+            next += 1;
+        }
+    }
+    let at = |i: usize| reached.get(i).copied().flatten().map(|e| &run.log[e]);
     let y = |i: usize| {
         if i == 0 {
             at(1).map(|_| 0.0)
@@ -218,14 +372,13 @@ pub fn offset_bound(plan: &Plan, model: &RobotModel, run: &RunResult) -> OffsetB
             at(i).map(|c| c.offset_m)
         }
     };
-    for i in 1..plan.n() {
-        let t = i as f64 * dt;
-        if t < TRANSIENT_S || t > t_end - TRANSIENT_S {
-            continue;
-        }
+    for i in 1..n {
         let (Some(c), Some(y0), Some(y1), Some(y2)) = (at(i), y(i - 1), y(i), y(i + 1)) else {
             continue;
         };
+        if !is_steady(c) {
+            continue;
+        }
         let dv = ((y2 - y1) - (y1 - y0)).abs() / dt;
         if dv == 0.0 {
             continue;
@@ -244,7 +397,7 @@ pub fn offset_bound(plan: &Plan, model: &RobotModel, run: &RunResult) -> OffsetB
         if e > out.max_m {
             out = OffsetBound {
                 max_m: e,
-                t_s: t,
+                t_s: i as f64 * dt,
                 dv_m_s: dv,
                 accel_m_s2: a,
             };
@@ -284,6 +437,15 @@ pub fn summarize(
         ns.get(((ns.len() as f64 - 1.0) * f).round() as usize)
             .map_or(0.0, |&v| f64::from(v) / 1e3)
     };
+    let first_move = run
+        .log
+        .iter()
+        .position(|c| c.qd.iter().any(|v| v.abs() > 1e-9))
+        .unwrap_or(0);
+    let run_s = run.log.last().map_or(0.0, |c| c.t_s)
+        - run.log.get(first_move).map_or(0.0, |c| c.t_s - flexpath_rt::CYCLE_S);
+    let path_s = plan.path[plan.n()].t_s - plan.path[0].t_s;
+    let during_stop = |t: f64| run.stop_requested_s.is_some_and(|r| t >= r);
     RunSummary {
         compensator: compensator.into(),
         offsets: offsets.into(),
@@ -292,18 +454,38 @@ pub fn summarize(
         d: plan.d,
         max_ratio: u,
         cycles_over_limit: run.violation_cycles,
+        path_distance: stats(errors.iter().map(|e| e.path_m)),
         error: stats(errors.iter().map(|e| e.error_m)),
         steady_error: stats(
             run.log
                 .iter()
                 .zip(errors)
-                .filter(|(c, _)| {
-                    c.t_s >= TRANSIENT_S && c.t_s <= plan.path[plan.n()].t_s - TRANSIENT_S
-                })
+                .filter(|(c, _)| is_steady(c))
                 .map(|(_, e)| e.error_m),
         ),
         interpolation_error: stats(errors.iter().map(|e| e.interpolation_m)),
         compensation_error: stats(errors.iter().map(|e| e.compensation_m)),
+        smoothness: smoothness(model, run),
+        duration: Duration {
+            run_s,
+            path_s,
+            extra_s: run_s - path_s,
+        },
+        stop: StopSummary {
+            reason: run.stop_reason.clone(),
+            mode: run.stop_mode.as_str().into(),
+            requested_at_s: run.stop_requested_s,
+            at_rest_s: run.at_rest_s,
+            time_to_rest_s: run.stop_requested_s.map(|r| run.at_rest_s - r),
+            max_path_distance_m: run.stop_requested_s.map(|_| {
+                run.log
+                    .iter()
+                    .zip(errors)
+                    .filter(|(c, _)| during_stop(c.t_s))
+                    .map(|(_, e)| e.path_m)
+                    .fold(0.0, f64::max)
+            }),
+        },
         clamps: run.clamps,
         holds: run.holds,
         manifold_fallbacks: run.manifold_fallbacks,
@@ -330,7 +512,9 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
 /// differences), `qref1..qref7` (before compensation), `qmeas1..qmeas7` (measured; the
 /// commands themselves in a simulation), `x,y,z` (target frame of the
 /// commands), `ex,ey,ez` (expected), `error`, `error_interp`, `error_comp` (m),
-/// `point`, `offset_index`, `offset_m` (requested offset), `clamped`, `held`, `violation`.
+/// `path_distance` (m, from the offset path wherever it is closest), `s` (path time, s),
+/// `rate` (`ds/dt`), `point`, `offset_index`, `offset_m` (requested offset), `clamped`,
+/// `held`, `violation`.
 ///
 /// # Errors
 /// [`Error::Io`].
@@ -344,7 +528,7 @@ pub fn write_csv(path: &Path, run: &RunResult, errors: &[CycleError]) -> Result<
         }
     }
     header +=
-        ",x,y,z,ex,ey,ez,error,error_interp,error_comp,point,offset_index,offset_m,clamped,held,violation\n";
+        ",x,y,z,ex,ey,ez,error,error_interp,error_comp,path_distance,s,rate,point,offset_index,offset_m,clamped,held,violation\n";
     w.write_all(header.as_bytes()).map_err(io_err(path))?;
     for (c, e) in run.log.iter().zip(errors) {
         let mut line = format!("{:.3}", c.t_s);
@@ -357,10 +541,13 @@ pub fn write_csv(path: &Path, run: &RunResult, errors: &[CycleError]) -> Result<
             line += &format!(",{v:.9e}");
         }
         line += &format!(
-            ",{:.6e},{:.6e},{:.6e},{},{},{:.9e},{},{},{}\n",
+            ",{:.6e},{:.6e},{:.6e},{:.6e},{:.9e},{:.9e},{},{},{:.9e},{},{},{}\n",
             e.error_m,
             e.interpolation_m,
             e.compensation_m,
+            e.path_m,
+            c.s_s,
+            c.rate,
             c.point,
             c.offset_index,
             c.offset_m,

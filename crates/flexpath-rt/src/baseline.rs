@@ -106,6 +106,32 @@ pub struct BaselineResult {
     pub stop: Option<StopReport>,
 }
 
+impl BaselineResult {
+    /// The run as a [`crate::sim::RunResult`], for the same CSV, summary and figures as a plan
+    /// execution (no offsets clamped or held; a stop is the first limit it would break).
+    pub fn to_run(&self) -> crate::sim::RunResult {
+        crate::sim::RunResult {
+            log: self.log.clone(),
+            finished: self.stop.is_none(),
+            clamps: 0,
+            holds: 0,
+            violation_cycles: 0,
+            fault: None,
+            manifold_fallbacks: 0,
+            stop_reason: match &self.stop {
+                None => "reached the end of the path".into(),
+                Some(s) => format!(
+                    "stopped at t = {:.3} s: joint {} would break its {} limit",
+                    s.t_s, s.joint, s.limit
+                ),
+            },
+            stop_mode: crate::control::StopMode::End,
+            stop_requested_s: None,
+            at_rest_s: self.log.last().map_or(0.0, |c| c.t_s),
+        }
+    }
+}
+
 /// Path time for wall time `t` with speed ramped in over `ramp` (smoothstep of the speed).
 fn path_time(t: f64, ramp: f64) -> f64 {
     if ramp <= 0.0 {
@@ -246,6 +272,8 @@ pub fn run_baseline(
             qdd: d.qdd,
             qddd: d.qddd,
             q_ref: q,
+            s_s: tau,
+            rate: (tau - tau_prev) / CYCLE_S,
             point: ((tau / plan.grid.dt_s).floor() as u32).min(plan.n() as u32),
             offset_index: 0,
             offset_m: 0.0,

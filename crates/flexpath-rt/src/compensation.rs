@@ -83,14 +83,13 @@ fn velocity_bounds(limits: &JointLimits, v_max: &Joints, c: usize, q: f64) -> (f
     }
 }
 
-/// One cycle of the per-joint law of Algorithm 2: from velocity `v` and acceleration `a`,
-/// the acceleration that heads for `v_des` without overshoot, clipped to the jerk and
-/// acceleration limits and to the cautionary velocity bounds `v_bounds`. Returns the new
-/// acceleration and velocity.
+/// The accelerations one cycle may command from velocity `v` and acceleration `a`: within the
+/// jerk and acceleration limits, and such that the velocity after ramping the acceleration to
+/// zero at full jerk stays within the cautionary bounds `v_bounds`. `None` only from a state
+/// these rules did not produce (then the jerk-limited extreme that brakes is the way out).
 #[inline]
-fn joint_step(v: f64, a: f64, v_des: f64, v_bounds: (f64, f64), am: f64, jm: f64) -> (f64, f64) {
+fn accel_window(v: f64, a: f64, v_bounds: (f64, f64), am: f64, jm: f64) -> Option<(f64, f64)> {
     let t0 = CYCLE_S;
-    let a_goal = accel_to_reach(v, v_des, jm);
     // Hard: jerk and acceleration limits.
     let lo = (a - jm * t0).max(-am);
     let hi = (a + jm * t0).min(am);
@@ -98,16 +97,37 @@ fn joint_step(v: f64, a: f64, v_des: f64, v_bounds: (f64, f64), am: f64, jm: f64
     let v_lo = accel_to_reach(v, v_bounds.0, jm);
     let v_hi = accel_to_reach(v, v_bounds.1, jm);
     let (lo2, hi2) = (lo.max(v_lo), hi.min(v_hi));
-    let a_new = if lo2 <= hi2 {
-        a_goal.clamp(lo2, hi2)
-    } else if v > 0.0 {
-        // Cannot happen from a state these rules produced; keep jerk and acceleration and
-        // brake as hard as they allow.
-        lo
-    } else {
-        hi
+    (lo2 <= hi2).then_some((lo2, hi2))
+}
+
+/// `a_goal` limited to [`accel_window`] (or, from a state outside the rules, the extreme that
+/// keeps jerk and acceleration and brakes as hard as they allow). Returns the new acceleration
+/// and velocity.
+#[inline]
+fn limited_step(v: f64, a: f64, a_goal: f64, v_bounds: (f64, f64), am: f64, jm: f64) -> (f64, f64) {
+    let t0 = CYCLE_S;
+    let a_new = match accel_window(v, a, v_bounds, am, jm) {
+        Some((lo, hi)) => a_goal.clamp(lo, hi),
+        None if v > 0.0 => (a - jm * t0).max(-am),
+        None => (a + jm * t0).min(am),
     };
     (a_new, v + a_new * t0)
+}
+
+/// One cycle of the per-joint law of Algorithm 2: from velocity `v` and acceleration `a`,
+/// the acceleration that heads for `v_des` without overshoot, clipped to the jerk and
+/// acceleration limits and to the cautionary velocity bounds `v_bounds`. Returns the new
+/// acceleration and velocity.
+#[inline]
+pub(crate) fn joint_step(
+    v: f64,
+    a: f64,
+    v_des: f64,
+    v_bounds: (f64, f64),
+    am: f64,
+    jm: f64,
+) -> (f64, f64) {
+    limited_step(v, a, accel_to_reach(v, v_des, jm), v_bounds, am, jm)
 }
 
 /// The next command of a clean stop: every joint decelerates to rest as fast as the jerk and
@@ -146,23 +166,33 @@ pub fn brake(cmd: &Command, limits: &JointLimits) -> Command {
 /// After the last point the target is held with `t_r = SETTLE_S` until the motion rests
 /// (the smooth stop of eq. 15). The braking margins on the position limits are the
 /// planner's (DESIGN.md section 6). Allocation-free.
+///
+/// With [`PaperCompensator::tracking`] (used with the manifold interpolation), step 1-2 become
+/// a linear tracking law that passes a feasible reference through unchanged: the command is
+/// the reference plus an error that decays as a critically damped second-order sequence
+/// (`e_k = 2 rho e_{k-1} - rho^2 e_{k-2}`, `rho = exp(-1 ms / horizon)`), so when the command is
+/// on the reference (`e = 0`) it commands exactly the reference; step 3 still clips every
+/// cycle, so the limits hold whatever the reference does, and an error appears only where the
+/// reference itself is not feasible.
 #[derive(Debug, Clone)]
 pub struct PaperCompensator {
-    /// `Some(horizon)`: track the per-cycle reference, `qd_d = qd_ref + (q_ref - q) / horizon`
-    /// (for the manifold interpolation); `None`: aim at the next sampling point (Algorithm 2).
-    tracking_horizon_s: Option<f64>,
+    /// `Some(rho)`: track the per-cycle reference (see [`PaperCompensator::tracking`]);
+    /// `None`: aim at the next sampling point (Algorithm 2).
+    tracking_rho: Option<f64>,
     limits: JointLimits,
     v_max: Joints,
     a_max: Joints,
     j_max: Joints,
     cmd: Command,
+    /// The reference of the two previous cycles.
+    ref_prev: [Joints; 2],
 }
 
 impl PaperCompensator {
     /// A compensator at rest at `q0` with the robot's `limits`.
     pub fn new(limits: &JointLimits, q0: Joints) -> Self {
         Self {
-            tracking_horizon_s: None,
+            tracking_rho: None,
             limits: *limits,
             v_max: limits.qd_max_rad_s.map(|v| v * LIMIT_USE),
             a_max: limits.qdd_max_rad_s2.map(|v| v * LIMIT_USE),
@@ -171,27 +201,28 @@ impl PaperCompensator {
                 q: q0,
                 ..Command::default()
             },
+            ref_prev: [q0, q0],
         }
     }
-}
 
-impl PaperCompensator {
     /// Tracks the executor's per-cycle reference instead of aiming at the next sampling point:
-    /// desired velocity `qd_ref + (q_ref - q) / horizon_s`, then the same jerk, acceleration and
-    /// cautionary-velocity limiting. Use it with [`crate::executor::Interpolation::Manifold`].
+    /// the linear law above with an error time constant of `horizon_s`, then the same jerk,
+    /// acceleration and cautionary-velocity limiting. Use it with
+    /// [`crate::executor::Interpolation::Manifold`].
     #[must_use]
     pub fn tracking(mut self, horizon_s: f64) -> Self {
-        self.tracking_horizon_s = Some(horizon_s.max(CYCLE_S));
+        self.tracking_rho = Some((-CYCLE_S / horizon_s.max(CYCLE_S)).exp());
         self
     }
 }
 
 impl Compensator for PaperCompensator {
     fn update(&mut self, tick: &Tick) -> Result<Command, Error> {
-        let t_r = if tick.finished {
+        let t0 = CYCLE_S;
+        let t_r = if tick.at_rest() {
             SETTLE_S
         } else {
-            tick.remaining_s + CYCLE_S
+            tick.remaining_s + t0
         };
         let mut next = self.cmd;
         for c in 0..7 {
@@ -199,16 +230,26 @@ impl Compensator for PaperCompensator {
             let (am, jm) = (self.a_max[c], self.j_max[c]);
             // Velocity bounds here: the constant limit, or the position-dependent one.
             let (v_min, v_max) = velocity_bounds(&self.limits, &self.v_max, c, q);
-            let v_des = match self.tracking_horizon_s {
-                Some(h) if !tick.finished => tick.qd_ref[c] + (tick.q_ref[c] - q) / h,
-                _ => (tick.target[c] - q) / t_r,
-            }
-            .clamp(v_min, v_max);
-            let (a_new, v_new) = joint_step(v, a, v_des, (v_min, v_max), am, jm);
+            let (a_new, v_new) = match self.tracking_rho {
+                Some(rho) => {
+                    // Errors of the last two commands against their references; the command
+                    // before the last is q - v t0 (the stream integrates v).
+                    let e1 = q - self.ref_prev[0][c];
+                    let e2 = q - v * t0 - self.ref_prev[1][c];
+                    let e = 2.0 * rho * e1 - rho * rho * e2;
+                    let a_goal = (tick.q_ref[c] + e - q - v * t0) / (t0 * t0);
+                    limited_step(v, a, a_goal, (v_min, v_max), am, jm)
+                }
+                None => {
+                    let v_des = ((tick.target[c] - q) / t_r).clamp(v_min, v_max);
+                    joint_step(v, a, v_des, (v_min, v_max), am, jm)
+                }
+            };
             next.qdd[c] = a_new;
             next.qd[c] = v_new;
-            next.q[c] = q + v_new * CYCLE_S;
+            next.q[c] = q + v_new * t0;
         }
+        self.ref_prev = [tick.q_ref, self.ref_prev[0]];
         self.cmd = next;
         Ok(next)
     }
@@ -226,35 +267,48 @@ impl Compensator for PaperCompensator {
             q,
             ..Command::default()
         };
+        self.ref_prev = [q, q];
     }
 }
 
-/// Jerk-limited online trajectory generation with the official `ruckig` crate.
+/// Jerk-limited online trajectory generation with the official `ruckig` crate, on top of a
+/// pass-through of the reference.
 ///
-/// Each cycle, Ruckig gets the last command as its current state and the executor's
-/// reference state for this cycle (position and the segment's velocity) as its target, and
-/// returns the first 1 ms of the time-optimal jerk-limited motion toward it: the classic
-/// online-trajectory-generation filter. (Targeting the next sampling point itself would need
-/// Ruckig's minimum-duration input, which the crate's Rust API does not expose; time-optimal
-/// motion would then arrive early and overshoot.) After the last point the target is the
-/// final configuration at rest.
+/// Each cycle, if commanding the executor's reference itself keeps the stream (as the robot
+/// differences it at 1 ms) within the jerk, acceleration and cautionary velocity limits, the
+/// reference is commanded unchanged. Otherwise Ruckig gets the stream's state (position,
+/// velocity, acceleration) as its current state and the reference's state for this cycle
+/// (position, velocity and acceleration, by backward differences of the reference) as its
+/// target, and the first 1 ms of the time-optimal jerk-limited motion toward it is commanded;
+/// once that motion has reached the reference, the pass-through resumes. (Giving Ruckig only
+/// the reference position and velocity, or only the next node, makes it trail the path: a
+/// time-optimal motion to where the reference is now arrives after it has moved on.) At rest
+/// the target is the reference at rest.
 ///
 /// Allocation: the `ruckig` crate's Rust wrapper copies its outputs into three new `Vec`s on
-/// every `update`; flexpath adds none (`tests/no_alloc.rs` counts exactly three).
+/// every `update` that calls it; flexpath adds none (`tests/no_alloc.rs` counts them).
 pub struct RuckigCompensator {
     limits: JointLimits,
     v_max: Joints,
+    a_max: Joints,
+    j_max: Joints,
     otg: Ruckig,
     input: InputParameter,
     output: OutputParameter,
     cmd: Command,
+    /// The stream's last two positions before the last command.
+    q_prev: [Joints; 2],
+    /// Ruckig made the last command: its own (continuous) velocity and acceleration continue.
+    continuing: bool,
     cycle: u64,
+    ruckig_cycles: u64,
 }
 
 impl std::fmt::Debug for RuckigCompensator {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("RuckigCompensator")
             .field("cmd", &self.cmd)
+            .field("ruckig_cycles", &self.ruckig_cycles)
             .finish()
     }
 }
@@ -271,6 +325,8 @@ impl RuckigCompensator {
         Self {
             limits: *limits,
             v_max: limits.qd_max_rad_s.map(|v| v * LIMIT_USE),
+            a_max: limits.qdd_max_rad_s2.map(|v| v * LIMIT_USE),
+            j_max: limits.qddd_max_rad_s3.map(|v| v * LIMIT_USE),
             otg: Ruckig::new_direct(7, CYCLE_S),
             input,
             output: OutputParameter::new_direct(7),
@@ -278,28 +334,95 @@ impl RuckigCompensator {
                 q: q0,
                 ..Command::default()
             },
+            q_prev: [q0, q0],
+            continuing: false,
             cycle: 0,
+            ruckig_cycles: 0,
         }
+    }
+
+    /// Cycles in which Ruckig, not the pass-through, made the command.
+    pub fn ruckig_cycles(&self) -> u64 {
+        self.ruckig_cycles
+    }
+
+    /// The stream's state as the robot differences it.
+    fn stream_state(&self, c: usize) -> (f64, f64, f64) {
+        let t0 = CYCLE_S;
+        let q = self.cmd.q[c];
+        let v = (q - self.q_prev[0][c]) / t0;
+        let v_before = (self.q_prev[0][c] - self.q_prev[1][c]) / t0;
+        (q, v, (v - v_before) / t0)
+    }
+
+    /// Commands `q` (the stream's next position), keeping the differenced state.
+    fn command(&mut self, q: &Joints) {
+        let t0 = CYCLE_S;
+        let mut next = Command::default();
+        for c in 0..7 {
+            let v = (q[c] - self.cmd.q[c]) / t0;
+            let v_before = (self.cmd.q[c] - self.q_prev[0][c]) / t0;
+            next.q[c] = q[c];
+            next.qd[c] = v;
+            next.qdd[c] = (v - v_before) / t0;
+        }
+        self.q_prev = [self.cmd.q, self.q_prev[0]];
+        self.cmd = next;
     }
 }
 
 impl Compensator for RuckigCompensator {
     fn update(&mut self, tick: &Tick) -> Result<Command, Error> {
         self.cycle += 1;
-        self.input.current_position.copy_from_slice(&self.cmd.q);
-        self.input.current_velocity.copy_from_slice(&self.cmd.qd);
-        self.input
-            .current_acceleration
-            .copy_from_slice(&self.cmd.qdd);
-        if tick.finished {
-            self.input.target_position.copy_from_slice(&tick.target);
-            self.input.target_velocity.fill(0.0);
+        let t0 = CYCLE_S;
+        let target = if tick.at_rest() {
+            tick.target
         } else {
-            self.input.target_position.copy_from_slice(&tick.q_ref);
+            tick.q_ref
+        };
+        // Pass-through when the reference itself is feasible from the stream's state.
+        let feasible = (0..7).all(|c| {
+            let (q, v, a) = self.stream_state(c);
+            let (lo, hi) = velocity_bounds(&self.limits, &self.v_max, c, q);
+            let a_ref = ((target[c] - q) / t0 - v) / t0;
+            accel_window(v, a, (lo, hi), self.a_max[c], self.j_max[c])
+                .is_some_and(|(l, h)| a_ref >= l && a_ref <= h)
+        });
+        if feasible {
+            self.command(&target);
+            self.continuing = false;
+            return Ok(self.cmd);
+        }
+        self.ruckig_cycles += 1;
+        if self.continuing {
+            // Ruckig's own state of its last output (what it planned from).
+            self.input.current_position.copy_from_slice(&self.cmd.q);
+            self.input
+                .current_velocity
+                .copy_from_slice(&self.output.new_velocity[..7]);
+            self.input
+                .current_acceleration
+                .copy_from_slice(&self.output.new_acceleration[..7]);
+        } else {
+            // Entering from the pass-through: the stream's differenced state.
+            for c in 0..7 {
+                let (q, v, a) = self.stream_state(c);
+                self.input.current_position[c] = q;
+                self.input.current_velocity[c] = v;
+                self.input.current_acceleration[c] = a.clamp(-self.a_max[c], self.a_max[c]);
+            }
+        }
+        self.input.target_position.copy_from_slice(&target);
+        if tick.at_rest() {
+            self.input.target_velocity.fill(0.0);
+            self.input.target_acceleration.fill(0.0);
+        } else {
             // The DP may use the full velocity limit; Ruckig refuses targets above its own.
             for c in 0..7 {
                 let vm = self.input.max_velocity[c] * (1.0 - 1e-9);
                 self.input.target_velocity[c] = tick.qd_ref[c].clamp(-vm, vm);
+                let am = self.input.max_acceleration[c] * (1.0 - 1e-9);
+                self.input.target_acceleration[c] = tick.qdd_ref[c].clamp(-am, am);
             }
         }
         if self.limits.qd_position_based.is_some() {
@@ -312,9 +435,10 @@ impl Compensator for RuckigCompensator {
                 self.input.max_velocity[c] = bound.max(1e-6);
                 let vm = self.input.max_velocity[c] * (1.0 - 1e-9);
                 self.input.target_velocity[c] = self.input.target_velocity[c].clamp(-vm, vm);
+                let cur = self.input.current_velocity[c];
+                self.input.current_velocity[c] = cur.clamp(-vm, vm);
             }
         }
-        self.input.target_acceleration.fill(0.0);
         match self.otg.update(&mut self.input, &mut self.output) {
             RuckigResult::Working | RuckigResult::Finished => {}
             other => {
@@ -325,11 +449,10 @@ impl Compensator for RuckigCompensator {
                 });
             }
         }
-        for c in 0..7 {
-            self.cmd.q[c] = self.output.new_position[c];
-            self.cmd.qd[c] = self.output.new_velocity[c];
-            self.cmd.qdd[c] = self.output.new_acceleration[c];
-        }
+        let mut q = [0.0; 7];
+        q.copy_from_slice(&self.output.new_position[..7]);
+        self.command(&q);
+        self.continuing = true;
         Ok(self.cmd)
     }
 
@@ -346,6 +469,8 @@ impl Compensator for RuckigCompensator {
             q,
             ..Command::default()
         };
+        self.q_prev = [q, q];
+        self.continuing = false;
     }
 }
 

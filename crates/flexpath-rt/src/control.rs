@@ -109,8 +109,12 @@ impl<F: FnMut(u32, u64) -> Offset> OffsetSource for F {
 pub struct RunOptions {
     /// Stop when a live offset source has been silent for longer than this, seconds.
     pub offset_timeout_s: f64,
-    /// Longest time allowed to come to rest after the last sampling point, seconds.
+    /// Longest time allowed to come to rest after the last sampling point, or after a stop
+    /// along the path was requested, seconds (then every joint is braked).
     pub max_settle_s: f64,
+    /// Request a stop at this time, seconds (as if the stop flag were raised then): for tests
+    /// and for `simulate --stop-at`.
+    pub stop_at_s: Option<f64>,
 }
 
 impl Default for RunOptions {
@@ -118,6 +122,34 @@ impl Default for RunOptions {
         Self {
             offset_timeout_s: 0.1,
             max_settle_s: MAX_SETTLE_S,
+            stop_at_s: None,
+        }
+    }
+}
+
+/// How a run came to rest.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopMode {
+    /// At the path's end, by the end ramp of the path rate (no stop was requested).
+    End,
+    /// A requested stop decelerated the path rate to rest: the arm stayed on the path (at the
+    /// current offset, held).
+    Path,
+    /// Every joint braked on its own (a compensator fault, or a stop along the path that did
+    /// not come to rest in time): the arm may leave the path while braking.
+    Joints,
+    /// The robot stopped by itself (a robot fault).
+    Robot,
+}
+
+impl StopMode {
+    /// `"end"`, `"path"`, `"joints"` or `"robot"`.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Self::End => "end",
+            Self::Path => "path",
+            Self::Joints => "joints",
+            Self::Robot => "robot",
         }
     }
 }
@@ -129,9 +161,9 @@ pub enum StopReason {
     Finished,
     /// The motion did not come to rest within [`RunOptions::max_settle_s`] after the end.
     NotSettled,
-    /// The stop flag was raised (Ctrl-C); the motion was braked to rest.
+    /// The stop flag was raised (Ctrl-C, or `stop_at_s`); the motion came to rest.
     Interrupted,
-    /// Live offsets stopped arriving; the motion was braked to rest.
+    /// Live offsets stopped arriving; the motion came to rest.
     OffsetsLost {
         /// Silence when the stop began, seconds.
         silent_s: f64,
@@ -147,10 +179,10 @@ impl std::fmt::Display for StopReason {
         match self {
             Self::Finished => write!(f, "finished the path and came to rest"),
             Self::NotSettled => write!(f, "did not come to rest after the path's end"),
-            Self::Interrupted => write!(f, "interrupted (Ctrl-C): braked to rest"),
+            Self::Interrupted => write!(f, "stop requested (Ctrl-C): came to rest"),
             Self::OffsetsLost { silent_s } => write!(
                 f,
-                "offsets stopped arriving ({:.0} ms without one): braked to rest",
+                "offsets stopped arriving ({:.0} ms without one): came to rest",
                 silent_s * 1e3
             ),
             Self::Compensator(e) => write!(f, "compensator fault ({e}): braked to rest"),
@@ -174,8 +206,12 @@ pub struct RunOutcome {
     pub violation_cycles: u64,
     /// Cycles whose manifold interpolation fell back.
     pub manifold_fallbacks: u64,
-    /// Time the stop (braking) began, seconds, for runs that did not finish the path.
+    /// Time the stop began (the request), seconds, for runs that did not finish the path.
     pub braking_from_s: Option<f64>,
+    /// How the motion came to rest.
+    pub stop_mode: StopMode,
+    /// Time the motion was at rest, seconds (the last cycle).
+    pub at_rest_s: f64,
     /// Cycles the robot reported as lost (a state arriving more than 1 ms after the last):
     /// the loop steps through them and sends the newest command.
     pub lost_cycles: u64,
@@ -214,12 +250,20 @@ pub fn run<R: RobotIo>(
     let mut monitor = CommandMonitor::new(*limits, compensator.current().q);
     let settle_cycles = (options.max_settle_s / CYCLE_S) as u64;
     let timeout_cycles = (options.offset_timeout_s / CYCLE_S).ceil() as u64;
-    let mut log = Vec::with_capacity((exec.path_cycles() + settle_cycles + BRAKE_RESERVE) as usize);
+    let stop_at_cycle = options
+        .stop_at_s
+        .filter(|t| t.is_finite())
+        .map(|t| (t.max(0.0) / CYCLE_S).round() as u64);
+    let mut log = Vec::with_capacity(
+        (exec.path_cycles() + 2 * settle_cycles + BRAKE_RESERVE) as usize,
+    );
     let mut violation_cycles = 0u64;
     let mut cycle = 0u64;
     let mut after_end = 0u64;
-    // Some(reason) once braking has begun.
-    let mut braking: Option<StopReason> = None;
+    // Some(reason) once a stop has been requested (along the path or braking every joint).
+    let mut stopping: Option<StopReason> = None;
+    let mut mode = StopMode::End;
+    let mut stopping_cycles = 0u64;
     let mut braking_from_s = None;
     let mut brake_cmd = Command::default();
     let mut lost_cycles = 0u64;
@@ -227,7 +271,10 @@ pub fn run<R: RobotIo>(
     let outcome_stop: StopReason = 'run: loop {
         let state = match robot.read() {
             Ok(s) => s,
-            Err(e) => break 'run StopReason::Robot(e.to_string()),
+            Err(e) => {
+                mode = StopMode::Robot;
+                break 'run StopReason::Robot(e.to_string());
+            }
         };
         if hold > 0 {
             // Continue exactly from where the robot's stream stands (a robot holding still
@@ -241,6 +288,7 @@ pub fn run<R: RobotIo>(
             hold -= 1;
             let q = monitor.last().q;
             if let Err(e) = robot.write(&q, false) {
+                mode = StopMode::Robot;
                 break 'run StopReason::Robot(e.to_string());
             }
             continue;
@@ -251,35 +299,41 @@ pub fn run<R: RobotIo>(
         for _ in 0..state.period_cycles.max(1) {
             let t = Instant::now();
             let offset = offsets.poll(exec.point(), cycle);
-            if braking.is_none() {
-                if stop.load(Ordering::Relaxed) {
-                    braking = Some(StopReason::Interrupted);
+            if stopping.is_none() {
+                let asked = stop.load(Ordering::Relaxed) || stop_at_cycle == Some(cycle);
+                if asked {
+                    stopping = Some(StopReason::Interrupted);
                 } else if let Some(s) = offsets.silent_cycles(cycle) {
                     if s > timeout_cycles {
-                        braking = Some(StopReason::OffsetsLost {
+                        stopping = Some(StopReason::OffsetsLost {
                             silent_s: s as f64 * CYCLE_S,
                         });
                     }
                 }
-                if braking.is_some() {
-                    brake_cmd = stream_state(&monitor);
+                if stopping.is_some() {
+                    // Along the path: the path rate decelerates to rest (or the end ramp,
+                    // already under way, finishes), the offset is held.
+                    exec.request_stop();
+                    mode = StopMode::Path;
                     braking_from_s = Some(cycle as f64 * CYCLE_S);
                 }
             }
-            let tick = exec.step(if braking.is_some() {
+            let tick = exec.step(if stopping.is_some() {
                 Offset::Missing
             } else {
                 offset
             });
-            let cmd = if braking.is_some() {
+            let cmd = if mode == StopMode::Joints {
                 brake_cmd = brake(&brake_cmd, limits);
                 brake_cmd
             } else {
                 match compensator.update(&tick) {
                     Ok(c) => c,
                     Err(e) => {
-                        braking = Some(StopReason::Compensator(e));
-                        braking_from_s = Some(cycle as f64 * CYCLE_S);
+                        // Without a compensator the path cannot be followed: brake every joint.
+                        stopping = Some(StopReason::Compensator(e));
+                        mode = StopMode::Joints;
+                        braking_from_s.get_or_insert(cycle as f64 * CYCLE_S);
                         brake_cmd = brake(&stream_state(&monitor), limits);
                         brake_cmd
                     }
@@ -298,6 +352,8 @@ pub fn run<R: RobotIo>(
                     qdd: d.qdd,
                     qddd: d.qddd,
                     q_ref: tick.q_ref,
+                    s_s: tick.s_s,
+                    rate: tick.rate,
                     point: tick.point,
                     offset_index: tick.offset_index,
                     offset_m: tick.offset_m,
@@ -310,28 +366,42 @@ pub fn run<R: RobotIo>(
             last_q = cmd.q;
             let stream_rest =
                 d.qd.iter().all(|v| v.abs() < 1e-6) && d.qdd.iter().all(|v| v.abs() < 1e-3);
-            if braking.is_some() {
+            if mode == StopMode::Joints {
                 if stream_rest && brake_cmd.qd.iter().all(|v| v.abs() < 1e-9) {
                     done = true;
                     break;
                 }
+                continue;
+            }
+            if tick.at_rest() && compensator.at_rest(&tick.target) && stream_rest {
+                done = true;
+                break;
+            }
+            // Bounded waits: after the end, or after a stop request, the motion must come to
+            // rest in time; otherwise every joint is braked.
+            let waited = if stopping.is_some() {
+                stopping_cycles += 1;
+                stopping_cycles
             } else if tick.finished {
-                if compensator.at_rest(&tick.target) && stream_rest {
-                    done = true;
-                    break;
-                }
                 after_end += 1;
-                if after_end > settle_cycles {
-                    braking = Some(StopReason::NotSettled);
-                    brake_cmd = stream_state(&monitor);
+                after_end
+            } else {
+                0
+            };
+            if waited > settle_cycles {
+                if stopping.is_none() {
+                    stopping = Some(StopReason::NotSettled);
                 }
+                mode = StopMode::Joints;
+                brake_cmd = stream_state(&monitor);
             }
         }
         if let Err(e) = robot.write(&last_q, done) {
+            mode = StopMode::Robot;
             break 'run StopReason::Robot(e.to_string());
         }
         if done {
-            break 'run braking.take().unwrap_or(StopReason::Finished);
+            break 'run stopping.take().unwrap_or(StopReason::Finished);
         }
     };
     RunOutcome {
@@ -342,6 +412,8 @@ pub fn run<R: RobotIo>(
         violation_cycles,
         manifold_fallbacks: exec.manifold_fallbacks(),
         braking_from_s,
+        stop_mode: mode,
+        at_rest_s: cycle as f64 * CYCLE_S,
         lost_cycles,
     }
 }

@@ -1,11 +1,21 @@
-//! The plan executor: per 1 ms cycle, an O(1) look-up in the policy and a linear
-//! interpolation, with the offset clamped to what the plan guarantees.
+//! The plan executor: per 1 ms cycle, the path time advances ([`crate::timing`]), the policy
+//! is looked up (O(1)) when a sampling point is passed, with the offset clamped to what the
+//! plan guarantees, and the joint reference between sampling points is formed.
+//!
+//! The executor runs on the path time `s(t)`, not on wall time: it starts from rest by
+//! ramping `ds/dt` from 0 to 1, ends by ramping it to 0 so that the arm arrives at rest at the
+//! last point, and stops the same way on request ([`Executor::request_stop`]). Everything
+//! between sampling points is a function of the path time (the smooth nominal path of
+//! [`PathSegment`], the offset curve through the revealed offsets, the filtered q7), so a
+//! slower traversal traces the same geometric curve in joint space: the arm stays on the
+//! offset path while it speeds up and slows down.
 
 use flexpath_core::ik::FrankaIk;
-use flexpath_core::nalgebra::UnitQuaternion;
-use flexpath_core::plan::Plan;
-use flexpath_core::{Joints, Pose, RobotModel};
+use flexpath_core::path::PathSegment;
+use flexpath_core::plan::{Plan, NO_NODE};
+use flexpath_core::{Joints, RobotModel};
 
+use crate::timing::{PathTiming, Phase, RateLimits};
 use crate::{Error, CYCLE_S};
 
 /// The offset read for the next sampling point.
@@ -24,69 +34,88 @@ pub enum Offset {
 pub struct Tick {
     /// The cycle index after this step (time `cycle * 1 ms`).
     pub cycle: u64,
-    /// Interpolated joint reference for this cycle (constant velocity between points), rad.
+    /// Joint reference for this cycle, rad.
     pub q_ref: Joints,
-    /// Its velocity (the segment's constant velocity), rad/s; zero after the end.
+    /// Its velocity, rad/s (joint interpolation: the segment's velocity at the current path
+    /// rate; manifold: the backward difference of the reference).
     pub qd_ref: Joints,
-    /// Joint target at the end of the current segment (the next sampling point), rad.
+    /// Its acceleration, rad/s^2 (same conventions).
+    pub qdd_ref: Joints,
+    /// Joint target at the end of the current segment (the next sampling point's node), rad;
+    /// the reference itself once it is at rest.
     pub target: Joints,
-    /// Velocity of the segment after it if the offset stays the same, rad/s (zero at the end).
-    pub next_qd: Joints,
-    /// Time left until the next sampling point, seconds (0 after the end).
+    /// Wall time left until the next sampling point at the current path rate, seconds (0 at
+    /// rest).
     pub remaining_s: f64,
     /// The sampling point the current segment started at.
     pub point: u32,
     /// Offset index of the current segment's target.
     pub offset_index: i32,
-    /// The requested offset at this cycle, metres: interpolated linearly between the offsets
-    /// read at the segment's two sampling points (an offset given in metres is kept as it is,
-    /// within half an offset step of the grid value the plan follows; an index or a clamped
-    /// value gives the grid offset).
+    /// The requested offset at this cycle, metres: on a smooth curve through the offsets read
+    /// at the sampling points (an offset given in metres is kept as it is, within half an
+    /// offset step of the grid value the plan follows; an index or a clamped value gives the
+    /// grid offset).
     pub offset_m: f64,
+    /// Path time, seconds (the time along the path the reference is at).
+    pub s_s: f64,
+    /// Path rate `ds/dt` (0 at rest, 1 at the path's own speed).
+    pub rate: f64,
     /// This cycle began a segment and consumed an offset.
     pub new_segment: bool,
     /// The offset read this cycle was clamped (a jump larger than `d`, or outside the range).
     pub clamped: bool,
     /// No valid offset arrived this cycle (missing or NaN): the previous one was held.
     pub held: bool,
-    /// The path's last sampling point has been reached.
+    /// The path's last sampling point has been reached (at rest).
     pub finished: bool,
+    /// A stop request has brought the path rate to rest short of the end.
+    pub stopped: bool,
 }
 
 impl Tick {
-    /// A tick that holds `target` after the end of a path: compensators then move to it and
-    /// come to rest there (used to move to a plan's start).
+    /// A tick that holds `target` at rest: compensators then move to it and come to rest there
+    /// (used to move to a plan's start).
     pub fn rest_at(target: Joints) -> Self {
         Self {
             cycle: 0,
             q_ref: target,
             qd_ref: [0.0; 7],
+            qdd_ref: [0.0; 7],
             target,
-            next_qd: [0.0; 7],
             remaining_s: 0.0,
             point: 0,
             offset_index: 0,
             offset_m: 0.0,
+            s_s: 0.0,
+            rate: 0.0,
             new_segment: false,
             clamped: false,
             held: false,
             finished: true,
+            stopped: false,
         }
+    }
+
+    /// The reference is at rest for good (the end reached, or a stop completed).
+    pub fn at_rest(&self) -> bool {
+        self.finished || self.stopped
     }
 }
 
 /// How the joint reference is formed between sampling points.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Interpolation {
-    /// Linear in joint space between the plan's nodes (constant joint velocity), as the paper.
+    /// Linear in joint space between the plan's nodes (constant joint velocity at a constant
+    /// path rate), as the paper.
     Joint,
     /// On the self-motion manifold: q7 follows the nodes' q7 through a critically damped
-    /// second-order filter with this time constant, and joints 1-6 come from the IK of the
-    /// interpolated target pose at that q7 (on the node's branch), so the reference is exact in
-    /// Cartesian space at every cycle and free of the q7 grid's staircase. Falls back to
+    /// third-order filter (three first-order stages with this time constant each, run on the
+    /// path time), and joints 1-6 come from the IK of the smoothly interpolated target pose at
+    /// that q7 (on the node's branch), so the reference is exact in Cartesian space at every
+    /// cycle, smooth, and free of the q7 grid's staircase. Falls back to
     /// [`Interpolation::Joint`] for a cycle whose IK has no solution on the branch.
     Manifold {
-        /// Filter time constant, seconds.
+        /// Time constant of each filter stage, seconds of path time.
         q7_time_constant_s: f64,
     },
 }
@@ -95,43 +124,117 @@ pub enum Interpolation {
 struct ManifoldState {
     ik: FrankaIk,
     omega: f64,
-    q7: f64,
-    q7_rate: f64,
-    rot_from: UnitQuaternion<f64>,
-    rot_to: UnitQuaternion<f64>,
-    prev_q: Joints,
+    /// The three filter stages; the last is the q7 used.
+    q7: [f64; 3],
     fallbacks: u64,
 }
+
+/// Fractions of each joint's acceleration and jerk limits that the start and end ramps of the
+/// path rate may use, given the joints' speeds along the plan there.
+pub const RAMP_LIMIT_USE: (f64, f64) = (0.03, 0.01);
+/// The same for a stop requested mid-path.
+pub const STOP_LIMIT_USE: (f64, f64) = (0.12, 0.04);
+/// A ramp or stop takes at most about this long; where the joints' speeds would make it
+/// longer at the fractions above, the fractions grow (up to the full limits).
+pub const MAX_RAMP_S: f64 = 0.8;
+/// The same bound for stops.
+pub const MAX_STOP_S: f64 = 0.6;
 
 /// Executes a plan: build once, call [`Executor::step`] every 1 ms.
 #[derive(Debug, Clone)]
 pub struct Executor<'p> {
     plan: &'p Plan,
     manifold: Option<ManifoldState>,
-    cycles_per_step: u32,
+    timing: PathTiming,
     /// Node at the start of the current segment.
     from: u32,
     /// Node at its end.
     to: u32,
-    /// Cycles done within the segment (0 = at the start, nothing consumed yet).
-    in_step: u32,
+    /// The current segment's shape (nominal pose between its sampling points).
+    shape: PathSegment,
+    started: bool,
     cycle: u64,
     offset_lo_m: f64,
     offset_step_m: f64,
-    /// Requested offsets at the segment's start and end, metres.
+    /// Requested offsets at the previous, the segment's start and end points, metres, and the
+    /// slopes at the segment's ends (metres per segment).
+    y_prev: f64,
     y_from: f64,
     y_to: f64,
+    m_from: f64,
+    m_to: f64,
+    /// The reference of the two previous cycles (backward differences).
+    prev_ref: [Joints; 2],
+    s_prev: f64,
     finished: bool,
+    stop_requested: bool,
     clamps: u64,
     holds: u64,
 }
 
+/// The largest joint speed `|dq/ds|` of every joint over the edges leaving the kept nodes of
+/// the layers `layers` (at the path's own rate), rad/s.
+fn joint_speeds(plan: &Plan, layers: std::ops::Range<usize>) -> Joints {
+    let mut v = [0.0f64; 7];
+    let w = (2 * plan.d + 1).max(1) as usize;
+    let dt = plan.grid.dt_s;
+    for (x, node) in plan.nodes.iter().enumerate() {
+        if !layers.contains(&(node.i as usize)) || node.i as usize >= plan.n() {
+            continue;
+        }
+        for &s in plan.next.get(x * w..(x + 1) * w).unwrap_or(&[]) {
+            if s == NO_NODE {
+                continue;
+            }
+            if let Some(b) = plan.nodes.get(s as usize) {
+                for c in 0..7 {
+                    v[c] = v[c].max((b.q[c] - node.q[c]).abs() / dt);
+                }
+            }
+        }
+    }
+    v
+}
+
+/// Rate limits that keep every joint within `use_` of its acceleration and jerk limits at the
+/// joint speeds `v` (the path's own acceleration comes on top, at full rate only), lifted so
+/// that a change of the rate by 1 takes at most about `max_s`.
+fn rate_limits(v: &Joints, model: &RobotModel, use_: (f64, f64), max_s: f64) -> RateLimits {
+    let l = model.limits();
+    let (mut a, mut j) = (f64::INFINITY, f64::INFINITY);
+    for c in 0..7 {
+        let vc = v[c].max(1e-6);
+        a = a.min(use_.0 * l.qdd_max_rad_s2[c] / vc);
+        j = j.min(use_.1 * l.qddd_max_rad_s3[c] / vc);
+    }
+    let a = a.min(1e6);
+    let j = j.min(1e9);
+    // S-curve duration from 0 to 1: 1/a + a/j (or 2/sqrt(j) when a is not reached).
+    let duration = |a: f64, j: f64| {
+        let tj = (a / j).min((1.0 / j).sqrt());
+        2.0 * tj + (1.0 / (j * tj) - tj).max(0.0)
+    };
+    let t = duration(a, j);
+    if t <= max_s {
+        return RateLimits {
+            accel_per_s: a,
+            jerk_per_s2: j,
+        };
+    }
+    // Scaling a by k and j by k^2 divides the duration by k; never beyond the full limits.
+    let k = (t / max_s).min(1.0 / use_.0).min((1.0 / use_.1).sqrt());
+    RateLimits {
+        accel_per_s: a * k,
+        jerk_per_s2: j * k * k,
+    }
+}
+
 impl<'p> Executor<'p> {
-    /// Prepares the execution of `plan` from its start node.
+    /// Prepares the execution of `plan` from its start node (joint interpolation).
     ///
     /// # Errors
     /// [`Error::Interval`] if the sampling interval is not a whole number of cycles,
-    /// [`Error::EmptyPlan`].
+    /// [`Error::EmptyPlan`], [`Error::Robot`] if the plan's robot description is unusable.
     pub fn new(plan: &'p Plan) -> Result<Self, Error> {
         let ratio = plan.grid.dt_s / CYCLE_S;
         if (ratio - ratio.round()).abs() > 1e-6 || ratio < 1.0 {
@@ -139,23 +242,53 @@ impl<'p> Executor<'p> {
                 dt_s: plan.grid.dt_s,
             });
         }
-        if plan.nodes.is_empty() {
+        if plan.nodes.is_empty() || plan.path.len() < 2 {
             return Err(Error::EmptyPlan);
         }
+        let model = RobotModel::new(plan.robot.clone()).map_err(|_| Error::Robot)?;
         let g = &plan.grid;
+        let n = plan.n();
+        let window = ((MAX_RAMP_S / g.dt_s).ceil() as usize + 1).min(n);
+        let up = rate_limits(
+            &joint_speeds(plan, 0..window),
+            &model,
+            RAMP_LIMIT_USE,
+            MAX_RAMP_S,
+        );
+        let down = rate_limits(
+            &joint_speeds(plan, n - window..n),
+            &model,
+            RAMP_LIMIT_USE,
+            MAX_RAMP_S,
+        );
+        let stop = rate_limits(
+            &joint_speeds(plan, 0..n),
+            &model,
+            STOP_LIMIT_USE,
+            MAX_STOP_S,
+        );
+        let duration = plan.path[n].t_s - plan.path[0].t_s;
+        let q0 = plan.nodes[plan.start as usize].q;
         Ok(Self {
             plan,
             manifold: None,
-            cycles_per_step: ratio.round() as u32,
+            timing: PathTiming::new(duration, up, down, stop),
             from: plan.start,
             to: plan.start,
-            in_step: 0,
+            shape: PathSegment::new(&plan.path, 0),
+            started: false,
             cycle: 0,
             offset_lo_m: g.offset_min_m,
             offset_step_m: (g.offset_max_m - g.offset_min_m) / (2.0 * g.offset_steps as f64),
+            y_prev: g.offset_m(0),
             y_from: g.offset_m(0),
             y_to: g.offset_m(0),
-            finished: plan.n() == 0,
+            m_from: 0.0,
+            m_to: 0.0,
+            prev_ref: [q0, q0],
+            s_prev: 0.0,
+            finished: n == 0,
+            stop_requested: false,
             clamps: 0,
             holds: 0,
         })
@@ -164,22 +297,18 @@ impl<'p> Executor<'p> {
     /// Prepares the execution with the given interpolation.
     ///
     /// # Errors
-    /// As [`Executor::new`]; [`Error::EmptyPlan`] also if the plan's robot description is
-    /// not usable by the IK (manifold interpolation).
+    /// As [`Executor::new`]; [`Error::Robot`] also if the IK cannot handle the plan's robot
+    /// (manifold interpolation).
     pub fn with_interpolation(plan: &'p Plan, interpolation: Interpolation) -> Result<Self, Error> {
         let mut e = Self::new(plan)?;
         if let Interpolation::Manifold { q7_time_constant_s } = interpolation {
-            let model = RobotModel::new(plan.robot.clone()).map_err(|_| Error::EmptyPlan)?;
-            let ik = FrankaIk::new(&model).map_err(|_| Error::EmptyPlan)?;
+            let model = RobotModel::new(plan.robot.clone()).map_err(|_| Error::Robot)?;
+            let ik = FrankaIk::new(&model).map_err(|_| Error::Robot)?;
             let q0 = e.start_q();
             e.manifold = Some(ManifoldState {
                 ik,
                 omega: 1.0 / q7_time_constant_s.max(1e-3),
-                q7: q0[6],
-                q7_rate: 0.0,
-                rot_from: UnitQuaternion::identity(),
-                rot_to: UnitQuaternion::identity(),
-                prev_q: q0,
+                q7: [q0[6]; 3],
                 fallbacks: 0,
             });
         }
@@ -207,14 +336,34 @@ impl<'p> Executor<'p> {
         self.clamps
     }
 
-    /// Offsets held so far (missing or NaN).
+    /// Offsets held so far (missing or NaN; not counting those held during a stop).
     pub fn hold_count(&self) -> u64 {
         self.holds
     }
 
-    /// Number of 1 ms cycles from the start to the last sampling point.
+    /// The path timing.
+    pub fn timing(&self) -> &PathTiming {
+        &self.timing
+    }
+
+    /// Number of 1 ms cycles of an uninterrupted execution, from rest at the start to rest at
+    /// the last point.
     pub fn path_cycles(&self) -> u64 {
-        self.plan.n() as u64 * u64::from(self.cycles_per_step)
+        (self.timing.total_s() / CYCLE_S).ceil() as u64 + 1
+    }
+
+    /// Asks for a stop along the path: the path rate decelerates to rest (within the stop
+    /// limits) at the current offset, which is held from now on. If the end ramp brings the
+    /// arm to rest sooner, it goes on instead. Returns whether the stop ends short of the last
+    /// point. Allocation-free.
+    pub fn request_stop(&mut self) -> bool {
+        self.stop_requested = true;
+        self.timing.request_stop()
+    }
+
+    /// Whether a stop has been requested.
+    pub fn stop_requested(&self) -> bool {
+        self.stop_requested
     }
 
     /// Quantizes and clamps an offset read for the point after node `from`; returns
@@ -224,6 +373,7 @@ impl<'p> Executor<'p> {
         let o = self.plan.o();
         let d = self.plan.d;
         let wanted = match offset {
+            _ if self.stop_requested => return (node.k, false, true),
             Offset::Missing => return (node.k, false, true),
             Offset::Index(k) => k,
             Offset::Metres(y) if y.is_finite() => {
@@ -237,109 +387,181 @@ impl<'p> Executor<'p> {
         (k, k != wanted, false)
     }
 
-    /// Advances one cycle. `offset` is consumed when a segment begins (every
-    /// `dt / 1 ms` cycles) and ignored otherwise. Never allocates, never panics.
+    /// Begins the segment from node `self.from`: reads the offset for its end point, picks the
+    /// successor and sets up the offset curve and the segment's shape.
+    fn begin_segment(&mut self, offset: Offset) -> (bool, bool) {
+        let (k, clamped, held) = self.next_index(self.from, offset);
+        let grid_y = self.plan.grid.offset_m(k);
+        let half = 0.5 * self.offset_step_m;
+        let seg = self.plan.nodes[self.from as usize].i as usize;
+        let last = seg + 1 >= self.plan.n();
+        let y_new = match offset {
+            // The path ends on a plan node: at the last point, the grid offset.
+            _ if last => grid_y,
+            // Held: keep the last requested offset (it lies within half a step of the node).
+            _ if held => self.y_to.clamp(grid_y - half, grid_y + half),
+            Offset::Metres(y) if !clamped => y.clamp(grid_y - half, grid_y + half),
+            _ => grid_y,
+        };
+        self.y_prev = self.y_from;
+        self.y_from = self.y_to;
+        self.y_to = y_new;
+        self.m_from = self.m_to;
+        // Slope at the new point from what is known there (second-order backward difference),
+        // kept between 0 and 1.5 times the last step so that the curve overshoots little when
+        // the offsets turn.
+        let (step, step_prev) = (self.y_to - self.y_from, self.y_from - self.y_prev);
+        let m = 1.5 * step - 0.5 * step_prev;
+        self.m_to = if step == 0.0 || m * step <= 0.0 {
+            0.0
+        } else {
+            m.signum() * m.abs().min(1.5 * step.abs())
+        };
+        self.clamps += u64::from(clamped);
+        self.holds += u64::from(held && !self.stop_requested);
+        // The plan guarantees a successor for every k within d; fall back to holding the
+        // node's own offset if a corrupted plan lacks one (the verifier rules this out).
+        let node_k = self.plan.nodes[self.from as usize].k;
+        self.to = self
+            .plan
+            .successor(self.from, k)
+            .or_else(|| self.plan.successor(self.from, node_k))
+            .unwrap_or(self.from);
+        self.shape = PathSegment::new(&self.plan.path, seg);
+        (clamped, held)
+    }
+
+    /// The offset curve at `u` in the current segment, metres (cubic Hermite through the
+    /// offsets at both ends, kept within the offset range plus half a step).
+    fn offset_at(&self, u: f64) -> f64 {
+        let (u2, u3) = (u * u, u * u * u);
+        let y = (2.0 * u3 - 3.0 * u2 + 1.0) * self.y_from
+            + (u3 - 2.0 * u2 + u) * self.m_from
+            + (-2.0 * u3 + 3.0 * u2) * self.y_to
+            + (u3 - u2) * self.m_to;
+        let half = 0.5 * self.offset_step_m;
+        let g = &self.plan.grid;
+        y.clamp(g.offset_min_m - half, g.offset_max_m + half)
+    }
+
+    /// Advances one cycle. `offset` is consumed when a segment begins (when the path time
+    /// passes a sampling point) and ignored otherwise. Never allocates, never panics.
     pub fn step(&mut self, offset: Offset) -> Tick {
         let nodes = &self.plan.nodes;
+        let n = self.plan.n();
         let dt = self.plan.grid.dt_s;
         let (mut new_segment, mut clamped, mut held) = (false, false, false);
-        if !self.finished && self.in_step == 0 {
-            let (k, c, h) = self.next_index(self.from, offset);
-            clamped = c;
-            held = h;
-            let grid_y = self.plan.grid.offset_m(k);
-            self.y_from = self.y_to;
-            let last = nodes[self.from as usize].i as usize + 1 >= self.plan.n();
-            self.y_to = match offset {
-                // The path ends on a plan node: at the last point, the grid offset.
-                _ if last => grid_y,
-                Offset::Metres(y) if y.is_finite() && !c => y.clamp(
-                    grid_y - 0.5 * self.offset_step_m,
-                    grid_y + 0.5 * self.offset_step_m,
-                ),
-                _ => grid_y,
-            };
-            self.clamps += u64::from(c);
-            self.holds += u64::from(h);
-            // The plan guarantees a successor for every k within d; fall back to holding the
-            // node's own offset if a corrupted plan lacks one (the verifier rules this out).
-            let node_k = nodes[self.from as usize].k;
-            self.to = self
-                .plan
-                .successor(self.from, k)
-                .or_else(|| self.plan.successor(self.from, node_k))
-                .unwrap_or(self.from);
+        if !self.started && !self.finished {
+            self.started = true;
+            (clamped, held) = self.begin_segment(offset);
             new_segment = true;
-            if let Some(m) = &mut self.manifold {
-                let (a, b) = (&nodes[self.from as usize], &nodes[self.to as usize]);
-                let pa = &self.plan.path[a.i as usize].base_from_target.rotation;
-                let pb = &self.plan.path[b.i as usize].base_from_target.rotation;
-                m.rot_from = UnitQuaternion::from_rotation_matrix(pa);
-                m.rot_to = UnitQuaternion::from_rotation_matrix(pb);
-            }
         }
         self.cycle += 1;
-        let (a, b) = (&nodes[self.from as usize], &nodes[self.to as usize]);
+        if !self.finished {
+            self.timing.advance();
+        }
+        let s = self.timing.s();
+        let s_steps = s / dt;
+        // Pass the sampling points the path time has reached.
+        while !self.finished {
+            let seg = nodes[self.from as usize].i as usize;
+            let at_end = self.timing.phase() == Phase::Done;
+            if s_steps < (seg + 1) as f64 - 1e-9 && !(at_end && seg + 1 >= n) {
+                break;
+            }
+            self.from = self.to;
+            if seg + 1 >= n {
+                self.finished = true;
+                break;
+            }
+            let (c, h) = self.begin_segment(offset);
+            clamped |= c;
+            held |= h;
+            new_segment = true;
+        }
+        let (a, b) = (nodes[self.from as usize], nodes[self.to as usize]);
+        let seg = a.i as usize;
+        let u = if self.finished {
+            1.0
+        } else {
+            (s_steps - seg as f64).clamp(0.0, 1.0)
+        };
+        let rate = self.timing.rate();
+        let offset_m = if self.finished {
+            self.y_to
+        } else {
+            self.offset_at(u)
+        };
+        let stopped = self.timing.phase() == Phase::Stopped;
         let mut tick = Tick {
             cycle: self.cycle,
             q_ref: b.q,
             qd_ref: [0.0; 7],
+            qdd_ref: [0.0; 7],
             target: b.q,
-            next_qd: [0.0; 7],
-            remaining_s: 0.0,
+            remaining_s: if rate > 0.0 {
+                ((1.0 - u) * dt / rate).min(1e3)
+            } else {
+                0.0
+            },
             point: a.i,
             offset_index: b.k,
-            offset_m: self.y_to,
+            offset_m,
+            s_s: s,
+            rate,
             new_segment,
             clamped,
             held,
             finished: self.finished,
+            stopped,
         };
         if self.finished {
-            // With the manifold interpolation, rest where the last reference was (exact pose,
+            // Rest where the last reference was (with the manifold interpolation: exact pose,
             // filtered q7) instead of jumping along the self-motion to the node's own q7.
-            if let Some(m) = &self.manifold {
-                tick.q_ref = m.prev_q;
-                tick.target = m.prev_q;
-            }
+            let rest = if self.manifold.is_some() {
+                self.prev_ref[0]
+            } else {
+                b.q
+            };
+            tick.q_ref = rest;
+            tick.target = rest;
+            self.prev_ref = [rest, rest];
             return tick;
         }
-        self.in_step += 1;
-        let u = f64::from(self.in_step) / f64::from(self.cycles_per_step);
-        tick.offset_m = self.y_from * (1.0 - u) + self.y_to * u;
+        // Joint interpolation between the nodes (the manifold's fallback too).
         for c in 0..7 {
+            let v = (b.q[c] - a.q[c]) / dt;
             tick.q_ref[c] = a.q[c] + (b.q[c] - a.q[c]) * u;
-            tick.qd_ref[c] = (b.q[c] - a.q[c]) / dt;
+            tick.qd_ref[c] = v * rate;
+            tick.qdd_ref[c] = v * self.timing.rate_dot();
         }
-        tick.remaining_s = f64::from(self.cycles_per_step - self.in_step) * CYCLE_S;
+        let ds = (s - self.s_prev).max(0.0);
+        self.s_prev = s;
         if let Some(m) = &mut self.manifold {
-            // q7 through a critically damped filter of the joint-interpolated q7.
-            let w = m.omega;
-            let acc = w * w * (tick.q_ref[6] - m.q7) - 2.0 * w * m.q7_rate;
-            m.q7_rate += acc * CYCLE_S;
-            m.q7 += m.q7_rate * CYCLE_S;
-            // The target pose at this cycle: nominal pose interpolated (position linearly,
-            // rotation by slerp) plus the offset interpolated along the interpolated normal.
-            let (pa, pb) = (&self.plan.path[a.i as usize], &self.plan.path[b.i as usize]);
-            let (p, nrm) = pa.lerp_position_normal(pb, u);
-            let y = tick.offset_m;
-            let rot = m.rot_from.slerp(&m.rot_to, u).to_rotation_matrix();
-            let pose = Pose::from_parts((p + nrm * y).into(), rot);
+            // q7 through three first-order stages on the path time (exact discretization).
+            let alpha = 1.0 - (-m.omega * ds).exp();
+            let input = tick.q_ref[6];
+            m.q7[0] += (input - m.q7[0]) * alpha;
+            m.q7[1] += (m.q7[0] - m.q7[1]) * alpha;
+            m.q7[2] += (m.q7[1] - m.q7[2]) * alpha;
+            let pose = self.shape.adjusted_pose(u, offset_m);
             let branch = b.branch;
+            let q1 = tick.q_ref[0];
+            let ik = &m.ik;
             let solve = |q7: f64| {
-                m.ik.solve_near_unchecked(&pose, q7, tick.q_ref[0])
+                ik.solve_near_unchecked(&pose, q7, q1)
                     .into_iter()
                     .find(|s| s.branch.id() == branch)
             };
             // The filtered q7 first; if the pose has no solution there on this branch (the
-            // filter lags into an infeasible q7), the unfiltered q7, which pulls the filter
-            // back; joint interpolation only if both fail or the segment changes branch.
+            // filter lags into an infeasible q7), the unfiltered q7, which resets the filter;
+            // joint interpolation only if both fail or the segment changes branch.
             let found = if a.branch == b.branch {
-                solve(m.q7).or_else(|| {
+                solve(m.q7[2]).or_else(|| {
                     m.fallbacks += 1;
-                    let s = solve(tick.q_ref[6]);
+                    let s = solve(input);
                     if s.is_some() {
-                        m.q7 = tick.q_ref[6];
+                        m.q7 = [input; 3];
                     }
                     s
                 })
@@ -347,29 +569,21 @@ impl<'p> Executor<'p> {
                 m.fallbacks += 1;
                 None
             };
-            if let Some(s) = found {
-                for c in 0..7 {
-                    tick.qd_ref[c] = (s.q[c] - m.prev_q[c]) / CYCLE_S;
-                }
-                tick.q_ref = s.q;
+            if let Some(sol) = found {
+                tick.q_ref = sol.q;
             }
-            m.prev_q = tick.q_ref;
-        }
-        // Velocity of the following segment if the offset stays as it is.
-        if let Some(after) = self.plan.successor(self.to, b.k) {
-            let nq = &nodes[after as usize].q;
+            let [p1, p2] = self.prev_ref;
             for c in 0..7 {
-                tick.next_qd[c] = (nq[c] - b.q[c]) / dt;
+                tick.qd_ref[c] = (tick.q_ref[c] - p1[c]) / CYCLE_S;
+                tick.qdd_ref[c] = (tick.q_ref[c] - 2.0 * p1[c] + p2[c]) / (CYCLE_S * CYCLE_S);
             }
         }
-        if self.in_step == self.cycles_per_step {
-            self.in_step = 0;
-            self.from = self.to;
-            if nodes[self.from as usize].i as usize >= self.plan.n() {
-                self.finished = true;
-                tick.finished = true;
-            }
+        if stopped {
+            tick.target = tick.q_ref;
+            tick.qd_ref = [0.0; 7];
+            tick.qdd_ref = [0.0; 7];
         }
+        self.prev_ref = [tick.q_ref, self.prev_ref[0]];
         tick
     }
 }

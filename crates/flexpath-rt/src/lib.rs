@@ -2,9 +2,10 @@
 //!
 //! The real-time half of flexpath: everything that runs inside the robot's 1 kHz loop.
 //!
-//! - [`executor::Executor`]: built once from a plan; each cycle it takes the newly read offset
-//!   (at sampling points), clamps it to what the plan guarantees, looks up the next node in the
-//!   policy (O(1)) and interpolates the joint reference at constant velocity.
+//! - [`executor::Executor`]: built once from a plan; each cycle it advances the path time
+//!   ([`timing`]: from rest to rest, and to rest along the path on a stop request), takes the
+//!   newly read offset at sampling points, clamps it to what the plan guarantees, looks up the
+//!   next node in the policy (O(1)) and forms the joint reference between the nodes.
 //! - [`compensation`]: the [`compensation::Compensator`] trait with the paper's Algorithm 2
 //!   ([`compensation::PaperCompensator`]) and jerk-limited online trajectory generation with
 //!   the official `ruckig` crate ([`compensation::RuckigCompensator`]), which keep the
@@ -28,6 +29,7 @@ pub mod executor;
 pub mod monitor;
 pub mod offsets;
 pub mod sim;
+pub mod timing;
 pub mod udp;
 
 /// The robot's communication period, seconds.
@@ -46,6 +48,9 @@ pub enum Error {
     /// The plan has no nodes.
     #[error("the plan is empty")]
     EmptyPlan,
+    /// The plan's robot description cannot be used (invalid, or not one the IK handles).
+    #[error("the plan's robot description cannot be executed")]
+    Robot,
     /// Ruckig returned an error code for this cycle.
     #[error("ruckig failed with code {code} at cycle {cycle}")]
     Ruckig {

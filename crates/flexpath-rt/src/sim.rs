@@ -8,7 +8,7 @@ use flexpath_core::robot::JointLimits;
 use flexpath_core::Joints;
 
 use crate::compensation::Compensator;
-use crate::control::{self, FollowingRobot, RunOptions, RunOutcome, StopReason};
+use crate::control::{self, FollowingRobot, RunOptions, RunOutcome, StopMode, StopReason};
 use crate::executor::{Executor, Interpolation, Offset};
 use crate::Error;
 
@@ -33,6 +33,10 @@ pub struct CycleLog {
     pub qddd: Joints,
     /// The executor's interpolated reference (before compensation), rad.
     pub q_ref: Joints,
+    /// Path time of the reference, seconds.
+    pub s_s: f64,
+    /// Path rate `ds/dt` (1 at the path's own speed).
+    pub rate: f64,
     /// Sampling point the segment started at.
     pub point: u32,
     /// Offset index of the segment's target.
@@ -66,6 +70,14 @@ pub struct RunResult {
     pub fault: Option<Error>,
     /// Cycles whose manifold interpolation fell back (see [`Interpolation::Manifold`]).
     pub manifold_fallbacks: u64,
+    /// Why the run ended, in words.
+    pub stop_reason: String,
+    /// How it came to rest.
+    pub stop_mode: StopMode,
+    /// When a stop was requested (or a fault began braking), seconds.
+    pub stop_requested_s: Option<f64>,
+    /// When the motion was at rest, seconds.
+    pub at_rest_s: f64,
 }
 
 /// Runs `plan` to the end against a robot that follows the commands. Every cycle,
@@ -94,6 +106,28 @@ pub fn simulate_with(
     offsets: &mut dyn FnMut(u32, u64) -> Offset,
     interpolation: Interpolation,
 ) -> Result<RunResult, Error> {
+    simulate_opts(
+        plan,
+        limits,
+        compensator,
+        offsets,
+        interpolation,
+        &RunOptions::default(),
+    )
+}
+
+/// [`simulate_with`] with run options (for example a stop requested at a given time).
+///
+/// # Errors
+/// As [`simulate`].
+pub fn simulate_opts(
+    plan: &Plan,
+    limits: &JointLimits,
+    compensator: &mut dyn Compensator,
+    offsets: &mut dyn FnMut(u32, u64) -> Offset,
+    interpolation: Interpolation,
+    options: &RunOptions,
+) -> Result<RunResult, Error> {
     let mut exec = Executor::with_interpolation(plan, interpolation)?;
     let mut robot = FollowingRobot::new(exec.start_q());
     let never = AtomicBool::new(false);
@@ -104,7 +138,7 @@ pub fn simulate_with(
         &mut robot,
         &mut |point, cycle| offsets(point, cycle),
         &never,
-        &RunOptions::default(),
+        options,
     );
     Ok(RunResult::from(out))
 }
@@ -122,6 +156,10 @@ impl From<RunOutcome> for RunResult {
             holds: out.holds,
             violation_cycles: out.violation_cycles,
             manifold_fallbacks: out.manifold_fallbacks,
+            stop_reason: out.stop.to_string(),
+            stop_mode: out.stop_mode,
+            stop_requested_s: out.braking_from_s,
+            at_rest_s: out.at_rest_s,
         }
     }
 }
