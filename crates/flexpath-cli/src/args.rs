@@ -218,9 +218,17 @@ pub(crate) struct ExecArgs {
     /// (linear between nodes, and `paper` aims at the next sampling point: the paper's own).
     #[arg(long, value_enum, default_value = "manifold")]
     pub(crate) interpolation: InterpolationArg,
-    /// Time constant of the q7 filter for `--interpolation manifold`, seconds.
-    #[arg(long, default_value_t = 0.05)]
+    /// Time constant of each of the q7 filter's three stages for `--interpolation manifold`,
+    /// seconds of path time (larger: smoother commands, further from the plan's q7 nodes).
+    #[arg(long, default_value_t = 0.15)]
     pub(crate) q7_filter: f64,
+    /// Fraction of each joint's acceleration limit that the path rate's start and end ramps
+    /// may use (jerk: 0.375 of it); the ramps last longer the smaller it is.
+    #[arg(long, default_value_t = 0.04)]
+    pub(crate) ramp_limit_use: f64,
+    /// Longest start or end ramp of the path rate, seconds (the fraction above grows if needed).
+    #[arg(long, default_value_t = 0.95)]
+    pub(crate) ramp_max_s: f64,
     /// Fraction (0, 1] of the robot's acceleration and jerk limits the compensator may use
     /// (default: 1 for `simulate`; 0.9 for `run`, which leaves room for timing jitter on a real
     /// robot). Velocity limits are the plan's.

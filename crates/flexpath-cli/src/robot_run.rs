@@ -135,7 +135,8 @@ pub(crate) fn run_robot(a: &RunArgs) -> Result<bool> {
 
     let (mut comp, interpolation) =
         crate::simulate::compensator_for(&a.exec, &model, arm.state()?.q_d, RUN_LIMIT_USE)?;
-    let mut exec = Executor::with_interpolation(&plan, interpolation)?;
+    let timing = crate::simulate::timing_for(&a.exec)?;
+    let mut exec = Executor::with_options(&plan, interpolation, &timing)?;
     let options = RunOptions {
         offset_timeout_s: a.offset_timeout_ms * 1e-3,
         ..RunOptions::default()

@@ -110,6 +110,25 @@ pub(crate) fn offsets_for(a: &OffsetArgs, plan: &Plan) -> Result<(Vec<Offset>, S
     })
 }
 
+/// The path rate's ramps the flags ask for.
+pub(crate) fn timing_for(a: &ExecArgs) -> Result<flexpath_rt::executor::TimingOptions> {
+    let f = a.ramp_limit_use;
+    if !(f > 0.0 && f <= 1.0) {
+        bail!("--ramp-limit-use must be in (0, 1], got {f}");
+    }
+    if !(a.ramp_max_s.is_finite() && a.ramp_max_s > 0.0) {
+        bail!("--ramp-max-s must be a positive number of seconds");
+    }
+    if !(a.q7_filter.is_finite() && a.q7_filter > 0.0) {
+        bail!("--q7-filter must be a positive number of seconds");
+    }
+    Ok(flexpath_rt::executor::TimingOptions {
+        ramp_limit_use: (f, 0.375 * f),
+        ramp_max_s: a.ramp_max_s,
+        ..flexpath_rt::executor::TimingOptions::default()
+    })
+}
+
 /// The compensator and interpolation the flags ask for, at rest at `q0`.
 ///
 /// `default_limit_use`: the fraction of the acceleration and jerk limits the compensator may
@@ -178,6 +197,7 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
         comp.as_mut(),
         &mut sim::sequence(&seq),
         interpolation,
+        &timing_for(&a.exec)?,
         &options,
     )?;
     let errors = analyse(&plan, model, &run);

@@ -3,7 +3,7 @@
 
 use flexpath_core::robot::JointLimits;
 use flexpath_core::Joints;
-use ruckig::{InputParameter, OutputParameter, Result as RuckigResult, Ruckig};
+use ruckig::{ControlInterface, InputParameter, OutputParameter, Result as RuckigResult, Ruckig};
 
 use crate::executor::Tick;
 use crate::{Error, CYCLE_S};
@@ -11,9 +11,20 @@ use crate::{Error, CYCLE_S};
 /// Fraction of each limit the compensators aim for, so that rounding never crosses the limit.
 pub const LIMIT_USE: f64 = 0.995;
 
+/// Fraction of the acceleration and jerk limits Ruckig plans with (see
+/// [`RuckigCompensator`]).
+pub const RUCKIG_LIMIT_USE: f64 = 0.97;
+
 /// Position-correction horizon of [`PaperCompensator::tracking`] that flexpath uses with
 /// the manifold interpolation, seconds.
 pub const TRACKING_HORIZON_S: f64 = 0.03;
+
+/// The tracking law hands back from its robust form to the linear one once the linear law's
+/// goal is feasible and the command is this close to the reference, rad and rad/s.
+
+const RELOCK_RAD: f64 = 1e-5;
+const RELOCK_RAD_S: f64 = 1e-3;
+
 
 /// Time constant of the final approach after the last sampling point, seconds.
 pub const SETTLE_S: f64 = 0.05;
@@ -186,6 +197,8 @@ pub struct PaperCompensator {
     cmd: Command,
     /// The reference of the two previous cycles.
     ref_prev: [Joints; 2],
+    /// Per joint: the robust law is bringing the command back to the reference.
+    recovering: [bool; 7],
 }
 
 impl PaperCompensator {
@@ -202,6 +215,7 @@ impl PaperCompensator {
                 ..Command::default()
             },
             ref_prev: [q0, q0],
+            recovering: [false; 7],
         }
     }
 
@@ -237,8 +251,29 @@ impl Compensator for PaperCompensator {
                     let e1 = q - self.ref_prev[0][c];
                     let e2 = q - v * t0 - self.ref_prev[1][c];
                     let e = 2.0 * rho * e1 - rho * rho * e2;
-                    let a_goal = (tick.q_ref[c] + e - q - v * t0) / (t0 * t0);
-                    limited_step(v, a, a_goal, (v_min, v_max), am, jm)
+                    let a_lin = (tick.q_ref[c] + e - q - v * t0) / (t0 * t0);
+                    let window = accel_window(v, a, (v_min, v_max), am, jm);
+                    let linear_ok = window.is_some_and(|(lo, hi)| a_lin >= lo && a_lin <= hi);
+                    // Back to the linear law once its goal is feasible and the error small.
+                    if self.recovering[c]
+                        && linear_ok
+                        && e1.abs() < RELOCK_RAD
+                        && (e1 - e2).abs() < RELOCK_RAD_S * t0
+                    {
+                        self.recovering[c] = false;
+                    }
+                    if linear_ok && !self.recovering[c] {
+                        limited_step(v, a, a_lin, (v_min, v_max), am, jm)
+                    } else {
+                        // The reference is not feasible here: the robust law of Algorithm 2
+                        // (velocity toward the reference's, without overshoot) until the
+                        // command is back on the reference.
+                        let h = -t0 / rho.ln();
+                        let v_des =
+                            (tick.qd_ref[c] + (tick.q_ref[c] - q) / h).clamp(v_min, v_max);
+                        self.recovering[c] = true;
+                        joint_step(v, a, v_des, (v_min, v_max), am, jm)
+                    }
                 }
                 None => {
                     let v_des = ((tick.target[c] - q) / t_r).clamp(v_min, v_max);
@@ -268,6 +303,7 @@ impl Compensator for PaperCompensator {
             ..Command::default()
         };
         self.ref_prev = [q, q];
+        self.recovering = [false; 7];
     }
 }
 
@@ -317,9 +353,11 @@ impl RuckigCompensator {
     /// A compensator at rest at `q0` with the robot's `limits`.
     pub fn new(limits: &JointLimits, q0: Joints) -> Self {
         let mut input = InputParameter::new(7);
+        // Ruckig plans in continuous time; the robot differences the samples. A little margin
+        // keeps the differenced stream inside the limits across re-plans.
         input.max_velocity = limits.qd_max_rad_s.map(|v| v * LIMIT_USE).to_vec();
-        input.max_acceleration = limits.qdd_max_rad_s2.map(|v| v * LIMIT_USE).to_vec();
-        input.max_jerk = limits.qddd_max_rad_s3.map(|v| v * LIMIT_USE).to_vec();
+        input.max_acceleration = limits.qdd_max_rad_s2.map(|v| v * RUCKIG_LIMIT_USE).to_vec();
+        input.max_jerk = limits.qddd_max_rad_s3.map(|v| v * RUCKIG_LIMIT_USE).to_vec();
         input.current_position = q0.to_vec();
         input.target_position = q0.to_vec();
         Self {
@@ -388,6 +426,7 @@ impl Compensator for RuckigCompensator {
             accel_window(v, a, (lo, hi), self.a_max[c], self.j_max[c])
                 .is_some_and(|(l, h)| a_ref >= l && a_ref <= h)
         });
+        let feasible = feasible && !(tick.at_rest() && self.continuing);
         if feasible {
             self.command(&target);
             self.continuing = false;
@@ -413,16 +452,31 @@ impl Compensator for RuckigCompensator {
             }
         }
         self.input.target_position.copy_from_slice(&target);
+        // Ruckig's velocity interface: reach the reference's velocity corrected by the position
+        // error over the tracking horizon (and the reference's acceleration), time-synchronized
+        // over the joints, jerk-limited; at rest, the position interface to the rest target.
+        self.input.control_interface = if tick.at_rest() {
+            ControlInterface::Position
+        } else {
+            ControlInterface::Velocity
+        };
         if tick.at_rest() {
             self.input.target_velocity.fill(0.0);
             self.input.target_acceleration.fill(0.0);
         } else {
-            // The DP may use the full velocity limit; Ruckig refuses targets above its own.
             for c in 0..7 {
+                let q = self.input.current_position[c];
+                let v_des = tick.qd_ref[c] + (target[c] - q) / TRACKING_HORIZON_S;
+                // The DP may use the full velocity limit; Ruckig refuses targets above its own.
                 let vm = self.input.max_velocity[c] * (1.0 - 1e-9);
-                self.input.target_velocity[c] = tick.qd_ref[c].clamp(-vm, vm);
+                let v = v_des.clamp(-vm, vm);
+                self.input.target_velocity[c] = v;
+                // A target state Ruckig accepts: its acceleration can be ramped to zero within
+                // the jerk limit before the velocity limit is reached.
                 let am = self.input.max_acceleration[c] * (1.0 - 1e-9);
-                self.input.target_acceleration[c] = tick.qdd_ref[c].clamp(-am, am);
+                let room = (0.98 * vm - v.abs()).max(0.0);
+                let a_ok = (2.0 * self.input.max_jerk[c] * room).sqrt().min(am);
+                self.input.target_acceleration[c] = tick.qdd_ref[c].clamp(-a_ok, a_ok);
             }
         }
         if self.limits.qd_position_based.is_some() {

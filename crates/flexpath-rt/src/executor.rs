@@ -126,19 +126,49 @@ struct ManifoldState {
     omega: f64,
     /// The three filter stages; the last is the q7 used.
     q7: [f64; 3],
+    /// Weight of the look-ahead (0..1): faded out after an offset step of more than one grid
+    /// step (the chain ahead is then no forecast), back in over the look-ahead's length.
+    lead_weight: f64,
     fallbacks: u64,
+    q7_deviation_max: f64,
 }
 
-/// Fractions of each joint's acceleration and jerk limits that the start and end ramps of the
-/// path rate may use, given the joints' speeds along the plan there.
-pub const RAMP_LIMIT_USE: (f64, f64) = (0.03, 0.01);
-/// The same for a stop requested mid-path.
-pub const STOP_LIMIT_USE: (f64, f64) = (0.12, 0.04);
-/// A ramp or stop takes at most about this long; where the joints' speeds would make it
-/// longer at the fractions above, the fractions grow (up to the full limits).
-pub const MAX_RAMP_S: f64 = 0.8;
-/// The same bound for stops.
-pub const MAX_STOP_S: f64 = 0.6;
+/// Offsets whose second difference implies a larger acceleration along the normal than this
+/// (m/s^2) are interpolated linearly rather than by a smooth curve.
+pub const SMOOTH_OFFSET_ACCEL_M_S2: f64 = 0.5;
+
+/// The q7 filter's time constant right after an offset step of more than one grid step,
+/// seconds of path time (it returns to the configured one over the look-ahead's length).
+pub const Q7_FAST_S: f64 = 0.02;
+
+/// How the path rate ramps up at the start, down at the end, and down on a stop request.
+///
+/// Each ramp keeps every joint within a fraction of its acceleration and jerk limits, given
+/// the joints' largest speeds along the plan where the ramp happens (at the path's own rate;
+/// the path's own acceleration comes on top). Where that would make a ramp longer than its
+/// `max_s`, the fractions grow until it fits (up to the full limits).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimingOptions {
+    /// Fractions `(acceleration, jerk)` of the limits for the start and end ramps.
+    pub ramp_limit_use: (f64, f64),
+    /// Longest start or end ramp, seconds.
+    pub ramp_max_s: f64,
+    /// Fractions `(acceleration, jerk)` for a stop mid-path.
+    pub stop_limit_use: (f64, f64),
+    /// Longest stop from full speed, seconds.
+    pub stop_max_s: f64,
+}
+
+impl Default for TimingOptions {
+    fn default() -> Self {
+        Self {
+            ramp_limit_use: (0.04, 0.015),
+            ramp_max_s: 0.95,
+            stop_limit_use: (0.12, 0.04),
+            stop_max_s: 0.6,
+        }
+    }
+}
 
 /// Executes a plan: build once, call [`Executor::step`] every 1 ms.
 #[derive(Debug, Clone)]
@@ -156,6 +186,11 @@ pub struct Executor<'p> {
     cycle: u64,
     offset_lo_m: f64,
     offset_step_m: f64,
+    /// The robot's limits and the options the end ramp is refined with (once, just before it
+    /// would begin, for the chain then being followed).
+    model_limits: flexpath_core::robot::JointLimits,
+    timing_options: TimingOptions,
+    end_refined: bool,
     /// Requested offsets at the previous, the segment's start and end points, metres, and the
     /// slopes at the segment's ends (metres per segment).
     y_prev: f64,
@@ -196,11 +231,33 @@ fn joint_speeds(plan: &Plan, layers: std::ops::Range<usize>) -> Joints {
     v
 }
 
+/// The largest joint speed `|dq/ds|` of every joint along the chain of successors from node
+/// `x` that keeps offset index `k`, over at most `segments` segments, rad/s.
+fn chain_speeds(plan: &Plan, mut x: u32, k: i32, segments: usize) -> Joints {
+    let mut v = [0.0f64; 7];
+    let dt = plan.grid.dt_s;
+    for _ in 0..segments {
+        let Some(next) = plan.successor(x, k) else {
+            break;
+        };
+        let (a, b) = (&plan.nodes[x as usize], &plan.nodes[next as usize]);
+        for c in 0..7 {
+            v[c] = v[c].max((b.q[c] - a.q[c]).abs() / dt);
+        }
+        x = next;
+    }
+    v
+}
+
 /// Rate limits that keep every joint within `use_` of its acceleration and jerk limits at the
 /// joint speeds `v` (the path's own acceleration comes on top, at full rate only), lifted so
 /// that a change of the rate by 1 takes at most about `max_s`.
-fn rate_limits(v: &Joints, model: &RobotModel, use_: (f64, f64), max_s: f64) -> RateLimits {
-    let l = model.limits();
+fn rate_limits(
+    v: &Joints,
+    l: &flexpath_core::robot::JointLimits,
+    use_: (f64, f64),
+    max_s: f64,
+) -> RateLimits {
     let (mut a, mut j) = (f64::INFINITY, f64::INFINITY);
     for c in 0..7 {
         let vc = v[c].max(1e-6);
@@ -236,6 +293,19 @@ impl<'p> Executor<'p> {
     /// [`Error::Interval`] if the sampling interval is not a whole number of cycles,
     /// [`Error::EmptyPlan`], [`Error::Robot`] if the plan's robot description is unusable.
     pub fn new(plan: &'p Plan) -> Result<Self, Error> {
+        Self::with_options(plan, Interpolation::Joint, &TimingOptions::default())
+    }
+
+    /// Prepares the execution with the given interpolation and timing.
+    ///
+    /// # Errors
+    /// As [`Executor::new`]; [`Error::Robot`] also if the IK cannot handle the plan's robot
+    /// (manifold interpolation).
+    pub fn with_options(
+        plan: &'p Plan,
+        interpolation: Interpolation,
+        timing: &TimingOptions,
+    ) -> Result<Self, Error> {
         let ratio = plan.grid.dt_s / CYCLE_S;
         if (ratio - ratio.round()).abs() > 1e-6 || ratio < 1.0 {
             return Err(Error::Interval {
@@ -248,28 +318,31 @@ impl<'p> Executor<'p> {
         let model = RobotModel::new(plan.robot.clone()).map_err(|_| Error::Robot)?;
         let g = &plan.grid;
         let n = plan.n();
-        let window = ((MAX_RAMP_S / g.dt_s).ceil() as usize + 1).min(n);
+        let o = timing;
+        let window = ((o.ramp_max_s.max(0.0) / g.dt_s).ceil() as usize + 1).min(n);
+        // The start ramp for the chain the arm starts on (offset 0): the offsets revealed
+        // during the ramp move along the normal at a path-rate-scaled speed too.
         let up = rate_limits(
-            &joint_speeds(plan, 0..window),
-            &model,
-            RAMP_LIMIT_USE,
-            MAX_RAMP_S,
+            &chain_speeds(plan, plan.start, 0, window),
+            model.limits(),
+            o.ramp_limit_use,
+            o.ramp_max_s,
         );
         let down = rate_limits(
             &joint_speeds(plan, n - window..n),
-            &model,
-            RAMP_LIMIT_USE,
-            MAX_RAMP_S,
+            model.limits(),
+            o.ramp_limit_use,
+            o.ramp_max_s,
         );
         let stop = rate_limits(
             &joint_speeds(plan, 0..n),
-            &model,
-            STOP_LIMIT_USE,
-            MAX_STOP_S,
+            model.limits(),
+            o.stop_limit_use,
+            o.stop_max_s,
         );
         let duration = plan.path[n].t_s - plan.path[0].t_s;
         let q0 = plan.nodes[plan.start as usize].q;
-        Ok(Self {
+        let mut e = Self {
             plan,
             manifold: None,
             timing: PathTiming::new(duration, up, down, stop),
@@ -277,6 +350,9 @@ impl<'p> Executor<'p> {
             to: plan.start,
             shape: PathSegment::new(&plan.path, 0),
             started: false,
+            model_limits: *model.limits(),
+            timing_options: *timing,
+            end_refined: false,
             cycle: 0,
             offset_lo_m: g.offset_min_m,
             offset_step_m: (g.offset_max_m - g.offset_min_m) / (2.0 * g.offset_steps as f64),
@@ -291,28 +367,27 @@ impl<'p> Executor<'p> {
             stop_requested: false,
             clamps: 0,
             holds: 0,
-        })
-    }
-
-    /// Prepares the execution with the given interpolation.
-    ///
-    /// # Errors
-    /// As [`Executor::new`]; [`Error::Robot`] also if the IK cannot handle the plan's robot
-    /// (manifold interpolation).
-    pub fn with_interpolation(plan: &'p Plan, interpolation: Interpolation) -> Result<Self, Error> {
-        let mut e = Self::new(plan)?;
+        };
         if let Interpolation::Manifold { q7_time_constant_s } = interpolation {
-            let model = RobotModel::new(plan.robot.clone()).map_err(|_| Error::Robot)?;
             let ik = FrankaIk::new(&model).map_err(|_| Error::Robot)?;
-            let q0 = e.start_q();
             e.manifold = Some(ManifoldState {
                 ik,
                 omega: 1.0 / q7_time_constant_s.max(1e-3),
                 q7: [q0[6]; 3],
+                lead_weight: 1.0,
                 fallbacks: 0,
+                q7_deviation_max: 0.0,
             });
         }
         Ok(e)
+    }
+
+    /// Prepares the execution with the given interpolation and the default timing.
+    ///
+    /// # Errors
+    /// As [`Executor::with_options`].
+    pub fn with_interpolation(plan: &'p Plan, interpolation: Interpolation) -> Result<Self, Error> {
+        Self::with_options(plan, interpolation, &TimingOptions::default())
     }
 
     /// Cycles whose manifold IK had no solution and used joint interpolation instead.
@@ -320,15 +395,35 @@ impl<'p> Executor<'p> {
         self.manifold.as_ref().map_or(0, |m| m.fallbacks)
     }
 
+    /// The largest distance of the reference's q7 from the q7 interpolated between the nodes
+    /// it moves between (manifold interpolation; 0 otherwise), rad: how far from the plan's
+    /// nodes the smoothing took the arm.
+    pub fn q7_deviation_max_rad(&self) -> f64 {
+        self.manifold.as_ref().map_or(0.0, |m| m.q7_deviation_max)
+    }
+
     /// The joint configuration the robot must be at before the first step (the plan's start).
     pub fn start_q(&self) -> Joints {
         self.plan.nodes[self.plan.start as usize].q
     }
 
-    /// The sampling point the robot is at or moving away from (the next offset read is for
-    /// the point after it).
+    /// The sampling point whose next segment the coming [`Executor::step`] uses: the point the
+    /// robot is at or moving away from, or the next one if the coming cycle's path time
+    /// reaches it (then the offset read for the point after it is consumed). An offset
+    /// source is asked for the offset of the point after this one.
     pub fn point(&self) -> u32 {
-        self.plan.nodes[self.from as usize].i
+        let seg = self.plan.nodes[self.from as usize].i;
+        if !self.started || self.finished || seg as usize + 1 >= self.plan.n() {
+            return seg;
+        }
+        // The timing is deterministic: advance a copy (no heap, a few dozen bytes).
+        let mut next = self.timing.clone();
+        next.advance();
+        if next.s() / self.plan.grid.dt_s >= f64::from(seg + 1) - 1e-9 {
+            seg + 1
+        } else {
+            seg
+        }
     }
 
     /// Offsets clamped so far.
@@ -407,16 +502,25 @@ impl<'p> Executor<'p> {
         self.y_from = self.y_to;
         self.y_to = y_new;
         self.m_from = self.m_to;
-        // Slope at the new point from what is known there (second-order backward difference),
-        // kept between 0 and 1.5 times the last step so that the curve overshoots little when
-        // the offsets turn.
+        // Offsets that change smoothly (their second difference implies less than
+        // SMOOTH_OFFSET_ACCEL_M_S2 along the normal, breathing needs ~0.03 m/s^2) are joined
+        // by a C1 cubic: the slope at the new point from what is known there (second-order
+        // backward difference), kept between 0 and 1.5 times the last step so that the curve
+        // overshoots little when the offsets turn. Offsets that jump around (a noisy sensor)
+        // are joined linearly, the least motion between them.
         let (step, step_prev) = (self.y_to - self.y_from, self.y_from - self.y_prev);
-        let m = 1.5 * step - 0.5 * step_prev;
-        self.m_to = if step == 0.0 || m * step <= 0.0 {
-            0.0
+        let dt = self.plan.grid.dt_s;
+        if (step - step_prev).abs() > SMOOTH_OFFSET_ACCEL_M_S2 * dt * dt {
+            self.m_from = step;
+            self.m_to = step;
         } else {
-            m.signum() * m.abs().min(1.5 * step.abs())
-        };
+            let m = 1.5 * step - 0.5 * step_prev;
+            self.m_to = if step == 0.0 || m * step <= 0.0 {
+                0.0
+            } else {
+                m.signum() * m.abs().min(1.5 * step.abs())
+            };
+        }
         self.clamps += u64::from(clamped);
         self.holds += u64::from(held && !self.stop_requested);
         // The plan guarantees a successor for every k within d; fall back to holding the
@@ -428,6 +532,11 @@ impl<'p> Executor<'p> {
             .or_else(|| self.plan.successor(self.from, node_k))
             .unwrap_or(self.from);
         self.shape = PathSegment::new(&self.plan.path, seg);
+        if let Some(m) = &mut self.manifold {
+            if (k - self.plan.nodes[self.from as usize].k).abs() > 1 {
+                m.lead_weight = 0.0;
+            }
+        }
         (clamped, held)
     }
 
@@ -444,6 +553,56 @@ impl<'p> Executor<'p> {
         y.clamp(g.offset_min_m - half, g.offset_max_m + half)
     }
 
+    /// Starts the q7 filter as if it had been following the nodes' initial trend (the average
+    /// slope over its look-ahead) for ever: its output then starts exactly at the start node's
+    /// q7, already moving along the trend in path time, instead of lagging behind it while the
+    /// path rate ramps up.
+    fn prime_q7_filter(&mut self) {
+        let Some(omega) = self.manifold.as_ref().map(|m| m.omega) else {
+            return;
+        };
+        let tau = 1.0 / omega;
+        let q0 = self.start_q()[6];
+        let ahead = self.q7_ahead(3.0 * tau);
+        let slope = (ahead - q0) / (3.0 * tau);
+        if let Some(m) = &mut self.manifold {
+            // Stage k lags a ramp by k time constants.
+            m.q7 = [ahead - slope * tau, ahead - 2.0 * slope * tau, q0];
+        }
+    }
+
+    /// The nodes' q7 at path time `s_ahead` (at or after the current segment's start), linear
+    /// between nodes, along the chain of successors that keeps the current target's offset;
+    /// the last node's q7 beyond the path's end. At most `(s_ahead - s) / dt + 1` look-ups.
+    fn q7_ahead(&self, s_ahead: f64) -> f64 {
+        let nodes = &self.plan.nodes;
+        let dt = self.plan.grid.dt_s;
+        let (a, b) = (&nodes[self.from as usize], &nodes[self.to as usize]);
+        let x = (s_ahead / dt).clamp(0.0, self.plan.n() as f64);
+        let seg = a.i as f64;
+        if x < seg + 1.0 {
+            let u = (x - seg).clamp(0.0, 1.0);
+            return a.q[6] + (b.q[6] - a.q[6]) * u;
+        }
+        let k = b.k;
+        let mut cur = self.to;
+        let mut at = seg + 1.0;
+        // Bounded: one step per sampling point up to the path's end.
+        for _ in 0..self.plan.n() {
+            let next = match self.plan.successor(cur, k) {
+                Some(nx) => nx,
+                None => return nodes[cur as usize].q[6],
+            };
+            if x < at + 1.0 {
+                let (p, q) = (&nodes[cur as usize], &nodes[next as usize]);
+                return p.q[6] + (q.q[6] - p.q[6]) * (x - at);
+            }
+            cur = next;
+            at += 1.0;
+        }
+        nodes[cur as usize].q[6]
+    }
+
     /// Advances one cycle. `offset` is consumed when a segment begins (when the path time
     /// passes a sampling point) and ignored otherwise. Never allocates, never panics.
     pub fn step(&mut self, offset: Offset) -> Tick {
@@ -455,6 +614,7 @@ impl<'p> Executor<'p> {
             self.started = true;
             (clamped, held) = self.begin_segment(offset);
             new_segment = true;
+            self.prime_q7_filter();
         }
         self.cycle += 1;
         if !self.finished {
@@ -478,6 +638,17 @@ impl<'p> Executor<'p> {
             clamped |= c;
             held |= h;
             new_segment = true;
+        }
+        if !self.end_refined && !self.finished && s + 0.05 >= self.timing.down_from() {
+            // Just before the (conservative) end ramp would begin: the ramp for the chain now
+            // being followed, which is never longer, so it begins no earlier. (Here, after
+            // this cycle's advance, so that `point` can foresee the next one.)
+            self.end_refined = true;
+            let to = &nodes[self.to as usize];
+            let o = &self.timing_options;
+            let v = chain_speeds(self.plan, self.to, to.k, n.saturating_sub(to.i as usize));
+            let limits = rate_limits(&v, &self.model_limits, o.ramp_limit_use, o.ramp_max_s);
+            self.timing.refine_end(limits);
         }
         let (a, b) = (nodes[self.from as usize], nodes[self.to as usize]);
         let seg = a.i as usize;
@@ -537,11 +708,22 @@ impl<'p> Executor<'p> {
         }
         let ds = (s - self.s_prev).max(0.0);
         self.s_prev = s;
+        // After a large offset step the filter runs faster (down to Q7_FAST_S), so that the
+        // reference stays near the nodes the plan's guarantee is about while the offsets jump.
+        let omega = self.manifold.as_ref().map_or(1.0, |m| {
+            let tau = 1.0 / m.omega;
+            1.0 / (Q7_FAST_S.min(tau) + m.lead_weight * (tau - Q7_FAST_S).max(0.0))
+        });
+        let lookahead = self.manifold.as_ref().map(|_| self.q7_ahead(s + 3.0 / omega));
         if let Some(m) = &mut self.manifold {
-            // q7 through three first-order stages on the path time (exact discretization).
-            let alpha = 1.0 - (-m.omega * ds).exp();
+            // q7 through three first-order stages on the path time (exact discretization),
+            // fed with the nodes' q7 three time constants ahead (along the chain the current
+            // offset would follow), which cancels the filter's delay on a steady trend.
+            let alpha = 1.0 - (-omega * ds).exp();
             let input = tick.q_ref[6];
-            m.q7[0] += (input - m.q7[0]) * alpha;
+            m.lead_weight = (m.lead_weight + ds * m.omega / 3.0).min(1.0);
+            let ahead = input + m.lead_weight * (lookahead.unwrap_or(input) - input);
+            m.q7[0] += (ahead - m.q7[0]) * alpha;
             m.q7[1] += (m.q7[0] - m.q7[1]) * alpha;
             m.q7[2] += (m.q7[1] - m.q7[2]) * alpha;
             let pose = self.shape.adjusted_pose(u, offset_m);
@@ -572,6 +754,7 @@ impl<'p> Executor<'p> {
             if let Some(sol) = found {
                 tick.q_ref = sol.q;
             }
+            m.q7_deviation_max = m.q7_deviation_max.max((tick.q_ref[6] - input).abs());
             let [p1, p2] = self.prev_ref;
             for c in 0..7 {
                 tick.qd_ref[c] = (tick.q_ref[c] - p1[c]) / CYCLE_S;

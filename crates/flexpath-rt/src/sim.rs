@@ -9,7 +9,7 @@ use flexpath_core::Joints;
 
 use crate::compensation::Compensator;
 use crate::control::{self, FollowingRobot, RunOptions, RunOutcome, StopMode, StopReason};
-use crate::executor::{Executor, Interpolation, Offset};
+use crate::executor::{Executor, Interpolation, Offset, TimingOptions};
 use crate::Error;
 
 /// Longest time allowed to come to rest after the last sampling point, seconds.
@@ -70,6 +70,8 @@ pub struct RunResult {
     pub fault: Option<Error>,
     /// Cycles whose manifold interpolation fell back (see [`Interpolation::Manifold`]).
     pub manifold_fallbacks: u64,
+    /// How far the reference's q7 went from the nodes' (manifold interpolation), rad.
+    pub q7_deviation_max_rad: f64,
     /// Why the run ended, in words.
     pub stop_reason: String,
     /// How it came to rest.
@@ -112,11 +114,13 @@ pub fn simulate_with(
         compensator,
         offsets,
         interpolation,
+        &TimingOptions::default(),
         &RunOptions::default(),
     )
 }
 
-/// [`simulate_with`] with run options (for example a stop requested at a given time).
+/// [`simulate_with`] with the path rate's ramps and run options (for example a stop requested
+/// at a given time).
 ///
 /// # Errors
 /// As [`simulate`].
@@ -126,9 +130,10 @@ pub fn simulate_opts(
     compensator: &mut dyn Compensator,
     offsets: &mut dyn FnMut(u32, u64) -> Offset,
     interpolation: Interpolation,
+    timing: &TimingOptions,
     options: &RunOptions,
 ) -> Result<RunResult, Error> {
-    let mut exec = Executor::with_interpolation(plan, interpolation)?;
+    let mut exec = Executor::with_options(plan, interpolation, timing)?;
     let mut robot = FollowingRobot::new(exec.start_q());
     let never = AtomicBool::new(false);
     let out = control::run(
@@ -156,6 +161,7 @@ impl From<RunOutcome> for RunResult {
             holds: out.holds,
             violation_cycles: out.violation_cycles,
             manifold_fallbacks: out.manifold_fallbacks,
+            q7_deviation_max_rad: out.q7_deviation_max_rad,
             stop_reason: out.stop.to_string(),
             stop_mode: out.stop_mode,
             stop_requested_s: out.braking_from_s,

@@ -224,8 +224,21 @@ impl PathTiming {
     }
 
     /// Path time where the end ramp begins, seconds.
-    fn down_from(&self) -> f64 {
+    pub fn down_from(&self) -> f64 {
         self.duration_s - self.down.distance_s()
+    }
+
+    /// Replaces the end ramp by one within `limits`, if that one is no longer (so that it
+    /// begins no earlier) and the end ramp has not begun. Returns whether it was replaced.
+    pub fn refine_end(&mut self, limits: RateLimits) -> bool {
+        let ramp = RateRamp::new(self.down.peak, limits);
+        let due = matches!(self.phase, Phase::Start | Phase::Cruise)
+            && ramp.distance_s() <= self.down.distance_s()
+            && self.s < self.duration_s - ramp.distance_s();
+        if due {
+            self.down = ramp;
+        }
+        due
     }
 
     /// Asks for a stop: the rate decelerates to 0 within the stop limits, along the path. If the
