@@ -225,6 +225,8 @@ pub(crate) fn print_summary(s: &RunSummary, out: &Path) {
         s.offsets,
         if s.finished {
             "finished"
+        } else if s.stop.mode == "path" {
+            "stopped on request"
         } else {
             "DID NOT FINISH"
         },
@@ -261,10 +263,16 @@ pub(crate) fn print_summary(s: &RunSummary, out: &Path) {
         m.steady_qdd_sign_changes_per_s.iter().copied().fold(0.0, f64::max)
     );
     println!(
-        "  duration {:.3} s for a {:.3} s path (+{:.3} s); stop: {} (mode {}{})",
+        "  duration {:.3} s{}; stop: {} (mode {}{})",
         s.duration.run_s,
-        s.duration.path_s,
-        s.duration.extra_s,
+        if s.finished {
+            format!(
+                " for a {:.3} s path (+{:.3} s)",
+                s.duration.path_s, s.duration.extra_s
+            )
+        } else {
+            String::new()
+        },
         s.stop.reason,
         s.stop.mode,
         match (s.stop.requested_at_s, s.stop.time_to_rest_s, s.stop.max_path_distance_m) {

@@ -197,10 +197,11 @@ fn simulate_writes_csv_summary_and_figures() {
         let csv = std::fs::read_to_string(sim.join("sim.csv")).unwrap();
         let mut lines = csv.lines();
         let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-        // t, q/qd/qdd/qddd/qref/qmeas x 7, x y z ex ey ez, three errors, point, offset index,
-        // offset in metres, three flags.
-        assert_eq!(header.len(), 1 + 42 + 6 + 3 + 6);
+        // t, q/qd/qdd/qddd/qref/qmeas x 7, x y z ex ey ez, three errors, the path distance,
+        // path time and rate, point, offset index, offset in metres, three flags.
+        assert_eq!(header.len(), 1 + 42 + 6 + 3 + 3 + 6);
         assert!(header.contains(&"qddd7") && header.contains(&"error_comp"));
+        assert!(header.contains(&"path_distance") && header.contains(&"s"));
         assert!(header.contains(&"qmeas7") && header.contains(&"offset_m"));
         let mut rows = 0u64;
         for l in lines {

@@ -572,7 +572,10 @@ mod tests {
         let right = PathSegment::new(pts, 500);
         let dl = (left.position_normal(1.0).0 - left.position_normal(1.0 - h).0) / h;
         let dr = (right.position_normal(h).0 - right.position_normal(0.0).0) / h;
-        assert!((dl - dr).norm() < 1e-9 * dl.norm().max(1.0) + 1e-9, "{dl} {dr}");
+        assert!(
+            (dl - dr).norm() < 1e-9 * dl.norm().max(1.0) + 1e-9,
+            "{dl} {dr}"
+        );
     }
 
     #[test]

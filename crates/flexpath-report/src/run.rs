@@ -213,7 +213,8 @@ pub fn smoothness(model: &RobotModel, run: &RunResult) -> Smoothness {
         v.sort_by(f64::total_cmp);
         v[((v.len() as f64 - 1.0) * 0.99).round() as usize]
     };
-    let steady: Vec<&flexpath_rt::sim::CycleLog> = run.log.iter().filter(|c| is_steady(c)).collect();
+    let steady: Vec<&flexpath_rt::sim::CycleLog> =
+        run.log.iter().filter(|c| is_steady(c)).collect();
     let mut changes = [0.0; 7];
     for j in 0..7 {
         let mut last = 0.0f64;
@@ -325,9 +326,10 @@ pub struct RunSummary {
 }
 
 /// An estimate of the position error that no controller which follows the offsets as they
-/// arrive can avoid: at each sampling point the requested offset's velocity along the normal
-/// changes by `dv` (it is linear between sampling points, and the change is known only when
-/// it happens). A tool that was moving with the old velocity can accelerate along the normal
+/// arrive can avoid: at each sampling point where the executor joins the offsets linearly
+/// (they jump around, see [`flexpath_rt::executor::SMOOTH_OFFSET_ACCEL_M_S2`]) the requested
+/// offset's velocity along the normal changes by `dv` (the change is known only when it
+/// happens). A tool that was moving with the old velocity can accelerate along the normal
 /// by at most `A` (from the joint acceleration limits at that configuration, orientation held:
 /// [`flexpath_core::kinematics::max_tool_acceleration_along`]), so within the following
 /// segment of length `dt` it falls behind by at least `max over tau <= dt of (dv tau - A
@@ -383,7 +385,10 @@ pub fn offset_bound(plan: &Plan, model: &RobotModel, run: &RunResult) -> OffsetB
             continue;
         }
         let dv = ((y2 - y1) - (y1 - y0)).abs() / dt;
-        if dv == 0.0 {
+        // The executor joins offsets that change smoothly by a C1 curve (no velocity step,
+        // nothing unavoidable to first order); only where it joins them linearly does the
+        // offset's velocity step at the point.
+        if dv == 0.0 || dv * dt <= flexpath_rt::executor::SMOOTH_OFFSET_ACCEL_M_S2 * dt * dt {
             continue;
         }
         let a = flexpath_core::kinematics::max_tool_acceleration_along(
@@ -446,7 +451,10 @@ pub fn summarize(
         .position(|c| c.qd.iter().any(|v| v.abs() > 1e-9))
         .unwrap_or(0);
     let run_s = run.log.last().map_or(0.0, |c| c.t_s)
-        - run.log.get(first_move).map_or(0.0, |c| c.t_s - flexpath_rt::CYCLE_S);
+        - run
+            .log
+            .get(first_move)
+            .map_or(0.0, |c| c.t_s - flexpath_rt::CYCLE_S);
     let path_s = plan.path[plan.n()].t_s - plan.path[0].t_s;
     let during_stop = |t: f64| run.stop_requested_s.is_some_and(|r| t >= r);
     RunSummary {

@@ -15,16 +15,14 @@ pub const LIMIT_USE: f64 = 0.995;
 /// [`RuckigCompensator`]).
 pub const RUCKIG_LIMIT_USE: f64 = 0.97;
 
-/// Position-correction horizon of [`PaperCompensator::tracking`] that flexpath uses with
-/// the manifold interpolation, seconds.
+/// Error time constant of [`PaperCompensator::tracking`] (and of the Ruckig compensator's
+/// position correction) that flexpath uses with the manifold interpolation, seconds.
 pub const TRACKING_HORIZON_S: f64 = 0.03;
 
 /// The tracking law hands back from its robust form to the linear one once the linear law's
-/// goal is feasible and the command is this close to the reference, rad and rad/s.
-
+/// goal is feasible and the command is this close to the reference, rad (and rad/s below).
 const RELOCK_RAD: f64 = 1e-5;
 const RELOCK_RAD_S: f64 = 1e-3;
-
 
 /// Time constant of the final approach after the last sampling point, seconds.
 pub const SETTLE_S: f64 = 0.05;
@@ -269,8 +267,7 @@ impl Compensator for PaperCompensator {
                         // (velocity toward the reference's, without overshoot) until the
                         // command is back on the reference.
                         let h = -t0 / rho.ln();
-                        let v_des =
-                            (tick.qd_ref[c] + (tick.q_ref[c] - q) / h).clamp(v_min, v_max);
+                        let v_des = (tick.qd_ref[c] + (tick.q_ref[c] - q) / h).clamp(v_min, v_max);
                         self.recovering[c] = true;
                         joint_step(v, a, v_des, (v_min, v_max), am, jm)
                     }
@@ -357,7 +354,10 @@ impl RuckigCompensator {
         // keeps the differenced stream inside the limits across re-plans.
         input.max_velocity = limits.qd_max_rad_s.map(|v| v * LIMIT_USE).to_vec();
         input.max_acceleration = limits.qdd_max_rad_s2.map(|v| v * RUCKIG_LIMIT_USE).to_vec();
-        input.max_jerk = limits.qddd_max_rad_s3.map(|v| v * RUCKIG_LIMIT_USE).to_vec();
+        input.max_jerk = limits
+            .qddd_max_rad_s3
+            .map(|v| v * RUCKIG_LIMIT_USE)
+            .to_vec();
         input.current_position = q0.to_vec();
         input.target_position = q0.to_vec();
         Self {

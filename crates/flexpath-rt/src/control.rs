@@ -257,9 +257,8 @@ pub fn run<R: RobotIo>(
         .stop_at_s
         .filter(|t| t.is_finite())
         .map(|t| (t.max(0.0) / CYCLE_S).round() as u64);
-    let mut log = Vec::with_capacity(
-        (exec.path_cycles() + 2 * settle_cycles + BRAKE_RESERVE) as usize,
-    );
+    let mut log =
+        Vec::with_capacity((exec.path_cycles() + 2 * settle_cycles + BRAKE_RESERVE) as usize);
     let mut violation_cycles = 0u64;
     let mut cycle = 0u64;
     let mut after_end = 0u64;

@@ -133,6 +133,11 @@ struct ManifoldState {
     q7_deviation_max: f64,
 }
 
+/// After a stop request, the offset's rate along the path falls to zero over this much path
+/// time, seconds (the offset then rests a little beyond where it was, by half its rate times
+/// this, at most half an offset step).
+pub const STOP_OFFSET_S: f64 = 0.05;
+
 /// Offsets whose second difference implies a larger acceleration along the normal than this
 /// (m/s^2) are interpolated linearly rather than by a smooth curve.
 pub const SMOOTH_OFFSET_ACCEL_M_S2: f64 = 0.5;
@@ -198,6 +203,11 @@ pub struct Executor<'p> {
     y_to: f64,
     m_from: f64,
     m_to: f64,
+    /// The last offset of the curve and its rate along the path, m and m per second of path
+    /// time; and, after a stop request, where the offset's deceleration began
+    /// `(s, y, rate)`.
+    last_offset: (f64, f64),
+    stop_offset: Option<(f64, f64, f64)>,
     /// The reference of the two previous cycles (backward differences).
     prev_ref: [Joints; 2],
     s_prev: f64,
@@ -361,6 +371,8 @@ impl<'p> Executor<'p> {
             y_to: g.offset_m(0),
             m_from: 0.0,
             m_to: 0.0,
+            last_offset: (g.offset_m(0), 0.0),
+            stop_offset: None,
             prev_ref: [q0, q0],
             s_prev: 0.0,
             finished: n == 0,
@@ -395,9 +407,9 @@ impl<'p> Executor<'p> {
         self.manifold.as_ref().map_or(0, |m| m.fallbacks)
     }
 
-    /// The largest distance of the reference's q7 from the q7 interpolated between the nodes
-    /// it moves between (manifold interpolation; 0 otherwise), rad: how far from the plan's
-    /// nodes the smoothing took the arm.
+    /// The largest distance, over the joints, of the reference from the joint interpolation
+    /// between the nodes it moves between (manifold interpolation; 0 otherwise), rad: how far
+    /// from the plan's nodes the smoothing took the arm.
     pub fn q7_deviation_max_rad(&self) -> f64 {
         self.manifold.as_ref().map_or(0.0, |m| m.q7_deviation_max)
     }
@@ -452,6 +464,12 @@ impl<'p> Executor<'p> {
     /// arm to rest sooner, it goes on instead. Returns whether the stop ends short of the last
     /// point. Allocation-free.
     pub fn request_stop(&mut self) -> bool {
+        if !self.stop_requested && self.started && !self.finished {
+            // The offset comes to rest too: its rate along the path (per second of path
+            // time) falls linearly to zero over STOP_OFFSET_S of path time.
+            let (y, rate) = self.last_offset;
+            self.stop_offset = Some((self.timing.s(), y, rate));
+        }
         self.stop_requested = true;
         self.timing.request_stop()
     }
@@ -510,7 +528,10 @@ impl<'p> Executor<'p> {
         // are joined linearly, the least motion between them.
         let (step, step_prev) = (self.y_to - self.y_from, self.y_from - self.y_prev);
         let dt = self.plan.grid.dt_s;
-        if (step - step_prev).abs() > SMOOTH_OFFSET_ACCEL_M_S2 * dt * dt {
+        if held && self.stop_requested {
+            // Stopping: come to the held offset smoothly (the path rate is falling anyway).
+            self.m_to = 0.0;
+        } else if (step - step_prev).abs() > SMOOTH_OFFSET_ACCEL_M_S2 * dt * dt {
             self.m_from = step;
             self.m_to = step;
         } else {
@@ -542,15 +563,31 @@ impl<'p> Executor<'p> {
 
     /// The offset curve at `u` in the current segment, metres (cubic Hermite through the
     /// offsets at both ends, kept within the offset range plus half a step).
-    fn offset_at(&self, u: f64) -> f64 {
+    /// After a stop request: the offset at path time `s`, coming to rest from where it was.
+    fn offset_at(&self, u: f64, s: f64) -> (f64, f64) {
+        let half = 0.5 * self.offset_step_m;
+        if let Some((s0, y0, v0)) = self.stop_offset {
+            let d = STOP_OFFSET_S;
+            let x = (s - s0).clamp(0.0, d);
+            let y = y0 + v0 * x - v0 * x * x / (2.0 * d);
+            // Within half a step of the (held) node's grid offset.
+            let g = self.plan.grid.offset_m(self.plan.nodes[self.to as usize].k);
+            return (y.clamp(g - half, g + half), v0 * (1.0 - x / d));
+        }
         let (u2, u3) = (u * u, u * u * u);
         let y = (2.0 * u3 - 3.0 * u2 + 1.0) * self.y_from
             + (u3 - 2.0 * u2 + u) * self.m_from
             + (-2.0 * u3 + 3.0 * u2) * self.y_to
             + (u3 - u2) * self.m_to;
-        let half = 0.5 * self.offset_step_m;
+        let dy_du = (6.0 * u2 - 6.0 * u) * self.y_from
+            + (3.0 * u2 - 4.0 * u + 1.0) * self.m_from
+            + (-6.0 * u2 + 6.0 * u) * self.y_to
+            + (3.0 * u2 - 2.0 * u) * self.m_to;
         let g = &self.plan.grid;
-        y.clamp(g.offset_min_m - half, g.offset_max_m + half)
+        (
+            y.clamp(g.offset_min_m - half, g.offset_max_m + half),
+            dy_du / g.dt_s,
+        )
     }
 
     /// Starts the q7 filter as if it had been following the nodes' initial trend (the average
@@ -661,7 +698,9 @@ impl<'p> Executor<'p> {
         let offset_m = if self.finished {
             self.y_to
         } else {
-            self.offset_at(u)
+            let (y, rate) = self.offset_at(u, s);
+            self.last_offset = (y, rate);
+            y
         };
         let stopped = self.timing.phase() == Phase::Stopped;
         let mut tick = Tick {
@@ -706,15 +745,26 @@ impl<'p> Executor<'p> {
             tick.qd_ref[c] = v * rate;
             tick.qdd_ref[c] = v * self.timing.rate_dot();
         }
+        let lerp_ref = tick.q_ref;
         let ds = (s - self.s_prev).max(0.0);
         self.s_prev = s;
         // After a large offset step the filter runs faster (down to Q7_FAST_S), so that the
         // reference stays near the nodes the plan's guarantee is about while the offsets jump.
+        let path_end = self.timing.duration_s();
         let omega = self.manifold.as_ref().map_or(1.0, |m| {
             let tau = 1.0 / m.omega;
-            1.0 / (Q7_FAST_S.min(tau) + m.lead_weight * (tau - Q7_FAST_S).max(0.0))
+            let tau = Q7_FAST_S.min(tau) + m.lead_weight * (tau - Q7_FAST_S).max(0.0);
+            // Toward the path's end, where there is nothing left to look ahead to, the time
+            // constant shrinks with the path time left (three of them fit into it), so that the
+            // reference arrives at the nodes' q7 instead of lagging behind it; the path rate is
+            // falling there, so this costs little smoothness in time.
+            let left = (path_end - s).max(0.0) / 3.0;
+            1.0 / tau.min(left).max(1e-3)
         });
-        let lookahead = self.manifold.as_ref().map(|_| self.q7_ahead(s + 3.0 / omega));
+        let lookahead = self
+            .manifold
+            .as_ref()
+            .map(|_| self.q7_ahead(s + 3.0 / omega));
         if let Some(m) = &mut self.manifold {
             // q7 through three first-order stages on the path time (exact discretization),
             // fed with the nodes' q7 three time constants ahead (along the chain the current
@@ -754,7 +804,12 @@ impl<'p> Executor<'p> {
             if let Some(sol) = found {
                 tick.q_ref = sol.q;
             }
-            m.q7_deviation_max = m.q7_deviation_max.max((tick.q_ref[6] - input).abs());
+            // How far the reference is from the joint interpolation between the nodes.
+            let lerp = &lerp_ref;
+            let deviation = (0..7)
+                .map(|c| (tick.q_ref[c] - lerp[c]).abs())
+                .fold(0.0, f64::max);
+            m.q7_deviation_max = m.q7_deviation_max.max(deviation);
             let [p1, p2] = self.prev_ref;
             for c in 0..7 {
                 tick.qd_ref[c] = (tick.q_ref[c] - p1[c]) / CYCLE_S;

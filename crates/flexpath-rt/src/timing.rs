@@ -41,10 +41,7 @@ pub struct RateRamp {
 impl RateRamp {
     /// The time-optimal S-curve from 0 to `peak` within `limits`.
     pub fn new(peak: f64, limits: RateLimits) -> Self {
-        let (a, j) = (
-            limits.accel_per_s.max(1e-9),
-            limits.jerk_per_s2.max(1e-9),
-        );
+        let (a, j) = (limits.accel_per_s.max(1e-9), limits.jerk_per_s2.max(1e-9));
         let peak = peak.max(0.0);
         // Jerk phases of a / j each; if the peak is reached before the acceleration limit,
         // two jerk phases of sqrt(peak / j) and no constant part.
@@ -365,12 +362,19 @@ mod tests {
             for k in 0..n {
                 acc += r.rate((f64::from(k) + 0.5) * h) * h;
             }
-            assert!((acc - r.distance(t)).abs() < 1e-9, "{peak}: {acc} {}", r.distance(t));
+            assert!(
+                (acc - r.distance(t)).abs() < 1e-9,
+                "{peak}: {acc} {}",
+                r.distance(t)
+            );
             assert!((r.distance(t) - 0.5 * peak * t).abs() < 1e-12);
             for k in 1..n {
                 let x = f64::from(k) * h;
                 let dr = (r.rate(x + 1e-7) - r.rate(x - 1e-7)) / 2e-7;
-                assert!(dr <= LIM.accel_per_s * (1.0 + 1e-6) + 1e-6, "{peak} {x}: {dr}");
+                assert!(
+                    dr <= LIM.accel_per_s * (1.0 + 1e-6) + 1e-6,
+                    "{peak} {x}: {dr}"
+                );
             }
             assert!((r.rate(t) - peak).abs() < 1e-15);
         }
@@ -389,14 +393,21 @@ mod tests {
                 assert!(t.rate() >= 0.0 && t.rate() <= 1.0 + 1e-12);
                 // The rate changes within its acceleration limit (plus one jerk step).
                 let dr = (t.rate() - prev.1) / CYCLE_S;
-                assert!(dr.abs() <= LIM.accel_per_s * 1.01 + 1e-9, "{duration}: {dr}");
+                assert!(
+                    dr.abs() <= LIM.accel_per_s * 1.01 + 1e-9,
+                    "{duration}: {dr}"
+                );
                 prev = (t.s(), t.rate());
                 assert!(cycles < 1_000_000);
             }
             assert_eq!(t.s(), duration);
             assert_eq!(t.rate(), 0.0);
             let total = cycles as f64 * CYCLE_S;
-            assert!((total - t.total_s()).abs() < 2.0 * CYCLE_S, "{total} {}", t.total_s());
+            assert!(
+                (total - t.total_s()).abs() < 2.0 * CYCLE_S,
+                "{total} {}",
+                t.total_s()
+            );
         }
     }
 

@@ -6,14 +6,19 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
+use flexpath_core::kinematics::fk;
 use flexpath_core::path::Path;
+use flexpath_core::path::PathSegment;
 use flexpath_core::plan::{plan, NoProgress, Plan, PlanConfig};
 use flexpath_core::{Joints, RobotModel};
-use flexpath_rt::compensation::{Compensator, PaperCompensator, RuckigCompensator};
-use flexpath_rt::control::{
-    self, FollowingRobot, OffsetSource, RobotIo, RobotState, RunOptions, RunOutcome, StopReason,
+use flexpath_rt::compensation::{
+    Compensator, PaperCompensator, RuckigCompensator, TRACKING_HORIZON_S,
 };
-use flexpath_rt::executor::{Executor, Offset};
+use flexpath_rt::control::{
+    self, FollowingRobot, OffsetSource, RobotIo, RobotState, RunOptions, RunOutcome, StopMode,
+    StopReason,
+};
+use flexpath_rt::executor::{Executor, Interpolation, Offset};
 use flexpath_rt::udp::{unix_now_ns, Datagram, UdpOffsets};
 
 fn circle_plan() -> &'static Plan {
@@ -30,9 +35,31 @@ fn circle_plan() -> &'static Plan {
 fn compensator(which: &str, q0: Joints) -> Box<dyn Compensator> {
     let l = *RobotModel::panda().limits();
     match which {
-        "paper" => Box::new(PaperCompensator::new(&l, q0)),
+        "paper" => Box::new(PaperCompensator::new(&l, q0).tracking(TRACKING_HORIZON_S)),
         _ => Box::new(RuckigCompensator::new(&l, q0)),
     }
+}
+
+const MANIFOLD: Interpolation = Interpolation::Manifold {
+    q7_time_constant_s: 0.15,
+};
+
+/// The largest distance of the commanded flange from the offset path at the logged path
+/// time and offset, over the cycles from `from_s` on, m.
+fn max_distance_from_path(out: &RunOutcome, from_s: f64) -> f64 {
+    let p = circle_plan();
+    let model = RobotModel::panda();
+    out.log
+        .iter()
+        .filter(|c| c.t_s >= from_s)
+        .map(|c| {
+            let x = (c.s_s / p.grid.dt_s).clamp(0.0, p.n() as f64);
+            let i = (x.floor() as usize).min(p.n() - 1);
+            let (pos, nrm) = PathSegment::new(&p.path, i).position_normal(x - i as f64);
+            let expected = pos + nrm * c.offset_m;
+            (fk(&model, &c.q).translation.vector - expected).norm()
+        })
+        .fold(0.0, f64::max)
 }
 
 fn run_on<R: RobotIo>(
@@ -42,7 +69,7 @@ fn run_on<R: RobotIo>(
     stop: &AtomicBool,
 ) -> RunOutcome {
     let p = circle_plan();
-    let mut exec = Executor::new(p).unwrap();
+    let mut exec = Executor::with_interpolation(p, MANIFOLD).unwrap();
     let mut comp = compensator(which, exec.start_q());
     control::run(
         &mut exec,
@@ -74,40 +101,93 @@ fn assert_clean_stop(out: &RunOutcome) {
 }
 
 #[test]
-fn ctrl_c_mid_run_brakes_to_rest_within_limits() {
+fn ctrl_c_mid_run_comes_to_rest_along_the_path_within_limits() {
     for which in ["paper", "ruckig"] {
-        let stop = AtomicBool::new(false);
-        // Offsets stepping by d every sampling point, so that the arm moves fast when stopped.
-        let d = circle_plan().d;
-        let offsets = |point: u32, cycle: u64| {
-            if cycle == 2500 {
-                stop.store(true, Ordering::Relaxed);
+        for stepping in [false, true] {
+            let stop = AtomicBool::new(false);
+            // Breathing-like offsets in metres, or offsets stepping by d every sampling point
+            // (then the arm is moving fast and off the path when stopped).
+            let d = circle_plan().d;
+            let offsets = |point: u32, cycle: u64| {
+                if cycle == 2500 {
+                    stop.store(true, Ordering::Relaxed);
+                }
+                if stepping {
+                    Offset::Index(if (point / 4) % 2 == 0 { d } else { -d })
+                } else {
+                    Offset::Metres(0.008 * (f64::from(point) * 0.01 * 1.5).sin())
+                }
+            };
+            let mut robot =
+                FollowingRobot::new(circle_plan().nodes[circle_plan().start as usize].q);
+            let stop_ref = &stop;
+            let out = {
+                let mut src = |p: u32, c: u64| offsets(p, c);
+                run_on(&mut robot, which, &mut src, stop_ref)
+            };
+            assert_eq!(out.stop, StopReason::Interrupted, "{which}");
+            assert_eq!(out.stop_mode, StopMode::Path, "{which}");
+            assert_clean_stop(&out);
+            let t_stop = out.braking_from_s.unwrap();
+            let t_end = out.log.last().unwrap().t_s;
+            assert!((t_stop - 2.5).abs() < 0.01, "{t_stop}");
+            assert!(
+                t_end - t_stop < 1.5,
+                "{which}: the stop took {} s",
+                t_end - t_stop
+            );
+            // Short of the end: the path time stopped.
+            let last = out.log.last().unwrap();
+            assert!(
+                last.rate == 0.0 && last.s_s < 5.0,
+                "{} {}",
+                last.rate,
+                last.s_s
+            );
+            // The motion was under way when the stop came.
+            let at_stop = &out.log[2499];
+            assert!(
+                at_stop.qd.iter().any(|v| v.abs() > 0.05),
+                "{:?}",
+                at_stop.qd
+            );
+            if !stepping {
+                // On the offset path, stop included (the goal while stopping: 5e-4 m).
+                let dist = max_distance_from_path(&out, 0.0);
+                assert!(dist < 1e-6, "{which}: {dist:.2e} m from the path");
             }
-            Offset::Index(if (point / 4) % 2 == 0 { d } else { -d })
-        };
-        let mut robot = FollowingRobot::new(circle_plan().nodes[circle_plan().start as usize].q);
-        let stop_ref = &stop;
-        let out = {
-            let mut src = |p: u32, c: u64| offsets(p, c);
-            run_on(&mut robot, which, &mut src, stop_ref)
-        };
-        assert_eq!(out.stop, StopReason::Interrupted, "{which}");
-        assert_clean_stop(&out);
-        let t_stop = out.braking_from_s.unwrap();
-        let t_end = out.log.last().unwrap().t_s;
-        assert!((t_stop - 2.5).abs() < 0.01, "{t_stop}");
-        assert!(
-            t_end - t_stop < 1.0,
-            "{which}: braking took {} s",
-            t_end - t_stop
-        );
-        // The motion was under way when the stop came.
-        let at_stop = &out.log[2499];
-        assert!(
-            at_stop.qd.iter().any(|v| v.abs() > 0.05),
-            "{:?}",
-            at_stop.qd
-        );
+        }
+    }
+}
+
+#[test]
+fn a_stop_requested_by_time_ends_on_the_path_and_a_stop_near_the_end_lets_the_end_ramp_finish() {
+    let p = circle_plan();
+    for which in ["paper", "ruckig"] {
+        for (at, short) in [(1.0, true), (3.0, true), (6.5, false)] {
+            let mut exec = Executor::with_interpolation(p, MANIFOLD).unwrap();
+            let mut comp = compensator(which, exec.start_q());
+            let mut robot = FollowingRobot::new(exec.start_q());
+            let never = AtomicBool::new(false);
+            let out = control::run(
+                &mut exec,
+                RobotModel::panda().limits(),
+                comp.as_mut(),
+                &mut robot,
+                &mut |_, _| Offset::Index(0),
+                &never,
+                &RunOptions {
+                    stop_at_s: Some(at),
+                    ..RunOptions::default()
+                },
+            );
+            assert_clean_stop(&out);
+            assert_eq!(out.stop_mode, StopMode::Path, "{which} {at}");
+            let last = out.log.last().unwrap();
+            assert_eq!(last.s_s < p.path[p.n()].t_s - 1e-9, short, "{which} {at}");
+            let dist = max_distance_from_path(&out, 0.0);
+            assert!(dist < 1e-6, "{which} {at}: {dist:.2e} m");
+        }
     }
 }
 

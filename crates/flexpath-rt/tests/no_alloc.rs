@@ -1,5 +1,6 @@
 //! The per-cycle path allocates nothing: executor, paper compensator and monitor over a
-//! whole run. The `ruckig` crate's wrapper allocates three `Vec`s per update (counted).
+//! whole run, stops included. The `ruckig` crate's wrapper allocates three `Vec`s per update
+//! that runs Ruckig (counted).
 #![allow(unsafe_code, clippy::unwrap_used, missing_docs)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -99,11 +100,16 @@ fn per_cycle_calls_do_not_allocate() {
     let mut exec = Executor::with_interpolation(&p, manifold).unwrap();
     let mut paper = PaperCompensator::new(model.limits(), q0).tracking(TRACKING_HORIZON_S);
     let before = count();
-    for _ in 0..cycles {
+    for c in 0..cycles {
         let point = exec.point() as usize;
         let tick = exec.step(seq.get(point).copied().unwrap_or(Offset::Missing));
         std::hint::black_box(paper.update(&tick).unwrap());
+        if c == cycles / 2 {
+            // A stop along the path too.
+            std::hint::black_box(exec.request_stop());
+        }
     }
+    assert!(exec.stop_requested());
     assert_eq!(
         count() - before,
         0,
@@ -111,18 +117,22 @@ fn per_cycle_calls_do_not_allocate() {
     );
 
     // The ruckig crate's Rust wrapper copies new_position/velocity/acceleration into fresh
-    // Vecs on every update: exactly three allocations per cycle, none of them flexpath's.
-    let mut exec = Executor::new(&p).unwrap();
+    // Vecs on every update: exactly three allocations per cycle in which Ruckig runs (the
+    // offsets jump, so it does), none of them flexpath's, and none while the reference passes
+    // through.
+    let mut exec = Executor::with_interpolation(&p, manifold).unwrap();
     let mut otg = RuckigCompensator::new(model.limits(), q0);
-    let n = 1000usize;
     let before = count();
-    for _ in 0..n {
-        let tick = exec.step(Offset::Index(0));
+    for _ in 0..cycles {
+        let point = exec.point() as usize;
+        let tick = exec.step(seq.get(point).copied().unwrap_or(Offset::Missing));
         std::hint::black_box(otg.update(&tick).unwrap());
     }
+    assert!(otg.ruckig_cycles() > 100, "{}", otg.ruckig_cycles());
+    assert!(otg.ruckig_cycles() < cycles, "{}", otg.ruckig_cycles());
     assert_eq!(
-        count() - before,
-        3 * n,
+        (count() - before) as u64,
+        3 * otg.ruckig_cycles(),
         "ruckig wrapper allocations per update"
     );
 }

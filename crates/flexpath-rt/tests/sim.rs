@@ -3,7 +3,7 @@
 
 use std::sync::OnceLock;
 
-use flexpath_core::path::Path;
+use flexpath_core::path::{Path, PathSegment};
 use flexpath_core::plan::{plan, GridSpec, NoProgress, Plan, PlanConfig};
 use flexpath_core::RobotModel;
 use flexpath_rt::compensation::{
@@ -57,7 +57,7 @@ fn run_with(
 }
 
 const MANIFOLD: Interpolation = Interpolation::Manifold {
-    q7_time_constant_s: 0.05,
+    q7_time_constant_s: 0.15,
 };
 
 fn assert_clean(r: &sim::RunResult, what: &str) {
@@ -158,29 +158,129 @@ fn jumps_nan_and_missing_offsets_are_clamped_or_held_and_counted() {
 }
 
 #[test]
-fn the_reference_passes_through_the_plan_nodes_at_sampling_points() {
+fn the_reference_moves_between_the_plan_nodes_on_the_path_time_from_rest_to_rest() {
     let p = circle_plan();
     let mut exec = Executor::new(p).unwrap();
-    let cps = (p.grid.dt_s / flexpath_rt::CYCLE_S).round() as usize;
+    let dt = p.grid.dt_s;
     let mut node = p.start;
-    for i in 0..p.n() {
-        let mut last = None;
-        for c in 0..cps {
-            let t = exec.step(Offset::Index(0));
-            assert_eq!(t.new_segment, c == 0);
-            last = Some(t);
+    let mut next = p.successor(node, 0).unwrap();
+    let mut segments = 0;
+    let mut prev_s = 0.0;
+    let mut first = true;
+    loop {
+        let t = exec.step(Offset::Index(0));
+        if t.finished {
+            // At rest exactly on the last node.
+            assert_eq!(t.q_ref, p.nodes[next as usize].q);
+            assert!(t.qd_ref == [0.0; 7] && t.rate == 0.0);
+            assert_eq!(t.s_s, p.path[p.n()].t_s);
+            break;
         }
-        let t = last.unwrap();
-        node = p.successor(node, 0).unwrap();
-        assert_eq!(t.q_ref, p.nodes[node as usize].q, "point {}", i + 1);
+        if t.new_segment {
+            segments += 1;
+            if !first {
+                node = next;
+                next = p.successor(node, 0).unwrap();
+            }
+            first = false;
+        }
+        // The path time never runs back, and only as fast as the path's own time.
+        assert!(t.s_s >= prev_s && t.s_s - prev_s <= flexpath_rt::CYCLE_S + 1e-12);
+        prev_s = t.s_s;
+        // Linear between the two nodes at the path time's fraction of the segment.
+        let (a, b) = (&p.nodes[node as usize], &p.nodes[next as usize]);
+        assert_eq!(t.point, a.i);
+        let u = t.s_s / dt - f64::from(a.i);
+        assert!((-1e-9..=1.0 + 1e-9).contains(&u), "{u}");
+        for c in 0..7 {
+            let want = a.q[c] + (b.q[c] - a.q[c]) * u;
+            assert!((t.q_ref[c] - want).abs() < 1e-12, "segment {segments}");
+        }
     }
-    let t = exec.step(Offset::Index(3));
-    assert!(t.finished && t.qd_ref == [0.0; 7]);
+    assert_eq!(segments, p.n());
+    // The rate started from rest: the first cycles barely move.
+    let mut exec = Executor::new(p).unwrap();
+    let t = exec.step(Offset::Index(0));
+    assert!(t.rate < 0.01 && t.s_s < 1e-5, "{} {}", t.rate, t.s_s);
+}
+
+/// The largest distance of the commanded and of the reference flange from the offset path
+/// at each cycle's path time, over the whole run, m.
+fn whole_run_errors(p: &Plan, r: &sim::RunResult) -> (f64, f64) {
+    let model = RobotModel::panda();
+    let (mut cmd, mut reference) = (0.0f64, 0.0f64);
+    for c in &r.log {
+        let x = (c.s_s / p.grid.dt_s).clamp(0.0, p.n() as f64);
+        let i = (x.floor() as usize).min(p.n() - 1);
+        let (pos, nrm) = PathSegment::new(&p.path, i).position_normal(x - i as f64);
+        let expected = pos + nrm * c.offset_m;
+        let at =
+            |q| (flexpath_core::kinematics::fk(&model, q).translation.vector - expected).norm();
+        cmd = cmd.max(at(&c.q));
+        reference = reference.max(at(&c.q_ref));
+    }
+    (cmd, reference)
+}
+
+/// 99th percentiles over the run of `max_j |qdd_j| / limit` and `max_j |qddd_j| / limit`.
+fn smoothness_p99(r: &sim::RunResult) -> (f64, f64) {
+    let l = *RobotModel::panda().limits();
+    let p99 = |f: &dyn Fn(&sim::CycleLog) -> f64| {
+        let mut v: Vec<f64> = r.log.iter().map(f).collect();
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * 0.99).round() as usize]
+    };
+    let qdd = p99(&|c| {
+        (0..7)
+            .map(|j| c.qdd[j].abs() / l.qdd_max_rad_s2[j])
+            .fold(0.0, f64::max)
+    });
+    let qddd = p99(&|c| {
+        (0..7)
+            .map(|j| c.qddd[j].abs() / l.qddd_max_rad_s3[j])
+            .fold(0.0, f64::max)
+    });
+    (qdd, qddd)
+}
+
+#[test]
+fn on_the_path_at_every_millisecond_and_smooth_with_both_compensators() {
+    // The plan of the other tests (360 q7 samples, 10 ms): zero offsets and breathing as a
+    // sensor reports it (+-10 mm at 0.25 Hz, in metres), start and end included.
+    let p = circle_plan();
+    let t_path = p.path[p.n()].t_s;
+    for which in ["paper", "ruckig"] {
+        for (name, seq) in [
+            ("zero", offsets::zero(p)),
+            ("breathing", offsets::sine(p, 0.01, 4.0)),
+        ] {
+            let r = run_with(p, &seq, which, MANIFOLD);
+            let what = format!("{which}, {name}");
+            assert_clean(&r, &what);
+            let (cmd, reference) = whole_run_errors(p, &r);
+            // The reference is the IK of the offset path: exact to rounding.
+            assert!(
+                reference < 1e-7,
+                "{what}: reference {reference:.2e} m off the path"
+            );
+            // The goal: 5e-5 m over the whole run.
+            assert!(cmd < 5e-5, "{what}: commands {cmd:.2e} m off the path");
+            let (qdd, qddd) = smoothness_p99(&r);
+            // The jerk goal holds (0.02); the acceleration is bounded by how the plan's q7
+            // changes along the path and by the start and end ramps (BENCHMARKS.md: 0.22 on
+            // this plan, 0.12-0.13 on H; the goal 0.05 is not reached).
+            assert!(qddd < 0.02, "{what}: p99 jerk ratio {qddd}");
+            assert!(qdd < 0.3, "{what}: p99 acceleration ratio {qdd}");
+            // From rest to rest, at most a second longer than the path.
+            let run_s = r.log.last().unwrap().t_s;
+            assert!(run_s < t_path + 1.0, "{what}: {run_s} s");
+        }
+    }
 }
 
 #[test]
 fn manifold_reference_is_exact_in_cartesian_space_and_tracks_closely() {
-    // The headline grid H (720 q7 samples).
+    // The headline grid H (720 q7 samples): zero offsets and breathing, whole run.
     let model = RobotModel::panda();
     let path = Path::paper_circle(10.0, 0.01).unwrap();
     let cfg = PlanConfig {
@@ -191,59 +291,16 @@ fn manifold_reference_is_exact_in_cartesian_space_and_tracks_closely() {
         ..PlanConfig::default()
     };
     let p = &plan(&model, &path, &cfg, &mut NoProgress).unwrap().0;
-    let model = RobotModel::panda();
     let r = run_with(p, &offsets::zero(p), "paper", MANIFOLD);
     assert_clean(&r, "manifold zero");
     assert_eq!(r.manifold_fallbacks, 0);
-    // Away from the start and end (the path begins and ends at full speed), the commanded
-    // flange stays within 0.2 mm of the nominal path at zero offset.
-    let t_end = p.path[p.n()].t_s;
-    let mut worst = 0.0f64;
-    for c in r.log.iter().filter(|c| c.t_s > 0.3 && c.t_s < t_end - 0.3) {
-        let i = ((c.t_s / p.grid.dt_s).floor() as usize).min(p.n() - 1);
-        let u = (c.t_s - p.path[i].t_s) / p.grid.dt_s;
-        let expected = p.path[i]
-            .base_from_target
-            .translation
-            .vector
-            .lerp(&p.path[i + 1].base_from_target.translation.vector, u);
-        let reference = flexpath_core::kinematics::fk(&model, &c.q_ref)
-            .translation
-            .vector;
-        assert!(
-            (reference - expected).norm() < 1e-9,
-            "reference off the path at t = {}",
-            c.t_s
-        );
-        let actual = flexpath_core::kinematics::fk(&model, &c.q)
-            .translation
-            .vector;
-        worst = worst.max((actual - expected).norm());
-    }
-    assert!(worst < 2e-4, "steady tracking error {worst:.2e} m");
-
-    // Breathing as a sensor reports it (+-10 mm at 0.25 Hz, in metres): within 0.2 mm of the
-    // requested path after the start transient, the goal.
+    let (cmd, reference) = whole_run_errors(p, &r);
+    assert!(reference < 1e-7 && cmd < 5e-5, "{reference:.2e} {cmd:.2e}");
     let seq = offsets::sine(p, 0.01, 4.0);
     let r = run_with(p, &seq, "paper", MANIFOLD);
     assert_clean(&r, "manifold sine");
-    let mut worst = 0.0f64;
-    for c in r.log.iter().filter(|c| c.t_s > 0.3 && c.t_s < t_end - 0.3) {
-        let i = ((c.t_s / p.grid.dt_s).floor() as usize).min(p.n() - 1);
-        let u = (c.t_s - p.path[i].t_s) / p.grid.dt_s;
-        let (a, b) = (&p.path[i], &p.path[i + 1]);
-        let expected = a
-            .base_from_target
-            .translation
-            .vector
-            .lerp(&b.base_from_target.translation.vector, u)
-            + a.normal.lerp(&b.normal, u).normalize() * c.offset_m;
-        let actual = flexpath_core::kinematics::fk(&model, &c.q)
-            .translation
-            .vector;
-        worst = worst.max((actual - expected).norm());
-    }
-    assert!(worst < 2e-4, "breathing tracking error {worst:.2e} m");
+    let (cmd, reference) = whole_run_errors(p, &r);
+    assert!(reference < 1e-7 && cmd < 5e-5, "{reference:.2e} {cmd:.2e}");
 }
 
 #[test]
