@@ -70,6 +70,10 @@ pub(crate) struct RunArgs {
     /// Drop live offsets whose time stamp is older than this, ms (0: no age check).
     #[arg(long, default_value_t = 100.0)]
     pub(crate) offset_max_age_ms: f64,
+    /// Use the newest live offset as it is at each sampling point, instead of moving it along
+    /// the last two to the moment it is read (at most one sending interval, 20 ms).
+    #[arg(long)]
+    pub(crate) offset_hold: bool,
     /// Wait at most this long for the first live offset before moving, seconds.
     #[arg(long, default_value_t = 10.0)]
     pub(crate) wait_offsets_s: f64,

@@ -28,20 +28,18 @@ const RUN_LIMIT_USE: f64 = 0.9;
 struct RobotRunSummary {
     #[serde(flatten)]
     summary: RunSummary,
-    /// Why the run ended, in words.
-    stop: String,
     /// The robot's error, if it reported one.
     robot_error: Option<String>,
-    /// Time braking began (Ctrl-C, lost offsets), seconds.
-    braking_from_s: Option<f64>,
     /// The robot's address and model.
     robot_ip: String,
     robot: String,
     /// Largest |measured q (cycle k) - commanded q (cycle k - 1)| per joint, rad.
     tracking_max_rad: [f64; 7],
     /// Cartesian error of the flange computed (with flexpath's FK) from the measured joints,
-    /// against the expected adjusted path one cycle earlier.
+    /// against the expected adjusted path one cycle earlier: before a stop request (the whole
+    /// run if there was none) and from the request to rest.
     measured_error: ErrorStats,
+    measured_error_stopping: Option<ErrorStats>,
     /// Live-offset counters (for `udp://` offsets).
     udp: Option<UdpStats>,
     /// Cycles the robot reported lost (states more than 1 ms apart).
@@ -75,10 +73,9 @@ pub(crate) fn run_robot(a: &RunArgs) -> Result<bool> {
         let addr = parse_udp_url(&a.offsets.offsets).map_err(anyhow::Error::msg)?;
         let max_age = (a.offset_max_age_ms > 0.0)
             .then(|| Duration::from_secs_f64(a.offset_max_age_ms * 1e-3));
-        udp = Some(
-            UdpOffsets::bind(addr, max_age)
-                .with_context(|| format!("cannot listen for offsets on {addr}"))?,
-        );
+        let rx = UdpOffsets::bind(addr, max_age)
+            .with_context(|| format!("cannot listen for offsets on {addr}"))?;
+        udp = Some(if a.offset_hold { rx.hold_newest() } else { rx });
         if !addr.ip().is_loopback() {
             eprintln!("flexpath run: listening for offsets on {addr} (not loopback: any host that reaches it can move the arm)");
         }
@@ -171,35 +168,40 @@ pub(crate) fn run_robot(a: &RunArgs) -> Result<bool> {
 
     // The log is written whatever happened.
     let stop_reason = outcome.stop.clone();
-    let braking_from_s = outcome.braking_from_s;
+    let stop_from_s = outcome.braking_from_s.unwrap_or(f64::INFINITY);
     let lost_cycles = outcome.lost_cycles;
     let result = RunResult::from(outcome);
     let errors = analyse(&plan, &model, &result);
     let mut tracking = [0.0f64; 7];
-    let mut measured = Vec::with_capacity(result.log.len());
+    let (mut measured, mut measured_stopping) = (Vec::new(), Vec::new());
     for (k, c) in result.log.iter().enumerate().skip(1) {
         let prev = &result.log[k - 1];
         for j in 0..7 {
             tracking[j] = tracking[j].max((c.q_measured[j] - prev.q[j]).abs());
         }
         let p = fk_tool(&model, &c.q_measured).translation.vector;
-        measured.push((p - errors[k - 1].expected_m).norm());
+        let e = (p - errors[k - 1].expected_m).norm();
+        if c.t_s >= stop_from_s {
+            measured_stopping.push(e);
+        } else {
+            measured.push(e);
+        }
     }
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     write_csv(&a.out.join("run.csv"), &result, &errors)?;
     let summary = RobotRunSummary {
         summary: summarize(&model, &plan, &result, &errors, comp.name(), &label),
-        stop: stop_reason.to_string(),
         robot_error: match &stop_reason {
             StopReason::Robot(e) => Some(e.clone()),
             _ => None,
         },
-        braking_from_s,
         robot_ip: a.robot_ip.clone(),
         robot: arm.model_name().to_string(),
         tracking_max_rad: tracking,
         measured_error: ErrorStats::of(measured.into_iter()),
+        measured_error_stopping: (!measured_stopping.is_empty())
+            .then(|| ErrorStats::of(measured_stopping.into_iter())),
         udp: udp.as_ref().map(UdpOffsets::stats),
         lost_cycles,
         move_to_start_s: move_s,
@@ -217,12 +219,30 @@ pub(crate) fn run_robot(a: &RunArgs) -> Result<bool> {
     }
     let s = &summary.summary;
     println!(
-        "run ({} on {} at {}, offsets {label}): {}; {} cycles, {} over a limit",
-        s.compensator, summary.robot, a.robot_ip, summary.stop, s.cycles, s.cycles_over_limit
+        "run ({} on {} at {}, offsets {label}): {} (stop mode {}); {} cycles, {} over a limit",
+        s.compensator,
+        summary.robot,
+        a.robot_ip,
+        s.stop.reason,
+        s.stop.mode,
+        s.cycles,
+        s.cycles_over_limit
     );
     println!(
-        "  commanded position error: max {:.3e} m (steady {:.3e} m); measured flange error: max {:.3e} m, RMS {:.3e} m",
-        s.error.max_m, s.steady_error.max_m, summary.measured_error.max_m, summary.measured_error.rms_m
+        "  commanded flange: at most {:.3e} m from the offset path (time-indexed {:.3e} m); measured flange error: max {:.3e} m, RMS {:.3e} m{}",
+        s.path_distance.max_m,
+        s.error.max_m,
+        summary.measured_error.max_m,
+        summary.measured_error.rms_m,
+        match &summary.measured_error_stopping {
+            Some(e) => format!(
+                "; while stopping max {:.3e} m, RMS {:.3e} m (at rest {:.3} s after the request)",
+                e.max_m,
+                e.rms_m,
+                s.stop.time_to_rest_s.unwrap_or(0.0)
+            ),
+            None => String::new(),
+        }
     );
     println!(
         "  tracking (measured vs commanded joints): max {:.2e} rad; offsets clamped {}, held {}; cycles lost by the robot link {}",

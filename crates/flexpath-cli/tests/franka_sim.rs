@@ -88,6 +88,26 @@ fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
 
+/// Prints what a person reads first about a run (the test's log is where these numbers are
+/// reported).
+fn report(what: &str, s: &serde_json::Value) {
+    let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+    eprintln!(
+        "{what}: commands at most {:.2e} m from the offset path (stopping: {:.2e} m); measured \
+         flange error max {:.2e} m, RMS {:.2e} m; while stopping max {:.2e} m, RMS {:.2e} m; \
+         p99 qdd/limit {:.3}, qddd/limit {:.3}; lost cycles {}",
+        f(&s["path_distance"]["max_m"]),
+        f(&s["stop"]["max_path_distance_m"]),
+        f(&s["measured_error"]["max_m"]),
+        f(&s["measured_error"]["rms_m"]),
+        f(&s["measured_error_stopping"]["max_m"]),
+        f(&s["measured_error_stopping"]["rms_m"]),
+        f(&s["smoothness"]["qdd_p99"]),
+        f(&s["smoothness"]["qddd_p99"]),
+        s["lost_cycles"]
+    );
+}
+
 fn max_of(v: &serde_json::Value) -> f64 {
     v.as_array()
         .unwrap()
@@ -229,7 +249,12 @@ fn flexpath_run_drives_franka_sim_with_live_offsets() {
     check_sim_reports(&sim, &mut seen, &s, "run 1");
     assert_eq!(s["finished"], true, "{s:#}");
     assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
-    assert_eq!(s["stop"], "finished the path and came to rest");
+    assert_eq!(
+        s["stop"]["reason"], "finished the path and came to rest",
+        "{s:#}"
+    );
+    assert_eq!(s["stop"]["mode"], "end");
+    report("run 1 (breathing over UDP, to the end)", &s);
     assert!(
         s["udp"]["accepted"].as_u64().unwrap() > 1000,
         "{:#}",
@@ -247,14 +272,24 @@ fn flexpath_run_drives_franka_sim_with_live_offsets() {
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let viol = header.iter().position(|h| *h == "violation").unwrap();
+    let dist = header.iter().position(|h| *h == "path_distance").unwrap();
     let mut rows = 0;
+    let mut on_path = 0.0f64;
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();
         assert_eq!(f.len(), header.len(), "ragged CSV row");
         assert_eq!(f[viol], "0", "{l}");
         rows += 1;
+        // The live offset is wherever the sensor is when the run starts (not the plan's 0):
+        // the arm catches up with it over the first points; from then on the commands stay on
+        // the offset path.
+        if f[0].parse::<f64>().unwrap() > 0.6 {
+            on_path = on_path.max(f[dist].parse().unwrap());
+        }
     }
     assert_eq!(rows, s["cycles"].as_u64().unwrap());
+    eprintln!("run 1: after the first 0.6 s, commands at most {on_path:.2e} m from the path");
+    assert!(on_path < 5e-4, "commands {on_path} m from the offset path");
 
     // 2. Ctrl-C in the middle of a run: braked to rest, log written.
     let run2 = tmp.join("run2");
@@ -277,13 +312,21 @@ fn flexpath_run_drives_franka_sim_with_live_offsets() {
     check_sim_reports(&sim, &mut seen, &s, "run 2");
     assert_eq!(s["finished"], false);
     assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
-    assert_eq!(s["stop"], "interrupted (Ctrl-C): braked to rest");
-    let braking_from = s["braking_from_s"].as_f64().unwrap();
-    let cycles = s["cycles"].as_u64().unwrap() as f64;
+    assert_eq!(
+        s["stop"]["reason"], "stop requested (Ctrl-C): came to rest",
+        "{s:#}"
+    );
+    // Along the path, not joint by joint.
+    assert_eq!(s["stop"]["mode"], "path", "{s:#}");
+    report("run 2 (Ctrl-C after 3 s)", &s);
+    let requested = s["stop"]["requested_at_s"].as_f64().unwrap();
+    let to_rest = s["stop"]["time_to_rest_s"].as_f64().unwrap();
     // Run time is the simulator's, which runs slower than the wall clock (0.86-0.92x on two
     // cores, less when the machine is busy).
-    assert!(braking_from > 0.5 && braking_from < 6.0, "{braking_from}");
-    assert!(cycles * 1e-3 - braking_from < 1.0, "braking took too long");
+    assert!(requested > 0.5 && requested < 6.0, "{requested}");
+    assert!(to_rest < 1.5, "the stop took {to_rest} s");
+    let stopping = s["stop"]["max_path_distance_m"].as_f64().unwrap();
+    assert!(stopping < 5e-4, "{stopping} m from the path while stopping");
 
     // 3. The offset stream dies 3 s into a run: braked to rest after the timeout.
     let url3 = format!("udp://127.0.0.1:{}", port + 1);
@@ -329,15 +372,19 @@ fn flexpath_run_drives_franka_sim_with_live_offsets() {
     check_sim_reports(&sim, &mut seen, &s, "run 3");
     assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
     assert!(
-        s["stop"]
+        s["stop"]["reason"]
             .as_str()
             .unwrap()
             .starts_with("offsets stopped arriving"),
         "{}",
         s["stop"]
     );
-    let braking_from = s["braking_from_s"].as_f64().unwrap();
-    assert!(braking_from > 0.5 && braking_from < 4.0, "{braking_from}");
+    assert_eq!(s["stop"]["mode"], "path", "{s:#}");
+    report("run 3 (offsets lost after 3 s)", &s);
+    let requested = s["stop"]["requested_at_s"].as_f64().unwrap();
+    assert!(requested > 0.5 && requested < 4.0, "{requested}");
+    let stopping = s["stop"]["max_path_distance_m"].as_f64().unwrap();
+    assert!(stopping < 5e-4, "{stopping} m from the path while stopping");
     assert!(
         s["udp"]["accepted"].as_u64().unwrap() > 100,
         "{:#}",

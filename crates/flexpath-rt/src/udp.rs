@@ -18,8 +18,17 @@
 //! Datagrams of another length, magic or kind (*malformed*); a non-finite value or an index
 //! that is not a whole number (*non-finite*); a sequence number not above the last accepted
 //! one (*out of order*, duplicates included); a send time older than the receiver's clock by
-//! more than the maximum age (*stale*; both clocks must agree, as they do on one machine). The
-//! newest accepted offset is what the executor reads at each sampling point.
+//! more than the maximum age (*stale*; both clocks must agree, as they do on one machine).
+//!
+//! # What the executor reads
+//! At each sampling point, the offset at that moment: the newest accepted offset in metres,
+//! moved along the line through it and the one before by the time since it was sent (at most
+//! one sending interval, and at most [`MAX_EXTRAPOLATION_S`]; the send times give the slope,
+//! the receive times stand in when a sender gives none). Without this, a sensor sending at
+//! 200 Hz read at 100 Hz sampling points that drift against it (the robot's clock is not the
+//! sender's) gives offsets that are up to one sending interval old, a sawtooth that the arm
+//! would have to follow. [`UdpOffsets::hold_newest`] turns it off (the newest value as it
+//! is); offset indices are always taken as they are.
 //!
 //! # Real time
 //! The socket is non-blocking; each cycle [`UdpOffsets::poll`] drains at most
@@ -27,7 +36,7 @@
 //! datagram and nothing waits.
 
 use std::net::{IpAddr, Ipv4Addr, SocketAddr, UdpSocket};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use crate::control::OffsetSource;
 use crate::executor::Offset;
@@ -137,13 +146,23 @@ pub struct UdpStats {
     pub stale: u64,
 }
 
-/// The receiving end: a non-blocking UDP socket and the newest accepted offset.
+/// The longest extrapolation of a live offset, seconds (see the module documentation).
+pub const MAX_EXTRAPOLATION_S: f64 = 0.02;
+
+/// The receiving end: a non-blocking UDP socket and the newest accepted offsets.
 #[derive(Debug)]
 pub struct UdpOffsets {
     socket: UdpSocket,
     max_age_ns: Option<u64>,
     last_seq: Option<u64>,
     newest: Offset,
+    /// The two newest accepted offsets in metres with their times, ns (send times, or receive
+    /// times since `epoch` when the sender gives none), newest last.
+    samples: [Option<(f64, i128)>; 2],
+    /// The newest sample's time is a send time (else a receive time since `epoch`).
+    sent_clock: bool,
+    epoch: Instant,
+    extrapolate: bool,
     last_accept_cycle: Option<u64>,
     last_cycle: u64,
     stats: UdpStats,
@@ -179,6 +198,10 @@ impl UdpOffsets {
             max_age_ns: max_age.map(|d| d.as_nanos().min(u128::from(u64::MAX)) as u64),
             last_seq: None,
             newest: Offset::Missing,
+            samples: [None, None],
+            sent_clock: false,
+            epoch: Instant::now(),
+            extrapolate: true,
             last_accept_cycle: None,
             last_cycle: 0,
             stats: UdpStats::default(),
@@ -191,6 +214,35 @@ impl UdpOffsets {
     /// As [`UdpSocket::local_addr`].
     pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
         self.socket.local_addr()
+    }
+
+    /// Reads the newest offset as it is, without moving it to the time it is read (see the
+    /// module documentation).
+    #[must_use]
+    pub fn hold_newest(mut self) -> Self {
+        self.extrapolate = false;
+        self
+    }
+
+    /// The offset to use now: the newest, extrapolated along the last two in metres (module
+    /// documentation). Allocation-free.
+    pub fn current(&self) -> Offset {
+        let (Offset::Metres(_), true, [Some((y0, t0)), Some((y1, t1))]) =
+            (self.newest, self.extrapolate, self.samples)
+        else {
+            return self.newest;
+        };
+        let interval = (t1 - t0) as f64 * 1e-9;
+        if !(interval > 0.0) {
+            return self.newest;
+        }
+        let now = if self.sent_clock {
+            i128::from(unix_now_ns())
+        } else {
+            self.epoch.elapsed().as_nanos() as i128
+        };
+        let ahead = ((now - t1) as f64 * 1e-9).clamp(0.0, interval.min(MAX_EXTRAPOLATION_S));
+        Offset::Metres(y1 + (y1 - y0) / interval * ahead)
     }
 
     /// The counters so far.
@@ -222,10 +274,25 @@ impl UdpOffsets {
             };
             self.stats.received += 1;
             match self.accept(&buf[..n]) {
-                Ok(offset) => {
+                Ok((offset, sent_ns)) => {
                     self.stats.accepted += 1;
                     self.newest = offset;
                     self.last_accept_cycle = Some(cycle);
+                    let sent_clock = sent_ns != 0;
+                    self.samples = match offset {
+                        // Both samples on one clock, or only the newest kept.
+                        Offset::Metres(y) => {
+                            let t = if sent_clock {
+                                i128::from(sent_ns)
+                            } else {
+                                self.epoch.elapsed().as_nanos() as i128
+                            };
+                            let prev = self.samples[1].filter(|_| sent_clock == self.sent_clock);
+                            [prev, Some((y, t))]
+                        }
+                        _ => [None, None],
+                    };
+                    self.sent_clock = sent_clock;
                 }
                 Err(Drop::Malformed) => self.stats.malformed += 1,
                 Err(Drop::NonFinite) => self.stats.non_finite += 1,
@@ -235,7 +302,7 @@ impl UdpOffsets {
         }
     }
 
-    fn accept(&mut self, bytes: &[u8]) -> Result<Offset, Drop> {
+    fn accept(&mut self, bytes: &[u8]) -> Result<(Offset, u64), Drop> {
         let d = Datagram::decode(bytes)?;
         if self.last_seq.is_some_and(|last| d.seq <= last) {
             return Err(Drop::OutOfOrder);
@@ -249,14 +316,14 @@ impl UdpOffsets {
             }
         }
         self.last_seq = Some(d.seq);
-        Ok(d.offset)
+        Ok((d.offset, d.sent_unix_ns))
     }
 }
 
 impl OffsetSource for UdpOffsets {
     fn poll(&mut self, _point: u32, cycle: u64) -> Offset {
         self.drain(cycle);
-        self.newest
+        self.current()
     }
 
     fn silent_cycles(&self, cycle: u64) -> Option<u64> {

@@ -363,3 +363,32 @@ fn the_stream_continues_from_the_robots_commanded_position() {
     // The first command is one jerk-limited cycle from the robot's position (j dt^3 = 7.5e-6).
     assert!((out.log[0].q[0] - q0[0]).abs() < 1e-5);
 }
+
+#[test]
+fn live_offsets_are_read_at_the_moment_they_are_used() {
+    let mut rx = UdpOffsets::bind("127.0.0.1:0".parse().unwrap(), None).unwrap();
+    let addr = rx.local_addr().unwrap();
+    let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let now = unix_now_ns();
+    // A sensor moving at 0.2 m/s, sampled 5 ms apart, the newest sample 5 ms old.
+    for (seq, (age_ms, y)) in [(10u64, 0.000), (5, 0.001)].into_iter().enumerate() {
+        let d = Datagram {
+            seq: seq as u64 + 1,
+            sent_unix_ns: now - age_ms * 1_000_000,
+            offset: Offset::Metres(y),
+        };
+        tx.send_to(&d.encode(), addr).unwrap();
+    }
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while rx.stats().accepted < 2 && Instant::now() < deadline {
+        rx.drain(0);
+    }
+    // Moved on by at most one sending interval: 2 mm, not the newest 1 mm.
+    match rx.current() {
+        Offset::Metres(y) => assert!((y - 0.002).abs() < 1e-9, "{y}"),
+        other => panic!("{other:?}"),
+    }
+    // Held as it is on request.
+    let rx = rx.hold_newest();
+    assert_eq!(rx.current(), Offset::Metres(0.001));
+}
