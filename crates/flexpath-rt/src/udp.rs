@@ -233,7 +233,7 @@ impl UdpOffsets {
             return self.newest;
         };
         let interval = (t1 - t0) as f64 * 1e-9;
-        if !(interval > 0.0) {
+        if interval <= 0.0 || interval.is_nan() {
             return self.newest;
         }
         let now = if self.sent_clock {
