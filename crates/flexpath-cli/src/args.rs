@@ -122,12 +122,12 @@ pub(crate) struct SendOffsetsArgs {
 
 #[derive(Debug, Args)]
 pub(crate) struct DemoArgs {
-    /// Use the headline configuration H (720 q7 samples) instead of the quicker default.
+    /// A quicker configuration (360 q7 samples instead of the headline H's 720).
     #[arg(long)]
-    pub(crate) full: bool,
+    pub(crate) quick: bool,
     /// A much smaller configuration for tests (20 ms sampling, 240 q7 samples).
     #[arg(long, hide = true)]
-    pub(crate) quick: bool,
+    pub(crate) tiny: bool,
     /// Output directory.
     #[arg(long, short, default_value = "flexpath-demo")]
     pub(crate) out: PathBuf,
@@ -211,6 +211,9 @@ pub(crate) enum InterpolationArg {
     Manifold,
 }
 
+/// The default time constant of each q7 filter stage, seconds of path time.
+pub(crate) const Q7_FILTER_S: f64 = 0.15;
+
 /// How a plan is executed (`simulate` and `run`).
 #[derive(Debug, Args)]
 pub(crate) struct ExecArgs {
@@ -224,7 +227,7 @@ pub(crate) struct ExecArgs {
     pub(crate) interpolation: InterpolationArg,
     /// Time constant of each of the q7 filter's three stages for `--interpolation manifold`,
     /// seconds of path time (larger: smoother commands, further from the plan's q7 nodes).
-    #[arg(long, default_value_t = 0.15)]
+    #[arg(long, default_value_t = Q7_FILTER_S)]
     pub(crate) q7_filter: f64,
     /// Fraction of each joint's acceleration limit that the path rate's start and end ramps
     /// may use (jerk: 0.375 of it); the ramps last longer the smaller it is.

@@ -15,11 +15,12 @@ use flexpath_rt::baseline::{run_baseline, BaselineConfig, BaselineResult};
 use flexpath_rt::compensation::{
     Compensator, PaperCompensator, RuckigCompensator, TRACKING_HORIZON_S,
 };
-use flexpath_rt::executor::{Interpolation, Offset};
+use flexpath_rt::control::RunOptions;
+use flexpath_rt::executor::{Interpolation, Offset, TimingOptions};
 use flexpath_rt::{offsets, sim};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::args::DemoArgs;
+use crate::args::{DemoArgs, Q7_FILTER_S};
 use crate::planning::Bar;
 
 fn figure(dir: &str, name: &str, caption: &str) -> Figure {
@@ -36,6 +37,7 @@ struct SimCase {
     run: sim::RunResult,
 }
 
+#[allow(clippy::too_many_arguments)]
 fn simulate_case(
     model: &RobotModel,
     p: &Plan,
@@ -44,21 +46,28 @@ fn simulate_case(
     kind: &str,
     seq: &[Offset],
     label: &str,
+    stop_at_s: Option<f64>,
 ) -> Result<SimCase> {
     let q0 = p.nodes[p.start as usize].q;
     let mut c: Box<dyn Compensator> = match comp {
         "paper" => Box::new(PaperCompensator::new(model.limits(), q0).tracking(TRACKING_HORIZON_S)),
         _ => Box::new(RuckigCompensator::new(model.limits(), q0)),
     };
+    // What `flexpath simulate` does by default.
     let interp = Interpolation::Manifold {
-        q7_time_constant_s: 0.05,
+        q7_time_constant_s: Q7_FILTER_S,
     };
-    let run = sim::simulate_with(
+    let run = sim::simulate_opts(
         p,
         model.limits(),
         c.as_mut(),
         &mut sim::sequence(seq),
         interp,
+        &TimingOptions::default(),
+        &RunOptions {
+            stop_at_s,
+            ..RunOptions::default()
+        },
     )?;
     let errors = analyse(p, model, &run);
     let dir = format!("sim-{comp}-{kind}/");
@@ -106,14 +115,41 @@ fn stop_text(b: &BaselineResult) -> String {
     }
 }
 
+/// What a person reads first about a run: how far from the path, how smooth, how it ended.
+fn motion_line(s: &RunSummary) -> String {
+    let m = &s.smoothness;
+    let stop = match (
+        s.stop.requested_at_s,
+        s.stop.time_to_rest_s,
+        s.stop.max_path_distance_m,
+    ) {
+        (Some(r), Some(t), Some(d)) => format!(
+            "stop at {r:.1} s ({}): at rest {t:.2} s later, {d:.1e} m from the path meanwhile",
+            s.stop.mode
+        ),
+        _ if s.finished => format!("finished, +{:.2} s over the path", s.duration.extra_s),
+        _ => format!("DID NOT FINISH ({})", s.stop.reason),
+    };
+    format!(
+        "{:.1e} m from the offset path over the whole run ({:.1e} m time-indexed, {:.1e} m steady); \
+         p99 qdd/limit {:.3}, qddd/limit {:.3}; {} cycles over a limit; {stop}",
+        s.path_distance.max_m,
+        s.error.max_m,
+        s.steady_error.max_m,
+        m.qdd_p99,
+        m.qddd_p99,
+        s.cycles_over_limit
+    )
+}
+
 pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     let model = RobotModel::panda();
-    let (dt, m, name) = if a.quick {
-        (0.02, 240, "quick test configuration")
-    } else if a.full {
-        (0.01, 720, "headline configuration H")
+    let (dt, m, name) = if a.tiny {
+        (0.02, 240, "test configuration")
+    } else if a.quick {
+        (0.01, 360, "quick configuration")
     } else {
-        (0.01, 360, "demo configuration")
+        (0.01, 720, "headline configuration H")
     };
     let grid = GridSpec {
         dt_s: dt,
@@ -162,24 +198,37 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     let seqs = [
         ("zero", offsets::zero(&p), "zero".to_string()),
         (
-            "random",
-            offsets::random(&p, p.d, 1),
-            format!("random steps in -{0}..{0}, seed 1", p.d),
-        ),
-        (
             "sine",
             offsets::sine(&p, 0.01, 4.0),
-            "sine 10 mm, period 4 s".to_string(),
+            "breathing: sine 10 mm, period 4 s".to_string(),
+        ),
+        (
+            "walk",
+            offsets::random_metres(&p, 2e-4, 1),
+            "random walk, steps up to 0.2 mm, seed 1".to_string(),
         ),
     ];
     let mut sims = Vec::new();
     for comp in ["paper", "ruckig"] {
         stages.set_message(format!("simulating ({comp})"));
         for (kind, seq, label) in &seqs {
-            sims.push(simulate_case(&model, &p, out, comp, kind, seq, label)?);
+            sims.push(simulate_case(
+                &model, &p, out, comp, kind, seq, label, None,
+            )?);
         }
         stages.inc(1);
     }
+    // A stop requested at 5 s (as Ctrl-C would on a robot), under breathing.
+    sims.push(simulate_case(
+        &model,
+        &p,
+        out,
+        "paper",
+        "stop",
+        &seqs[1].1,
+        "breathing, stop requested at 5 s",
+        Some(5.0),
+    )?);
 
     stages.set_message("baseline");
     let fast = BaselineConfig::default();
@@ -230,6 +279,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         "bang",
         &bang,
         "bang between the range ends at +-d",
+        None,
     )?;
     let joint = b_sine.stop.map_or(7, |s| s.joint);
     draw_joint_comparison(
@@ -286,21 +336,9 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         },
     ];
     for s in &sims {
-        let u = &s.summary.max_ratio;
-        let worst = |v: &[f64; 7]| v.iter().copied().fold(0.0, f64::max);
         rows.push(Row {
             label: format!("simulate {}, {}", s.summary.compensator, s.summary.offsets),
-            value: format!(
-                "{}; {} cycles over a limit; max error {:.2e} m ({:.2e} m after the first 0.3 s); limit use q {:.2} qd {:.2} qdd {:.2} qddd {:.2}",
-                if s.summary.finished { "finished" } else { "DID NOT FINISH" },
-                s.summary.cycles_over_limit,
-                s.summary.error.max_m,
-                s.summary.steady_error.max_m,
-                worst(&u.q),
-                worst(&u.qd),
-                worst(&u.qdd),
-                worst(&u.qddd)
-            ),
+            value: motion_line(&s.summary),
         });
     }
     for (label, b) in [
@@ -376,8 +414,12 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         base_figs,
     ));
     let intro = "flexpath planned the paper's test path offline, verified the plan independently, ran it at 1 kHz \
-                 against a simulated robot under three offset sequences with both motion compensators, and ran an \
-                 online Cartesian follower (the stand-in for Franka's built-in generator) on the same path.";
+                 against a simulated robot from rest to rest under three offset sequences with both motion \
+                 compensators (and once with a stop requested mid-path), and ran an online Cartesian follower (the \
+                 stand-in for Franka's built-in generator) on the same path. Each run's line reads: the largest \
+                 distance of the flange from the offset path over the whole run, start, end and stop included; how \
+                 smooth the commands are (99th percentile of the largest joint acceleration and jerk over their \
+                 limits); and how the run ended.";
     write_report(
         &out.join("report.html"),
         "flexpath demo: the paper circle",
@@ -396,13 +438,10 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     );
     for s in &sims {
         println!(
-            "  simulate {:<6} {:<36} {} / {} cycles over a limit / max error {:.2e} m, {:.2e} m after the first 0.3 s",
+            "  simulate {:<6} {:<40} {}",
             s.summary.compensator,
             s.summary.offsets,
-            if s.summary.finished { "finished" } else { "NOT FINISHED" },
-            s.summary.cycles_over_limit,
-            s.summary.error.max_m,
-            s.summary.steady_error.max_m
+            motion_line(&s.summary)
         );
     }
     println!("  baseline full speed: {}", stop_text(&b_fast));

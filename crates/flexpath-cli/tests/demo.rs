@@ -8,7 +8,7 @@ fn demo_dir() -> PathBuf {
     let dir = std::env::temp_dir().join(format!("flexpath-demo-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let out = Command::new(env!("CARGO_BIN_EXE_flexpath"))
-        .args(["demo", "--quick", "--out", dir.to_str().unwrap()])
+        .args(["demo", "--tiny", "--out", dir.to_str().unwrap()])
         .output()
         .unwrap();
     assert!(

@@ -757,7 +757,11 @@ fn draw_path<DB: DrawingBackend>(
     root.present()
 }
 
-/// Figs. 13-14: the Cartesian error over time, total and split.
+/// Smallest error the log-scale error figures show, m (below: drawn at this floor).
+const ERROR_FLOOR_M: f64 = 1e-10;
+
+/// Figs. 13-14: the Cartesian error over time, total and split, on a logarithmic scale (errors
+/// range from rounding, 1e-15 m, to millimetres).
 fn draw_errors<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     run: &RunResult,
@@ -770,7 +774,9 @@ fn draw_errors<DB: DrawingBackend>(
     let max = errors
         .iter()
         .map(|e| e.error_m.max(e.interpolation_m).max(e.compensation_m))
-        .fold(1e-6, f64::max);
+        .fold(ERROR_FLOOR_M * 10.0, f64::max);
+    let y = (ERROR_FLOOR_M..max * 3.0).log_scale();
+    let floor = |v: f64| v.max(ERROR_FLOOR_M);
     let idx: Vec<usize> = decimate(errors.len(), 4000).collect();
     let panels = root.split_evenly((2, 1));
     let mut top = ChartBuilder::on(&panels[0])
@@ -778,19 +784,34 @@ fn draw_errors<DB: DrawingBackend>(
         .x_label_area_size(30)
         .y_label_area_size(70)
         .caption(
-            "position error |commanded - expected| (Fig. 13)",
+            "flange error: time-indexed |commanded - expected| (Fig. 13) and distance from the offset path",
             ("sans-serif", 15),
         )
-        .build_cartesian_2d(0.0..t_end, 0.0..max * 1.05)?;
+        .build_cartesian_2d(0.0..t_end, y.clone())?;
     top.configure_mesh()
         .x_desc("t [s]")
         .y_desc("error [m]")
+        .y_label_formatter(&|v| format!("{v:.0e}"))
         .label_style(("sans-serif", 12))
         .draw()?;
     top.draw_series(LineSeries::new(
-        idx.iter().map(|&i| (run.log[i].t_s, errors[i].error_m)),
+        idx.iter()
+            .map(|&i| (run.log[i].t_s, floor(errors[i].error_m))),
         BLACK.stroke_width(1),
-    ))?;
+    ))?
+    .label("time-indexed")
+    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK));
+    top.draw_series(LineSeries::new(
+        idx.iter()
+            .map(|&i| (run.log[i].t_s, floor(errors[i].path_m))),
+        GREEN.stroke_width(1),
+    ))?
+    .label("distance from the offset path")
+    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], GREEN));
+    top.configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .label_font(("sans-serif", 12))
+        .draw()?;
     let mut bottom = ChartBuilder::on(&panels[1])
         .margin(8)
         .x_label_area_size(30)
@@ -799,17 +820,18 @@ fn draw_errors<DB: DrawingBackend>(
             "interpolation error and compensation error (Fig. 14)",
             ("sans-serif", 15),
         )
-        .build_cartesian_2d(0.0..t_end, 0.0..max * 1.05)?;
+        .build_cartesian_2d(0.0..t_end, y)?;
     bottom
         .configure_mesh()
         .x_desc("t [s]")
         .y_desc("error [m]")
+        .y_label_formatter(&|v| format!("{v:.0e}"))
         .label_style(("sans-serif", 12))
         .draw()?;
     bottom
         .draw_series(LineSeries::new(
             idx.iter()
-                .map(|&i| (run.log[i].t_s, errors[i].compensation_m)),
+                .map(|&i| (run.log[i].t_s, floor(errors[i].compensation_m))),
             RED.stroke_width(1),
         ))?
         .label("compensation")
@@ -817,7 +839,7 @@ fn draw_errors<DB: DrawingBackend>(
     bottom
         .draw_series(LineSeries::new(
             idx.iter()
-                .map(|&i| (run.log[i].t_s, errors[i].interpolation_m)),
+                .map(|&i| (run.log[i].t_s, floor(errors[i].interpolation_m))),
             BLUE.stroke_width(1),
         ))?
         .label("interpolation")

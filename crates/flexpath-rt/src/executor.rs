@@ -647,6 +647,7 @@ impl<'p> Executor<'p> {
         let n = self.plan.n();
         let dt = self.plan.grid.dt_s;
         let (mut new_segment, mut clamped, mut held) = (false, false, false);
+        let was_finished = self.finished;
         if !self.started && !self.finished {
             self.started = true;
             (clamped, held) = self.begin_segment(offset);
@@ -725,7 +726,7 @@ impl<'p> Executor<'p> {
             finished: self.finished,
             stopped,
         };
-        if self.finished {
+        if was_finished {
             // Rest where the last reference was (with the manifold interpolation: exact pose,
             // filtered q7) instead of jumping along the self-motion to the node's own q7.
             let rest = if self.manifold.is_some() {
@@ -816,7 +817,9 @@ impl<'p> Executor<'p> {
                 tick.qdd_ref[c] = (tick.q_ref[c] - 2.0 * p1[c] + p2[c]) / (CYCLE_S * CYCLE_S);
             }
         }
-        if stopped {
+        if stopped || self.finished {
+            // At rest: the last point reached (this cycle's reference is the exact last pose)
+            // or a stop completed.
             tick.target = tick.q_ref;
             tick.qd_ref = [0.0; 7];
             tick.qdd_ref = [0.0; 7];
