@@ -129,7 +129,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let model = a.robot.as_deref().map(load_robot).transpose()?;
             let s = simulate::run_simulate(&a, model.as_ref())?;
             simulate::print_summary(&s, &a.out);
-            let ok = s.finished && s.cycles_over_limit == 0 && s.fault.is_none();
+            // A stop asked for with --stop-at that came to rest along the path is a success.
+            let stopped_as_asked = a.stop_at.is_some() && s.stop.mode == "path";
+            let ok =
+                (s.finished || stopped_as_asked) && s.cycles_over_limit == 0 && s.fault.is_none();
             batch::BatchStats {
                 ok: usize::from(ok),
                 failed: usize::from(!ok),

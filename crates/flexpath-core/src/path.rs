@@ -100,12 +100,15 @@ impl PathSegment {
         let at = |x: usize| &points[x.min(last)];
         let (a, b) = (at(i), at(i + 1));
         let pos = |q: &PathPoint| q.base_from_target.translation.vector;
-        // Tangents per segment: central differences inside, one-sided at the ends.
+        // Tangents per segment: central differences inside, second-order one-sided
+        // differences at the ends (first-order for a two-point path).
         let tangent = |x: usize, f: &dyn Fn(&PathPoint) -> Vector3<f64>| {
-            if x == 0 {
+            if last < 2 {
                 f(at(1)) - f(at(0))
+            } else if x == 0 {
+                (f(at(1)) * 4.0 - f(at(0)) * 3.0 - f(at(2))) / 2.0
             } else if x >= last {
-                f(at(last)) - f(at(last - 1))
+                (f(at(last)) * 3.0 - f(at(last - 1)) * 4.0 + f(at(last - 2))) / 2.0
             } else {
                 (f(at(x + 1)) - f(at(x - 1))) / 2.0
             }
@@ -563,9 +566,9 @@ mod tests {
             }
         }
         // Chords of a 0.1 m circle at 6.3 mrad per point leave it by 5e-7 m; the cubic by far
-        // less (one-sided tangents at the two ends cost a little more there).
+        // less (the one-sided tangents at the two ends cost a little more there).
         assert!(worst < 1e-9, "{worst}");
-        assert!(worst_end < 5e-7, "{worst_end}");
+        assert!(worst_end < 1e-8, "{worst_end}");
         // C1 across a sampling point: one-sided derivatives agree.
         let h = 1e-6;
         let left = PathSegment::new(pts, 499);

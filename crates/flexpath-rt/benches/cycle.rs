@@ -5,8 +5,10 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use flexpath_core::path::Path;
 use flexpath_core::plan::{plan, GridSpec, NoProgress, PlanConfig};
 use flexpath_core::RobotModel;
-use flexpath_rt::compensation::{Compensator, PaperCompensator, RuckigCompensator};
-use flexpath_rt::executor::{Executor, Offset};
+use flexpath_rt::compensation::{
+    Compensator, PaperCompensator, RuckigCompensator, TRACKING_HORIZON_S,
+};
+use flexpath_rt::executor::{Executor, Interpolation, Offset};
 use flexpath_rt::offsets;
 use std::hint::black_box;
 
@@ -21,21 +23,64 @@ fn cycle(c: &mut Criterion) {
         ..PlanConfig::default()
     };
     let p = plan(&model, &path, &cfg, &mut NoProgress).unwrap().0;
-    let seq = offsets::random(&p, p.d, 1);
     let q0 = p.nodes[p.start as usize].q;
-    for name in ["paper", "ruckig"] {
-        let mut exec = Executor::new(&p).unwrap();
+    let manifold = Interpolation::Manifold {
+        q7_time_constant_s: 0.15,
+    };
+    // The paper's own (joint interpolation, Algorithm 2) under random index steps, and the
+    // defaults of `flexpath simulate` (manifold interpolation, an IK per cycle) under breathing
+    // and under a random walk of 0.2 mm per step (where Ruckig runs on most cycles).
+    let cases = [
+        (
+            "paper, joint, random steps",
+            "paper",
+            Interpolation::Joint,
+            offsets::random(&p, p.d, 1),
+        ),
+        (
+            "paper, manifold, breathing",
+            "paper",
+            manifold,
+            offsets::sine(&p, 0.01, 4.0),
+        ),
+        (
+            "paper, manifold, random walk",
+            "paper",
+            manifold,
+            offsets::random_metres(&p, 2e-4, 1),
+        ),
+        (
+            "ruckig, manifold, breathing",
+            "ruckig",
+            manifold,
+            offsets::sine(&p, 0.01, 4.0),
+        ),
+        (
+            "ruckig, manifold, random walk",
+            "ruckig",
+            manifold,
+            offsets::random_metres(&p, 2e-4, 1),
+        ),
+    ];
+    for (label, name, interpolation, seq) in cases {
+        let fresh = || Executor::with_interpolation(&p, interpolation).unwrap();
+        let mut exec = fresh();
+        let manifold = matches!(interpolation, Interpolation::Manifold { .. });
         let mut comp: Box<dyn Compensator> = match name {
+            "paper" if manifold => {
+                Box::new(PaperCompensator::new(model.limits(), q0).tracking(TRACKING_HORIZON_S))
+            }
             "paper" => Box::new(PaperCompensator::new(model.limits(), q0)),
             _ => Box::new(RuckigCompensator::new(model.limits(), q0)),
         };
-        c.bench_function(&format!("cycle {name} (executor + compensation)"), |b| {
+        c.bench_function(&format!("cycle {label} (executor + compensation)"), |b| {
             b.iter(|| {
                 let point = exec.point() as usize;
                 let tick = exec.step(seq.get(point).copied().unwrap_or(Offset::Missing));
                 if tick.finished {
                     // Start over so every measured cycle is a moving one.
-                    exec = Executor::new(&p).unwrap();
+                    exec = fresh();
+                    comp.reset_at_rest(q0);
                 }
                 black_box(comp.update(&tick).ok())
             })

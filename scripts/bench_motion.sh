@@ -1,0 +1,85 @@
+#!/usr/bin/env bash
+# Motion quality on plan H (the paper circle, dt 10 ms, 720 q7 samples, +-20 mm, o = 10), both
+# compensators, the simulate defaults (manifold interpolation, path-rate ramps): the tables of
+# BENCHMARKS.md "Motion quality at 1 kHz". Each run's figures come from flexpath's summary.json
+# and, independently, from scripts/motion_check.py (its own FK, the analytic circle, backward
+# differences of the CSV's commanded positions).
+# Usage: scripts/bench_motion.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo build --release -q -p flexpath-cli
+bin=target/release/flexpath
+out=$(mktemp -d)
+trap 'rm -rf "$out"' EXIT
+$bin plan --q7-samples 720 --out "$out/H.fxp" > /dev/null
+
+run() { # name, then simulate flags
+  local name=$1
+  shift
+  $bin simulate "$out/H.fxp" --out "$out/$name" --no-plots "$@" > /dev/null
+}
+
+echo "### Whole runs, from rest to rest"
+echo
+printf '| offsets | compensator | distance from the offset path, whole run [m] (check) | time-indexed error [m] | p99 qdd/limit (check) | p99 qddd/limit (check) | steady p99 qdd / qddd | acceleration sign changes per s (steady) | run - path [s] | cycles over a limit | compute p99 [us] |\n'
+printf '|---|---|---|---|---|---|---|---|---|---|---|\n'
+for off in zero breathing; do
+  for comp in paper ruckig; do
+    if [ "$off" = zero ]; then flags=(--offsets zero); else flags=(--offsets sine --amplitude 0.01 --period 4); fi
+    run "$off-$comp" "${flags[@]}" --compensator "$comp"
+    python3 scripts/motion_check.py "$out/$off-$comp/sim.csv" --json > "$out/check.json"
+    python3 - "$off" "$comp" "$out/$off-$comp/summary.json" "$out/check.json" <<'PY'
+import json, sys
+off, comp, f, c = sys.argv[1:5]
+s, k = json.load(open(f)), json.load(open(c))
+m = s["smoothness"]
+ch = m["steady_qdd_sign_changes_per_s"]
+print(f"| {off} | {comp} | {s['path_distance']['max_m']:.1e} ({k['max_path_distance_m']:.1e}) | {s['error']['max_m']:.1e} | "
+      f"{m['qdd_p99']:.3f} ({k['qdd_p99']:.3f}) | {m['qddd_p99']:.4f} ({k['qddd_p99']:.4f}) | {m['steady_qdd_p99']:.3f} / {m['steady_qddd_p99']:.4f} | "
+      f"{min(ch):.1f}-{max(ch):.1f} | {s['duration']['extra_s']:.3f} | {s['cycles_over_limit']} | {s['compute']['p99_us']:.1f} |")
+PY
+  done
+done
+
+echo
+echo "### A stop requested at 5 s (simulate --stop-at 5)"
+echo
+printf '| offsets | compensator | stop mode | at rest after [s] (check) | largest distance from the path while stopping [m] (check) | whole run [m] | cycles over a limit |\n'
+printf '|---|---|---|---|---|---|---|\n'
+for off in zero breathing; do
+  for comp in paper ruckig; do
+    if [ "$off" = zero ]; then flags=(--offsets zero); else flags=(--offsets sine --amplitude 0.01 --period 4); fi
+    run "stop-$off-$comp" "${flags[@]}" --compensator "$comp" --stop-at 5
+    python3 scripts/motion_check.py "$out/stop-$off-$comp/sim.csv" --stop-at 5 --json > "$out/check.json"
+    python3 - "$off" "$comp" "$out/stop-$off-$comp/summary.json" "$out/check.json" <<'PY'
+import json, sys
+off, comp, f, c = sys.argv[1:5]
+s, k = json.load(open(f)), json.load(open(c))
+st = s["stop"]
+print(f"| {off} | {comp} | {st['mode']} | {st['time_to_rest_s']:.3f} ({k['stop_time_to_rest_s']:.3f}) | "
+      f"{st['max_path_distance_m']:.1e} ({k['stop_max_path_distance_m']:.1e}) | {s['path_distance']['max_m']:.1e} | {s['cycles_over_limit']} |")
+PY
+  done
+done
+
+echo
+echo "### Random walks in metres against the run's own estimate of the unavoidable error"
+echo
+printf '| steps up to | seed | compensator | time-indexed error, steady [m] | distance from the path [m] | offset_bound [m] | error / bound | path distance / bound | cycles over a limit |\n'
+printf '|---|---|---|---|---|---|---|---|---|\n'
+for mm in 0.1 0.2; do
+  for seed in 1 2 3; do
+    for comp in paper ruckig; do
+      run "walk-$mm-$seed-$comp" --offsets random-m --step-mm "$mm" --seed "$seed" --compensator "$comp"
+      python3 - "$mm" "$seed" "$comp" "$out/walk-$mm-$seed-$comp/summary.json" <<'PY'
+import json, sys
+mm, seed, comp, f = sys.argv[1:5]
+s = json.load(open(f))
+b = s["offset_bound"]["max_m"]
+e = s["steady_error"]["max_m"]
+d = s["path_distance"]["max_m"]
+print(f"| {mm} mm | {seed} | {comp} | {e:.2e} | {d:.2e} | {b:.2e} | {e / b:.2f} | {d / b:.2f} | {s['cycles_over_limit']} |")
+PY
+    done
+  done
+done
