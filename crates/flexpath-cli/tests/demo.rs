@@ -47,8 +47,8 @@ fn demo_writes_every_output_and_the_report_references_every_figure() {
     let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
     let mut pngs = Vec::new();
     files(&dir, "png", &mut pngs);
-    // 2 maps, 3 per simulation x 7, 3 baselines, 1 comparison.
-    let expected = 2 + 3 * 7 + 3 + 1;
+    // 2 maps, 3 per simulation x 8, 3 baselines, 1 comparison.
+    let expected = 2 + 3 * 8 + 3 + 1;
     assert!(pngs.len() >= expected, "{} figures", pngs.len());
     for png in &pngs {
         let rel = png
@@ -79,11 +79,13 @@ fn demo_writes_every_output_and_the_report_references_every_figure() {
     }
     for sub in [
         "sim-paper-zero",
-        "sim-paper-random",
+        "sim-paper-walk",
         "sim-paper-sine",
         "sim-ruckig-zero",
-        "sim-ruckig-random",
+        "sim-ruckig-walk",
         "sim-ruckig-sine",
+        "sim-paper-stop",
+        "sim-paper-bang",
     ] {
         for f in ["sim.csv", "summary.json"] {
             assert!(
@@ -94,9 +96,25 @@ fn demo_writes_every_output_and_the_report_references_every_figure() {
         let s: serde_json::Value =
             serde_json::from_slice(&std::fs::read(dir.join(sub).join("summary.json")).unwrap())
                 .unwrap();
-        assert_eq!(s["finished"], true, "{sub}");
+        if sub.ends_with("stop") {
+            // The stop at 5 s came to rest along the path.
+            assert_eq!(s["stop"]["mode"], "path", "{sub}");
+            assert!(s["stop"]["time_to_rest_s"].as_f64().unwrap() < 1.5, "{sub}");
+        } else {
+            assert_eq!(s["finished"], true, "{sub}");
+        }
         assert_eq!(s["cycles_over_limit"], 0, "{sub}");
+        if sub.ends_with("zero") || sub.ends_with("sine") || sub.ends_with("stop") {
+            // On the path from rest to rest (the tiny test plan too).
+            let d = s["path_distance"]["max_m"].as_f64().unwrap();
+            assert!(d < 5e-5, "{sub}: {d} m from the path");
+        }
     }
+    // The table leads with the distance from the path, the smoothness and the stop.
+    assert!(
+        html.contains("from the offset path over the whole run") && html.contains("p99 qdd/limit"),
+        "motion figures missing from the table"
+    );
     assert!(std::fs::metadata(dir.join("plan.fxp")).unwrap().len() > 1000);
     // The summary table says where the baseline stopped.
     assert!(

@@ -63,8 +63,9 @@ fn cycle(c: &mut Criterion) {
         ),
     ];
     for (label, name, interpolation, seq) in cases {
-        let fresh = || Executor::with_interpolation(&p, interpolation).unwrap();
-        let mut exec = fresh();
+        // Built once (construction scans the plan); restarts clone it.
+        let template = Executor::with_interpolation(&p, interpolation).unwrap();
+        let mut exec = template.clone();
         let manifold = matches!(interpolation, Interpolation::Manifold { .. });
         let mut comp: Box<dyn Compensator> = match name {
             "paper" if manifold => {
@@ -79,7 +80,7 @@ fn cycle(c: &mut Criterion) {
                 let tick = exec.step(seq.get(point).copied().unwrap_or(Offset::Missing));
                 if tick.finished {
                     // Start over so every measured cycle is a moving one.
-                    exec = fresh();
+                    exec = template.clone();
                     comp.reset_at_rest(q0);
                 }
                 black_box(comp.update(&tick).ok())

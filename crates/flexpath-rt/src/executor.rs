@@ -208,6 +208,8 @@ pub struct Executor<'p> {
     /// `(s, y, rate)`.
     last_offset: (f64, f64),
     stop_offset: Option<(f64, f64, f64)>,
+    /// Where the q7 look-ahead got to: (the segment's end node, the node, its point).
+    ahead_cache: Option<(u32, u32, f64)>,
     /// The reference of the two previous cycles (backward differences).
     prev_ref: [Joints; 2],
     s_prev: f64,
@@ -373,6 +375,7 @@ impl<'p> Executor<'p> {
             m_to: 0.0,
             last_offset: (g.offset_m(0), 0.0),
             stop_offset: None,
+            ahead_cache: None,
             prev_ref: [q0, q0],
             s_prev: 0.0,
             finished: n == 0,
@@ -611,7 +614,7 @@ impl<'p> Executor<'p> {
     /// The nodes' q7 at path time `s_ahead` (at or after the current segment's start), linear
     /// between nodes, along the chain of successors that keeps the current target's offset;
     /// the last node's q7 beyond the path's end. At most `(s_ahead - s) / dt + 1` look-ups.
-    fn q7_ahead(&self, s_ahead: f64) -> f64 {
+    fn q7_ahead(&mut self, s_ahead: f64) -> f64 {
         let nodes = &self.plan.nodes;
         let dt = self.plan.grid.dt_s;
         let (a, b) = (&nodes[self.from as usize], &nodes[self.to as usize]);
@@ -622,8 +625,12 @@ impl<'p> Executor<'p> {
             return a.q[6] + (b.q[6] - a.q[6]) * u;
         }
         let k = b.k;
-        let mut cur = self.to;
-        let mut at = seg + 1.0;
+        // Continue from where the last look-ahead of this segment got to (the look-ahead
+        // point only moves forward within a segment), or from the segment's end node.
+        let (mut cur, mut at) = match self.ahead_cache {
+            Some((from, node, at)) if from == self.to && at <= x => (node, at),
+            _ => (self.to, seg + 1.0),
+        };
         // Bounded: one step per sampling point up to the path's end.
         for _ in 0..self.plan.n() {
             let next = match self.plan.successor(cur, k) {
@@ -631,6 +638,7 @@ impl<'p> Executor<'p> {
                 None => return nodes[cur as usize].q[6],
             };
             if x < at + 1.0 {
+                self.ahead_cache = Some((self.to, cur, at));
                 let (p, q) = (&nodes[cur as usize], &nodes[next as usize]);
                 return p.q[6] + (q.q[6] - p.q[6]) * (x - at);
             }
@@ -762,10 +770,11 @@ impl<'p> Executor<'p> {
             let left = (path_end - s).max(0.0) / 3.0;
             1.0 / tau.min(left).max(1e-3)
         });
-        let lookahead = self
-            .manifold
-            .as_ref()
-            .map(|_| self.q7_ahead(s + 3.0 / omega));
+        let lookahead = if self.manifold.is_some() {
+            Some(self.q7_ahead(s + 3.0 / omega))
+        } else {
+            None
+        };
         if let Some(m) = &mut self.manifold {
             // q7 through three first-order stages on the path time (exact discretization),
             // fed with the nodes' q7 three time constants ahead (along the chain the current
