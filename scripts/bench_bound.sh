@@ -10,7 +10,7 @@ bin=target/release/flexpath
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 $bin plan --q7-samples 720 --out "$out/p.fxp" > /dev/null
-printf '| random walk, steps up to | seed | max error after 0.3 s [m] | unavoidable (estimate) [m] | ratio | offset velocity step there [m/s] | tool acceleration along the normal there [m/s^2] |\n'
+printf '| random walk, steps up to | seed | max error, steady [m] | unavoidable (estimate) [m] | ratio | offset velocity step there [m/s] | tool acceleration along the normal there [m/s^2] |\n'
 printf '|---|---|---|---|---|---|---|\n'
 for mm in 0.05 0.1 0.15 0.2 0.3 0.5; do
   for seed in 1 2 3; do

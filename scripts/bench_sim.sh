@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Tracking-error table of BENCHMARKS.md: plan H (and a finer q7 grid), simulate each offset
-# kind with both compensators, print max/RMS position error and limit use.
+# Tracking-error table of BENCHMARKS.md: plan H (and H with 0.5 mm offset steps), simulate each
+# offset kind with both compensators and both interpolations, print the distance from the path,
+# the errors and the acceleration p99.
 # Usage: scripts/bench_sim.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -8,8 +9,8 @@ cargo build --release -q -p flexpath-cli
 bin=target/release/flexpath
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
-printf '| plan | offsets | compensator, interpolation | cycles over a limit | max error [m] | RMS error [m] | max error after 0.3 s [m] | max interpolation [m] | p99 compute [us] |\n'
-printf '|---|---|---|---|---|---|---|---|---|\n'
+printf "| plan | offsets | compensator, interpolation | cycles over a limit | max distance from the path, whole run [m] | max error, whole run [m] | max error, steady [m] | p99 qdd/limit | max interpolation [m] | p99 compute [us] |\n"
+printf '|---|---|---|---|---|---|---|---|---|---|\n'
 for cfg in "720 10" "720 40"; do
   set -- $cfg
   m=$1
@@ -33,8 +34,8 @@ s = json.load(open(f))
 step = 40 / (2 * int(o))
 fin = "" if s["finished"] else " (did not finish)"
 print(f"| m = {m}, o = {o} ({step:g} mm steps), d = {d} | {s['offsets']} | {s['compensator']}, {interp}{fin} | "
-      f"{s['cycles_over_limit']} | {s['error']['max_m']:.2e} | {s['error']['rms_m']:.2e} | "
-      f"{s['steady_error']['max_m']:.2e} | {s['interpolation_error']['max_m']:.2e} | {s['compute']['p99_us']:.1f} |")
+      f"{s['cycles_over_limit']} | {s['path_distance']['max_m']:.2e} | {s['error']['max_m']:.2e} | "
+      f"{s['steady_error']['max_m']:.2e} | {s['smoothness']['qdd_p99']:.3f} | {s['interpolation_error']['max_m']:.2e} | {s['compute']['p99_us']:.1f} |")
 PY
     done
   done

@@ -443,12 +443,14 @@ impl Compensator for RuckigCompensator {
                 .current_acceleration
                 .copy_from_slice(&self.output.new_acceleration[..7]);
         } else {
-            // Entering from the pass-through: the stream's differenced state.
+            // Entering from the pass-through: a continuous state consistent with the stream's
+            // samples (backward differences lag the continuous velocity by half a cycle).
             for c in 0..7 {
                 let (q, v, a) = self.stream_state(c);
+                let a = a.clamp(-self.a_max[c], self.a_max[c]);
                 self.input.current_position[c] = q;
-                self.input.current_velocity[c] = v;
-                self.input.current_acceleration[c] = a.clamp(-self.a_max[c], self.a_max[c]);
+                self.input.current_velocity[c] = v + 0.5 * a * CYCLE_S;
+                self.input.current_acceleration[c] = a;
             }
         }
         self.input.target_position.copy_from_slice(&target);
@@ -503,10 +505,26 @@ impl Compensator for RuckigCompensator {
                 });
             }
         }
+        // The robot differences the samples: keep them inside the limits whatever the
+        // continuous plan's sampling does (the same window as the pass-through); where this
+        // changes Ruckig's output, the next cycle starts Ruckig again from the stream.
+        let t0 = CYCLE_S;
         let mut q = [0.0; 7];
-        q.copy_from_slice(&self.output.new_position[..7]);
+        let mut clipped = false;
+        for c in 0..7 {
+            let (q0, v, a) = self.stream_state(c);
+            let (lo, hi) = velocity_bounds(&self.limits, &self.v_max, c, q0);
+            let a_out = ((self.output.new_position[c] - q0) / t0 - v) / t0;
+            let (a_new, v_new) = limited_step(v, a, a_out, (lo, hi), self.a_max[c], self.j_max[c]);
+            clipped |= a_new != a_out;
+            q[c] = if a_new == a_out {
+                self.output.new_position[c]
+            } else {
+                q0 + v_new * t0
+            };
+        }
         self.command(&q);
-        self.continuing = true;
+        self.continuing = !clipped;
         Ok(self.cmd)
     }
 

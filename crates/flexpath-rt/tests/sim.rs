@@ -301,6 +301,19 @@ fn manifold_reference_is_exact_in_cartesian_space_and_tracks_closely() {
     assert_clean(&r, "manifold sine");
     let (cmd, reference) = whole_run_errors(p, &r);
     assert!(reference < 1e-7 && cmd < 5e-5, "{reference:.2e} {cmd:.2e}");
+    // Adversarial offsets on H with Ruckig, both interpolations: within every limit (a Ruckig
+    // plan sampled at 1 ms once broke the jerk limit by 12 % here, before its output was
+    // clipped to the stream's window).
+    for (name, seq) in [
+        ("random", offsets::random(p, p.d, 1)),
+        ("bang", offsets::bang(p)),
+        ("zigzag", offsets::zigzag(p)),
+    ] {
+        for interpolation in [Interpolation::Joint, MANIFOLD] {
+            let r = run_with(p, &seq, "ruckig", interpolation);
+            assert_clean(&r, &format!("H, ruckig, {interpolation:?}, {name}"));
+        }
+    }
 }
 
 #[test]
