@@ -304,6 +304,19 @@ impl Compensator for PaperCompensator {
     }
 }
 
+impl PaperCompensator {
+    /// Takes over a command stream in motion (another compensator faulted): continues from
+    /// `stream`, the state the robot sees (position, backward-difference velocity and
+    /// acceleration), with the robust law until the command is back on the reference.
+    /// Allocation-free.
+    pub fn take_over(&mut self, stream: &Command) {
+        self.cmd = *stream;
+        let before: Joints = std::array::from_fn(|c| stream.q[c] - stream.qd[c] * CYCLE_S);
+        self.ref_prev = [stream.q, before];
+        self.recovering = [true; 7];
+    }
+}
+
 /// Jerk-limited online trajectory generation with the official `ruckig` crate, on top of a
 /// pass-through of the reference.
 ///

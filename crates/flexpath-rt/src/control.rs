@@ -18,7 +18,7 @@ use std::time::Instant;
 use flexpath_core::robot::JointLimits;
 use flexpath_core::Joints;
 
-use crate::compensation::{brake, Command, Compensator};
+use crate::compensation::{brake, Command, Compensator, PaperCompensator, TRACKING_HORIZON_S};
 use crate::executor::{Executor, Offset};
 use crate::monitor::CommandMonitor;
 use crate::sim::{CycleLog, MAX_SETTLE_S};
@@ -168,7 +168,8 @@ pub enum StopReason {
         /// Silence when the stop began, seconds.
         silent_s: f64,
     },
-    /// The compensator faulted; the motion was braked to rest.
+    /// The compensator faulted; the paper compensator took over and the motion came to rest
+    /// along the path.
     Compensator(Error),
     /// The robot reported an error (in words); it stops by itself.
     Robot(String),
@@ -185,7 +186,7 @@ impl std::fmt::Display for StopReason {
                 "offsets stopped arriving ({:.0} ms without one): came to rest",
                 silent_s * 1e3
             ),
-            Self::Compensator(e) => write!(f, "compensator fault ({e}): braked to rest"),
+            Self::Compensator(e) => write!(f, "compensator fault ({e}): came to rest"),
             Self::Robot(e) => write!(f, "robot error: {e}"),
         }
     }
@@ -270,6 +271,11 @@ pub fn run<R: RobotIo>(
     let mut brake_cmd = Command::default();
     let mut lost_cycles = 0u64;
     let mut hold = START_HOLD_CYCLES;
+    // Takes over if the compensator faults (built here, before the loop: nothing is allocated
+    // per cycle).
+    let mut fallback =
+        PaperCompensator::new(limits, compensator.current().q).tracking(TRACKING_HORIZON_S);
+    let mut fallback_active = false;
     let outcome_stop: StopReason = 'run: loop {
         let state = match robot.read() {
             Ok(s) => s,
@@ -329,11 +335,35 @@ pub fn run<R: RobotIo>(
                 brake_cmd = brake(&brake_cmd, limits);
                 brake_cmd
             } else {
-                match compensator.update(&tick) {
+                let active: &mut dyn Compensator = if fallback_active {
+                    &mut fallback
+                } else {
+                    &mut *compensator
+                };
+                match active.update(&tick) {
                     Ok(c) => c,
+                    Err(e) if !fallback_active => {
+                        // The compensator faulted: the paper compensator (which cannot fault)
+                        // takes over from the stream as the robot sees it, and the path rate
+                        // comes to rest along the path.
+                        stopping.get_or_insert(StopReason::Compensator(e));
+                        braking_from_s.get_or_insert(cycle as f64 * CYCLE_S);
+                        exec.request_stop();
+                        mode = StopMode::Path;
+                        fallback.take_over(&stream_state(&monitor));
+                        fallback_active = true;
+                        match fallback.update(&tick) {
+                            Ok(c) => c,
+                            Err(_) => {
+                                mode = StopMode::Joints;
+                                brake_cmd = brake(&stream_state(&monitor), limits);
+                                brake_cmd
+                            }
+                        }
+                    }
                     Err(e) => {
                         // Without a compensator the path cannot be followed: brake every joint.
-                        stopping = Some(StopReason::Compensator(e));
+                        stopping.get_or_insert(StopReason::Compensator(e));
                         mode = StopMode::Joints;
                         braking_from_s.get_or_insert(cycle as f64 * CYCLE_S);
                         brake_cmd = brake(&stream_state(&monitor), limits);
@@ -375,7 +405,12 @@ pub fn run<R: RobotIo>(
                 }
                 continue;
             }
-            if tick.at_rest() && compensator.at_rest(&tick.target) && stream_rest {
+            let active_rest = if fallback_active {
+                fallback.at_rest(&tick.target)
+            } else {
+                compensator.at_rest(&tick.target)
+            };
+            if tick.at_rest() && active_rest && stream_rest {
                 done = true;
                 break;
             }

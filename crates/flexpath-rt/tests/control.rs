@@ -392,3 +392,70 @@ fn live_offsets_are_read_at_the_moment_they_are_used() {
     let rx = rx.hold_newest();
     assert_eq!(rx.current(), Offset::Metres(0.001));
 }
+
+/// A compensator that faults after some cycles (standing in for a Ruckig error).
+struct FaultsAfter {
+    inner: PaperCompensator,
+    cycles: u64,
+    at: u64,
+}
+
+impl Compensator for FaultsAfter {
+    fn update(
+        &mut self,
+        tick: &flexpath_rt::executor::Tick,
+    ) -> Result<flexpath_rt::compensation::Command, flexpath_rt::Error> {
+        self.cycles += 1;
+        if self.cycles >= self.at {
+            return Err(flexpath_rt::Error::Ruckig {
+                code: -100,
+                cycle: self.cycles,
+            });
+        }
+        self.inner.update(tick)
+    }
+    fn current(&self) -> &flexpath_rt::compensation::Command {
+        self.inner.current()
+    }
+    fn name(&self) -> &'static str {
+        "faulty"
+    }
+    fn reset_at_rest(&mut self, q: Joints) {
+        self.inner.reset_at_rest(q);
+    }
+}
+
+#[test]
+fn a_compensator_fault_hands_over_and_stops_along_the_path() {
+    let p = circle_plan();
+    let mut exec = Executor::with_interpolation(p, MANIFOLD).unwrap();
+    let l = *RobotModel::panda().limits();
+    let mut comp = FaultsAfter {
+        inner: PaperCompensator::new(&l, exec.start_q()).tracking(TRACKING_HORIZON_S),
+        cycles: 0,
+        at: 2000,
+    };
+    let mut robot = FollowingRobot::new(exec.start_q());
+    let never = AtomicBool::new(false);
+    let out = control::run(
+        &mut exec,
+        &l,
+        &mut comp,
+        &mut robot,
+        &mut |point: u32, _| Offset::Metres(0.006 * (f64::from(point) * 0.015).sin()),
+        &never,
+        &RunOptions::default(),
+    );
+    assert!(
+        matches!(out.stop, StopReason::Compensator(_)),
+        "{}",
+        out.stop
+    );
+    assert_eq!(out.stop_mode, StopMode::Path);
+    assert_clean_stop(&out);
+    let t_stop = out.braking_from_s.unwrap();
+    assert!((t_stop - 2.0).abs() < 0.01, "{t_stop}");
+    assert!(out.log.last().unwrap().t_s - t_stop < 1.5);
+    let dist = max_distance_from_path(&out, 0.0);
+    assert!(dist < 1e-6, "{dist:.2e} m from the path");
+}
