@@ -19,13 +19,18 @@ run() { # name, then simulate flags
   $bin simulate "$out/H.fxp" --out "$out/$name" --no-plots "$@" > /dev/null
 }
 
+# The offsets of a case: zero, or breathing (+-10 mm at 0.25 Hz, in metres).
+offsets_of() {
+  if [ "$1" = zero ]; then flags=(--offsets zero); else flags=(--offsets sine --amplitude 0.01 --period 4); fi
+}
+
 echo "### Whole runs, from rest to rest"
 echo
 printf '| offsets | compensator | distance from the offset path, whole run [m] (check) | time-indexed error [m] | p99 qdd/limit (check) | p99 qddd/limit (check) | steady p99 qdd / qddd | acceleration sign changes per s (steady) | run - path [s] | cycles over a limit | compute p99 [us] |\n'
 printf '|---|---|---|---|---|---|---|---|---|---|---|\n'
 for off in zero breathing; do
   for comp in paper ruckig; do
-    if [ "$off" = zero ]; then flags=(--offsets zero); else flags=(--offsets sine --amplitude 0.01 --period 4); fi
+    offsets_of "$off"
     run "$off-$comp" "${flags[@]}" --compensator "$comp"
     python3 scripts/motion_check.py "$out/$off-$comp/sim.csv" --json > "$out/check.json"
     python3 - "$off" "$comp" "$out/$off-$comp/summary.json" "$out/check.json" <<'PY'
@@ -48,7 +53,7 @@ printf '| offsets | compensator | stop mode | at rest after [s] (check) | larges
 printf '|---|---|---|---|---|---|---|\n'
 for off in zero breathing; do
   for comp in paper ruckig; do
-    if [ "$off" = zero ]; then flags=(--offsets zero); else flags=(--offsets sine --amplitude 0.01 --period 4); fi
+    offsets_of "$off"
     run "stop-$off-$comp" "${flags[@]}" --compensator "$comp" --stop-at 5
     python3 scripts/motion_check.py "$out/stop-$off-$comp/sim.csv" --stop-at 5 --json > "$out/check.json"
     python3 - "$off" "$comp" "$out/stop-$off-$comp/summary.json" "$out/check.json" <<'PY'
