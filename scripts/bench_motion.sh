@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Motion quality on plan H (the paper circle, dt 10 ms, 720 q7 samples, +-20 mm, o = 10), both
-# compensators, the simulate defaults (manifold interpolation, path-rate ramps): the tables of
-# BENCHMARKS.md "Motion quality at 1 kHz". Each run's figures come from flexpath's summary.json
+# Motion quality on plan H (the paper circle, dt 10 ms, 720 q7 samples, +-20 mm, o = 10; with the
+# default min-motion policy, and as HS with --policy smooth-q7), both compensators, the simulate
+# defaults (manifold interpolation, path-rate ramps): the tables of BENCHMARKS.md "Motion
+# quality at 1 kHz". Each run's figures come from flexpath's summary.json
 # and, independently, from scripts/motion_check.py (its own FK, the analytic circle, backward
 # differences of the CSV's commanded positions).
 # Usage: scripts/bench_motion.sh
@@ -12,11 +13,12 @@ bin=target/release/flexpath
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 $bin plan --q7-samples 720 --out "$out/H.fxp" > /dev/null
+$bin plan --q7-samples 720 --policy smooth-q7 --out "$out/HS.fxp" > /dev/null
 
-run() { # name, then simulate flags
-  local name=$1
-  shift
-  $bin simulate "$out/H.fxp" --out "$out/$name" --no-plots "$@" > /dev/null
+run() { # plan, name, then simulate flags
+  local plan=$1 name=$2
+  shift 2
+  $bin simulate "$out/$plan.fxp" --out "$out/$name" --no-plots "$@" > /dev/null
 }
 
 # The offsets of a case: zero, or breathing (+-10 mm at 0.25 Hz, in metres).
@@ -26,24 +28,26 @@ offsets_of() {
 
 echo "### Whole runs, from rest to rest"
 echo
-printf '| offsets | compensator | distance from the offset path, whole run [m] (check) | time-indexed error [m] | p99 qdd/limit (check) | p99 qddd/limit (check) | steady p99 qdd / qddd | acceleration sign changes per s (steady) | run - path [s] | cycles over a limit | compute p99 [us] |\n'
-printf '|---|---|---|---|---|---|---|---|---|---|---|\n'
+printf '| plan | offsets | compensator | distance from the offset path, whole run [m] (check) | time-indexed error [m] | p99 qdd/limit (check) | p99 qddd/limit (check) | steady p99 qdd / qddd | acceleration sign changes per s (steady) | run - path [s] | cycles over a limit | compute p99 [us] |\n'
+printf '|---|---|---|---|---|---|---|---|---|---|---|---|\n'
+for plan in H HS; do
 for off in zero breathing; do
   for comp in paper ruckig; do
     offsets_of "$off"
-    run "$off-$comp" "${flags[@]}" --compensator "$comp"
-    python3 scripts/motion_check.py "$out/$off-$comp/sim.csv" --json > "$out/check.json"
-    python3 - "$off" "$comp" "$out/$off-$comp/summary.json" "$out/check.json" <<'PY'
+    run "$plan" "$plan-$off-$comp" "${flags[@]}" --compensator "$comp"
+    python3 scripts/motion_check.py "$out/$plan-$off-$comp/sim.csv" --json > "$out/check.json"
+    python3 - "$plan" "$off" "$comp" "$out/$plan-$off-$comp/summary.json" "$out/check.json" <<'PY'
 import json, sys
-off, comp, f, c = sys.argv[1:5]
+plan, off, comp, f, c = sys.argv[1:6]
 s, k = json.load(open(f)), json.load(open(c))
 m = s["smoothness"]
 ch = m["steady_qdd_sign_changes_per_s"]
-print(f"| {off} | {comp} | {s['path_distance']['max_m']:.1e} ({k['max_path_distance_m']:.1e}) | {s['error']['max_m']:.1e} | "
+print(f"| {plan} | {off} | {comp} | {s['path_distance']['max_m']:.1e} ({k['max_path_distance_m']:.1e}) | {s['error']['max_m']:.1e} | "
       f"{m['qdd_p99']:.3f} ({k['qdd_p99']:.3f}) | {m['qddd_p99']:.4f} ({k['qddd_p99']:.4f}) | {m['steady_qdd_p99']:.3f} / {m['steady_qddd_p99']:.4f} | "
       f"{min(ch):.1f}-{max(ch):.1f} | {s['duration']['extra_s']:.3f} | {s['cycles_over_limit']} | {s['compute']['p99_us']:.1f} |")
 PY
   done
+done
 done
 
 echo
@@ -54,7 +58,7 @@ printf '|---|---|---|---|---|---|---|\n'
 for off in zero breathing; do
   for comp in paper ruckig; do
     offsets_of "$off"
-    run "stop-$off-$comp" "${flags[@]}" --compensator "$comp" --stop-at 5
+    run H "stop-$off-$comp" "${flags[@]}" --compensator "$comp" --stop-at 5
     python3 scripts/motion_check.py "$out/stop-$off-$comp/sim.csv" --stop-at 5 --json > "$out/check.json"
     python3 - "$off" "$comp" "$out/stop-$off-$comp/summary.json" "$out/check.json" <<'PY'
 import json, sys
@@ -70,21 +74,23 @@ done
 echo
 echo "### Random walks in metres against the run's own estimate of the unavoidable error"
 echo
-printf '| steps up to | seed | compensator | time-indexed error, steady [m] | distance from the path [m] | offset_bound [m] | error / bound | path distance / bound | cycles over a limit |\n'
-printf '|---|---|---|---|---|---|---|---|---|\n'
+printf '| plan | steps up to | seed | compensator | time-indexed error, steady [m] | distance from the path [m] | offset_bound [m] | error / bound | path distance / bound | cycles over a limit |\n'
+printf '|---|---|---|---|---|---|---|---|---|---|\n'
+for plan in H HS; do
 for mm in 0.1 0.2; do
   for seed in 1 2 3; do
     for comp in paper ruckig; do
-      run "walk-$mm-$seed-$comp" --offsets random-m --step-mm "$mm" --seed "$seed" --compensator "$comp"
-      python3 - "$mm" "$seed" "$comp" "$out/walk-$mm-$seed-$comp/summary.json" <<'PY'
+      run "$plan" "walk-$plan-$mm-$seed-$comp" --offsets random-m --step-mm "$mm" --seed "$seed" --compensator "$comp"
+      python3 - "$plan" "$mm" "$seed" "$comp" "$out/walk-$plan-$mm-$seed-$comp/summary.json" <<'PY'
 import json, sys
-mm, seed, comp, f = sys.argv[1:5]
+plan, mm, seed, comp, f = sys.argv[1:6]
 s = json.load(open(f))
 b = s["offset_bound"]["max_m"]
 e = s["steady_error"]["max_m"]
 d = s["path_distance"]["max_m"]
-print(f"| {mm} mm | {seed} | {comp} | {e:.2e} | {d:.2e} | {b:.2e} | {e / b:.2f} | {d / b:.2f} | {s['cycles_over_limit']} |")
+print(f"| {plan} | {mm} mm | {seed} | {comp} | {e:.2e} | {d:.2e} | {b:.2e} | {e / b:.2f} | {d / b:.2f} | {s['cycles_over_limit']} |")
 PY
     done
   done
+done
 done

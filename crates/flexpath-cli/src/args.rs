@@ -305,6 +305,9 @@ pub(crate) enum PolicyArg {
     MinMotion,
     /// Largest L among successors (the paper's rule).
     MaxL,
+    /// Closest to a smooth q7 schedule through the band of nodes that keep the guarantee,
+    /// then the smallest motion (smoother motion at 1 kHz).
+    SmoothQ7,
 }
 
 #[derive(Debug, Args)]

@@ -211,6 +211,7 @@ pub(crate) fn run_plan(a: &PlanArgs, robot: &RobotModel) -> Result<()> {
         policy: match a.policy {
             PolicyArg::MinMotion => PolicyRule::MinMotion,
             PolicyArg::MaxL => PolicyRule::MaxL,
+            PolicyArg::SmoothQ7 => PolicyRule::SmoothQ7,
         },
         start_q,
     };

@@ -279,6 +279,47 @@ fn on_the_path_at_every_millisecond_and_smooth_with_both_compensators() {
 }
 
 #[test]
+fn the_smooth_q7_policy_meets_the_acceleration_goal_after_the_start_ramp() {
+    // The plan of the other tests with `--policy smooth-q7`: zero and breathing offsets, both
+    // compensators. At path rate 1 the p99 of the largest joint acceleration over its limit
+    // stays within the goal of 0.05 (the min-motion policy: 0.14-0.16 here); the start and
+    // end ramps are not included (BENCHMARKS.md).
+    let model = RobotModel::panda();
+    let path = Path::paper_circle(10.0, 0.01).unwrap();
+    let cfg = PlanConfig {
+        policy: flexpath_core::plan::PolicyRule::SmoothQ7,
+        ..PlanConfig::default()
+    };
+    let p = &plan(&model, &path, &cfg, &mut NoProgress).unwrap().0;
+    let l = *model.limits();
+    for which in ["paper", "ruckig"] {
+        for (name, seq) in [
+            ("zero", offsets::zero(p)),
+            ("breathing", offsets::sine(p, 0.01, 4.0)),
+        ] {
+            let r = run_with(p, &seq, which, MANIFOLD);
+            let what = format!("smooth-q7, {which}, {name}");
+            assert_clean(&r, &what);
+            let (cmd, _) = whole_run_errors(p, &r);
+            assert!(cmd < 5e-5, "{what}: {cmd:.2e} m off the path");
+            let mut steady: Vec<f64> = r
+                .log
+                .iter()
+                .filter(|c| c.rate >= 1.0 - 1e-12)
+                .map(|c| {
+                    (0..7)
+                        .map(|j| c.qdd[j].abs() / l.qdd_max_rad_s2[j])
+                        .fold(0.0, f64::max)
+                })
+                .collect();
+            steady.sort_by(f64::total_cmp);
+            let p99 = steady[((steady.len() - 1) as f64 * 0.99).round() as usize];
+            assert!(p99 < 0.05, "{what}: steady p99 acceleration ratio {p99}");
+        }
+    }
+}
+
+#[test]
 fn manifold_reference_is_exact_in_cartesian_space_and_tracks_closely() {
     // The headline grid H (720 q7 samples): zero offsets and breathing, whole run.
     let model = RobotModel::panda();

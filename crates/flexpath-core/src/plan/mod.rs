@@ -68,6 +68,12 @@ pub enum PolicyRule {
     MinMotion,
     /// The largest `L`, ties broken by the smallest motion (the paper's rule).
     MaxL,
+    /// Closest to a smooth q7 schedule, ties (within a grid step) by the smallest motion: after
+    /// the backward pass, the q7 band of the nodes that keep the guarantee at offset 0 is
+    /// smoothed into one curve (see `policy::smooth_q7_target`), and every successor's cost is
+    /// `((q7' - target) / spacing)^2 + motion`. The q7 a min-motion policy follows hugs an edge
+    /// of that band and so turns where the edge turns; this one runs through it.
+    SmoothQ7,
 }
 
 /// The grid: sampling interval, q7 samples, offsets, and what counts as a node.

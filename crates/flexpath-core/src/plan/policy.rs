@@ -12,7 +12,12 @@ use crate::Joints;
 
 /// The start slot in row `k = 0` of layer 0: the largest `L` (ties: nearest the middle of the
 /// joint ranges), or, with `start_q`, the live node nearest `start_q`.
-fn choose_start(ctx: &GridContext, bw: &Backward, start_q: Option<&Joints>) -> Option<(usize, i8)> {
+fn choose_start(
+    ctx: &GridContext,
+    bw: &Backward,
+    start_q: Option<&Joints>,
+    prefer_q7: Option<f64>,
+) -> Option<(usize, i8)> {
     let kk0 = ctx.spec.offset_steps;
     let lim = &ctx.limits;
     let mid: Joints = std::array::from_fn(|c| 0.5 * (lim.q_min_rad[c] + lim.q_max_rad[c]));
@@ -27,7 +32,11 @@ fn choose_start(ctx: &GridContext, bw: &Backward, start_q: Option<&Joints>) -> O
                 continue;
             }
             let q = bw.live.get(0, cell, b, l0);
-            let dist = ctx.motion(q, start_q.unwrap_or(&mid));
+            let dist = match prefer_q7 {
+                // Among the best starts, the one nearest the smooth schedule's start.
+                Some(t) if start_q.is_none() => (q[6] - t).abs(),
+                _ => ctx.motion(q, start_q.unwrap_or(&mid)),
+            };
             let better = match best {
                 None => true,
                 Some((_, bl, bd)) => {
@@ -93,15 +102,121 @@ impl Candidates {
     }
 }
 
+/// Standard deviation of the Gaussian that smooths the q7 target, seconds of path time.
+const TARGET_SIGMA_S: f64 = 0.5;
+
+/// Zero-phase Gaussian smoothing of `x` (standard deviation `sigma` samples; the ends
+/// reflected).
+fn gaussian_smooth(x: &[f64], sigma: f64) -> Vec<f64> {
+    let n = x.len() as isize;
+    let half = (3.0 * sigma).ceil() as isize;
+    let w: Vec<f64> = (-half..=half)
+        .map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let total: f64 = w.iter().sum();
+    (0..n)
+        .map(|i| {
+            let mut acc = 0.0;
+            for (k, wk) in (-half..=half).zip(&w) {
+                let mut at = i + k;
+                if at < 0 {
+                    at = -at;
+                }
+                if at >= n {
+                    at = 2 * (n - 1) - at;
+                }
+                acc += wk * x[at.clamp(0, n - 1) as usize];
+            }
+            acc / total
+        })
+        .collect()
+}
+
+/// The smooth q7 schedule of [`PolicyRule::SmoothQ7`]: per sampling point, the q7 band of the
+/// slots that keep the guarantee (`L >= d`) at offset 0 (the arc of it that continues the
+/// previous point's); its middle, then alternately smoothed (a Gaussian of
+/// [`TARGET_SIGMA_S`]) and pulled back into the band's inner 60 %, twenty times; the start
+/// pinned to the start node's q7.
+pub(super) fn smooth_q7_target(
+    ctx: &GridContext,
+    bw: &Backward,
+    d: i8,
+    q7_start: Option<f64>,
+) -> Vec<f64> {
+    let kk0 = ctx.spec.offset_steps;
+    let n = ctx.n_points;
+    // Unpinned: the first point's band is that of the whole first layer's arc nearest the
+    // middle of joint 7's range.
+    let mid7 = 0.5 * (ctx.q7_values[0] + ctx.q7_values[ctx.m - 1]);
+    let pin = q7_start.unwrap_or(mid7);
+    let (mut lo, mut hi) = (vec![pin; n], vec![pin; n]);
+    // Per point, the feasible q7 samples form one or more arcs (runs of samples no further
+    // apart than q7 can move in one step); keep the arc nearest the previous point's, so that
+    // the band is one connected tube from the start.
+    let mut prev_mid = pin;
+    let mut arc: Option<(usize, usize)> = None;
+    for i in usize::from(q7_start.is_some())..n {
+        let layer = &bw.l[i];
+        let feasible = |j: usize| {
+            let cell = kk0 * ctx.m + j;
+            layer[cell * B..(cell + 1) * B].iter().any(|&l| l >= d)
+        };
+        let mut best: Option<(usize, usize, f64)> = None;
+        let mut j = 0;
+        while j < ctx.m {
+            if !feasible(j) {
+                j += 1;
+                continue;
+            }
+            // One arc: feasible samples no further apart than q7 moves in one step.
+            let (first, mut last) = (j, j);
+            j += 1;
+            while j < ctx.m && j - last <= ctx.window {
+                if feasible(j) {
+                    last = j;
+                }
+                j += 1;
+            }
+            let (a, b) = (ctx.q7_values[first], ctx.q7_values[last]);
+            let dist = (a - prev_mid).max(prev_mid - b).max(0.0);
+            if best.is_none_or(|(_, _, bd)| dist < bd) {
+                best = Some((first, last, dist));
+            }
+        }
+        if let Some((first, last, _)) = best {
+            arc = Some((first, last));
+        }
+        if let Some((first, last)) = arc {
+            (lo[i], hi[i]) = (ctx.q7_values[first], ctx.q7_values[last]);
+            prev_mid = prev_mid.clamp(lo[i], hi[i]);
+        }
+    }
+    let sigma = (TARGET_SIGMA_S / ctx.spec.dt_s).max(1.0);
+    let inner = |x: f64, i: usize| {
+        let w = hi[i] - lo[i];
+        x.clamp(lo[i] + 0.2 * w, hi[i] - 0.2 * w)
+    };
+    let mut x: Vec<f64> = (0..n).map(|i| 0.5 * (lo[i] + hi[i])).collect();
+    for _ in 0..20 {
+        x = gaussian_smooth(&x, sigma);
+        for (i, v) in x.iter_mut().enumerate() {
+            *v = inner(*v, i);
+        }
+    }
+    x
+}
+
 /// The successor of `node` for next offset row `kp` under `rule`: among the candidates
 /// (`L >= d`) reachable within the velocity limits, the best key. Returns the index into
-/// `cands`.
+/// `cands`. `target_q7`: the smooth schedule's q7 at the next point ([`PolicyRule::SmoothQ7`]).
 fn successor(
     ctx: &GridContext,
     row: &RowCandidates,
     rule: PolicyRule,
     node: &PlanNode,
+    target_q7: f64,
 ) -> Option<usize> {
+    let spacing = ctx.q7_values[1] - ctx.q7_values[0];
     let mut best: Option<(usize, PlanRuleKey)> = None;
     let window = ctx.window_of(node.j as usize);
     for x in row.start[*window.start()] as usize..row.start[window.end() + 1] as usize {
@@ -113,6 +228,10 @@ fn successor(
         let key = match rule {
             PolicyRule::MinMotion => PlanRuleKey(0, motion),
             PolicyRule::MaxL => PlanRuleKey(-i32::from(row.l[x]), motion),
+            PolicyRule::SmoothQ7 => {
+                let off = (q[6] - target_q7) / spacing;
+                PlanRuleKey(0, off * off + motion)
+            }
         };
         if best.as_ref().is_none_or(|(_, k)| key < *k) {
             best = Some((x, key));
@@ -131,7 +250,13 @@ pub(super) fn forward(
     let slots = ctx.layer_slots();
     let n = ctx.n_points - 1;
     let o = ctx.spec.offset_steps as i32;
-    let Some((start_slot, start_l)) = choose_start(ctx, &bw, config.start_q.as_ref()) else {
+    // The smooth schedule's own start (unpinned), to choose the start node by.
+    let prefer_q7 = match config.policy {
+        PolicyRule::SmoothQ7 => smooth_q7_target(ctx, &bw, bw.d_max, None).first().copied(),
+        _ => None,
+    };
+    let Some((start_slot, start_l)) = choose_start(ctx, &bw, config.start_q.as_ref(), prefer_q7)
+    else {
         return Err(PlanError::Internal(
             "no live start node although d_max >= 0".into(),
         ));
@@ -152,6 +277,10 @@ pub(super) fn forward(
     let mut indexed: Vec<usize> = Vec::new();
     let mut layer_begin = 0usize;
     let mut cands = Candidates::default();
+    let target = match config.policy {
+        PolicyRule::SmoothQ7 => smooth_q7_target(ctx, &bw, start_l, Some(nodes[0].q[6])),
+        _ => Vec::new(),
+    };
     progress.start("policy", n as u64);
     for i in 0..n {
         for s in indexed.drain(..) {
@@ -170,7 +299,8 @@ pub(super) fn forward(
                             return Ok(NO_NODE);
                         }
                         let kk = (kp + o) as usize;
-                        successor(ctx, &cands.rows[kk], config.policy, node)
+                        let t = target.get(i + 1).copied().unwrap_or(0.0);
+                        successor(ctx, &cands.rows[kk], config.policy, node, t)
                             .map(|x| ((kk as u32) << 24) | x as u32)
                             .ok_or_else(|| {
                                 PlanError::Internal(format!(

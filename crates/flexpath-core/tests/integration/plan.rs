@@ -224,6 +224,40 @@ fn max_l_policy_keeps_the_guarantee_too() {
 }
 
 #[test]
+fn smooth_q7_policy_keeps_d_and_the_guarantee_and_moves_q7_smoothly() {
+    let smooth = plan_circle(paper_spec(360), PolicyRule::SmoothQ7);
+    let min_motion = plan_circle(paper_spec(360), PolicyRule::MinMotion);
+    verify(&smooth).unwrap();
+    // Any successor with L >= d keeps the guarantee: the same d.
+    assert_eq!(smooth.d, min_motion.d);
+    assert_eq!(smooth.policy, PolicyRule::SmoothQ7);
+    // Along the zero-offset chain, the energy of q7's second differences (how hard it turns):
+    // the smooth schedule turns far less than the min-motion policy, which hugs an edge of the
+    // band of nodes that keep the guarantee.
+    let turns = |p: &flexpath_core::plan::Plan| {
+        let mut q7 = vec![p.nodes[p.start as usize].q[6]];
+        let mut x = p.start;
+        while let Some(next) = p.successor(x, 0) {
+            x = next;
+            q7.push(p.nodes[x as usize].q[6]);
+        }
+        assert_eq!(q7.len(), p.n() + 1);
+        // Every 0.5 s, so that the grid's one-sample staircase does not count.
+        let w: Vec<f64> = q7.iter().step_by(50).copied().collect();
+        w.windows(3)
+            .map(|t| (t[2] - 2.0 * t[1] + t[0]).powi(2))
+            .sum::<f64>()
+    };
+    let (a, b) = (turns(&smooth), turns(&min_motion));
+    assert!(
+        a < 0.25 * b,
+        "smooth {a:.2e} rad^2, min-motion {b:.2e} rad^2"
+    );
+    // Chains converge on the schedule: far fewer distinct nodes are kept.
+    assert!(smooth.nodes.len() * 4 < min_motion.nodes.len());
+}
+
+#[test]
 fn verifier_rejects_corrupted_plans() {
     let good = plan_circle(paper_spec(360), PolicyRule::MinMotion);
     assert!(good.d >= 1);
