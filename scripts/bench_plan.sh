@@ -14,6 +14,7 @@ trap 'rm -rf "$out"' EXIT
 configs=(
   "H|--dt 0.01 --q7-samples 720 --offset-steps 10"
   "H, one branch|--dt 0.01 --q7-samples 720 --offset-steps 10 --branches single"
+  "H, --policy smooth-q7|--dt 0.01 --q7-samples 720 --offset-steps 10 --policy smooth-q7"
   "n x2 (dt 5 ms)|--dt 0.005 --q7-samples 720 --offset-steps 10"
   "n x2 and m x2|--dt 0.005 --q7-samples 1440 --offset-steps 10"
   "m x2 (1440 q7)|--dt 0.01 --q7-samples 1440 --offset-steps 10"
