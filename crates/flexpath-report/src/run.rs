@@ -313,9 +313,9 @@ pub struct RunSummary {
     /// Cycles whose manifold interpolation fell back to the unfiltered q7 or to joint
     /// interpolation.
     pub manifold_fallbacks: u64,
-    /// How far the reference's q7 went from the q7 interpolated between the plan's nodes
-    /// (the smoothing of the manifold interpolation), rad.
-    pub q7_deviation_max_rad: f64,
+    /// How far the reference went from the joint interpolation between the plan's nodes,
+    /// largest over the joints (the smoothing of the manifold interpolation), rad.
+    pub node_deviation_max_rad: f64,
     /// Compute time per cycle (executor, compensator, monitor).
     pub compute: ComputeStats,
     /// The fault that stopped the run, if any.
@@ -500,7 +500,7 @@ pub fn summarize(
         clamps: run.clamps,
         holds: run.holds,
         manifold_fallbacks: run.manifold_fallbacks,
-        q7_deviation_max_rad: run.q7_deviation_max_rad,
+        node_deviation_max_rad: run.node_deviation_max_rad,
         compute: ComputeStats {
             median_us: pick(0.5),
             p99_us: pick(0.99),

@@ -118,7 +118,7 @@ impl BaselineResult {
             violation_cycles: 0,
             fault: None,
             manifold_fallbacks: 0,
-            q7_deviation_max_rad: 0.0,
+            node_deviation_max_rad: 0.0,
             stop_reason: match &self.stop {
                 None => "reached the end of the path".into(),
                 Some(s) => format!(

@@ -185,9 +185,9 @@ pub fn brake(cmd: &Command, limits: &JointLimits) -> Command {
 /// reference itself is not feasible.
 #[derive(Debug, Clone)]
 pub struct PaperCompensator {
-    /// `Some(rho)`: track the per-cycle reference (see [`PaperCompensator::tracking`]);
-    /// `None`: aim at the next sampling point (Algorithm 2).
-    tracking_rho: Option<f64>,
+    /// `Some((rho, horizon_s))`: track the per-cycle reference (see
+    /// [`PaperCompensator::tracking`]); `None`: aim at the next sampling point (Algorithm 2).
+    tracking: Option<(f64, f64)>,
     limits: JointLimits,
     v_max: Joints,
     a_max: Joints,
@@ -203,7 +203,7 @@ impl PaperCompensator {
     /// A compensator at rest at `q0` with the robot's `limits`.
     pub fn new(limits: &JointLimits, q0: Joints) -> Self {
         Self {
-            tracking_rho: None,
+            tracking: None,
             limits: *limits,
             v_max: limits.qd_max_rad_s.map(|v| v * LIMIT_USE),
             a_max: limits.qdd_max_rad_s2.map(|v| v * LIMIT_USE),
@@ -223,7 +223,8 @@ impl PaperCompensator {
     /// [`crate::executor::Interpolation::Manifold`].
     #[must_use]
     pub fn tracking(mut self, horizon_s: f64) -> Self {
-        self.tracking_rho = Some((-CYCLE_S / horizon_s.max(CYCLE_S)).exp());
+        let h = horizon_s.max(CYCLE_S);
+        self.tracking = Some(((-CYCLE_S / h).exp(), h));
         self
     }
 }
@@ -242,8 +243,8 @@ impl Compensator for PaperCompensator {
             let (am, jm) = (self.a_max[c], self.j_max[c]);
             // Velocity bounds here: the constant limit, or the position-dependent one.
             let (v_min, v_max) = velocity_bounds(&self.limits, &self.v_max, c, q);
-            let (a_new, v_new) = match self.tracking_rho {
-                Some(rho) => {
+            let (a_new, v_new) = match self.tracking {
+                Some((rho, horizon)) => {
                     // Errors of the last two commands against their references; the command
                     // before the last is q - v t0 (the stream integrates v).
                     let e1 = q - self.ref_prev[0][c];
@@ -261,13 +262,14 @@ impl Compensator for PaperCompensator {
                         self.recovering[c] = false;
                     }
                     if linear_ok && !self.recovering[c] {
-                        limited_step(v, a, a_lin, (v_min, v_max), am, jm)
+                        // Inside the window: commanded as it is.
+                        (a_lin, v + a_lin * t0)
                     } else {
                         // The reference is not feasible here: the robust law of Algorithm 2
                         // (velocity toward the reference's, without overshoot) until the
                         // command is back on the reference.
-                        let h = -t0 / rho.ln();
-                        let v_des = (tick.qd_ref[c] + (tick.q_ref[c] - q) / h).clamp(v_min, v_max);
+                        let v_des =
+                            (tick.qd_ref[c] + (tick.q_ref[c] - q) / horizon).clamp(v_min, v_max);
                         self.recovering[c] = true;
                         joint_step(v, a, v_des, (v_min, v_max), am, jm)
                     }

@@ -207,9 +207,9 @@ pub struct RunOutcome {
     pub violation_cycles: u64,
     /// Cycles whose manifold interpolation fell back.
     pub manifold_fallbacks: u64,
-    /// How far the reference's q7 went from the nodes' (see
-    /// [`Executor::q7_deviation_max_rad`]), rad.
-    pub q7_deviation_max_rad: f64,
+    /// How far the reference went from the joint interpolation between the nodes, largest over
+    /// the joints (see [`Executor::node_deviation_max_rad`]), rad.
+    pub node_deviation_max_rad: f64,
     /// Time the stop began (the request), seconds, for runs that did not finish the path.
     pub braking_from_s: Option<f64>,
     /// How the motion came to rest.
@@ -448,7 +448,7 @@ pub fn run<R: RobotIo>(
         holds: exec.hold_count(),
         violation_cycles,
         manifold_fallbacks: exec.manifold_fallbacks(),
-        q7_deviation_max_rad: exec.q7_deviation_max_rad(),
+        node_deviation_max_rad: exec.node_deviation_max_rad(),
         braking_from_s,
         stop_mode: mode,
         at_rest_s: cycle as f64 * CYCLE_S,

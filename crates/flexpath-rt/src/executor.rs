@@ -12,7 +12,7 @@
 
 use flexpath_core::ik::FrankaIk;
 use flexpath_core::path::PathSegment;
-use flexpath_core::plan::{Plan, NO_NODE};
+use flexpath_core::plan::Plan;
 use flexpath_core::{Joints, RobotModel};
 
 use crate::timing::{PathTiming, Phase, RateLimits};
@@ -130,7 +130,7 @@ struct ManifoldState {
     /// step (the chain ahead is then no forecast), back in over the look-ahead's length.
     lead_weight: f64,
     fallbacks: u64,
-    q7_deviation_max: f64,
+    node_deviation_max: f64,
 }
 
 /// After a stop request, the offset's rate along the path falls to zero over this much path
@@ -219,43 +219,51 @@ pub struct Executor<'p> {
     holds: u64,
 }
 
-/// The largest joint speed `|dq/ds|` of every joint over the edges leaving the kept nodes of
-/// the layers `layers` (at the path's own rate), rad/s.
-fn joint_speeds(plan: &Plan, layers: std::ops::Range<usize>) -> Joints {
-    let mut v = [0.0f64; 7];
+/// Raises `v` to the joint speeds of the edge from `a` to `b` at the path's own rate, rad/s.
+#[inline]
+fn note_edge_speed(v: &mut Joints, a: &Joints, b: &Joints, dt: f64) {
+    for c in 0..7 {
+        v[c] = v[c].max((b[c] - a[c]).abs() / dt);
+    }
+}
+
+/// The largest joint speed `|dq/ds|` of every joint over the edges leaving the plan's kept
+/// nodes: `(over the layers from `from_layer` on, over all layers)`, rad/s. One pass over the
+/// plan (at construction, not in the 1 kHz loop).
+fn joint_speeds(plan: &Plan, from_layer: usize) -> (Joints, Joints) {
+    let (mut tail, mut all) = ([0.0f64; 7], [0.0f64; 7]);
     let w = (2 * plan.d + 1).max(1) as usize;
     let dt = plan.grid.dt_s;
     for (x, node) in plan.nodes.iter().enumerate() {
-        if !layers.contains(&(node.i as usize)) || node.i as usize >= plan.n() {
+        if node.i as usize >= plan.n() {
             continue;
         }
+        let mut v = [0.0f64; 7];
         for &s in plan.next.get(x * w..(x + 1) * w).unwrap_or(&[]) {
-            if s == NO_NODE {
-                continue;
-            }
             if let Some(b) = plan.nodes.get(s as usize) {
-                for c in 0..7 {
-                    v[c] = v[c].max((b.q[c] - node.q[c]).abs() / dt);
-                }
+                note_edge_speed(&mut v, &node.q, &b.q, dt);
+            }
+        }
+        for c in 0..7 {
+            all[c] = all[c].max(v[c]);
+            if node.i as usize >= from_layer {
+                tail[c] = tail[c].max(v[c]);
             }
         }
     }
-    v
+    (tail, all)
 }
 
 /// The largest joint speed `|dq/ds|` of every joint along the chain of successors from node
 /// `x` that keeps offset index `k`, over at most `segments` segments, rad/s.
 fn chain_speeds(plan: &Plan, mut x: u32, k: i32, segments: usize) -> Joints {
     let mut v = [0.0f64; 7];
-    let dt = plan.grid.dt_s;
     for _ in 0..segments {
         let Some(next) = plan.successor(x, k) else {
             break;
         };
         let (a, b) = (&plan.nodes[x as usize], &plan.nodes[next as usize]);
-        for c in 0..7 {
-            v[c] = v[c].max((b.q[c] - a.q[c]).abs() / dt);
-        }
+        note_edge_speed(&mut v, &a.q, &b.q, plan.grid.dt_s);
         x = next;
     }
     v
@@ -340,18 +348,11 @@ impl<'p> Executor<'p> {
             o.ramp_limit_use,
             o.ramp_max_s,
         );
-        let down = rate_limits(
-            &joint_speeds(plan, n - window..n),
-            model.limits(),
-            o.ramp_limit_use,
-            o.ramp_max_s,
-        );
-        let stop = rate_limits(
-            &joint_speeds(plan, 0..n),
-            model.limits(),
-            o.stop_limit_use,
-            o.stop_max_s,
-        );
+        // The end ramp for every node near the end (refined for the chain followed just before
+        // it begins), stops for every node of the plan.
+        let (near_end, everywhere) = joint_speeds(plan, n - window);
+        let down = rate_limits(&near_end, model.limits(), o.ramp_limit_use, o.ramp_max_s);
+        let stop = rate_limits(&everywhere, model.limits(), o.stop_limit_use, o.stop_max_s);
         let duration = plan.path[n].t_s - plan.path[0].t_s;
         let q0 = plan.nodes[plan.start as usize].q;
         let mut e = Self {
@@ -391,7 +392,7 @@ impl<'p> Executor<'p> {
                 q7: [q0[6]; 3],
                 lead_weight: 1.0,
                 fallbacks: 0,
-                q7_deviation_max: 0.0,
+                node_deviation_max: 0.0,
             });
         }
         Ok(e)
@@ -413,8 +414,8 @@ impl<'p> Executor<'p> {
     /// The largest distance, over the joints, of the reference from the joint interpolation
     /// between the nodes it moves between (manifold interpolation; 0 otherwise), rad: how far
     /// from the plan's nodes the smoothing took the arm.
-    pub fn q7_deviation_max_rad(&self) -> f64 {
-        self.manifold.as_ref().map_or(0.0, |m| m.q7_deviation_max)
+    pub fn node_deviation_max_rad(&self) -> f64 {
+        self.manifold.as_ref().map_or(0.0, |m| m.node_deviation_max)
     }
 
     /// The joint configuration the robot must be at before the first step (the plan's start).
@@ -531,10 +532,8 @@ impl<'p> Executor<'p> {
         // are joined linearly, the least motion between them.
         let (step, step_prev) = (self.y_to - self.y_from, self.y_from - self.y_prev);
         let dt = self.plan.grid.dt_s;
-        if held && self.stop_requested {
-            // Stopping: come to the held offset smoothly (the path rate is falling anyway).
-            self.m_to = 0.0;
-        } else if (step - step_prev).abs() > SMOOTH_OFFSET_ACCEL_M_S2 * dt * dt {
+        // (After a stop request the offset follows its own curve, see `offset_at`.)
+        if (step - step_prev).abs() > SMOOTH_OFFSET_ACCEL_M_S2 * dt * dt {
             self.m_from = step;
             self.m_to = step;
         } else {
@@ -815,11 +814,10 @@ impl<'p> Executor<'p> {
                 tick.q_ref = sol.q;
             }
             // How far the reference is from the joint interpolation between the nodes.
-            let lerp = &lerp_ref;
             let deviation = (0..7)
-                .map(|c| (tick.q_ref[c] - lerp[c]).abs())
+                .map(|c| (tick.q_ref[c] - lerp_ref[c]).abs())
                 .fold(0.0, f64::max);
-            m.q7_deviation_max = m.q7_deviation_max.max(deviation);
+            m.node_deviation_max = m.node_deviation_max.max(deviation);
             let [p1, p2] = self.prev_ref;
             for c in 0..7 {
                 tick.qd_ref[c] = (tick.q_ref[c] - p1[c]) / CYCLE_S;

@@ -70,8 +70,9 @@ pub struct RunResult {
     pub fault: Option<Error>,
     /// Cycles whose manifold interpolation fell back (see [`Interpolation::Manifold`]).
     pub manifold_fallbacks: u64,
-    /// How far the reference's q7 went from the nodes' (manifold interpolation), rad.
-    pub q7_deviation_max_rad: f64,
+    /// How far the reference went from the joint interpolation between the nodes, largest over
+    /// the joints (manifold interpolation), rad.
+    pub node_deviation_max_rad: f64,
     /// Why the run ended, in words.
     pub stop_reason: String,
     /// How it came to rest.
@@ -161,7 +162,7 @@ impl From<RunOutcome> for RunResult {
             holds: out.holds,
             violation_cycles: out.violation_cycles,
             manifold_fallbacks: out.manifold_fallbacks,
-            q7_deviation_max_rad: out.q7_deviation_max_rad,
+            node_deviation_max_rad: out.node_deviation_max_rad,
             stop_reason: out.stop.to_string(),
             stop_mode: out.stop_mode,
             stop_requested_s: out.braking_from_s,

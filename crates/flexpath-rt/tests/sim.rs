@@ -222,11 +222,17 @@ fn whole_run_errors(p: &Plan, r: &sim::RunResult) -> (f64, f64) {
     (cmd, reference)
 }
 
-/// 99th percentiles over the run of `max_j |qdd_j| / limit` and `max_j |qddd_j| / limit`.
-fn smoothness_p99(r: &sim::RunResult) -> (f64, f64) {
+/// 99th percentiles of `max_j |qdd_j| / limit` and `max_j |qddd_j| / limit` over the run, or
+/// over its part at path rate 1 only (`steady`).
+fn smoothness_p99(r: &sim::RunResult, steady: bool) -> (f64, f64) {
     let l = *RobotModel::panda().limits();
+    let cycles: Vec<&sim::CycleLog> = r
+        .log
+        .iter()
+        .filter(|c| !steady || c.rate >= 1.0 - 1e-12)
+        .collect();
     let p99 = |f: &dyn Fn(&sim::CycleLog) -> f64| {
-        let mut v: Vec<f64> = r.log.iter().map(f).collect();
+        let mut v: Vec<f64> = cycles.iter().map(|c| f(c)).collect();
         v.sort_by(f64::total_cmp);
         v[((v.len() - 1) as f64 * 0.99).round() as usize]
     };
@@ -265,7 +271,7 @@ fn on_the_path_at_every_millisecond_and_smooth_with_both_compensators() {
             );
             // The goal: 5e-5 m over the whole run.
             assert!(cmd < 5e-5, "{what}: commands {cmd:.2e} m off the path");
-            let (qdd, qddd) = smoothness_p99(&r);
+            let (qdd, qddd) = smoothness_p99(&r, false);
             // The jerk goal holds (0.02); the acceleration is bounded by how the plan's q7
             // changes along the path and by the start and end ramps (BENCHMARKS.md: 0.22 on
             // this plan, 0.12-0.13 on H; the goal 0.05 is not reached).
@@ -291,7 +297,6 @@ fn the_smooth_q7_policy_meets_the_acceleration_goal_after_the_start_ramp() {
         ..PlanConfig::default()
     };
     let p = &plan(&model, &path, &cfg, &mut NoProgress).unwrap().0;
-    let l = *model.limits();
     for which in ["paper", "ruckig"] {
         for (name, seq) in [
             ("zero", offsets::zero(p)),
@@ -302,18 +307,7 @@ fn the_smooth_q7_policy_meets_the_acceleration_goal_after_the_start_ramp() {
             assert_clean(&r, &what);
             let (cmd, _) = whole_run_errors(p, &r);
             assert!(cmd < 5e-5, "{what}: {cmd:.2e} m off the path");
-            let mut steady: Vec<f64> = r
-                .log
-                .iter()
-                .filter(|c| c.rate >= 1.0 - 1e-12)
-                .map(|c| {
-                    (0..7)
-                        .map(|j| c.qdd[j].abs() / l.qdd_max_rad_s2[j])
-                        .fold(0.0, f64::max)
-                })
-                .collect();
-            steady.sort_by(f64::total_cmp);
-            let p99 = steady[((steady.len() - 1) as f64 * 0.99).round() as usize];
+            let (p99, _) = smoothness_p99(&r, true);
             assert!(p99 < 0.05, "{what}: steady p99 acceleration ratio {p99}");
         }
     }
