@@ -74,7 +74,7 @@ done
 echo
 echo "### Random walks in metres against the run's own estimate of the unavoidable error"
 echo
-printf '| plan | steps up to | seed | compensator | time-indexed error, steady [m] | distance from the path [m] | offset_bound [m] | error / bound | path distance / bound | cycles over a limit |\n'
+printf '| plan | steps up to | seed | compensator | time-indexed error, steady part [m] | distance from the path, whole run [m] | offset_bound [m] | error / bound | path distance / bound | cycles over a limit |\n'
 printf '|---|---|---|---|---|---|---|---|---|---|\n'
 for plan in H HS; do
 for mm in 0.1 0.2; do
