@@ -131,12 +131,14 @@ fn motion_line(s: &RunSummary) -> String {
         _ => format!("DID NOT FINISH ({})", s.stop.reason),
     };
     format!(
-        "{:.1e} m from the offset path over the whole run ({:.1e} m time-indexed, {:.1e} m steady); \
-         p99 qdd/limit {:.3}, qddd/limit {:.3}; {} cycles over a limit; {stop}",
+        "{:.1e} m from the offset path over the whole run (time-indexed {:.1e} m; {:.1e} m at path \
+         rate 1); p99 qdd/limit {:.3} over the whole run ({:.3} at path rate 1), qddd/limit {:.3}; \
+         {} cycles over a limit; {stop}",
         s.path_distance.max_m,
         s.error.max_m,
         s.steady_error.max_m,
         m.qdd_p99,
+        m.steady_qdd_p99,
         m.qddd_p99,
         s.cycles_over_limit
     )
