@@ -283,11 +283,13 @@ pub(crate) struct MapArgs {
     pub(crate) path: PathSelect,
     #[command(flatten)]
     pub(crate) grid: GridArgs,
+    #[command(flatten)]
+    pub(crate) collision: CollisionArgs,
     /// What the colour shows.
     #[arg(long, value_enum, default_value = "branches")]
     pub(crate) color: MapColorArg,
-    /// Directory for the figures.
-    #[arg(long, default_value = "flexpath-map")]
+    /// Directory for the figures (`--out-dir` is the old name).
+    #[arg(long = "out", short, alias = "out-dir", default_value = "flexpath-map")]
     pub(crate) out_dir: PathBuf,
 }
 
@@ -357,6 +359,24 @@ pub(crate) struct GridArgs {
 }
 
 #[derive(Debug, Args)]
+pub(crate) struct CollisionArgs {
+    /// Scene file (TOML or JSON, robot base frame, metres): every node keeps --clearance
+    /// from its objects, and every edge is certified free.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) scene: Option<PathBuf>,
+    /// Clearance every capsule keeps from the scene, metres (Franka's safety distance).
+    #[arg(long, default_value_t = 0.03, value_name = "M")]
+    pub(crate) clearance: f64,
+    /// Do not check self-collision (checked by default for robots with collision geometry).
+    #[arg(long)]
+    pub(crate) no_self_collision: bool,
+    /// Half-width of the certified tube around each edge, rad per joint: the executed motion
+    /// may leave the straight joint segment between two nodes by this much.
+    #[arg(long, default_value_t = 0.002, value_name = "RAD")]
+    pub(crate) tube: f64,
+}
+
+#[derive(Debug, Args)]
 pub(crate) struct PlanArgs {
     #[command(flatten)]
     pub(crate) robot: RobotSelect,
@@ -364,6 +384,8 @@ pub(crate) struct PlanArgs {
     pub(crate) path: PathSelect,
     #[command(flatten)]
     pub(crate) grid: GridArgs,
+    #[command(flatten)]
+    pub(crate) collision: CollisionArgs,
     /// Successor rule.
     #[arg(long, value_enum, default_value = "min-motion")]
     pub(crate) policy: PolicyArg,

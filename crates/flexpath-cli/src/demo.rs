@@ -189,7 +189,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     stages.inc(1);
 
     stages.set_message("feasibility map");
-    let map = plan::feasibility_map(&model, &path, &grid, true, &mut Bar::default())?;
+    let map = plan::feasibility_map(&model, &path, &grid, None, true, &mut Bar::default())?;
     flexpath_report::map::draw_feasibility(
         &map,
         flexpath_report::map::MapColor::L,

@@ -14,8 +14,46 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use crate::args::{
-    BranchesArg, GridArgs, MapArgs, MapColorArg, PathSelect, PlanArgs, PolicyArg, VerifyArgs,
+    BranchesArg, CollisionArgs, GridArgs, MapArgs, MapColorArg, PathSelect, PlanArgs, PolicyArg,
+    VerifyArgs,
 };
+use flexpath_core::collision::scene::Scene;
+use flexpath_core::collision::CollisionOptions;
+use flexpath_core::plan::CollisionSetup;
+
+/// Reads a scene file.
+pub(crate) fn load_scene(path: &FsPath) -> Result<Scene> {
+    let (text, _) = crate::read_text_file(path, "scene file")?;
+    Ok(Scene::parse(&text, &path.display().to_string())?)
+}
+
+/// The collision checking the flags ask for: a scene, and self-collision unless turned off
+/// (for robots with collision geometry); `None` when nothing is checked.
+pub(crate) fn collision_setup(
+    a: &CollisionArgs,
+    robot: &RobotModel,
+) -> Result<Option<CollisionSetup>> {
+    let scene = a.scene.as_deref().map(load_scene).transpose()?;
+    let self_collision = !a.no_self_collision && robot.spec().geometry.is_some();
+    if scene.is_none() && !self_collision {
+        return Ok(None);
+    }
+    if robot.spec().geometry.is_none() {
+        bail!(
+            "--scene needs the robot's collision geometry, but robot `{}` has none (add a [geometry] table with capsules to its robot file; `flexpath robot` prints the built-in one)",
+            robot.name()
+        );
+    }
+    Ok(Some(CollisionSetup {
+        scene,
+        options: CollisionOptions {
+            clearance_m: a.clearance,
+            self_collision,
+            tube_rad: a.tube,
+            ..CollisionOptions::default()
+        },
+    }))
+}
 
 /// A progress bar on stderr (drawn only when stderr is a terminal).
 #[derive(Debug, Default)]
@@ -214,6 +252,7 @@ pub(crate) fn run_plan(a: &PlanArgs, robot: &RobotModel) -> Result<()> {
             PolicyArg::SmoothQ7 => PolicyRule::SmoothQ7,
         },
         start_q,
+        collision: collision_setup(&a.collision, robot)?,
     };
     let mut bar = Bar::default();
     let (plan, stats) = plan::plan(robot, &path, &config, &mut bar)?;
@@ -288,7 +327,8 @@ pub(crate) fn run_map(a: &MapArgs, robot: &RobotModel) -> Result<()> {
     let path = load_path(&a.path, grid.dt_s)?;
     let with_l = matches!(a.color, MapColorArg::L);
     let mut bar = Bar::default();
-    let map = plan::feasibility_map(robot, &path, &grid, with_l, &mut bar)?;
+    let collision = collision_setup(&a.collision, robot)?;
+    let map = plan::feasibility_map(robot, &path, &grid, collision.as_ref(), with_l, &mut bar)?;
     let color = if with_l {
         flexpath_report::map::MapColor::L
     } else {

@@ -18,6 +18,7 @@
 //! # Ok::<(), flexpath_core::Error>(())
 //! ```
 
+pub mod collision;
 pub mod error;
 pub mod ik;
 pub mod kinematics;

@@ -7,6 +7,8 @@
 use nalgebra::{Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::collision::model::franka_arm_geometry;
+use crate::collision::{ArmGeometry, ToolCapsule, ToolGeometry};
 use crate::pose::Pose;
 use crate::{Error, Joints, Result, DOF};
 
@@ -166,6 +168,13 @@ pub struct RobotSpec {
     /// Optional tool: paths are then given for the tool frame instead of the flange.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tool: Option<ToolSpec>,
+    /// The arm's collision capsules (built in for the Franka arms; none: no collision checks).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub geometry: Option<ArmGeometry>,
+    /// The tool's collision geometry: a built-in tool (`builtin = "franka_hand"`) and/or
+    /// capsules in the flange frame, one part of which may be the contact part (a probe tip).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tool_geometry: Option<ToolGeometry>,
 }
 
 /// Precomputed constants of one DH row (the trigonometry of `alpha` done once).
@@ -184,6 +193,7 @@ pub struct RobotModel {
     spec: RobotSpec,
     pub(crate) links: [Link; DOF],
     flange_from_tool: Option<Pose>,
+    tool_capsules: Vec<ToolCapsule>,
 }
 
 /// Franka Emika Panda geometry (modified DH, DESIGN.md section 1; Franka's documentation).
@@ -254,11 +264,48 @@ impl RobotModel {
                 q.to_rotation_matrix(),
             )
         });
+        let mut tool_capsules = Vec::new();
+        if let Some(t) = &spec.tool_geometry {
+            if let Some(b) = &t.builtin {
+                tool_capsules.extend(crate::collision::model::builtin_tool(b).unwrap_or_default());
+            }
+            tool_capsules.extend(t.capsules.iter().cloned());
+        }
         Ok(Self {
             spec,
             links,
             flange_from_tool,
+            tool_capsules,
         })
+    }
+
+    /// The tool's capsules in the flange frame (a built-in tool's included).
+    pub fn tool_capsules(&self) -> &[ToolCapsule] {
+        &self.tool_capsules
+    }
+
+    /// This robot with `tool_geometry` replaced.
+    ///
+    /// # Errors
+    /// [`Error::InvalidModel`] for bad geometry.
+    pub fn with_tool_geometry(&self, tool_geometry: Option<ToolGeometry>) -> Result<Self> {
+        let mut spec = self.spec.clone();
+        spec.tool_geometry = tool_geometry;
+        Self::new(spec)
+    }
+
+    /// This robot carrying a built-in tool (see [`crate::collision::model::BUILTIN_TOOLS`]).
+    ///
+    /// # Panics
+    /// For an unknown name (a programming error; files go through [`RobotModel::with_tool_geometry`]).
+    pub fn with_tool_geometry_builtin(&self, name: &str) -> Self {
+        match self.with_tool_geometry(Some(ToolGeometry {
+            builtin: Some(name.into()),
+            capsules: Vec::new(),
+        })) {
+            Ok(m) => m,
+            Err(e) => panic!("built-in tool `{name}`: {e}"),
+        }
     }
 
     /// The Franka Emika Panda (FER), limits of DESIGN.md section 1.
@@ -278,6 +325,8 @@ impl RobotModel {
                 qd_position_based: None,
             },
             tool: None,
+            geometry: Some(franka_arm_geometry()),
+            tool_geometry: None,
         })
     }
 
@@ -300,6 +349,8 @@ impl RobotModel {
                 qd_position_based: Some(FR3_POSITION_VELOCITY_LIMITS),
             },
             tool: None,
+            geometry: Some(franka_arm_geometry()),
+            tool_geometry: None,
         })
     }
 
@@ -474,6 +525,8 @@ fn validate(spec: &RobotSpec) -> Result<()> {
             }
         }
     }
+    crate::collision::model::validate(spec.geometry.as_ref(), spec.tool_geometry.as_ref())
+        .map_err(|(f, r)| invalid(f, r))?;
     if let Some(t) = &spec.tool {
         if !t.translation_m.iter().all(|v| v.is_finite()) {
             return Err(invalid("tool.translation_m", "must be finite"));

@@ -28,6 +28,10 @@ pub(super) struct LiveStore {
     /// Per layer, the live joint vectors in slot order (one allocation per layer, sized
     /// exactly: no reallocation copies of the whole store).
     pub(super) q: Vec<Vec<Joints>>,
+    /// Per layer, the live nodes' collision records (`rec_len` each, same order; empty
+    /// without collision checking).
+    pub(super) rec: Vec<Vec<u16>>,
+    rec_len: usize,
     /// Per layer and cell (`n_points * cells` entries), the index in the layer's `q` of the
     /// cell's first live node.
     cell_start: Vec<u32>,
@@ -39,6 +43,8 @@ impl LiveStore {
         let cells = ctx.n_offsets * ctx.m;
         Self {
             q: vec![Vec::new(); ctx.n_points],
+            rec: vec![Vec::new(); ctx.n_points],
+            rec_len: ctx.rec_len,
             cell_start: vec![0; ctx.n_points * cells],
             cells,
         }
@@ -49,19 +55,24 @@ impl LiveStore {
     fn push_layer(&mut self, i: usize, layer: &Layer, l: &[i8]) {
         let base = i * self.cells;
         let live = l.iter().filter(|&&v| v >= 0).count();
+        let rl = self.rec_len;
         let mut q = Vec::with_capacity(live);
+        let mut rec = Vec::with_capacity(live * rl);
         for cell in 0..self.cells {
             self.cell_start[base + cell] = q.len() as u32;
             let mut mask = layer.mask[cell];
             while mask != 0 {
                 let b = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
-                if l[cell * B + b] >= 0 {
-                    q.push(layer.q[cell * B + b]);
+                let slot = cell * B + b;
+                if l[slot] >= 0 {
+                    q.push(layer.q[slot]);
+                    rec.extend_from_slice(&layer.rec[slot * rl..(slot + 1) * rl]);
                 }
             }
         }
         self.q[i] = q;
+        self.rec[i] = rec;
     }
 
     /// Index in [`LiveStore::layer_q`] of the first live node of `cell` in layer `i`.
@@ -75,16 +86,30 @@ impl LiveStore {
         &self.q[i]
     }
 
-    /// The joint vector of slot `(cell, b)` of layer `i`, which must be live; `l_layer` is
-    /// the layer's `L` row.
+    /// The collision record of the live node at index `at` of layer `i` (empty without
+    /// collision checking).
     #[inline]
-    pub(super) fn get(&self, i: usize, cell: usize, b: usize, l_layer: &[i8]) -> &Joints {
+    pub(super) fn rec_at(&self, i: usize, at: usize) -> &[u16] {
+        &self.rec[i][at * self.rec_len..(at + 1) * self.rec_len]
+    }
+
+    /// The index in the layer's store of slot `(cell, b)` of layer `i`, which must be live;
+    /// `l_layer` is the layer's `L` row.
+    #[inline]
+    pub(super) fn index(&self, i: usize, cell: usize, b: usize, l_layer: &[i8]) -> usize {
         let start = self.cell_start[i * self.cells + cell] as usize;
         let before = l_layer[cell * B..cell * B + b]
             .iter()
             .filter(|&&v| v >= 0)
             .count();
-        &self.q[i][start + before]
+        start + before
+    }
+
+    /// The joint vector of slot `(cell, b)` of layer `i`, which must be live; `l_layer` is
+    /// the layer's `L` row.
+    #[inline]
+    pub(super) fn get(&self, i: usize, cell: usize, b: usize, l_layer: &[i8]) -> &Joints {
+        &self.q[i][self.index(i, cell, b, l_layer)]
     }
 }
 
@@ -92,9 +117,11 @@ impl LiveStore {
 /// nodes of offset row `kp` of the next layer; `-1` if there is none. The scan stops as soon
 /// as a successor reaches `cap`: the caller only uses the value through a minimum with it.
 #[inline]
+#[allow(clippy::too_many_arguments)]
 fn best_successor(
     ctx: &GridContext,
     q: &Joints,
+    rq: &[u16],
     kp: usize,
     j: usize,
     next: &Layer,
@@ -110,7 +137,7 @@ fn best_successor(
             mask &= mask - 1;
             let slot = cell * B + b;
             let lp = l_next[slot];
-            if lp > best && ctx.edge_ok(q, &next.q[slot]) {
+            if lp > best && ctx.edge_ok(q, rq, &next.q[slot], ctx.rec(&next.rec, slot)) {
                 best = lp;
                 if best >= cap {
                     return cap;
@@ -124,8 +151,16 @@ fn best_successor(
 /// `L` of a node with joints `q` at offset row `kk`, q7 sample `j` (DESIGN.md section 4):
 /// `-1` if no live successor at the same offset, else the largest `t <= D` with
 /// `min over k' in [k - t, k + t] of B(k') >= t`, scanning `t` upwards.
-fn node_l(ctx: &GridContext, q: &Joints, kk: usize, j: usize, next: &Layer, l_next: &[i8]) -> i8 {
-    let b0 = best_successor(ctx, q, kk, j, next, l_next, ctx.d_sat);
+fn node_l(
+    ctx: &GridContext,
+    q: &Joints,
+    rq: &[u16],
+    kk: usize,
+    j: usize,
+    next: &Layer,
+    l_next: &[i8],
+) -> i8 {
+    let b0 = best_successor(ctx, q, rq, kk, j, next, l_next, ctx.d_sat);
     if b0 < 0 {
         return -1;
     }
@@ -135,13 +170,31 @@ fn node_l(ctx: &GridContext, q: &Joints, kk: usize, j: usize, next: &Layer, l_ne
         let tn = t + 1;
         let step = tn as usize;
         if kk >= step {
-            run_min = run_min.min(best_successor(ctx, q, kk - step, j, next, l_next, run_min));
+            run_min = run_min.min(best_successor(
+                ctx,
+                q,
+                rq,
+                kk - step,
+                j,
+                next,
+                l_next,
+                run_min,
+            ));
             if run_min < tn {
                 return t;
             }
         }
         if kk + step < ctx.n_offsets {
-            run_min = run_min.min(best_successor(ctx, q, kk + step, j, next, l_next, run_min));
+            run_min = run_min.min(best_successor(
+                ctx,
+                q,
+                rq,
+                kk + step,
+                j,
+                next,
+                l_next,
+                run_min,
+            ));
         }
         if run_min < tn {
             return t;
@@ -160,6 +213,56 @@ fn hint(reason: super::NoNodeReason) -> &'static str {
         }
         NearSingular => "a lower --singularity-threshold (0 disables the filter), or a path away from singular configurations",
         OtherBranch => "--branches all, or another --branch",
+        Collision => {
+            "a smaller --clearance, moving the path or the objects apart, or a smaller offset range; `flexpath map --scene FILE` shows where collisions remove nodes"
+        }
+    }
+}
+
+/// For a row of cells removed by collision: the solution closest to free and what blocks it.
+fn collision_detail(ctx: &GridContext, i: usize, kk: usize) -> String {
+    let Some(checker) = &ctx.checker else {
+        return String::new();
+    };
+    let pose = ctx.points[i].adjusted(ctx.offsets_m[kk]);
+    let mut best: Option<(f64, f64, String, Vec<crate::collision::Contact>)> = None;
+    for &q7 in &ctx.q7_values {
+        for s in &ctx.ik.solve_near_unchecked(&pose, q7, 0.0) {
+            if !ctx.limits.contains(&s.q) {
+                continue;
+            }
+            let t = ctx.spec.singularity_threshold;
+            if t > 0.0 && s.factors.min() < t {
+                continue;
+            }
+            let contacts = checker.contacts(&s.q);
+            let Some(worst) = contacts.first() else {
+                continue;
+            };
+            let short = worst.keep_m - worst.distance_m;
+            if best.as_ref().is_none_or(|b| short < b.0) {
+                best = Some((short, q7, s.branch.label().to_string(), contacts));
+            }
+        }
+    }
+    match best {
+        None => String::new(),
+        Some((_, q7, branch, contacts)) => {
+            let list: Vec<String> = contacts
+                .iter()
+                .take(3)
+                .map(|c| {
+                    format!(
+                        "{} at {:.4} m (must keep {:.3} m)",
+                        c.what, c.distance_m, c.keep_m
+                    )
+                })
+                .collect();
+            format!(
+                "\n  Closest to free: q7 = {q7:.4} rad, branch {branch}: {}",
+                list.join("; ")
+            )
+        }
     }
 }
 
@@ -171,6 +274,11 @@ fn no_node(ctx: &GridContext, i: usize, classes: &[CellClass]) -> Option<PlanErr
             k: ctx.k_of(kk),
             offset_mm: ctx.offsets_m[kk] * 1e3,
             reason,
+            detail: if reason == super::NoNodeReason::Collision {
+                collision_detail(ctx, i, kk)
+            } else {
+                String::new()
+            },
             hint: hint(reason),
         })
     })
@@ -233,7 +341,9 @@ pub(super) fn backward(
             while mask != 0 {
                 let b = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
-                out[b] = node_l(ctx, &cur_ref.q[cell * B + b], kk, j, next_ref, l_next);
+                let slot = cell * B + b;
+                let rq = ctx.rec(&cur_ref.rec, slot);
+                out[b] = node_l(ctx, &cur_ref.q[slot], rq, kk, j, next_ref, l_next);
             }
         });
         dp_time += t_dp.elapsed().as_secs_f64();
@@ -279,33 +389,37 @@ fn first_failure(ctx: &GridContext, i: usize, mut err: PlanError) -> PlanError {
 fn diagnose_no_plan(ctx: &GridContext, layer0: &Layer) -> PlanError {
     let kk0 = ctx.spec.offset_steps;
     let m = ctx.m;
-    // reach[j]: joint vectors reachable at q7 sample j.
-    let mut reach: Vec<Vec<Joints>> = vec![Vec::new(); m];
+    let rl = ctx.rec_len;
+    // reach[j]: joint vectors (and collision records) reachable at q7 sample j.
+    let mut reach: Vec<Vec<(Joints, Vec<u16>)>> = vec![Vec::new(); m];
     for j in 0..m {
         let cell = kk0 * m + j;
         for b in 0..B {
             if layer0.mask[cell] & (1 << b) != 0 {
-                reach[j].push(layer0.q[cell * B + b]);
+                let slot = cell * B + b;
+                reach[j].push((layer0.q[slot], ctx.rec(&layer0.rec, slot).to_vec()));
             }
         }
     }
     let mut q = [[0.0; 7]; B];
+    let mut rec = vec![0u16; B * rl];
     for i in 0..ctx.n_points - 1 {
-        let mut next: Vec<Vec<Joints>> = vec![Vec::new(); m];
+        let mut next: Vec<Vec<(Joints, Vec<u16>)>> = vec![Vec::new(); m];
         let mut nodes_next = 0;
         for jp in 0..m {
-            let (mask, _) = ctx.eval_cell(i + 1, kk0, jp, &mut q);
+            let (mask, _) = ctx.eval_cell(i + 1, kk0, jp, &mut q, &mut rec);
             for b in 0..B {
                 if mask & (1 << b) == 0 {
                     continue;
                 }
                 nodes_next += 1;
                 let cand = q[b];
+                let rc = &rec[b * rl..(b + 1) * rl];
                 if ctx
                     .window_of(jp)
-                    .any(|j| reach[j].iter().any(|r| ctx.edge_ok(r, &cand)))
+                    .any(|j| reach[j].iter().any(|(r, rr)| ctx.edge_ok(r, rr, &cand, rc)))
                 {
-                    next[jp].push(cand);
+                    next[jp].push((cand, rc.to_vec()));
                 }
             }
         }

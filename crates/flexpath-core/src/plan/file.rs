@@ -20,7 +20,7 @@
 use nalgebra::{Matrix3, Rotation3, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::{EnforcedLimits, GridSpec, Plan, PlanNode, PolicyRule, NO_NODE};
+use super::{EnforcedLimits, GridSpec, Plan, PlanCollision, PlanNode, PolicyRule, NO_NODE};
 use crate::path::PathPoint;
 use crate::pose::{pose_to_row_major, Pose};
 use crate::robot::{RobotModel, RobotSpec};
@@ -59,6 +59,9 @@ pub struct PlanHeader {
     pub n_next: u64,
     /// q7 samples, rad.
     pub q7_values_rad: Vec<f64>,
+    /// The collision checking the plan was made with (absent: joint limits only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub collision: Option<PlanCollision>,
 }
 
 /// Why a plan file cannot be used.
@@ -108,6 +111,7 @@ impl Plan {
             n_nodes: self.nodes.len() as u64,
             n_next: self.next.len() as u64,
             q7_values_rad: self.q7_values_rad.clone(),
+            collision: self.collision.clone(),
         }
     }
 
@@ -265,7 +269,12 @@ impl Plan {
             start: header.start,
             nodes,
             next,
+            collision: header.collision,
         };
+        if let Some(c) = &plan.collision {
+            c.setup()
+                .map_err(|e| corrupt(format!("its scene does not validate: {e}")))?;
+        }
         plan.check_structure()?;
         Ok(plan)
     }

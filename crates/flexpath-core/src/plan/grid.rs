@@ -3,6 +3,7 @@
 use rayon::prelude::*;
 
 use super::{Branches, EnforcedLimits, GridSpec, NoNodeReason, PlanError};
+use crate::collision::Checker;
 use crate::ik::FrankaIk;
 use crate::path::{Path, PathPoint};
 use crate::robot::RobotModel;
@@ -32,10 +33,19 @@ pub(super) struct GridContext {
     pub(super) m: usize,
     /// `D = 2o`.
     pub(super) d_sat: i8,
+    /// Collision checking, if the plan has any.
+    pub(super) checker: Option<Checker>,
+    /// Entries of a node's collision record (0 without collision checking).
+    pub(super) rec_len: usize,
 }
 
 impl GridContext {
-    pub(super) fn new(model: &RobotModel, path: &Path, spec: &GridSpec) -> Result<Self, PlanError> {
+    pub(super) fn new(
+        model: &RobotModel,
+        path: &Path,
+        spec: &GridSpec,
+        checker: Option<Checker>,
+    ) -> Result<Self, PlanError> {
         let ik = FrankaIk::new(model)?.with_near_singular_threshold(spec.singularity_threshold);
         let limits = EnforcedLimits::new(model, spec);
         let dt = spec.dt_s;
@@ -81,7 +91,15 @@ impl GridContext {
             q7_values,
             limits,
             d_sat: (2 * o) as i8,
+            rec_len: checker.as_ref().map_or(0, Checker::record_len),
+            checker,
         })
+    }
+
+    /// The collision record of slot `slot` in a layer's record array.
+    #[inline]
+    pub(super) fn rec<'a>(&self, recs: &'a [u16], slot: usize) -> &'a [u16] {
+        &recs[slot * self.rec_len..(slot + 1) * self.rec_len]
     }
 
     /// Slots per layer.
@@ -95,9 +113,20 @@ impl GridContext {
     }
 
     /// Whether an edge from `a` (at one sampling point) to `b` (at the next) respects the
-    /// velocity limits, the position-dependent ones included.
+    /// velocity limits, the position-dependent ones included, and (with collision checking;
+    /// `ra`, `rb` are the nodes' records) is certified collision-free.
     #[inline(always)]
-    pub(super) fn edge_ok(&self, a: &Joints, b: &Joints) -> bool {
+    pub(super) fn edge_ok(&self, a: &Joints, ra: &[u16], b: &Joints, rb: &[u16]) -> bool {
+        self.edge_in_limits(a, b)
+            && self
+                .checker
+                .as_ref()
+                .is_none_or(|c| c.edge_ok(a, ra, b, rb))
+    }
+
+    /// The velocity part of [`GridContext::edge_ok`].
+    #[inline(always)]
+    pub(super) fn edge_in_limits(&self, a: &Joints, b: &Joints) -> bool {
         let mut ok = true;
         for c in 0..7 {
             ok &= (a[c] - b[c]).abs() <= self.step_max[c];
@@ -126,14 +155,16 @@ impl GridContext {
         j.saturating_sub(self.window)..=(j + self.window).min(self.m - 1)
     }
 
-    /// Evaluates one cell: writes the node joint vectors into `q` (8 slots) and returns the
-    /// branch mask plus the diagnostic class of the cell.
+    /// Evaluates one cell: writes the node joint vectors into `q` (8 slots) and their
+    /// collision records into `rec` (8 records) and returns the branch mask plus the
+    /// diagnostic class of the cell.
     pub(super) fn eval_cell(
         &self,
         i: usize,
         kk: usize,
         j: usize,
         q: &mut [Joints],
+        rec: &mut [u16],
     ) -> (u8, CellClass) {
         let pose = self.points[i].adjusted(self.offsets_m[kk]);
         // Poses were validated once in `new`; q7 samples lie inside joint 7's limits.
@@ -157,6 +188,14 @@ impl GridContext {
                 }
             }
             let b = s.branch.id() as usize;
+            if let Some(checker) = &self.checker {
+                let r = checker.record(&s.q);
+                if !checker.free(&r) {
+                    class = class.max(CellClass::Collision);
+                    continue;
+                }
+                checker.encode_record(&r, &mut rec[b * self.rec_len..(b + 1) * self.rec_len]);
+            }
             q[b] = s.q;
             mask |= 1 << b;
             class = CellClass::Node;
@@ -172,6 +211,7 @@ pub(super) enum CellClass {
     OutsideLimits,
     NearSingular,
     OtherBranch,
+    Collision,
     Node,
 }
 
@@ -182,6 +222,7 @@ impl CellClass {
             Self::OutsideLimits => Some(NoNodeReason::OutsideLimits),
             Self::NearSingular => Some(NoNodeReason::NearSingular),
             Self::OtherBranch => Some(NoNodeReason::OtherBranch),
+            Self::Collision => Some(NoNodeReason::Collision),
             Self::Node => None,
         }
     }
@@ -193,6 +234,10 @@ impl CellClass {
 pub(super) struct Layer {
     pub(super) q: Vec<Joints>,
     pub(super) mask: Vec<u8>,
+    /// Collision records, `rec_len` per slot (empty without collision checking).
+    pub(super) rec: Vec<u16>,
+    /// The class of each cell after the last [`Layer::eval`].
+    pub(super) class: Vec<CellClass>,
 }
 
 impl Layer {
@@ -200,6 +245,8 @@ impl Layer {
         Self {
             q: vec![[0.0; 7]; ctx.layer_slots()],
             mask: vec![0; ctx.n_offsets * ctx.m],
+            rec: vec![0; ctx.layer_slots() * ctx.rec_len],
+            class: Vec::new(),
         }
     }
 
@@ -211,20 +258,36 @@ impl Layer {
     /// Evaluates every cell of layer `i` in parallel; returns the best class per offset row.
     pub(super) fn eval(&mut self, ctx: &GridContext, i: usize) -> Vec<CellClass> {
         let m = ctx.m;
-        let classes: Vec<CellClass> = self
-            .q
-            .par_chunks_mut(B)
-            .zip(self.mask.par_iter_mut())
-            .enumerate()
-            .map(|(cell, (q, mask))| {
-                let (mk, class) = ctx.eval_cell(i, cell / m, cell % m, q);
-                *mask = mk;
-                class
-            })
-            .collect();
-        classes
+        let rl = (ctx.rec_len * B).max(1);
+        let classes: Vec<CellClass> = if ctx.rec_len > 0 {
+            self.q
+                .par_chunks_mut(B)
+                .zip(self.mask.par_iter_mut())
+                .zip(self.rec.par_chunks_mut(rl))
+                .enumerate()
+                .map(|(cell, ((q, mask), rec))| {
+                    let (mk, class) = ctx.eval_cell(i, cell / m, cell % m, q, rec);
+                    *mask = mk;
+                    class
+                })
+                .collect()
+        } else {
+            self.q
+                .par_chunks_mut(B)
+                .zip(self.mask.par_iter_mut())
+                .enumerate()
+                .map(|(cell, (q, mask))| {
+                    let (mk, class) = ctx.eval_cell(i, cell / m, cell % m, q, &mut []);
+                    *mask = mk;
+                    class
+                })
+                .collect()
+        };
+        let rows = classes
             .chunks(m)
             .map(|row| row.iter().copied().max().unwrap_or(CellClass::NoIk))
-            .collect()
+            .collect();
+        self.class = classes;
+        rows
     }
 }

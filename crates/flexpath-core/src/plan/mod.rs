@@ -27,6 +27,8 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
+use crate::collision::scene::{Scene, SceneError, SceneSpec};
+use crate::collision::{Checker, CollisionOptions};
 use crate::ik::Branch;
 use crate::path::{Path, PathPoint};
 use crate::robot::{PositionVelocityLimit, RobotModel, RobotSpec};
@@ -191,6 +193,77 @@ pub struct PlanConfig {
     pub policy: PolicyRule,
     /// If given, the start is the node at point 0, offset 0 nearest this configuration.
     pub start_q: Option<Joints>,
+    /// Collision checking (none: joint limits only, as in the paper).
+    pub collision: Option<CollisionSetup>,
+}
+
+/// What a plan is checked against besides the joint limits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CollisionSetup {
+    /// The scene (none: self-collision only).
+    pub scene: Option<Scene>,
+    /// Clearance, self-collision, tube.
+    pub options: CollisionOptions,
+}
+
+impl CollisionSetup {
+    /// The checker for `model`.
+    ///
+    /// # Errors
+    /// [`PlanError::InvalidSpec`] when the robot has no geometry or an option is invalid.
+    pub fn checker(&self, model: &RobotModel) -> Result<Checker, PlanError> {
+        Checker::new(model, self.scene.as_ref(), self.options).map_err(|e| PlanError::InvalidSpec {
+            field: "collision",
+            reason: e.to_string(),
+        })
+    }
+
+    /// What a plan file records of it.
+    pub fn record(&self) -> PlanCollision {
+        PlanCollision {
+            options: self.options,
+            scene: self.scene.as_ref().map(|s| s.spec().clone()),
+            scene_checksum: self.scene.as_ref().map(Scene::checksum),
+        }
+    }
+}
+
+/// The collision checking a plan was made with (kept in plan files).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanCollision {
+    /// Clearance, self-collision, tube.
+    pub options: CollisionOptions,
+    /// The scene, as parsed.
+    pub scene: Option<SceneSpec>,
+    /// The scene's checksum ([`Scene::checksum`]).
+    pub scene_checksum: Option<u32>,
+}
+
+impl PlanCollision {
+    /// The setup again (the scene re-validated).
+    ///
+    /// # Errors
+    /// The scene's error (a plan file whose scene does not validate).
+    pub fn setup(&self) -> Result<CollisionSetup, SceneError> {
+        let scene = match &self.scene {
+            Some(spec) => Some(Scene::from_spec(spec.clone(), "the plan file's scene")?),
+            None => None,
+        };
+        if let (Some(s), Some(c)) = (&scene, self.scene_checksum) {
+            if s.checksum() != c {
+                return Err(SceneError {
+                    file: "the plan file's scene".into(),
+                    place: "checksum".into(),
+                    reason: format!("{:08x} recorded, {:08x} computed", c, s.checksum()),
+                });
+            }
+        }
+        Ok(CollisionSetup {
+            scene,
+            options: self.options,
+        })
+    }
 }
 
 /// The limits the DP actually enforces (after braking margins and velocity scaling).
@@ -329,6 +402,8 @@ pub struct Plan {
     /// Successors: node `x` of a layer before the last has `2d + 1` entries starting at
     /// `x * (2d + 1)`, for `k' = k - d ..= k + d`; [`NO_NODE`] where `k'` is outside `-o..=o`.
     pub next: Vec<u32>,
+    /// The collision checking it was made with (none: joint limits only).
+    pub collision: Option<PlanCollision>,
 }
 
 impl Plan {
@@ -393,7 +468,7 @@ pub enum PlanError {
     /// Some sampling point has no node at some offset.
     #[error(
         "no IK node at sampling point {i} (t = {t_s:.3} s), offset index {k} ({offset_mm:+.2} mm): \
-         {reason}.\n  Try: {hint}\n  See `flexpath map` for where IK exists over (t, q7) and (t, y, q7)."
+         {reason}.{detail}\n  Try: {hint}\n  See `flexpath map` for where IK exists over (t, q7) and (t, y, q7)."
     )]
     NoNode {
         /// Sampling point.
@@ -406,6 +481,8 @@ pub enum PlanError {
         offset_mm: f64,
         /// Which filter removed every solution.
         reason: NoNodeReason,
+        /// For collisions: what blocks the cell closest to free (empty otherwise).
+        detail: String,
         /// What to change.
         hint: &'static str,
     },
@@ -441,6 +518,8 @@ pub enum NoNodeReason {
     NearSingular,
     /// Solutions exist only on branches excluded by `--branches single`.
     OtherBranch,
+    /// Every remaining solution collides with the scene or itself.
+    Collision,
 }
 
 impl std::fmt::Display for NoNodeReason {
@@ -452,6 +531,9 @@ impl std::fmt::Display for NoNodeReason {
             }
             Self::NearSingular => "IK solutions inside the limits exist only near singularities",
             Self::OtherBranch => "IK solutions exist only on branches other than the selected one",
+            Self::Collision => {
+                "every remaining IK solution comes closer to the scene than the clearance or collides with itself"
+            }
         })
     }
 }
@@ -523,7 +605,11 @@ pub fn plan(
         }
     }
     let path = path.resample(config.grid.dt_s)?;
-    let ctx = grid::GridContext::new(model, &path, &config.grid)?;
+    let checker = match &config.collision {
+        Some(c) => Some(c.checker(model)?),
+        None => None,
+    };
+    let ctx = grid::GridContext::new(model, &path, &config.grid, checker)?;
     let mut stats = PlanStats {
         grid_cells: (ctx.n_points * ctx.n_offsets * ctx.m) as u64,
         ..PlanStats::default()
@@ -556,6 +642,9 @@ pub struct FeasibilityMap {
     /// Largest `L` over the cell's branches (`-1`: no node or no guarantee), same indexing;
     /// present when requested.
     pub max_l: Option<Vec<i8>>,
+    /// Cells without a node whose IK solutions passed every other filter but collide (same
+    /// indexing; all false without collision checking).
+    pub collision_removed: Vec<bool>,
 }
 
 impl FeasibilityMap {
@@ -576,14 +665,20 @@ pub fn feasibility_map(
     model: &RobotModel,
     path: &Path,
     spec: &GridSpec,
+    collision: Option<&CollisionSetup>,
     with_l: bool,
     progress: &mut dyn Progress,
 ) -> Result<FeasibilityMap, PlanError> {
     spec.validate()?;
     let path = path.resample(spec.dt_s)?;
-    let ctx = grid::GridContext::new(model, &path, spec)?;
+    let checker = match collision {
+        Some(c) => Some(c.checker(model)?),
+        None => None,
+    };
+    let ctx = grid::GridContext::new(model, &path, spec, checker)?;
     let cells = ctx.n_offsets * ctx.m;
     let mut branch_count = Vec::with_capacity(ctx.n_points * cells);
+    let mut collision_removed = Vec::with_capacity(ctx.n_points * cells);
     let mut max_l = None;
     if with_l {
         let mut stats = PlanStats::default();
@@ -603,6 +698,7 @@ pub fn feasibility_map(
     for i in 0..ctx.n_points {
         layer.eval(&ctx, i);
         branch_count.extend(layer.mask.iter().map(|m| m.count_ones() as u8));
+        collision_removed.extend(layer.class.iter().map(|c| *c == grid::CellClass::Collision));
         progress.advance((i + 1) as u64);
     }
     progress.finish();
@@ -612,5 +708,6 @@ pub fn feasibility_map(
         q7_values_rad: ctx.q7_values.clone(),
         branch_count,
         max_l,
+        collision_removed,
     })
 }

@@ -63,6 +63,8 @@ struct RowCandidates {
     slot: Vec<u32>,
     l: Vec<i8>,
     q: Vec<Joints>,
+    /// Collision records, `rec_len` per candidate.
+    rec: Vec<u16>,
 }
 
 /// The candidates of one layer, row by row (filled in parallel).
@@ -81,6 +83,7 @@ impl Candidates {
             row.slot.clear();
             row.l.clear();
             row.q.clear();
+            row.rec.clear();
             for j in 0..ctx.m {
                 let cell = kk * ctx.m + j;
                 row.start.push(row.slot.len() as u32);
@@ -93,6 +96,7 @@ impl Candidates {
                         row.slot.push((cell * B + b) as u32);
                         row.l.push(l);
                         row.q.push(all_q[at]);
+                        row.rec.extend_from_slice(bw.live.rec_at(i, at));
                     }
                     at += 1;
                 }
@@ -214,14 +218,16 @@ fn successor(
     row: &RowCandidates,
     rule: PolicyRule,
     node: &PlanNode,
+    node_rec: &[u16],
     target_q7: f64,
 ) -> Option<usize> {
+    let rl = ctx.rec_len;
     let spacing = ctx.q7_values[1] - ctx.q7_values[0];
     let mut best: Option<(usize, PlanRuleKey)> = None;
     let window = ctx.window_of(node.j as usize);
     for x in row.start[*window.start()] as usize..row.start[window.end() + 1] as usize {
         let q = &row.q[x];
-        if !ctx.edge_ok(&node.q, q) {
+        if !ctx.edge_ok(&node.q, node_rec, q, &row.rec[x * rl..(x + 1) * rl]) {
             continue;
         }
         let motion = ctx.motion(&node.q, q);
@@ -263,6 +269,10 @@ pub(super) fn forward(
     };
     let d = i32::from(start_l);
     let start_cell = start_slot / B;
+    let rl = ctx.rec_len;
+    // Collision records of the plan's nodes (`rl` each), for the edges out of them.
+    let start_at = bw.live.index(0, start_cell, start_slot % B, &bw.l[0]);
+    let mut node_recs: Vec<u16> = bw.live.rec_at(0, start_at).to_vec();
     let mut nodes = vec![PlanNode {
         i: 0,
         k: 0,
@@ -290,9 +300,13 @@ pub(super) fn forward(
         cands.fill(ctx, &bw, i + 1, start_l);
         let cands = &cands;
         // Choose every successor of this layer in parallel ...
+        let node_recs_ref = &node_recs;
         let choices: Vec<Result<Vec<u32>, PlanError>> = nodes[layer_begin..layer_end]
             .par_iter()
-            .map(|node| {
+            .enumerate()
+            .map(|(xi, node)| {
+                let x = layer_begin + xi;
+                let node_rec = &node_recs_ref[x * rl..(x + 1) * rl];
                 (node.k - d..=node.k + d)
                     .map(|kp| {
                         if kp.abs() > o {
@@ -300,7 +314,7 @@ pub(super) fn forward(
                         }
                         let kk = (kp + o) as usize;
                         let t = target.get(i + 1).copied().unwrap_or(0.0);
-                        successor(ctx, &cands.rows[kk], config.policy, node, t)
+                        successor(ctx, &cands.rows[kk], config.policy, node, node_rec, t)
                             .map(|x| ((kk as u32) << 24) | x as u32)
                             .ok_or_else(|| {
                                 PlanError::Internal(format!(
@@ -335,6 +349,7 @@ pub(super) fn forward(
                         l: row.l[x],
                         q: row.q[x],
                     });
+                    node_recs.extend_from_slice(&row.rec[x * rl..(x + 1) * rl]);
                 }
                 next.push(index[slot]);
             }
@@ -343,6 +358,7 @@ pub(super) fn forward(
         // Layer i is done: free its share of the backward pass's memory.
         bw.l[i] = Vec::new();
         bw.live.q[i] = Vec::new();
+        bw.live.rec[i] = Vec::new();
         progress.advance((i + 1) as u64);
     }
     progress.finish();
@@ -359,5 +375,6 @@ pub(super) fn forward(
         start: 0,
         nodes,
         next,
+        collision: config.collision.as_ref().map(super::CollisionSetup::record),
     })
 }

@@ -177,6 +177,7 @@ fn plan_circle(spec: GridSpec, policy: PolicyRule) -> Plan {
         grid: spec,
         policy,
         start_q: None,
+        collision: None,
     };
     plan(&model, &path, &cfg, &mut NoProgress).unwrap().0
 }
@@ -474,6 +475,7 @@ fn start_q_picks_the_nearest_start_node() {
         },
         policy: PolicyRule::MinMotion,
         start_q: Some(want),
+        collision: None,
     };
     let (p, _) = plan(&model, &path, &cfg, &mut NoProgress).unwrap();
     verify(&p).unwrap();

@@ -1,0 +1,689 @@
+//! Collision-aware planning: the robot's capsules, scenes, exact distances, and certified
+//! edges (COLLISION.md).
+//!
+//! A [`Checker`] holds everything a planner needs for one robot and scene. For a configuration
+//! it computes a *record*: the clearance of every capsule to the scene (the minimum over the
+//! objects it is checked against) and the distance of every self-collision pair, all exact
+//! lower bounds. A node is free when every capsule keeps the clearance `M` and every pair is
+//! apart. An edge between two free nodes is certified with the bound of Schwarzer, Saha and
+//! Latombe (COLLISION.md section 5) over the *tube* of the chord: every configuration within
+//! `tube_rad` (per joint) of the joint-space segment between the nodes keeps `M`. Per joint the
+//! travel is bounded by `V_j = |dq_j| + 2 tube_rad`; an edge that the end records cannot
+//! certify is bisected at its joint-space midpoint (depth [`MAX_BISECTIONS`]), and a
+//! configuration found in collision rejects it.
+
+pub mod geometry;
+pub mod model;
+pub mod scene;
+
+use nalgebra::{Point3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::kinematics::fk_frames;
+use crate::robot::RobotModel;
+use crate::{Joints, DOF};
+use geometry::{point_segment_sq, segment_segment_sq};
+use scene::{Object, Scene, Shape};
+
+pub use model::{ArmGeometry, LinkCapsule, ToolCapsule, ToolGeometry};
+
+type V3 = Vector3<f64>;
+
+/// Most entries a record can have (capsules plus self-collision pairs).
+pub const MAX_ENTRIES: usize = 160;
+/// Deepest bisection of an edge (`2^6 = 64` pieces).
+pub const MAX_BISECTIONS: u32 = 6;
+
+/// What a plan's collision checking covers (recorded in plan files).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CollisionOptions {
+    /// Clearance every capsule keeps from every scene object, metres (Franka's own safety
+    /// distance 0.03 by default).
+    pub clearance_m: f64,
+    /// Whether self-collision is checked.
+    pub self_collision: bool,
+    /// Distance every self-collision pair keeps, metres (0: the capsules may not overlap).
+    pub self_margin_m: f64,
+    /// Half-width of the certified tube around each edge's chord, radians per joint.
+    pub tube_rad: f64,
+}
+
+impl Default for CollisionOptions {
+    fn default() -> Self {
+        Self {
+            clearance_m: 0.03,
+            self_collision: true,
+            self_margin_m: 0.0,
+            tube_rad: 0.002,
+        }
+    }
+}
+
+/// One capsule of the robot, in the DH frame it moves with.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Cap {
+    pub(crate) name: String,
+    /// Link 0..=7, 8 = the tool.
+    pub(crate) link: u8,
+    /// DH frame its points are given in (0 = base, tool capsules in frame 7).
+    pub(crate) frame: u8,
+    pub(crate) a: V3,
+    pub(crate) b: V3,
+    pub(crate) r: f64,
+    pub(crate) contact: bool,
+    /// Half the segment's length.
+    pub(crate) half_len: f64,
+}
+
+/// The robot's capsules, with the tool's moved into frame 7; `None` without arm geometry.
+pub(crate) fn robot_capsules(model: &RobotModel) -> Option<Vec<Cap>> {
+    let arm = model.spec().geometry.as_ref()?;
+    let mut caps: Vec<Cap> = arm
+        .capsules
+        .iter()
+        .map(|c| Cap {
+            name: c.name.clone(),
+            link: c.link,
+            frame: c.link,
+            a: V3::from(c.a_m),
+            b: V3::from(c.b_m),
+            r: c.radius_m,
+            contact: false,
+            half_len: 0.5 * (V3::from(c.b_m) - V3::from(c.a_m)).norm(),
+        })
+        .collect();
+    let fd = V3::new(0.0, 0.0, model.flange_d_m());
+    for t in model.tool_capsules() {
+        caps.push(Cap {
+            name: t.name.clone(),
+            link: 8,
+            frame: 7,
+            a: V3::from(t.a_m) + fd,
+            b: V3::from(t.b_m) + fd,
+            r: t.radius_m,
+            contact: t.contact,
+            half_len: 0.5 * (V3::from(t.b_m) - V3::from(t.a_m)).norm(),
+        });
+    }
+    Some(caps)
+}
+
+/// `r_{j,c}`: an upper bound of the distance from joint `j`'s axis to any point of capsule
+/// `c`, for every configuration (COLLISION.md section 5, derived on the DH chain by the
+/// triangle inequality): in frame `j` the capsule's points are
+/// `o_{j+1} + R (o_{j+2} + ... + p)`, whose distance from the z axis is at most
+/// `|xy(o_{j+1})| + sum_{m>j+1} |o_m| + max |p| + r`; for the capsule's own frame it is
+/// exactly `max |xy(p)| + r`.
+pub(crate) fn axis_distance_bounds(model: &RobotModel, cap: &Cap) -> Joints {
+    let dh = &model.spec().dh;
+    let origin = |m: usize| {
+        // Origin of frame m (1..=7) in frame m-1.
+        let row = &dh[m - 1];
+        V3::new(
+            row.a_m,
+            -row.d_m * row.alpha_rad.sin(),
+            row.d_m * row.alpha_rad.cos(),
+        )
+    };
+    let f = cap.frame as usize;
+    let pmax = cap.a.norm().max(cap.b.norm());
+    let xy = |v: &V3| v.x.hypot(v.y);
+    std::array::from_fn(|c| {
+        let j = c + 1;
+        if j > f {
+            0.0
+        } else if j == f {
+            xy(&cap.a).max(xy(&cap.b)) + cap.r
+        } else {
+            let o = origin(j + 1);
+            let rest: f64 = (j + 2..=f).map(|m| origin(m).norm()).sum();
+            xy(&o) + rest + pmax + cap.r
+        }
+    })
+}
+
+/// One entry of a record: what it measures and how it bounds motion.
+#[derive(Debug, Clone, PartialEq)]
+struct Entry {
+    /// `r_j` such that the entry's distance changes by at most `sum_j r_j V_j`.
+    r: Joints,
+    /// The distance it must keep.
+    keep: f64,
+}
+
+/// Distances of one configuration, in record order: first the scene clearance of each
+/// capsule, then each self pair.
+#[derive(Debug, Clone, Copy)]
+pub struct Record {
+    d: [f64; MAX_ENTRIES],
+    n: usize,
+}
+
+impl Record {
+    /// The distances, metres.
+    pub fn values(&self) -> &[f64] {
+        &self.d[..self.n]
+    }
+}
+
+/// Quantum of the compact records the planner keeps, metres (rounded down: still lower bounds).
+pub const RECORD_QUANTUM_M: f64 = 5e-5;
+const RECORD_FLOOR_M: f64 = -0.5;
+
+/// A distance as a 16-bit lower bound (for nodes, whose distances are all >= 0).
+#[inline]
+pub fn encode(d: f64) -> u16 {
+    // A millionth of a quantum below: `decode` rounds, the entry must stay below `d`.
+    ((d - RECORD_FLOOR_M) / RECORD_QUANTUM_M - 1e-6)
+        .floor()
+        .clamp(0.0, 65535.0) as u16
+}
+
+/// The lower bound a 16-bit record entry stands for.
+#[inline]
+pub fn decode(e: u16) -> f64 {
+    f64::from(e) * RECORD_QUANTUM_M + RECORD_FLOOR_M
+}
+
+/// Something closer than it may be.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Contact {
+    /// `"link 5 capsule c5a and object \"bed\""` or `"link 5 capsule c5a and tool capsule hand_a"`.
+    pub what: String,
+    /// The distance, metres (negative: overlap).
+    pub distance_m: f64,
+    /// The distance it must keep, metres.
+    pub keep_m: f64,
+}
+
+/// The collision checker of one robot, scene and options (built once, shared by threads).
+#[derive(Debug, Clone)]
+pub struct Checker {
+    model: RobotModel,
+    caps: Vec<Cap>,
+    /// Capsules checked against the scene (index into `caps`), in record order.
+    env: Vec<usize>,
+    pairs: Vec<(usize, usize)>,
+    entries: Vec<Entry>,
+    /// Per joint, the largest `r_j` of the scene entries and of the self entries.
+    env_rmax: Joints,
+    self_rmax: Joints,
+    scene: Option<Scene>,
+    options: CollisionOptions,
+    cutoff_m: f64,
+}
+
+/// Why a checker cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum CheckerError {
+    /// The robot has no collision geometry.
+    #[error("robot `{0}` has no collision geometry (add a [geometry] table with capsules to its robot file)")]
+    NoGeometry(String),
+    /// An option is out of range.
+    #[error("invalid collision option {field}: {reason}")]
+    Option {
+        /// The option.
+        field: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Too many capsules.
+    #[error("{0} capsules and pairs: at most {MAX_ENTRIES}")]
+    TooMany(usize),
+}
+
+impl Checker {
+    /// A checker for `model` (which must have collision geometry) against `scene`.
+    ///
+    /// # Errors
+    /// [`CheckerError`].
+    pub fn new(
+        model: &RobotModel,
+        scene: Option<&Scene>,
+        options: CollisionOptions,
+    ) -> Result<Self, CheckerError> {
+        let bad = |field, reason: String| Err(CheckerError::Option { field, reason });
+        if !(options.clearance_m.is_finite() && options.clearance_m >= 0.0) {
+            return bad(
+                "clearance",
+                format!("{} must be finite and >= 0", options.clearance_m),
+            );
+        }
+        if !(options.self_margin_m.is_finite() && options.self_margin_m >= 0.0) {
+            return bad(
+                "self_margin",
+                format!("{} must be >= 0", options.self_margin_m),
+            );
+        }
+        if !(options.tube_rad.is_finite() && (0.0..=0.1).contains(&options.tube_rad)) {
+            return bad(
+                "tube",
+                format!("{} rad must be in [0, 0.1]", options.tube_rad),
+            );
+        }
+        let caps = robot_capsules(model)
+            .ok_or_else(|| CheckerError::NoGeometry(model.name().to_string()))?;
+        let ignore: Vec<[u8; 2]> = model
+            .spec()
+            .geometry
+            .as_ref()
+            .map(|g| g.ignore_pairs.clone())
+            .unwrap_or_default();
+        let env: Vec<usize> = if scene.is_some_and(|s| !s.is_empty()) {
+            (0..caps.len()).collect()
+        } else {
+            Vec::new()
+        };
+        let mut pairs = Vec::new();
+        if options.self_collision {
+            for i in 0..caps.len() {
+                for j in i + 1..caps.len() {
+                    let (a, b) = (
+                        caps[i].link.min(caps[j].link),
+                        caps[i].link.max(caps[j].link),
+                    );
+                    if b - a <= 1 || ignore.iter().any(|p| p.contains(&a) && p.contains(&b)) {
+                        continue;
+                    }
+                    pairs.push((i, j));
+                }
+            }
+        }
+        if env.len() + pairs.len() > MAX_ENTRIES {
+            return Err(CheckerError::TooMany(env.len() + pairs.len()));
+        }
+        let bounds: Vec<Joints> = caps
+            .iter()
+            .map(|c| axis_distance_bounds(model, c))
+            .collect();
+        let mut entries = Vec::new();
+        for &c in &env {
+            entries.push(Entry {
+                r: bounds[c],
+                keep: options.clearance_m,
+            });
+        }
+        for &(i, j) in &pairs {
+            // The distance of a pair depends only on the joints between their frames; the
+            // outer capsule moves relative to the inner one's frame.
+            let (inner, outer) = if caps[i].frame <= caps[j].frame {
+                (i, j)
+            } else {
+                (j, i)
+            };
+            let fi = caps[inner].frame as usize;
+            let r: Joints =
+                std::array::from_fn(|c| if c + 1 > fi { bounds[outer][c] } else { 0.0 });
+            entries.push(Entry {
+                r,
+                keep: options.self_margin_m,
+            });
+        }
+        let rmax = |range: std::ops::Range<usize>| -> Joints {
+            std::array::from_fn(|c| {
+                entries[range.clone()]
+                    .iter()
+                    .map(|e| e.r[c])
+                    .fold(0.0, f64::max)
+            })
+        };
+        let env_rmax = rmax(0..env.len());
+        let self_rmax = rmax(env.len()..entries.len());
+        Ok(Self {
+            model: model.clone(),
+            caps,
+            env,
+            pairs,
+            entries,
+            env_rmax,
+            self_rmax,
+            scene: scene.cloned(),
+            options,
+            cutoff_m: options.clearance_m + 0.1,
+        })
+    }
+
+    /// The options.
+    pub fn options(&self) -> &CollisionOptions {
+        &self.options
+    }
+
+    /// The scene, if any.
+    pub fn scene(&self) -> Option<&Scene> {
+        self.scene.as_ref()
+    }
+
+    /// Entries per record: `2 + capsules checked against the scene + self pairs` (the first
+    /// two are the minima of the scene entries and of the self entries).
+    pub fn record_len(&self) -> usize {
+        2 + self.entries.len()
+    }
+
+    /// Number of self-collision pairs checked.
+    pub fn pair_count(&self) -> usize {
+        self.pairs.len()
+    }
+
+    /// The capsules' world segments at `q`.
+    fn segments(&self, q: &Joints, out: &mut [(V3, V3); MAX_ENTRIES]) {
+        let frames = fk_frames(&self.model, q);
+        for (c, o) in self.caps.iter().zip(out.iter_mut()) {
+            if c.frame == 0 {
+                *o = (c.a, c.b);
+            } else {
+                let f = &frames.base_from_link[c.frame as usize - 1];
+                *o = (
+                    (f * Point3::from(c.a)).coords,
+                    (f * Point3::from(c.b)).coords,
+                );
+            }
+        }
+    }
+
+    fn object_distance(&self, seg: &(V3, V3), r: f64, half_len: f64, o: &Object) -> f64 {
+        let (a, b) = seg;
+        if o.bound_radius.is_finite() {
+            let mid = (a + b) * 0.5;
+            let lb = (mid - o.bound_center).norm() - half_len - o.bound_radius - r;
+            if lb > self.cutoff_m {
+                return lb;
+            }
+        }
+        match &o.shape {
+            Shape::Sphere { c, r: ro } => point_segment_sq(c, a, b).sqrt() - ro - r,
+            Shape::Capsule { a: p, b: q, r: ro } => segment_segment_sq(a, b, p, q).sqrt() - ro - r,
+            Shape::Halfspace { n, h } => n.dot(a).min(n.dot(b)) - h - r,
+            Shape::Poly(p) => {
+                // The best face plane's bound; exact when the nearer end point lies in front
+                // of that face only (its closest point of the solid is then on the face).
+                let (mut lb, mut best) = (f64::NEG_INFINITY, 0);
+                let mut near_a = true;
+                for (x, (n, h)) in p.planes.iter().enumerate() {
+                    let (da, db) = (n.dot(a) - h, n.dot(b) - h);
+                    let v = da.min(db);
+                    if v > lb {
+                        (lb, best, near_a) = (v, x, da <= db);
+                    }
+                }
+                if lb - r > self.cutoff_m {
+                    return lb - r;
+                }
+                let x = if near_a { a } else { b };
+                let face_only = lb > 0.0
+                    && p.planes
+                        .iter()
+                        .enumerate()
+                        .all(|(y, (n, h))| y == best || n.dot(x) - h <= 0.0);
+                if face_only {
+                    lb - r
+                } else {
+                    p.segment_distance(a, b) - r
+                }
+            }
+        }
+    }
+
+    fn checked(&self, cap: &Cap, o: &Object) -> bool {
+        o.ignore_mask & (1 << cap.link) == 0 && !(cap.contact && o.touch)
+    }
+
+    /// The record of `q`: every entry's distance (metres, lower bounds; far objects give a
+    /// cheap bound above the clearance instead of the exact value).
+    pub fn record(&self, q: &Joints) -> Record {
+        let mut segs = [(V3::zeros(), V3::zeros()); MAX_ENTRIES];
+        self.segments(q, &mut segs);
+        let mut d = [0.0; MAX_ENTRIES];
+        let mut n = 0;
+        if let Some(scene) = &self.scene {
+            for &c in &self.env {
+                let cap = &self.caps[c];
+                let mut best = f64::INFINITY;
+                for o in &scene.objects {
+                    if self.checked(cap, o) {
+                        best = best.min(self.object_distance(&segs[c], cap.r, cap.half_len, o));
+                    }
+                }
+                d[n] = best.min(1e3);
+                n += 1;
+            }
+        }
+        let self_cutoff = self.options.self_margin_m + 0.15;
+        for &(i, j) in &self.pairs {
+            let (a, b) = &segs[i];
+            let (p, q2) = &segs[j];
+            let (ci, cj) = (&self.caps[i], &self.caps[j]);
+            // Bounding balls first: most pairs are far apart.
+            let lb = ((a + b) - (p + q2)).norm() * 0.5 - ci.half_len - cj.half_len - ci.r - cj.r;
+            d[n] = if lb > self_cutoff {
+                lb
+            } else {
+                segment_segment_sq(a, b, p, q2).sqrt() - ci.r - cj.r
+            };
+            n += 1;
+        }
+        Record { d, n }
+    }
+
+    /// Whether a record keeps every distance.
+    #[inline]
+    pub fn free(&self, rec: &Record) -> bool {
+        rec.values()
+            .iter()
+            .zip(&self.entries)
+            .all(|(d, e)| *d >= e.keep)
+    }
+
+    /// Writes the compact form of a free node's record (`record_len` entries).
+    pub fn encode_record(&self, rec: &Record, out: &mut [u16]) {
+        let ne = self.env.len();
+        let v = rec.values();
+        let env_min = v[..ne].iter().copied().fold(f64::INFINITY, f64::min);
+        let self_min = v[ne..].iter().copied().fold(f64::INFINITY, f64::min);
+        out[0] = encode(env_min.min(1e3));
+        out[1] = encode(self_min.min(1e3));
+        for (o, d) in out[2..].iter_mut().zip(v) {
+            *o = encode(*d);
+        }
+    }
+
+    /// Whether the edge from `qa` to `qb` (compact records `ra`, `rb` of free nodes) is
+    /// certified: every configuration within `tube_rad` of the chord keeps every distance.
+    pub fn edge_ok(&self, qa: &Joints, ra: &[u16], qb: &Joints, rb: &[u16]) -> bool {
+        let tube2 = 2.0 * self.options.tube_rad;
+        let v: Joints = std::array::from_fn(|c| (qa[c] - qb[c]).abs() + tube2);
+        let dot = |r: &Joints| -> f64 { (0..DOF).map(|c| r[c] * v[c]).sum() };
+        let ne = self.env.len();
+        let env_quick = ne == 0
+            || decode(ra[0]) + decode(rb[0]) - dot(&self.env_rmax)
+                >= 2.0 * self.options.clearance_m;
+        let self_quick = self.pairs.is_empty()
+            || decode(ra[1]) + decode(rb[1]) - dot(&self.self_rmax)
+                >= 2.0 * self.options.self_margin_m;
+        if env_quick && self_quick {
+            return true;
+        }
+        let all = self
+            .entries
+            .iter()
+            .enumerate()
+            .all(|(x, e)| decode(ra[2 + x]) + decode(rb[2 + x]) - dot(&e.r) >= 2.0 * e.keep);
+        if all {
+            return true;
+        }
+        let mut da = [0.0; MAX_ENTRIES];
+        let mut db = [0.0; MAX_ENTRIES];
+        for x in 0..self.entries.len() {
+            da[x] = decode(ra[2 + x]);
+            db[x] = decode(rb[2 + x]);
+        }
+        self.bisect(qa, &da, qb, &db, 0)
+    }
+
+    fn bisect(
+        &self,
+        qa: &Joints,
+        da: &[f64; MAX_ENTRIES],
+        qb: &Joints,
+        db: &[f64; MAX_ENTRIES],
+        depth: u32,
+    ) -> bool {
+        let tube2 = 2.0 * self.options.tube_rad;
+        let v: Joints = std::array::from_fn(|c| (qa[c] - qb[c]).abs() + tube2);
+        let ok = self.entries.iter().enumerate().all(|(x, e)| {
+            da[x] + db[x] - (0..DOF).map(|c| e.r[c] * v[c]).sum::<f64>() >= 2.0 * e.keep
+        });
+        if ok {
+            return true;
+        }
+        if depth >= MAX_BISECTIONS {
+            return false;
+        }
+        let qm: Joints = std::array::from_fn(|c| 0.5 * (qa[c] + qb[c]));
+        let rec = self.record(&qm);
+        if !self.free(&rec) {
+            return false;
+        }
+        self.bisect(qa, da, &qm, &rec.d, depth + 1) && self.bisect(&qm, &rec.d, qb, db, depth + 1)
+    }
+
+    /// Every entry of `q` closer than it may be, worst first (for error messages).
+    pub fn contacts(&self, q: &Joints) -> Vec<Contact> {
+        let mut segs = [(V3::zeros(), V3::zeros()); MAX_ENTRIES];
+        self.segments(q, &mut segs);
+        let mut out = Vec::new();
+        let cap_name = |c: &Cap| {
+            if c.link == 8 {
+                format!("tool capsule {}", c.name)
+            } else {
+                format!("link {} capsule {}", c.link, c.name)
+            }
+        };
+        if let Some(scene) = &self.scene {
+            for &c in &self.env {
+                let cap = &self.caps[c];
+                for o in &scene.objects {
+                    if !self.checked(cap, o) {
+                        continue;
+                    }
+                    let d = self.object_distance(&segs[c], cap.r, cap.half_len, o);
+                    if d < self.options.clearance_m {
+                        out.push(Contact {
+                            what: format!("{} and object \"{}\"", cap_name(cap), o.name),
+                            distance_m: d,
+                            keep_m: self.options.clearance_m,
+                        });
+                    }
+                }
+            }
+        }
+        for &(i, j) in &self.pairs {
+            let (a, b) = &segs[i];
+            let (p, q2) = &segs[j];
+            let d = segment_segment_sq(a, b, p, q2).sqrt() - self.caps[i].r - self.caps[j].r;
+            if d < self.options.self_margin_m {
+                out.push(Contact {
+                    what: format!(
+                        "{} and {} (self-collision)",
+                        cap_name(&self.caps[i]),
+                        cap_name(&self.caps[j])
+                    ),
+                    distance_m: d,
+                    keep_m: self.options.self_margin_m,
+                });
+            }
+        }
+        out.sort_by(|a, b| (a.distance_m - a.keep_m).total_cmp(&(b.distance_m - b.keep_m)));
+        out
+    }
+
+    /// The smallest scene clearance and the smallest self distance of `q` (`None` where not
+    /// checked), metres.
+    pub fn minima(&self, q: &Joints) -> (Option<f64>, Option<f64>) {
+        let rec = self.record(q);
+        let v = rec.values();
+        let ne = self.env.len();
+        let m = |s: &[f64]| s.iter().copied().reduce(f64::min);
+        (m(&v[..ne]), m(&v[ne..]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn axis_bounds_agree_with_the_published_table_up_to_the_radius_convention() {
+        // COLLISION.md section 5 (radius r0 + 0.03 included): c7a j = 1..7, hand_b j = 7.
+        let m = RobotModel::panda();
+        let caps = robot_capsules(&m).unwrap();
+        let c7a = caps.iter().find(|c| c.name == "c7a").unwrap();
+        let r = axis_distance_bounds(&m, c7a);
+        let table = [1.031, 1.031, 0.787, 0.705, 0.238, 0.238, 0.070];
+        for c in 0..7 {
+            // Ours at r0 (the table's minus 0.03): the same triangle-inequality bound with the
+            // first offset's axial part dropped, so never above the table's and within 10 cm.
+            let t = table[c] - 0.03;
+            assert!(
+                r[c] <= t + 1e-3 && r[c] > t - 0.1,
+                "joint {}: {} vs {t}",
+                c + 1,
+                r[c]
+            );
+        }
+        assert!((r[6] - (table[6] - 0.03)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn axis_bounds_hold_on_random_motions() {
+        use rand::{Rng, SeedableRng};
+        let m = RobotModel::panda().with_tool_geometry_builtin("franka_hand");
+        let caps = robot_capsules(&m).unwrap();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let lim = *m.limits();
+        for _ in 0..2000 {
+            let q: Joints =
+                std::array::from_fn(|c| rng.random_range(lim.q_min_rad[c]..lim.q_max_rad[c]));
+            let c = rng.random_range(0..7);
+            let dq = rng.random_range(-0.05..0.05);
+            let mut q2 = q;
+            q2[c] += dq;
+            let f1 = fk_frames(&m, &q);
+            let f2 = fk_frames(&m, &q2);
+            for cap in &caps {
+                if cap.frame == 0 || (cap.frame as usize) < c + 1 {
+                    continue;
+                }
+                let r = axis_distance_bounds(&m, cap)[c];
+                let (t1, t2) = (
+                    &f1.base_from_link[cap.frame as usize - 1],
+                    &f2.base_from_link[cap.frame as usize - 1],
+                );
+                for s in 0..=10 {
+                    let p = cap.a + (cap.b - cap.a) * (s as f64 / 10.0);
+                    let moved = ((t1 * Point3::from(p)) - (t2 * Point3::from(p))).norm();
+                    // The capsule's surface moves at most r |dq| (the axis point moves less).
+                    assert!(
+                        moved <= (r - cap.r) * dq.abs() + 1e-12,
+                        "{} joint {}: moved {moved} > {}",
+                        cap.name,
+                        c + 1,
+                        r * dq.abs()
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn records_round_down() {
+        for d in [0.0, 0.03, 0.123456, 1.5, 2.7] {
+            let e = encode(d);
+            assert!(
+                decode(e) <= d && d - decode(e) < RECORD_QUANTUM_M + 1e-12,
+                "{d}"
+            );
+        }
+    }
+}
