@@ -79,6 +79,8 @@ pub(crate) struct RunArgs {
     pub(crate) wait_offsets_s: f64,
     #[command(flatten)]
     pub(crate) exec: ExecArgs,
+    #[command(flatten)]
+    pub(crate) scene: SceneCheckArgs,
     /// Fraction of the velocity, acceleration and jerk limits for the move to the start.
     #[arg(long, default_value_t = 0.1)]
     pub(crate) move_speed: f64,
@@ -255,6 +257,8 @@ pub(crate) struct SimulateArgs {
     pub(crate) offsets: OffsetArgs,
     #[command(flatten)]
     pub(crate) exec: ExecArgs,
+    #[command(flatten)]
+    pub(crate) scene: SceneCheckArgs,
     /// Request a stop at this time, seconds (as Ctrl-C would on a robot): the arm decelerates
     /// along the path to rest at the current offset.
     #[arg(long, value_name = "SECONDS")]
@@ -356,6 +360,17 @@ pub(crate) struct GridArgs {
     /// Factor (0, 1] on the velocity limits the DP enforces.
     #[arg(long, default_value_t = 1.0)]
     pub(crate) velocity_scale: f64,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct SceneCheckArgs {
+    /// Check the plan against this scene first (refused if a node or an edge violates it;
+    /// a plan made with this scene passes at once) and measure every command's clearance.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) scene: Option<PathBuf>,
+    /// Clearance for --scene, metres (default: the plan's own, else 0.03).
+    #[arg(long, value_name = "M")]
+    pub(crate) clearance: Option<f64>,
 }
 
 #[derive(Debug, Args)]

@@ -21,6 +21,52 @@ use flexpath_core::collision::scene::Scene;
 use flexpath_core::collision::CollisionOptions;
 use flexpath_core::plan::CollisionSetup;
 
+/// The collision checker of a run: `--scene` (the plan must keep it: checked here unless the
+/// plan was made with the same scene and at least that clearance) or the plan's own.
+pub(crate) fn run_checker(
+    plan: &Plan,
+    model: &RobotModel,
+    a: &crate::args::SceneCheckArgs,
+) -> Result<Option<flexpath_core::collision::Checker>> {
+    let own = match &plan.collision {
+        Some(c) => Some(c.setup().context("the plan file's scene")?),
+        None => None,
+    };
+    let Some(file) = &a.scene else {
+        return Ok(match own {
+            Some(setup) => Some(setup.checker(model)?),
+            None => None,
+        });
+    };
+    let scene = load_scene(file)?;
+    let mut options = own
+        .as_ref()
+        .map_or_else(CollisionOptions::default, |o| o.options);
+    if let Some(c) = a.clearance {
+        options.clearance_m = c;
+    }
+    let same = own.as_ref().is_some_and(|o| {
+        o.scene.as_ref().map(Scene::checksum) == Some(scene.checksum())
+            && o.options.clearance_m >= options.clearance_m
+    });
+    let setup = CollisionSetup {
+        scene: Some(scene),
+        options,
+    };
+    let checker = setup.checker(model)?;
+    if !same {
+        if let Err(clash) = checker.check_plan(plan) {
+            bail!(
+                "the plan was not made for scene {} (clearance {:.3} m): {clash}.\n  Plan again with `flexpath plan --scene {}`",
+                file.display(),
+                options.clearance_m,
+                file.display()
+            );
+        }
+    }
+    Ok(Some(checker))
+}
+
 /// Reads a scene file.
 pub(crate) fn load_scene(path: &FsPath) -> Result<Scene> {
     let (text, _) = crate::read_text_file(path, "scene file")?;
@@ -306,6 +352,17 @@ pub(crate) fn run_verify(a: &VerifyArgs) -> Result<bool> {
                     r.max_position_error_m,
                     r.max_rotation_error_rad
                 );
+                if let Some(m) = r.min_clearance_m {
+                    println!(
+                        "  clearance: every node at least {:.4} m from the scene (closest: {}); {} edges certified collision-free",
+                        m,
+                        r.min_clearance_at.as_deref().unwrap_or("-"),
+                        r.edges_certified
+                    );
+                }
+                if let Some(m) = r.min_self_distance_m {
+                    println!("  self-collision: closest pair of capsules {m:.4} m apart");
+                }
                 if r.nodes_unreached > 0 {
                     println!(
                         "note: {} nodes in the file are not reachable from the start",

@@ -56,6 +56,7 @@ pub(crate) fn run_robot(a: &RunArgs) -> Result<bool> {
         None => RobotModel::new(plan.robot.clone()).context("the plan's robot description")?,
     };
     plan.check_robot(&model)?;
+    let checker = crate::planning::run_checker(&plan, &model, &a.scene)?;
 
     // Ctrl-C (and SIGTERM) raise a flag; the loops brake to rest when they see it.
     let stop = Arc::new(AtomicBool::new(false));
@@ -190,8 +191,13 @@ pub(crate) fn run_robot(a: &RunArgs) -> Result<bool> {
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     write_csv(&a.out.join("run.csv"), &result, &errors)?;
+    let mut run_summary = summarize(&model, &plan, &result, &errors, comp.name(), &label);
+    if let Some(c) = &checker {
+        let q: Vec<[f64; 7]> = result.log.iter().map(|c| c.q).collect();
+        run_summary.clearance = Some(c.sweep_named(&q));
+    }
     let summary = RobotRunSummary {
-        summary: summarize(&model, &plan, &result, &errors, comp.name(), &label),
+        summary: run_summary,
         robot_error: match &stop_reason {
             StopReason::Robot(e) => Some(e.clone()),
             _ => None,

@@ -179,6 +179,7 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
         }
     };
     plan.check_robot(model)?;
+    let checker = crate::planning::run_checker(&plan, model, &a.scene)?;
     let (seq, label) = offsets_for(&a.offsets, &plan)?;
     let q0 = plan.nodes[plan.start as usize].q;
     let (mut comp, interpolation) = compensator_for(&a.exec, model, q0, 1.0)?;
@@ -204,7 +205,11 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     write_csv(&a.out.join("sim.csv"), &run, &errors)?;
-    let summary = summarize(model, &plan, &run, &errors, comp.name(), &label);
+    let mut summary = summarize(model, &plan, &run, &errors, comp.name(), &label);
+    if let Some(c) = &checker {
+        let q: Vec<[f64; 7]> = run.log.iter().map(|c| c.q).collect();
+        summary.clearance = Some(c.sweep_named(&q));
+    }
     crate::write_summary(&a.out, &summary)?;
     if !a.no_plots {
         draw_run(
@@ -291,6 +296,21 @@ pub(crate) fn print_summary(s: &RunSummary, out: &Path) {
         println!(
             "  unavoidable under these offsets (estimate): {:.3e} m at t = {:.2} s (offset velocity step {:.3} m/s, tool acceleration along the normal at most {:.1} m/s^2)",
             b.max_m, b.t_s, b.dv_m_s, b.accel_m_s2
+        );
+    }
+    if let Some(c) = &s.clearance {
+        let mm =
+            |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{:.1} mm", v * 1e3));
+        println!(
+            "  clearance of every command: scene {}, self {}; {} commands closer than required{}",
+            mm(c.min_scene_m),
+            mm(c.min_self_m),
+            c.below,
+            if c.worst.is_empty() {
+                String::new()
+            } else {
+                format!(" (worst: {})", c.worst.join("; "))
+            }
         );
     }
     if let Some(f) = &s.fault {

@@ -323,6 +323,10 @@ pub struct RunSummary {
     /// An estimate of the error the offsets themselves make unavoidable (see
     /// [`offset_bound`]), over the steady part.
     pub offset_bound: OffsetBound,
+    /// With a scene or self-collision checking: the commands' closest approach (every 1 kHz
+    /// command checked with exact distances).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub clearance: Option<flexpath_core::collision::Sweep>,
 }
 
 /// An estimate of the position error that no controller which follows the offsets as they
@@ -508,6 +512,7 @@ pub fn summarize(
         },
         fault: run.fault.map(|f| f.to_string()),
         offset_bound: offset_bound(plan, model, run),
+        clearance: None,
     }
 }
 

@@ -609,6 +609,155 @@ impl Checker {
     }
 }
 
+/// The closest approach along a sequence of configurations (a run's commands).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Sweep {
+    /// Smallest scene clearance, metres (`None` without a scene).
+    pub min_scene_m: Option<f64>,
+    /// Smallest self-collision distance, metres (`None` without self-collision checking).
+    pub min_self_m: Option<f64>,
+    /// Index of the configuration with the smallest margin over its required distances.
+    pub worst_index: usize,
+    /// What is closest there (entries closer than required; empty when all keep them).
+    pub worst: Vec<String>,
+    /// Configurations closer than required somewhere.
+    pub below: usize,
+}
+
+/// A plan node or edge that a scene rules out.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("node {node} (sampling point {i}, t = {t_s:.3} s, offset index {k}) {what}")]
+pub struct PlanClash {
+    /// Node index.
+    pub node: usize,
+    /// Sampling point.
+    pub i: u32,
+    /// Its time, seconds.
+    pub t_s: f64,
+    /// Offset index.
+    pub k: i32,
+    /// What collides.
+    pub what: String,
+}
+
+impl Checker {
+    /// The closest approach over `configs`.
+    pub fn sweep<'a>(&self, configs: impl IntoIterator<Item = &'a Joints>) -> Sweep {
+        let ne = self.env.len();
+        let (mut min_scene, mut min_self) = (f64::INFINITY, f64::INFINITY);
+        let (mut worst_margin, mut worst_index, mut below) = (f64::INFINITY, 0, 0);
+        for (x, q) in configs.into_iter().enumerate() {
+            let rec = self.record(q);
+            let v = rec.values();
+            let mut margin = f64::INFINITY;
+            for (e, (d, entry)) in v.iter().zip(&self.entries).enumerate() {
+                if e < ne {
+                    min_scene = min_scene.min(*d);
+                } else {
+                    min_self = min_self.min(*d);
+                }
+                margin = margin.min(d - entry.keep);
+            }
+            if margin < 0.0 {
+                below += 1;
+            }
+            if margin < worst_margin {
+                (worst_margin, worst_index) = (margin, x);
+            }
+        }
+        Sweep {
+            min_scene_m: (ne > 0 && min_scene.is_finite()).then_some(min_scene),
+            min_self_m: (!self.pairs.is_empty() && min_self.is_finite()).then_some(min_self),
+            worst_index,
+            worst: Vec::new(),
+            below,
+        }
+    }
+
+    /// [`Checker::sweep`] with the closest entries at the worst configuration named.
+    pub fn sweep_named(&self, configs: &[Joints]) -> Sweep {
+        let mut s = self.sweep(configs);
+        if let Some(q) = configs.get(s.worst_index) {
+            s.worst = self
+                .contacts(q)
+                .iter()
+                .map(|c| {
+                    format!(
+                        "{} at {:.4} m (must keep {:.3} m)",
+                        c.what, c.distance_m, c.keep_m
+                    )
+                })
+                .collect();
+        }
+        s
+    }
+
+    /// Checks every node of `plan` and every edge of its successor table against this
+    /// checker (for a plan made without this scene, or with another clearance).
+    ///
+    /// # Errors
+    /// The first [`PlanClash`].
+    pub fn check_plan(&self, plan: &crate::plan::Plan) -> Result<usize, PlanClash> {
+        let rl = self.record_len();
+        let mut recs = vec![0u16; plan.nodes.len() * rl];
+        for (x, n) in plan.nodes.iter().enumerate() {
+            let rec = self.record(&n.q);
+            if !self.free(&rec) {
+                let c = self.contacts(&n.q);
+                let what = c.first().map_or_else(
+                    || "collides".to_string(),
+                    |c| {
+                        format!(
+                            "brings {} to {:.4} m (must keep {:.3} m)",
+                            c.what, c.distance_m, c.keep_m
+                        )
+                    },
+                );
+                return Err(PlanClash {
+                    node: x,
+                    i: n.i,
+                    t_s: plan.path[n.i as usize].t_s,
+                    k: n.k,
+                    what,
+                });
+            }
+            self.encode_record(&rec, &mut recs[x * rl..(x + 1) * rl]);
+        }
+        let w = (2 * plan.d + 1) as usize;
+        let mut edges = 0;
+        for (x, n) in plan.nodes.iter().enumerate() {
+            for e in 0..w {
+                let Some(&s) = plan.next.get(x * w + e) else {
+                    break;
+                };
+                if s == crate::plan::NO_NODE {
+                    continue;
+                }
+                let s = s as usize;
+                edges += 1;
+                let b = &plan.nodes[s];
+                if !self.edge_ok(
+                    &n.q,
+                    &recs[x * rl..(x + 1) * rl],
+                    &b.q,
+                    &recs[s * rl..(s + 1) * rl],
+                ) {
+                    return Err(PlanClash {
+                        node: x,
+                        i: n.i,
+                        t_s: plan.path[n.i as usize].t_s,
+                        k: n.k,
+                        what: format!(
+                            "has an edge to node {s} that cannot be certified collision-free"
+                        ),
+                    });
+                }
+            }
+        }
+        Ok(edges)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -7,6 +7,12 @@
 //! `k' in [k - d, k + d]` inside `-o..=o` the successor exists, lies at point `i + 1` and
 //! offset `k'`, and is reached within the enforced velocity limits. By induction this is the
 //! plan's guarantee: any offset sequence with steps of at most `d` can be followed.
+//!
+//! A plan made with collision checking is checked again with the distance code of
+//! [`clearance`] (which shares nothing with [`crate::collision`]): every node keeps the
+//! clearance and the self-collision margin, and every edge is certified over its tube.
+
+mod clearance;
 
 use nalgebra::{Matrix4, Vector3};
 
@@ -36,6 +42,17 @@ pub struct VerifyReport {
     pub max_velocity_ratio: f64,
     /// The guaranteed step bound.
     pub d: i32,
+    /// With collision checking: the smallest scene clearance over the nodes, metres.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub min_clearance_m: Option<f64>,
+    /// What keeps that smallest clearance.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub min_clearance_at: Option<String>,
+    /// With self-collision checking: the smallest distance of a self-collision pair, metres.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub min_self_distance_m: Option<f64>,
+    /// Edges certified collision-free (0 without collision checking).
+    pub edges_certified: usize,
 }
 
 /// The first violation found.
@@ -104,6 +121,10 @@ pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
         max_rotation_error_rad: 0.0,
         max_velocity_ratio: 0.0,
         d,
+        min_clearance_m: None,
+        min_clearance_at: None,
+        min_self_distance_m: None,
+        edges_certified: 0,
     };
     let fail = |x: usize, what: String| {
         let nd = plan.nodes.get(x);
@@ -259,5 +280,115 @@ pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
         }
     }
     report.nodes_unreached = seen.iter().filter(|s| !**s).count();
+    if let Some(c) = &plan.collision {
+        verify_clearance(plan, c, &mut report)?;
+    }
     Ok(report)
+}
+
+/// The collision part: layer by layer, the distances of every node (in parallel), then every
+/// edge into the layer.
+fn verify_clearance(
+    plan: &Plan,
+    c: &crate::plan::PlanCollision,
+    report: &mut VerifyReport,
+) -> Result<(), Violation> {
+    use rayon::prelude::*;
+    let fail = |x: usize, what: String| {
+        let nd = &plan.nodes[x];
+        Violation {
+            node: x,
+            i: nd.i,
+            k: nd.k,
+            what,
+        }
+    };
+    let Some(check) = clearance::Clearance::new(&plan.robot, c.scene.as_ref(), c.options) else {
+        return Err(fail(
+            plan.start as usize,
+            "the plan was made with collision checking but its robot has no collision geometry"
+                .into(),
+        ));
+    };
+    let d = plan.d;
+    let w = (2 * d + 1) as usize;
+    let ne = check.env_len();
+    let mut prev: Option<(usize, Vec<Vec<f64>>)> = None;
+    let mut begin = 0;
+    let mut min_env = f64::INFINITY;
+    let mut min_env_at = String::new();
+    let mut min_self = f64::INFINITY;
+    while begin < plan.nodes.len() {
+        let i = plan.nodes[begin].i;
+        let end = begin + plan.nodes[begin..].iter().take_while(|n| n.i == i).count();
+        let dist: Vec<Vec<f64>> = plan.nodes[begin..end]
+            .par_iter()
+            .map(|n| check.distances(&n.q))
+            .collect();
+        for (x, dv) in dist.iter().enumerate() {
+            if let Some(e) = check.violated(dv) {
+                return Err(fail(
+                    begin + x,
+                    format!(
+                        "{} {:.6} m apart, must keep {:.4} m",
+                        check.name(e),
+                        dv[e],
+                        check.keep(e)
+                    ),
+                ));
+            }
+            for (e, v) in dv.iter().enumerate() {
+                if e < ne {
+                    if *v < min_env {
+                        min_env = *v;
+                        min_env_at = format!("{} at node {}", check.name(e), begin + x);
+                    }
+                } else {
+                    min_self = min_self.min(*v);
+                }
+            }
+        }
+        if let Some((pbegin, pdist)) = &prev {
+            let bad = (0..pdist.len()).into_par_iter().find_map_any(|xi| {
+                let x = pbegin + xi;
+                let a = &plan.nodes[x];
+                for e in 0..w {
+                    let s = plan.next[x * w + e];
+                    if s == NO_NODE {
+                        continue;
+                    }
+                    let s = s as usize;
+                    let b = &plan.nodes[s];
+                    if let Some(entry) = check.edge(&a.q, &pdist[xi], &b.q, &dist[s - begin]) {
+                        return Some((x, s, entry));
+                    }
+                }
+                None
+            });
+            if let Some((x, s, entry)) = bad {
+                return Err(fail(
+                    x,
+                    format!(
+                        "the edge to node {s} cannot be certified collision-free ({}, must keep {:.4} m)",
+                        check.name(entry),
+                        check.keep(entry)
+                    ),
+                ));
+            }
+            report.edges_certified += plan.next[pbegin * w..(pbegin + pdist.len()) * w]
+                .iter()
+                .filter(|&&s| s != NO_NODE)
+                .count();
+        }
+        prev = Some((begin, dist));
+        begin = end;
+    }
+    if ne > 0 {
+        report.min_clearance_m = Some(min_env);
+        report.min_clearance_at = Some(min_env_at);
+    }
+    if check.len() > ne {
+        report.min_self_distance_m = Some(min_self);
+    }
+    Ok(())
 }
