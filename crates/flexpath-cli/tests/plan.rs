@@ -409,3 +409,116 @@ fn send_offsets_sends_csv_and_stdin_as_datagrams() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("line 2"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A bed under the circle and a lamp head where the elbow of some IK solutions goes.
+const SCENE: &str = r#"
+[[object]]
+name = "bed"
+shape = "box"
+center = [0.6, 0.0, -0.05]
+half_extents = [0.3, 0.5, 0.05]
+
+[[object]]
+name = "lamp head"
+shape = "sphere"
+center = [0.4, 0.25, 0.45]
+radius = 0.05
+"#;
+
+#[test]
+fn scenes_are_planned_for_verified_and_enforced_on_runs() {
+    let dir = temp_dir("scene");
+    let scene = dir.join("scene.toml");
+    std::fs::write(&scene, SCENE).unwrap();
+    let grid = ["--dt", "0.02", "--q7-samples", "240"];
+    let free = dir.join("free.fxp");
+    let mut args = vec!["plan"];
+    args.extend(grid);
+    args.extend(["-o", free.to_str().unwrap()]);
+    assert!(flexpath(&args).status.success());
+    // The plan made without the scene goes too close to the lamp: refused by simulate.
+    let out = flexpath(&[
+        "simulate",
+        free.to_str().unwrap(),
+        "--scene",
+        scene.to_str().unwrap(),
+        "--no-plots",
+        "-o",
+        dir.join("sim-free").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("was not made for scene") && err.contains("lamp head"),
+        "{err}"
+    );
+
+    // With the scene: verified, and the run measures every command's clearance.
+    let safe = dir.join("safe.fxp");
+    let mut args = vec!["plan"];
+    args.extend(grid);
+    args.extend([
+        "--scene",
+        scene.to_str().unwrap(),
+        "-o",
+        safe.to_str().unwrap(),
+    ]);
+    let out = flexpath(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = flexpath(&["verify", safe.to_str().unwrap(), "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(r["min_clearance_m"].as_f64().unwrap() >= 0.03);
+    assert!(r["edges_certified"].as_u64().unwrap() > 0);
+    let sim = dir.join("sim-safe");
+    let out = flexpath(&[
+        "simulate",
+        safe.to_str().unwrap(),
+        "--scene",
+        scene.to_str().unwrap(),
+        "--offsets",
+        "sine",
+        "--no-plots",
+        "-o",
+        sim.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(sim.join("summary.json")).unwrap()).unwrap();
+    assert!(
+        s["clearance"]["min_scene_m"].as_f64().unwrap() > 0.0,
+        "{}",
+        s["clearance"]
+    );
+
+    // A malformed scene names the file, the object and the field.
+    std::fs::write(&scene, SCENE.replace("radius = 0.05", "radius = \"big\"")).unwrap();
+    let bad = dir.join("x.fxp");
+    let mut args = vec!["plan"];
+    args.extend(grid);
+    args.extend([
+        "--scene",
+        scene.to_str().unwrap(),
+        "-o",
+        bad.to_str().unwrap(),
+    ]);
+    let out = flexpath(&args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("scene.toml") && err.contains("object 2 (\"lamp head\"), field radius"),
+        "{err}"
+    );
+}

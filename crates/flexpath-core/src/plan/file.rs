@@ -379,6 +379,9 @@ impl Plan {
                     },
                 })
                 .collect(),
+            collision: self.collision.clone(),
+            geometry: self.robot.geometry.clone(),
+            tool_geometry: self.robot.tool_geometry.clone(),
         }
     }
 }
@@ -412,6 +415,16 @@ pub struct PlanExport {
     pub start: i64,
     /// The reachable nodes.
     pub nodes: Vec<ExportNode>,
+    /// The collision checking the plan was made with: clearance, self-collision, tube, and
+    /// the scene's objects (absent: joint limits only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub collision: Option<PlanCollision>,
+    /// The robot's capsules and the tool's (absent for robots without collision geometry).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub geometry: Option<crate::collision::ArmGeometry>,
+    /// The tool's collision geometry.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tool_geometry: Option<crate::collision::ToolGeometry>,
 }
 
 /// One node of the JSON export.
