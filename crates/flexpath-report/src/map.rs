@@ -23,6 +23,11 @@ pub enum MapColor {
 const MAX_T_BINS: usize = 400;
 const MAX_Q7_BINS: usize = 180;
 
+/// The value of a cell whose IK solutions were all removed by collision checking.
+const COLLISION: i32 = i32::MIN;
+/// Its colour.
+const COLLISION_RGB: RGBColor = RGBColor(215, 48, 39);
+
 /// One binned slice: `value[tb][qb]`, `None` for no node.
 struct Slice {
     values: Vec<Vec<Option<i32>>>,
@@ -42,6 +47,10 @@ fn bin_slice(map: &FeasibilityMap, kk: usize, color: MapColor) -> Slice {
             let c = map.cell(i, kk, j);
             let count = map.branch_count[c];
             if count == 0 {
+                if map.collision_removed.get(c).copied().unwrap_or(false) {
+                    let slot = &mut values[bi][bj];
+                    *slot = Some(slot.map_or(COLLISION, |old: i32| old.max(COLLISION)));
+                }
                 continue;
             }
             let v = match (color, &map.max_l) {
@@ -81,7 +90,9 @@ fn palette(map: &FeasibilityMap, color: MapColor) -> (i32, i32, impl Fn(i32) -> 
         _ => (1, 8),
     };
     let f = move |v: i32| {
-        if v < 0 {
+        if v == COLLISION {
+            COLLISION_RGB
+        } else if v < 0 {
             RGBColor(170, 170, 170)
         } else {
             let x = if hi > lo.max(0) {
@@ -145,11 +156,13 @@ fn draw_colorbar<DB: DrawingBackend>(
     hi: i32,
     label: &str,
     colour: &dyn Fn(i32) -> RGBColor,
+    with_collision: bool,
 ) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     let (w, h) = area.dim_in_pixel();
     let steps = (hi - lo + 1).max(1);
     let top = 40i32;
-    let bar_h = (h as i32 - 2 * top).max(steps);
+    let legend = if with_collision { 36 } else { 0 };
+    let bar_h = (h as i32 - 2 * top - legend).max(steps);
     let cell = bar_h / steps;
     area.draw(&Text::new(label.to_string(), (4, 12), ("sans-serif", 14)))?;
     for (n, v) in (lo..=hi).rev().enumerate() {
@@ -163,6 +176,14 @@ fn draw_colorbar<DB: DrawingBackend>(
             (34, y + cell / 2 - 6),
             ("sans-serif", 13),
         ))?;
+    }
+    if with_collision {
+        let y = top + steps * cell + 12;
+        area.draw(&Rectangle::new(
+            [(8, y), (28, y + 16)],
+            COLLISION_RGB.filled(),
+        ))?;
+        area.draw(&Text::new("collides", (34, y + 2), ("sans-serif", 13)))?;
     }
     let _ = w;
     Ok(())
@@ -192,7 +213,8 @@ fn render<DB: DrawingBackend>(
         (MapColor::L, Some(_)) => "L",
         _ => "branches",
     };
-    draw_colorbar(&bar, lo, hi, label, &colour)?;
+    let with_collision = map.collision_removed.iter().any(|&c| c);
+    draw_colorbar(&bar, lo, hi, label, &colour, with_collision)?;
     root.present()?;
     Ok(())
 }

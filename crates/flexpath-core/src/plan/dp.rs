@@ -406,6 +406,7 @@ fn diagnose_no_plan(ctx: &GridContext, layer0: &Layer) -> PlanError {
     for i in 0..ctx.n_points - 1 {
         let mut next: Vec<Vec<(Joints, Vec<u16>)>> = vec![Vec::new(); m];
         let mut nodes_next = 0;
+        let mut rejected = 0;
         for jp in 0..m {
             let (mask, _) = ctx.eval_cell(i + 1, kk0, jp, &mut q, &mut rec);
             for b in 0..B {
@@ -415,10 +416,19 @@ fn diagnose_no_plan(ctx: &GridContext, layer0: &Layer) -> PlanError {
                 nodes_next += 1;
                 let cand = q[b];
                 let rc = &rec[b * rl..(b + 1) * rl];
-                if ctx
-                    .window_of(jp)
-                    .any(|j| reach[j].iter().any(|(r, rr)| ctx.edge_ok(r, rr, &cand, rc)))
-                {
+                let mut ok = false;
+                for j in ctx.window_of(jp) {
+                    for (r, rr) in &reach[j] {
+                        if ctx.edge_in_limits(r, &cand) {
+                            if ctx.edge_ok(r, rr, &cand, rc) {
+                                ok = true;
+                            } else {
+                                rejected += 1;
+                            }
+                        }
+                    }
+                }
+                if ok {
                     next[jp].push((cand, rc.to_vec()));
                 }
             }
@@ -429,6 +439,15 @@ fn diagnose_no_plan(ctx: &GridContext, layer0: &Layer) -> PlanError {
                 t_s: ctx.points[i].t_s,
                 nodes_here: reach.iter().map(Vec::len).sum(),
                 nodes_next,
+                collision: if rejected > 0 {
+                    format!(
+                        "\n  {rejected} edge(s) within the velocity limits were rejected because they \
+                         could not be certified collision-free (try a smaller --clearance or --tube, \
+                         or move the objects)."
+                    )
+                } else {
+                    String::new()
+                },
             };
         }
         reach = next;
@@ -439,5 +458,6 @@ fn diagnose_no_plan(ctx: &GridContext, layer0: &Layer) -> PlanError {
         t_s: ctx.points[ctx.n_points - 2].t_s,
         nodes_here: 0,
         nodes_next: 0,
+        collision: String::new(),
     }
 }

@@ -490,7 +490,7 @@ pub enum PlanError {
     #[error(
         "no plan exists (d_max = -1): at offset 0, no node of sampling point {i} (t = {t_s:.3} s) \
          has a velocity-feasible successor at point {} among {nodes_here} node(s) reachable from \
-         the start and {nodes_next} node(s) there.\n  Try: a lower speed along the path (longer \
+         the start and {nodes_next} node(s) there.{collision}\n  Try: a lower speed along the path (longer \
          path timing), a smaller sampling interval, a velocity scale closer to 1, or turning off \
          braking margins.\n  See `flexpath map` for where IK exists.",
         i + 1
@@ -504,6 +504,9 @@ pub enum PlanError {
         nodes_here: usize,
         /// Nodes of point `i + 1` at offset 0.
         nodes_next: usize,
+        /// With collision checking: how many velocity-feasible edges the certificate rejected
+        /// there (empty otherwise).
+        collision: String,
     },
 }
 
