@@ -49,7 +49,7 @@ fn bin_slice(map: &FeasibilityMap, kk: usize, color: MapColor) -> Slice {
             if count == 0 {
                 if map.collision_removed.get(c).copied().unwrap_or(false) {
                     let slot = &mut values[bi][bj];
-                    *slot = Some(slot.map_or(COLLISION, |old: i32| old.max(COLLISION)));
+                    slot.get_or_insert(COLLISION);
                 }
                 continue;
             }
