@@ -31,14 +31,14 @@ fn figure(dir: &str, name: &str, caption: &str) -> Figure {
     }
 }
 
-struct SimCase {
-    dir: String,
-    summary: RunSummary,
-    run: sim::RunResult,
+pub(crate) struct SimCase {
+    pub(crate) dir: String,
+    pub(crate) summary: RunSummary,
+    pub(crate) run: sim::RunResult,
 }
 
 #[allow(clippy::too_many_arguments)]
-fn simulate_case(
+pub(crate) fn simulate_case(
     model: &RobotModel,
     p: &Plan,
     out: &FsPath,
@@ -116,7 +116,7 @@ fn stop_text(b: &BaselineResult) -> String {
 }
 
 /// What a person reads first about a run: how far from the path, how smooth, how it ended.
-fn motion_line(s: &RunSummary) -> String {
+pub(crate) fn motion_line(s: &RunSummary) -> String {
     let m = &s.smoothness;
     let stop = match (
         s.stop.requested_at_s,
@@ -165,7 +165,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     );
     let out = &a.out;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let stages = ProgressBar::new(8);
+    let stages = ProgressBar::new(9);
     stages.set_style(
         ProgressStyle::with_template("demo [{bar:30}] {pos}/{len} {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar())
@@ -297,6 +297,10 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     sims.push(plan_bang);
     stages.inc(1);
 
+    stages.set_message("patient scan (collision-aware)");
+    let patient = crate::patient::run(out, dt, if a.tiny { 120 } else { 360 })?;
+    stages.inc(1);
+
     stages.set_message("report");
     let step_mm = (grid.offset_max_m - grid.offset_min_m) / (2.0 * grid.offset_steps as f64) * 1e3;
     let mut rows = vec![
@@ -415,6 +419,11 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         "Baseline: online Cartesian follower (Figs. 8-10)".to_string(),
         base_figs,
     ));
+    rows.extend(patient.rows.iter().cloned());
+    sections.push((
+        "Patient scan: planning among a bed, a patient and a monitor".to_string(),
+        patient.figures.clone(),
+    ));
     let intro = "flexpath planned the paper's test path offline, verified the plan independently, ran it at 1 kHz \
                  against a simulated robot from rest to rest under three offset sequences with both motion \
                  compensators (and once with a stop requested mid-path), and ran an online Cartesian follower (the \
@@ -449,6 +458,9 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     println!("  baseline full speed: {}", stop_text(&b_fast));
     println!("  baseline half speed: {}", stop_text(&b_slow));
     println!("  baseline, offsets stepping by d: {}", stop_text(&b_sine));
+    for l in &patient.lines {
+        println!("  {l}");
+    }
     println!("  report: {}", out.join("report.html").display());
     Ok(())
 }

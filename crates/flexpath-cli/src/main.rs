@@ -4,6 +4,7 @@ mod args;
 mod batch;
 mod demo;
 mod kin;
+mod patient;
 mod planning;
 mod robot_run;
 mod simulate;

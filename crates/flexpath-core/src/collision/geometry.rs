@@ -84,6 +84,9 @@ pub struct Polytope {
     pub triangles: Vec<([V3; 3], V3)>,
     /// The hull's vertices.
     pub vertices: Vec<V3>,
+    /// Per face plane (same order as `planes`), its polygon counter-clockwise about the
+    /// normal.
+    pub faces: Vec<Vec<V3>>,
 }
 
 /// Why a point set has no solid hull.
@@ -161,6 +164,7 @@ impl Polytope {
         let mut triangles = Vec::new();
         let mut edges: Vec<(V3, V3)> = Vec::new();
         let mut vertices: Vec<V3> = Vec::new();
+        let mut faces = Vec::with_capacity(planes.len());
         for (nrm, h) in &planes {
             let on: Vec<V3> = points
                 .iter()
@@ -183,12 +187,14 @@ impl Polytope {
             for w in 1..poly.len().saturating_sub(1) {
                 triangles.push(([poly[0], poly[w], poly[w + 1]], *nrm));
             }
+            faces.push(poly);
         }
         Ok(Self {
             planes,
             edges,
             triangles,
             vertices,
+            faces,
         })
     }
 
@@ -200,6 +206,17 @@ impl Polytope {
             .iter()
             .map(|(n, h)| n.dot(x) - h)
             .fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    /// Whether the projection of `x` onto face `f`'s plane lies inside that face.
+    #[inline]
+    pub fn projects_into_face(&self, f: usize, x: &V3) -> bool {
+        let n = &self.planes[f].0;
+        let poly = &self.faces[f];
+        (0..poly.len()).all(|e| {
+            let (p, q) = (poly[e], poly[(e + 1) % poly.len()]);
+            (q - p).cross(&(x - p)).dot(n) >= 0.0
+        })
     }
 
     /// Whether the segment `a`-`b` meets the solid (Cyrus-Beck clipping against every face).

@@ -29,6 +29,8 @@ pub use model::{ArmGeometry, LinkCapsule, ToolCapsule, ToolGeometry};
 
 type V3 = Vector3<f64>;
 
+/// Most objects a scene can have.
+pub const MAX_OBJECTS: usize = 256;
 /// Most entries a record can have (capsules plus self-collision pairs).
 pub const MAX_ENTRIES: usize = 160;
 /// Deepest bisection of an edge (`2^6 = 64` pieces).
@@ -55,7 +57,7 @@ impl Default for CollisionOptions {
             clearance_m: 0.03,
             self_collision: true,
             self_margin_m: 0.0,
-            tube_rad: 0.002,
+            tube_rad: 0.0005,
         }
     }
 }
@@ -150,6 +152,9 @@ struct Entry {
     r: Joints,
     /// The distance it must keep.
     keep: f64,
+    /// `tube_rad * sum_j r_j`: an end of an edge closer than `keep` plus this cannot be
+    /// certified at any bisection depth (the tube's own width uses it up).
+    tube_m: f64,
 }
 
 /// Distances of one configuration, in record order: first the scene clearance of each
@@ -212,6 +217,8 @@ pub struct Checker {
     scene: Option<Scene>,
     options: CollisionOptions,
     cutoff_m: f64,
+    /// Below this, a polytope's exact distance replaces its face-plane bound.
+    exact_below_m: f64,
 }
 
 /// Why a checker cannot be built.
@@ -299,10 +306,12 @@ impl Checker {
             .map(|c| axis_distance_bounds(model, c))
             .collect();
         let mut entries = Vec::new();
+        let tube = |r: &Joints| options.tube_rad * r.iter().sum::<f64>();
         for &c in &env {
             entries.push(Entry {
                 r: bounds[c],
                 keep: options.clearance_m,
+                tube_m: tube(&bounds[c]),
             });
         }
         for &(i, j) in &pairs {
@@ -319,6 +328,7 @@ impl Checker {
             entries.push(Entry {
                 r,
                 keep: options.self_margin_m,
+                tube_m: tube(&r),
             });
         }
         let rmax = |range: std::ops::Range<usize>| -> Joints {
@@ -341,7 +351,8 @@ impl Checker {
             self_rmax,
             scene: scene.cloned(),
             options,
-            cutoff_m: options.clearance_m + 0.1,
+            cutoff_m: options.clearance_m + 0.05,
+            exact_below_m: options.clearance_m + 0.01,
         })
     }
 
@@ -407,16 +418,14 @@ impl Checker {
                         (lb, best, near_a) = (v, x, da <= db);
                     }
                 }
-                if lb - r > self.cutoff_m {
+                // A lower bound is all a planner needs: the exact value only near the clearance.
+                if lb - r > self.exact_below_m {
                     return lb - r;
                 }
+                // Exact when the nearer end point projects into that face: the solid lies
+                // behind the face's plane and the projection is a point of it.
                 let x = if near_a { a } else { b };
-                let face_only = lb > 0.0
-                    && p.planes
-                        .iter()
-                        .enumerate()
-                        .all(|(y, (n, h))| y == best || n.dot(x) - h <= 0.0);
-                if face_only {
+                if lb > 0.0 && p.projects_into_face(best, x) {
                     lb - r
                 } else {
                     p.segment_distance(a, b) - r
@@ -437,12 +446,41 @@ impl Checker {
         let mut d = [0.0; MAX_ENTRIES];
         let mut n = 0;
         if let Some(scene) = &self.scene {
+            let objects = &scene.objects;
+            let mut order = [(0.0f64, 0usize); MAX_OBJECTS];
+            let no = objects.len().min(MAX_OBJECTS);
             for &c in &self.env {
                 let cap = &self.caps[c];
-                let mut best = f64::INFINITY;
-                for o in &scene.objects {
+                let (a, b) = &segs[c];
+                let mid = (a + b) * 0.5;
+                // Ball bounds of every object, then the objects nearest first: the exact
+                // distance is needed only while an object's bound is below the best so far.
+                let mut k = 0;
+                for (x, o) in objects.iter().enumerate().take(no) {
                     if self.checked(cap, o) {
-                        best = best.min(self.object_distance(&segs[c], cap.r, cap.half_len, o));
+                        let lb = if o.bound_radius.is_finite() {
+                            (mid - o.bound_center).norm() - cap.half_len - o.bound_radius - cap.r
+                        } else {
+                            f64::NEG_INFINITY
+                        };
+                        order[k] = (lb, x);
+                        k += 1;
+                    }
+                }
+                let order = &order[..k];
+                let mut best = f64::INFINITY;
+                // The nearest ball first, then every object whose ball bound beats the best.
+                if let Some(&(_, x)) = order.iter().min_by(|p, q| p.0.total_cmp(&q.0)) {
+                    best = self.object_distance(&segs[c], cap.r, cap.half_len, &objects[x]);
+                    for &(lb, y) in order {
+                        if lb < best && y != x {
+                            best = best.min(self.object_distance(
+                                &segs[c],
+                                cap.r,
+                                cap.half_len,
+                                &objects[y],
+                            ));
+                        }
                     }
                 }
                 d[n] = best.min(1e3);

@@ -1,0 +1,274 @@
+//! The patient scenario of `flexpath demo`: an ultrasound probe sweeping along a patient on a
+//! bed, with a monitor beside the robot, planned without and with the scene.
+
+use std::path::Path as FsPath;
+
+use anyhow::{Context, Result};
+use flexpath_core::collision::scene::Scene;
+use flexpath_core::collision::{Checker, CollisionOptions, Sweep};
+use flexpath_core::ik::Branch;
+use flexpath_core::path::Path;
+use flexpath_core::plan::{self, Branches, CollisionSetup, GridSpec, Plan, PlanConfig};
+use flexpath_core::verify::verify;
+use flexpath_core::RobotModel;
+use flexpath_report::html::{Figure, Row};
+use flexpath_rt::offsets;
+
+use crate::planning::Bar;
+
+/// The Panda with an ultrasound probe (`examples/patient/robot_probe.toml`).
+pub(crate) const ROBOT_TOML: &str = include_str!("../../../examples/patient/robot_probe.toml");
+/// The patient, the bed, a lamp and a monitor (`examples/patient/scene.toml`).
+pub(crate) const SCENE_TOML: &str = include_str!("../../../examples/patient/scene.toml");
+
+/// Height of the torso's top (the skin under the scan), metres: the scene's bed top plus the
+/// torso's height (`scripts/patient_scene.py`).
+const SKIN_Z_M: f64 = -0.10 + 0.21;
+/// The scan runs along the patient's midline (`x`) from `Y0` to `Y1` over `SCAN_S`.
+const MIDLINE_X_M: f64 = 0.5;
+const Y0_M: f64 = -0.14;
+const Y1_M: f64 = 0.22;
+const SCAN_S: f64 = 8.0;
+
+/// The scan: the probe tip on the skin along the midline, probe pointing down into the
+/// patient (the normal, along which the offsets act, is the probe axis), rest to rest with a
+/// cosine speed profile; sampled every `dt_s`.
+pub(crate) fn scan_path(dt_s: f64) -> Result<Path> {
+    let n = (SCAN_S / dt_s).round() as usize;
+    let mut t = Vec::with_capacity(n + 1);
+    let mut pos = Vec::with_capacity(n + 1);
+    let mut quat = Vec::with_capacity(n + 1);
+    for k in 0..=n {
+        let ts = (k as f64 * dt_s * 1e3).round() / 1e3;
+        let u = 0.5 - 0.5 * (std::f64::consts::PI * ts / SCAN_S).cos();
+        t.push(ts);
+        pos.push([MIDLINE_X_M, Y0_M + (Y1_M - Y0_M) * u, SKIN_Z_M]);
+        // Tool x = base x, tool z = -base z: a rotation by pi about x.
+        quat.push([0.0, 1.0, 0.0, 0.0]);
+    }
+    Path::from_rows(&t, &pos, &quat, None).context("the patient scan path")
+}
+
+/// What the scenario found, for the report and the console.
+#[derive(Debug)]
+pub(crate) struct Outcome {
+    pub(crate) rows: Vec<Row>,
+    pub(crate) figures: Vec<Figure>,
+    pub(crate) lines: Vec<String>,
+}
+
+fn plan_with(
+    model: &RobotModel,
+    path: &Path,
+    grid: &GridSpec,
+    branches: Branches,
+    scene: Option<&Scene>,
+) -> Result<(Plan, plan::PlanStats)> {
+    let cfg = PlanConfig {
+        grid: GridSpec {
+            branches,
+            ..grid.clone()
+        },
+        collision: Some(CollisionSetup {
+            scene: scene.cloned(),
+            options: CollisionOptions::default(),
+        }),
+        ..PlanConfig::default()
+    };
+    Ok(plan::plan(model, path, &cfg, &mut Bar::default())?)
+}
+
+fn mm(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".into(), |v| format!("{:.1} mm", v * 1e3))
+}
+
+fn sweep_text(s: &Sweep) -> String {
+    format!(
+        "closest approach of the 1 kHz commands: scene {}, self {}; {} commands closer than required{}",
+        mm(s.min_scene_m),
+        mm(s.min_self_m),
+        s.below,
+        s.worst
+            .first()
+            .map(|w| format!(" (worst: {w})"))
+            .unwrap_or_default()
+    )
+}
+
+/// Runs the scenario into `out/patient/`.
+pub(crate) fn run(out: &FsPath, dt_s: f64, q7_samples: usize) -> Result<Outcome> {
+    let dir = out.join("patient");
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let model =
+        RobotModel::from_toml_str(ROBOT_TOML).context("examples/patient/robot_probe.toml")?;
+    let scene = Scene::parse(SCENE_TOML, "examples/patient/scene.toml")?;
+    let path = scan_path(dt_s)?;
+    // The inputs, so that every step can be repeated with the CLI.
+    std::fs::write(dir.join("robot_probe.toml"), ROBOT_TOML)?;
+    std::fs::write(dir.join("scene.toml"), SCENE_TOML)?;
+    std::fs::write(
+        dir.join("scan.json"),
+        serde_json::to_string(&path.to_file())?,
+    )?;
+    let grid = GridSpec {
+        dt_s,
+        q7_samples,
+        offset_min_m: -0.02,
+        offset_max_m: 0.01,
+        ..GridSpec::default()
+    };
+    let step_mm = (grid.offset_max_m - grid.offset_min_m) / (2.0 * grid.offset_steps as f64) * 1e3;
+
+    // 1. Without the scene (self-collision only): what would it do?
+    let (free, _) = plan_with(&model, &path, &grid, Branches::All, None)?;
+    let checker = Checker::new(&model, Some(&scene), CollisionOptions::default())?;
+    let mut hits = Vec::new();
+    for n in &free.nodes {
+        let c = checker.contacts(&n.q);
+        if let Some(w) = c.first() {
+            hits.push((n.i, n.k, w.clone()));
+        }
+    }
+    let hit_text = match (hits.first(), hits.iter().min_by(|a, b| a.2.distance_m.total_cmp(&b.2.distance_m))) {
+        (Some(first), Some(worst)) => format!(
+            "{} of its {} nodes ({:.0} %) come closer than 30 mm to the scene, from t = {:.2} s; the worst: {} at {:.1} mm (t = {:.2} s, offset {:+.1} mm)",
+            hits.len(),
+            free.nodes.len(),
+            100.0 * hits.len() as f64 / free.nodes.len() as f64,
+            free.path[first.0 as usize].t_s,
+            worst.2.what,
+            worst.2.distance_m * 1e3,
+            free.path[worst.0 as usize].t_s,
+            grid.offset_m(worst.1) * 1e3
+        ),
+        _ => "none of its nodes comes closer than 30 mm to the scene".into(),
+    };
+
+    // 2. With the scene: all branches and one branch; verified.
+    let (safe, stats) = plan_with(&model, &path, &grid, Branches::All, Some(&scene))?;
+    let single = plan_with(
+        &model,
+        &path,
+        &grid,
+        Branches::Single(Branch::from_label("A-B+C+").unwrap_or(Branch::from_id(0))),
+        Some(&scene),
+    );
+    let d_single = match &single {
+        Ok((p, _)) => format!("{} ({:.1} mm per step)", p.d, f64::from(p.d) * step_mm),
+        Err(e) => format!("no plan ({})", e.to_string().lines().next().unwrap_or("")),
+    };
+    let report =
+        verify(&safe).map_err(|v| anyhow::anyhow!("the patient plan failed verification: {v}"))?;
+    safe.write_to(std::io::BufWriter::new(std::fs::File::create(
+        dir.join("plan.fxp"),
+    )?))?;
+    free.write_to(std::io::BufWriter::new(std::fs::File::create(
+        dir.join("plan-without-scene.fxp"),
+    )?))?;
+
+    // 3. Both plans run under breathing offsets; every command checked against the scene.
+    let breathing = |p: &Plan| offsets::sine(p, 0.005, 4.0);
+    let label = "breathing: sine 5 mm, period 4 s";
+    let mut sims = Vec::new();
+    for (kind, p) in [("with-scene", &safe), ("without-scene", &free)] {
+        let case =
+            crate::demo::simulate_case(&model, p, &dir, "paper", kind, &breathing(p), label, None)?;
+        let q: Vec<[f64; 7]> = case.run.log.iter().map(|c| c.q).collect();
+        let sweep = checker.sweep_named(&q);
+        let mut summary = serde_json::to_value(&case.summary)?;
+        if let Some(o) = summary.as_object_mut() {
+            o.insert("clearance".into(), serde_json::to_value(&sweep)?);
+        }
+        crate::write_summary(&dir.join(&case.dir), &summary)?;
+        sims.push((kind, case, sweep));
+    }
+
+    // 4. The map of the scan with the scene: where collisions remove nodes.
+    let setup = CollisionSetup {
+        scene: Some(scene.clone()),
+        options: CollisionOptions::default(),
+    };
+    let map = plan::feasibility_map(
+        &model,
+        &path,
+        &grid,
+        Some(&setup),
+        false,
+        &mut Bar::default(),
+    )?;
+    flexpath_report::map::draw_feasibility(
+        &map,
+        flexpath_report::map::MapColor::Branches,
+        &dir.join("map"),
+    )?;
+
+    let sim_safe = &sims[0];
+    let sim_free = &sims[1];
+    let rows = vec![
+        Row {
+            label: "patient scan".into(),
+            value: format!(
+                "probe tip along the midline of a patient on a bed ({} points, dt {} ms, {} q7 samples, offsets -20..+10 mm along the probe axis in {:.1} mm steps); scene: bed, torso of 4 convex pieces, head, arms, lamp, monitor; clearance 30 mm, self-collision checked",
+                path.len(),
+                dt_s * 1e3,
+                q7_samples,
+                step_mm
+            ),
+        },
+        Row {
+            label: "patient: plan without the scene".into(),
+            value: format!("d = {}; {hit_text}", free.d),
+        },
+        Row {
+            label: "patient: plan with the scene".into(),
+            value: format!(
+                "d = {} ({:.1} mm per step) with all branches, {d_single} with one branch; planned in {:.2} s; verified independently: every node at least {} from the scene, {} edges certified",
+                safe.d,
+                f64::from(safe.d) * step_mm,
+                stats.total_s,
+                mm(report.min_clearance_m),
+                report.edges_certified
+            ),
+        },
+        Row {
+            label: "patient: run with the scene".into(),
+            value: format!("{}; {}", crate::demo::motion_line(&sim_safe.1.summary), sweep_text(&sim_safe.2)),
+        },
+        Row {
+            label: "patient: run without the scene".into(),
+            value: sweep_text(&sim_free.2),
+        },
+    ];
+    let figures = vec![
+        Figure {
+            png: "patient/map/fig3_feasibility_t_q7.png".into(),
+            svg: Some("patient/map/fig3_feasibility_t_q7.svg".into()),
+            caption: "The patient scan over (t, q7) at zero offset: red cells are IK solutions inside the limits that the scene removes".into(),
+        },
+        Figure {
+            png: format!("patient/{}fig7_joints.png", sim_safe.1.dir),
+            svg: Some(format!("patient/{}fig7_joints.svg", sim_safe.1.dir)),
+            caption: "The run of the collision-aware plan under breathing offsets: joints over their limits".into(),
+        },
+        Figure {
+            png: format!("patient/{}fig13_14_errors.png", sim_safe.1.dir),
+            svg: Some(format!("patient/{}fig13_14_errors.svg", sim_safe.1.dir)),
+            caption: "The same run: Cartesian error of the probe tip".into(),
+        },
+    ];
+    let lines = vec![
+        format!("patient scan without the scene: d = {}; {hit_text}", free.d),
+        format!(
+            "patient scan with the scene: d = {} (one branch: {d_single}); nodes >= {} from the scene",
+            safe.d,
+            mm(report.min_clearance_m)
+        ),
+        format!("  run with the scene: {}", sweep_text(&sim_safe.2)),
+        format!("  run without the scene: {}", sweep_text(&sim_free.2)),
+    ];
+    Ok(Outcome {
+        rows,
+        figures,
+        lines,
+    })
+}
