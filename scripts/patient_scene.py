@@ -52,5 +52,30 @@ def main(path):
         f.write("\n".join(parts))
 
 
+def bench(path):
+    """The benchmark scene of BENCHMARKS.md for the paper circle: a bed, a torso of four
+    convex pieces under the circle (its top 8 cm below the flange's lowest point), and a lamp
+    beside the arm."""
+    global BED_TOP, CX
+    BED_TOP, CX = -0.21, 0.60
+    parts = ["# The benchmark scene for the paper circle (BENCHMARKS.md; written by",
+             "# scripts/patient_scene.py --bench): a bed, a torso of four convex pieces under the",
+             "# circle, and a lamp beside the arm. Robot base frame, metres.", ""]
+    parts.append(obj("bed", "box", center=f"[{CX}, 0.0, {BED_TOP - 0.05:.3f}]",
+                     half_extents="[0.35, 0.9, 0.05]"))
+    for name, y0, y1, s in PIECES:
+        pts = []
+        for x, z in section(s):
+            pts += [f"[{x:.4f}, {y0:.3f}, {z:.4f}]", f"[{x:.4f}, {y1:.3f}, {z:.4f}]"]
+        parts.append(obj(name, "convex", points="[" + ", ".join(pts) + "]"))
+    parts.append(obj("lamp", "cylinder", center="[0.25, 0.45, 0.45]", axis="[0.0, 0.0, 1.0]",
+                     half_length="0.45", radius="0.05"))
+    with open(path, "w") as f:
+        f.write("\n".join(parts))
+
+
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "examples/patient/scene.toml")
+    if sys.argv[1:2] == ["--bench"]:
+        bench(sys.argv[2] if len(sys.argv) > 2 else "examples/bed_torso_lamp.toml")
+    else:
+        main(sys.argv[1] if len(sys.argv) > 1 else "examples/patient/scene.toml")

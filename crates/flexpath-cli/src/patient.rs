@@ -239,23 +239,38 @@ pub(crate) fn run(out: &FsPath, dt_s: f64, q7_samples: usize) -> Result<Outcome>
             value: sweep_text(&sim_free.2),
         },
     ];
-    let figures = vec![
-        Figure {
-            png: "patient/map/fig3_feasibility_t_q7.png".into(),
-            svg: Some("patient/map/fig3_feasibility_t_q7.svg".into()),
-            caption: "The patient scan over (t, q7) at zero offset: red cells are IK solutions inside the limits that the scene removes".into(),
-        },
-        Figure {
-            png: format!("patient/{}fig7_joints.png", sim_safe.1.dir),
-            svg: Some(format!("patient/{}fig7_joints.svg", sim_safe.1.dir)),
-            caption: "The run of the collision-aware plan under breathing offsets: joints over their limits".into(),
-        },
-        Figure {
-            png: format!("patient/{}fig13_14_errors.png", sim_safe.1.dir),
-            svg: Some(format!("patient/{}fig13_14_errors.svg", sim_safe.1.dir)),
-            caption: "The same run: Cartesian error of the probe tip".into(),
-        },
+    let fig = |png: String, caption: &str| Figure {
+        svg: Some(png.replace(".png", ".svg")),
+        png,
+        caption: caption.to_string(),
+    };
+    let mut figures = vec![
+        fig(
+            "patient/map/fig3_feasibility_t_q7.png".into(),
+            "The patient scan over (t, q7) at zero offset: red cells hold IK solutions inside the limits that collide",
+        ),
+        fig(
+            "patient/map/fig4_feasibility_t_y_q7.png".into(),
+            "The same over (t, y, q7): five offset slices",
+        ),
     ];
+    for (kind, case, _) in &sims {
+        let who = if *kind == "with-scene" {
+            "the collision-aware plan"
+        } else {
+            "the plan made without the scene"
+        };
+        for (name, what) in [
+            ("fig7_joints", "joints over their limits"),
+            ("fig12_path", "commanded against expected probe path"),
+            ("fig13_14_errors", "Cartesian error of the probe tip"),
+        ] {
+            figures.push(fig(
+                format!("patient/{}{name}.png", case.dir),
+                &format!("Run of {who} under breathing offsets: {what}"),
+            ));
+        }
+    }
     let lines = vec![
         format!("patient scan without the scene: d = {}; {hit_text}", free.d),
         format!(

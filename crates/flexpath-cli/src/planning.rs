@@ -275,6 +275,12 @@ pub(crate) fn print_summary(s: &PlanSummary) {
         "  time: {:.2} s total = {:.2} s backward (IK {:.2} s, DP {:.2} s, storing live nodes {:.2} s) + {:.2} s forward; total / IK = {:.2}",
         st.total_s, st.backward_s, st.ik_s, st.dp_s, st.store_s, st.forward_s, s.ik_ratio
     );
+    if st.collision_records > 0 {
+        println!(
+            "  collision checking: distances of {} configurations (part of IK); {} edges needed the full certificate ({:.2} s, part of DP; the rest passed the quick test)",
+            st.collision_records, st.edges_full, st.edge_full_s
+        );
+    }
     if let Some(m) = s.peak_rss_mib {
         println!("  peak resident memory: {m:.0} MiB");
     }

@@ -47,8 +47,9 @@ fn demo_writes_every_output_and_the_report_references_every_figure() {
     let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
     let mut pngs = Vec::new();
     files(&dir, "png", &mut pngs);
-    // 2 maps, 3 per simulation x 8, 3 baselines, 1 comparison.
-    let expected = 2 + 3 * 8 + 3 + 1;
+    // 2 maps, 3 per simulation x 8, 3 baselines, 1 comparison; the patient scan: 2 maps and
+    // 3 per simulation x 2.
+    let expected = 2 + 3 * 8 + 3 + 1 + 2 + 3 * 2;
     assert!(pngs.len() >= expected, "{} figures", pngs.len());
     for png in &pngs {
         let rel = png
@@ -72,6 +73,26 @@ fn demo_writes_every_output_and_the_report_references_every_figure() {
             svg.display()
         );
     }
+    // The patient scan: its plan, and a run with the scene that keeps the clearance at every
+    // command.
+    assert!(
+        std::fs::metadata(dir.join("patient/plan.fxp"))
+            .unwrap()
+            .len()
+            > 1000
+    );
+    let s: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.join("patient/sim-paper-with-scene/summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        s["clearance"]["below"].as_u64(),
+        Some(0),
+        "{}",
+        s["clearance"]
+    );
+    assert!(s["clearance"]["min_scene_m"].as_f64().unwrap() >= 0.03);
+    assert!(html.contains("patient: plan with the scene"));
     // Every image the report shows exists.
     for chunk in html.split("src=\"").skip(1) {
         let rel = &chunk[..chunk.find('"').unwrap()];

@@ -180,9 +180,8 @@ const RECORD_FLOOR_M: f64 = -0.5;
 #[inline]
 pub fn encode(d: f64) -> u16 {
     // A millionth of a quantum below: `decode` rounds, the entry must stay below `d`.
-    ((d - RECORD_FLOOR_M) / RECORD_QUANTUM_M - 1e-6)
-        .floor()
-        .clamp(0.0, 65535.0) as u16
+    // `as` saturates at 0 and 65535 and truncates, which is the floor for positive values.
+    ((d - RECORD_FLOOR_M) / RECORD_QUANTUM_M - 1e-6) as u16
 }
 
 /// The lower bound a 16-bit record entry stands for.
@@ -407,6 +406,15 @@ impl Checker {
             Shape::Capsule { a: p, b: q, r: ro } => segment_segment_sq(a, b, p, q).sqrt() - ro - r,
             Shape::Halfspace { n, h } => n.dot(a).min(n.dot(b)) - h - r,
             Shape::Poly(p) => {
+                // Far: one face plane with the capsule's ball behind it settles it.
+                let mid = (a + b) * 0.5;
+                let grow = half_len + r;
+                for (n, h) in &p.planes {
+                    let v = n.dot(&mid) - h - grow;
+                    if v > self.cutoff_m {
+                        return v;
+                    }
+                }
                 // The best face plane's bound; exact when the nearer end point lies in front
                 // of that face only (its closest point of the solid is then on the face).
                 let (mut lb, mut best) = (f64::NEG_INFINITY, 0);
@@ -455,11 +463,21 @@ impl Checker {
                 let mid = (a + b) * 0.5;
                 // Ball bounds of every object, then the objects nearest first: the exact
                 // distance is needed only while an object's bound is below the best so far.
+                // Objects whose ball lies beyond the cutoff count as the cutoff (a lower
+                // bound; compared squared, no root); the rest nearest ball first, then
+                // every one whose ball bound beats the best so far.
                 let mut k = 0;
+                let mut best = f64::INFINITY;
                 for (x, o) in objects.iter().enumerate().take(no) {
                     if self.checked(cap, o) {
                         let lb = if o.bound_radius.is_finite() {
-                            (mid - o.bound_center).norm() - cap.half_len - o.bound_radius - cap.r
+                            let reach = self.cutoff_m + cap.half_len + o.bound_radius + cap.r;
+                            let d2 = (mid - o.bound_center).norm_squared();
+                            if d2 > reach * reach {
+                                best = best.min(self.cutoff_m);
+                                continue;
+                            }
+                            d2.sqrt() - cap.half_len - o.bound_radius - cap.r
                         } else {
                             f64::NEG_INFINITY
                         };
@@ -468,10 +486,9 @@ impl Checker {
                     }
                 }
                 let order = &order[..k];
-                let mut best = f64::INFINITY;
-                // The nearest ball first, then every object whose ball bound beats the best.
                 if let Some(&(_, x)) = order.iter().min_by(|p, q| p.0.total_cmp(&q.0)) {
-                    best = self.object_distance(&segs[c], cap.r, cap.half_len, &objects[x]);
+                    best =
+                        best.min(self.object_distance(&segs[c], cap.r, cap.half_len, &objects[x]));
                     for &(lb, y) in order {
                         if lb < best && y != x {
                             best = best.min(self.object_distance(
@@ -487,15 +504,17 @@ impl Checker {
                 n += 1;
             }
         }
-        let self_cutoff = self.options.self_margin_m + 0.15;
+        let self_cutoff = self.options.self_margin_m + 0.05;
         for &(i, j) in &self.pairs {
             let (a, b) = &segs[i];
             let (p, q2) = &segs[j];
             let (ci, cj) = (&self.caps[i], &self.caps[j]);
-            // Bounding balls first: most pairs are far apart.
-            let lb = ((a + b) - (p + q2)).norm() * 0.5 - ci.half_len - cj.half_len - ci.r - cj.r;
-            d[n] = if lb > self_cutoff {
-                lb
+            // Bounding balls first: most pairs are far apart and count as the cutoff (a
+            // lower bound; compared squared).
+            let reach = self_cutoff + ci.half_len + cj.half_len + ci.r + cj.r;
+            let d2 = ((a + b) - (p + q2)).norm_squared() * 0.25;
+            d[n] = if d2 > reach * reach {
+                self_cutoff
             } else {
                 segment_segment_sq(a, b, p, q2).sqrt() - ci.r - cj.r
             };
@@ -529,24 +548,48 @@ impl Checker {
     /// Whether the edge from `qa` to `qb` (compact records `ra`, `rb` of free nodes) is
     /// certified: every configuration within `tube_rad` of the chord keeps every distance.
     pub fn edge_ok(&self, qa: &Joints, ra: &[u16], qb: &Joints, rb: &[u16]) -> bool {
+        self.edge_quick(qa, ra, qb, rb) || self.edge_full(qa, ra, qb, rb)
+    }
+
+    /// The cheap part of [`Checker::edge_ok`]: every scene entry and every self entry at
+    /// least its group's minimum at both ends, moved by the group's largest motion bound.
+    /// `true` certifies the edge; `false` means [`Checker::edge_full`] must decide.
+    #[inline]
+    pub fn edge_quick(&self, qa: &Joints, ra: &[u16], qb: &Joints, rb: &[u16]) -> bool {
         let tube2 = 2.0 * self.options.tube_rad;
         let v: Joints = std::array::from_fn(|c| (qa[c] - qb[c]).abs() + tube2);
         let dot = |r: &Joints| -> f64 { (0..DOF).map(|c| r[c] * v[c]).sum() };
-        let ne = self.env.len();
-        let env_quick = ne == 0
+        let env_quick = self.env.is_empty()
             || decode(ra[0]) + decode(rb[0]) - dot(&self.env_rmax)
                 >= 2.0 * self.options.clearance_m;
         let self_quick = self.pairs.is_empty()
             || decode(ra[1]) + decode(rb[1]) - dot(&self.self_rmax)
                 >= 2.0 * self.options.self_margin_m;
-        if env_quick && self_quick {
-            return true;
+        env_quick && self_quick
+    }
+
+    /// The full test of an edge: entry by entry, then bisection of the chord.
+    pub fn edge_full(&self, qa: &Joints, ra: &[u16], qb: &Joints, rb: &[u16]) -> bool {
+        let tube2 = 2.0 * self.options.tube_rad;
+        let v: Joints = std::array::from_fn(|c| (qa[c] - qb[c]).abs() + tube2);
+        let dot = |r: &Joints| -> f64 { (0..DOF).map(|c| r[c] * v[c]).sum() };
+        let ne = self.env.len();
+        let (env_max, self_max) = (dot(&self.env_rmax), dot(&self.self_rmax));
+        let mut all = true;
+        for (x, e) in self.entries.iter().enumerate() {
+            let (a, b) = (decode(ra[2 + x]), decode(rb[2 + x]));
+            // The group's largest motion bound first (one comparison), the entry's own next.
+            let group = if x < ne { env_max } else { self_max };
+            if a + b - group >= 2.0 * e.keep || a + b - dot(&e.r) >= 2.0 * e.keep {
+                continue;
+            }
+            all = false;
+            // Hopeless at any depth: the piece next to that end fails in the limit (the
+            // distance is Lipschitz in the joints with the constants r).
+            if a < e.keep + e.tube_m || b < e.keep + e.tube_m {
+                return false;
+            }
         }
-        let all = self
-            .entries
-            .iter()
-            .enumerate()
-            .all(|(x, e)| decode(ra[2 + x]) + decode(rb[2 + x]) - dot(&e.r) >= 2.0 * e.keep);
         if all {
             return true;
         }

@@ -408,7 +408,7 @@ fn diagnose_no_plan(ctx: &GridContext, layer0: &Layer) -> PlanError {
         let mut nodes_next = 0;
         let mut rejected = 0;
         for jp in 0..m {
-            let (mask, _) = ctx.eval_cell(i + 1, kk0, jp, &mut q, &mut rec);
+            let (mask, _) = ctx.eval_cell(i + 1, kk0, jp, &mut q, &mut rec, &mut (0, 0));
             for b in 0..B {
                 if mask & (1 << b) == 0 {
                     continue;

@@ -1,5 +1,8 @@
 //! The IK grid: which node exists where, evaluated one layer (sampling point) at a time.
 
+use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use std::time::Instant;
+
 use rayon::prelude::*;
 
 use super::{Branches, EnforcedLimits, GridSpec, NoNodeReason, PlanError};
@@ -37,6 +40,18 @@ pub(super) struct GridContext {
     pub(super) checker: Option<Checker>,
     /// Entries of a node's collision record (0 without collision checking).
     pub(super) rec_len: usize,
+    /// What collision checking cost: nanoseconds in node records, edges certified by the
+    /// quick test, edges that needed the full test and nanoseconds in those.
+    pub(super) cost: CollisionCost,
+}
+
+/// Counters of collision checking, shared by the threads.
+#[derive(Debug, Default)]
+pub(super) struct CollisionCost {
+    pub(super) record_ns: AtomicU64,
+    pub(super) records: AtomicU64,
+    pub(super) edges_full: AtomicU64,
+    pub(super) edge_full_ns: AtomicU64,
 }
 
 impl GridContext {
@@ -93,6 +108,7 @@ impl GridContext {
             d_sat: (2 * o) as i8,
             rec_len: checker.as_ref().map_or(0, Checker::record_len),
             checker,
+            cost: CollisionCost::default(),
         })
     }
 
@@ -117,11 +133,24 @@ impl GridContext {
     /// `ra`, `rb` are the nodes' records) is certified collision-free.
     #[inline(always)]
     pub(super) fn edge_ok(&self, a: &Joints, ra: &[u16], b: &Joints, rb: &[u16]) -> bool {
-        self.edge_in_limits(a, b)
-            && self
-                .checker
-                .as_ref()
-                .is_none_or(|c| c.edge_ok(a, ra, b, rb))
+        if !self.edge_in_limits(a, b) {
+            return false;
+        }
+        let Some(c) = &self.checker else {
+            return true;
+        };
+        // Quick certificates are not counted: an atomic add per edge would cost more than
+        // the test (the cache line bounces between the threads).
+        if c.edge_quick(a, ra, b, rb) {
+            return true;
+        }
+        let t = Instant::now();
+        let ok = c.edge_full(a, ra, b, rb);
+        self.cost.edges_full.fetch_add(1, Relaxed);
+        self.cost
+            .edge_full_ns
+            .fetch_add(t.elapsed().as_nanos() as u64, Relaxed);
+        ok
     }
 
     /// The velocity part of [`GridContext::edge_ok`].
@@ -165,6 +194,7 @@ impl GridContext {
         j: usize,
         q: &mut [Joints],
         rec: &mut [u16],
+        spent: &mut (u64, u64),
     ) -> (u8, CellClass) {
         let pose = self.points[i].adjusted(self.offsets_m[kk]);
         // Poses were validated once in `new`; q7 samples lie inside joint 7's limits.
@@ -190,6 +220,7 @@ impl GridContext {
             let b = s.branch.id() as usize;
             if let Some(checker) = &self.checker {
                 let r = checker.record(&s.q);
+                spent.1 += 1;
                 if !checker.free(&r) {
                     class = class.max(CellClass::Collision);
                     continue;
@@ -259,16 +290,17 @@ impl Layer {
     pub(super) fn eval(&mut self, ctx: &GridContext, i: usize) -> Vec<CellClass> {
         let m = ctx.m;
         let rl = (ctx.rec_len * B).max(1);
-        let classes: Vec<CellClass> = if ctx.rec_len > 0 {
+        let classes: Vec<(CellClass, (u64, u64))> = if ctx.rec_len > 0 {
             self.q
                 .par_chunks_mut(B)
                 .zip(self.mask.par_iter_mut())
                 .zip(self.rec.par_chunks_mut(rl))
                 .enumerate()
                 .map(|(cell, ((q, mask), rec))| {
-                    let (mk, class) = ctx.eval_cell(i, cell / m, cell % m, q, rec);
+                    let mut spent = (0, 0);
+                    let (mk, class) = ctx.eval_cell(i, cell / m, cell % m, q, rec, &mut spent);
                     *mask = mk;
-                    class
+                    (class, spent)
                 })
                 .collect()
         } else {
@@ -277,12 +309,20 @@ impl Layer {
                 .zip(self.mask.par_iter_mut())
                 .enumerate()
                 .map(|(cell, (q, mask))| {
-                    let (mk, class) = ctx.eval_cell(i, cell / m, cell % m, q, &mut []);
+                    let (mk, class) = ctx.eval_cell(i, cell / m, cell % m, q, &mut [], &mut (0, 0));
                     *mask = mk;
-                    class
+                    (class, (0, 0))
                 })
                 .collect()
         };
+        let (ns, n) = classes
+            .iter()
+            .fold((0, 0), |acc, (_, s)| (acc.0 + s.0, acc.1 + s.1));
+        if n > 0 {
+            ctx.cost.record_ns.fetch_add(ns, Relaxed);
+            ctx.cost.records.fetch_add(n, Relaxed);
+        }
+        let classes: Vec<CellClass> = classes.into_iter().map(|(c, _)| c).collect();
         let rows = classes
             .chunks(m)
             .map(|row| row.iter().copied().max().unwrap_or(CellClass::NoIk))

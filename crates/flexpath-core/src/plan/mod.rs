@@ -586,6 +586,13 @@ pub struct PlanStats {
     pub store_s: f64,
     /// Time of the forward pass (policy), seconds.
     pub forward_s: f64,
+    /// Collision checking: configurations whose distances were computed.
+    pub collision_records: u64,
+    /// Collision checking: edges that needed the full test (entry by entry, bisection).
+    pub edges_full: u64,
+    /// Collision checking: time in the full edge tests, seconds summed over threads / thread
+    /// count (the quick tests are counted, not timed: a few nanoseconds each).
+    pub edge_full_s: f64,
     /// Total, seconds.
     pub total_s: f64,
 }
@@ -622,6 +629,14 @@ pub fn plan(
     let t1 = Instant::now();
     let plan = policy::forward(&ctx, backward, config, progress, &mut stats)?;
     stats.forward_s = t1.elapsed().as_secs_f64();
+    {
+        use std::sync::atomic::Ordering::Relaxed;
+        let threads = rayon::current_num_threads().max(1) as f64;
+        let c = &ctx.cost;
+        stats.collision_records = c.records.load(Relaxed);
+        stats.edges_full = c.edges_full.load(Relaxed);
+        stats.edge_full_s = c.edge_full_ns.load(Relaxed) as f64 * 1e-9 / threads;
+    }
     stats.total_s = t0.elapsed().as_secs_f64();
     Ok((plan, stats))
 }
