@@ -287,3 +287,23 @@ pub(crate) fn run(out: &FsPath, dt_s: f64, q7_samples: usize) -> Result<Outcome>
         lines,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    #[test]
+    fn the_committed_scan_file_is_the_demo_path() {
+        let path = super::scan_path(0.01).unwrap();
+        let committed = include_str!("../../../examples/patient/scan.json");
+        assert_eq!(serde_json::to_string(&path.to_file()).unwrap(), committed);
+    }
+
+    #[test]
+    fn the_example_robot_and_scene_parse() {
+        let m = flexpath_core::RobotModel::from_toml_str(super::ROBOT_TOML).unwrap();
+        assert_eq!(m.tool_capsules().iter().filter(|c| c.contact).count(), 1);
+        let s = flexpath_core::collision::scene::Scene::parse(super::SCENE_TOML, "scene").unwrap();
+        assert!(s.len() >= 8);
+    }
+}

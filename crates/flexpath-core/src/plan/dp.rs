@@ -86,13 +86,6 @@ impl LiveStore {
         &self.q[i]
     }
 
-    /// The collision record of the live node at index `at` of layer `i` (empty without
-    /// collision checking).
-    #[inline]
-    pub(super) fn rec_at(&self, i: usize, at: usize) -> &[u16] {
-        &self.rec[i][at * self.rec_len..(at + 1) * self.rec_len]
-    }
-
     /// The index in the layer's store of slot `(cell, b)` of layer `i`, which must be live;
     /// `l_layer` is the layer's `L` row.
     #[inline]

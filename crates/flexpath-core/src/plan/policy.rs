@@ -63,8 +63,8 @@ struct RowCandidates {
     slot: Vec<u32>,
     l: Vec<i8>,
     q: Vec<Joints>,
-    /// Collision records, `rec_len` per candidate.
-    rec: Vec<u16>,
+    /// Index of each candidate in the live store's layer (for its collision record).
+    at: Vec<u32>,
 }
 
 /// The candidates of one layer, row by row (filled in parallel).
@@ -83,7 +83,7 @@ impl Candidates {
             row.slot.clear();
             row.l.clear();
             row.q.clear();
-            row.rec.clear();
+            row.at.clear();
             for j in 0..ctx.m {
                 let cell = kk * ctx.m + j;
                 row.start.push(row.slot.len() as u32);
@@ -96,7 +96,7 @@ impl Candidates {
                         row.slot.push((cell * B + b) as u32);
                         row.l.push(l);
                         row.q.push(all_q[at]);
-                        row.rec.extend_from_slice(bw.live.rec_at(i, at));
+                        row.at.push(at as u32);
                     }
                     at += 1;
                 }
@@ -219,6 +219,7 @@ fn successor(
     rule: PolicyRule,
     node: &PlanNode,
     node_rec: &[u16],
+    layer_recs: &[u16],
     target_q7: f64,
 ) -> Option<usize> {
     let rl = ctx.rec_len;
@@ -227,7 +228,9 @@ fn successor(
     let window = ctx.window_of(node.j as usize);
     for x in row.start[*window.start()] as usize..row.start[window.end() + 1] as usize {
         let q = &row.q[x];
-        if !ctx.edge_ok(&node.q, node_rec, q, &row.rec[x * rl..(x + 1) * rl]) {
+        let at = row.at[x] as usize;
+        let rec = layer_recs.get(at * rl..(at + 1) * rl).unwrap_or(&[]);
+        if !ctx.edge_ok(&node.q, node_rec, q, rec) {
             continue;
         }
         let motion = ctx.motion(&node.q, q);
@@ -272,7 +275,8 @@ pub(super) fn forward(
     let rl = ctx.rec_len;
     // Collision records of the plan's nodes (`rl` each), for the edges out of them.
     let start_at = bw.live.index(0, start_cell, start_slot % B, &bw.l[0]);
-    let mut node_recs: Vec<u16> = bw.live.rec_at(0, start_at).to_vec();
+    // Per plan node, its index in the live store's layer (its collision record is there).
+    let mut node_at: Vec<u32> = vec![start_at as u32];
     let mut nodes = vec![PlanNode {
         i: 0,
         k: 0,
@@ -300,13 +304,15 @@ pub(super) fn forward(
         cands.fill(ctx, &bw, i + 1, start_l);
         let cands = &cands;
         // Choose every successor of this layer in parallel ...
-        let node_recs_ref = &node_recs;
+        let node_at_ref = &node_at;
+        let (here, there) = (&bw.live.rec[i], &bw.live.rec[i + 1]);
         let choices: Vec<Result<Vec<u32>, PlanError>> = nodes[layer_begin..layer_end]
             .par_iter()
             .enumerate()
             .map(|(xi, node)| {
                 let x = layer_begin + xi;
-                let node_rec = &node_recs_ref[x * rl..(x + 1) * rl];
+                let at = node_at_ref[x] as usize;
+                let node_rec = here.get(at * rl..(at + 1) * rl).unwrap_or(&[]);
                 (node.k - d..=node.k + d)
                     .map(|kp| {
                         if kp.abs() > o {
@@ -314,15 +320,23 @@ pub(super) fn forward(
                         }
                         let kk = (kp + o) as usize;
                         let t = target.get(i + 1).copied().unwrap_or(0.0);
-                        successor(ctx, &cands.rows[kk], config.policy, node, node_rec, t)
-                            .map(|x| ((kk as u32) << 24) | x as u32)
-                            .ok_or_else(|| {
-                                PlanError::Internal(format!(
-                                    "node at point {i}, offset {}, q7 sample {} has L = {} >= d = {d} \
+                        successor(
+                            ctx,
+                            &cands.rows[kk],
+                            config.policy,
+                            node,
+                            node_rec,
+                            there,
+                            t,
+                        )
+                        .map(|x| ((kk as u32) << 24) | x as u32)
+                        .ok_or_else(|| {
+                            PlanError::Internal(format!(
+                                "node at point {i}, offset {}, q7 sample {} has L = {} >= d = {d} \
                                      but no successor at offset {kp}",
-                                    node.k, node.j, node.l
-                                ))
-                            })
+                                node.k, node.j, node.l
+                            ))
+                        })
                     })
                     .collect()
             })
@@ -349,7 +363,7 @@ pub(super) fn forward(
                         l: row.l[x],
                         q: row.q[x],
                     });
-                    node_recs.extend_from_slice(&row.rec[x * rl..(x + 1) * rl]);
+                    node_at.push(row.at[x]);
                 }
                 next.push(index[slot]);
             }

@@ -386,6 +386,8 @@ fn export_json_has_the_documented_schema() {
         "qd_max",
         "start",
         "nodes",
+        // The robot's capsules (a plan made with a scene also has "collision").
+        "geometry",
     ];
     want.sort_unstable();
     let mut got = keys.clone();
