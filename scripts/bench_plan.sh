@@ -28,7 +28,7 @@ for c in "${configs[@]}"; do
   best=""
   for r in $(seq "$runs"); do
     # shellcheck disable=SC2086
-    $bin plan $flags --out "$out/p.fxp" --json > "$out/s.json"
+    $bin plan $flags --no-self-collision --out "$out/p.fxp" --json > "$out/s.json"
     t=$(python3 -c "import json;print(json.load(open('$out/s.json'))['stats']['total_s'])")
     if [ -z "$best" ] || python3 -c "import sys; sys.exit(0 if $t < $best else 1)"; then
       best=$t
