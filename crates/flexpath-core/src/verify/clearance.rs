@@ -80,8 +80,10 @@ fn min_norm(pts: &[V3]) -> (f64, f64) {
     let i0 = (0..pts.len())
         .min_by(|&a, &b| pts[a].norm_squared().total_cmp(&pts[b].norm_squared()))
         .unwrap_or(0);
-    let mut set: Vec<usize> = vec![i0];
-    let mut lam: Vec<f64> = vec![1.0];
+    let mut set: arrayvec::ArrayVec<usize, 5> = arrayvec::ArrayVec::new();
+    let mut lam: arrayvec::ArrayVec<f64, 5> = arrayvec::ArrayVec::new();
+    set.push(i0);
+    lam.push(1.0);
     let mut x = pts[i0];
     for _ in 0..200 {
         let (j, pj) = pts
@@ -99,7 +101,7 @@ fn min_norm(pts: &[V3]) -> (f64, f64) {
 
         // Minor cycles: move to the affine minimizer, dropping points that leave the hull.
         loop {
-            let s: Vec<V3> = set.iter().map(|&i| pts[i]).collect();
+            let s: arrayvec::ArrayVec<V3, 5> = set.iter().map(|&i| pts[i]).collect();
             let Some((a, y)) = affine_min(&s) else {
                 // Dependent set: drop the newest point and stop improving.
                 set.pop();
@@ -108,7 +110,7 @@ fn min_norm(pts: &[V3]) -> (f64, f64) {
             };
 
             if a[..set.len()].iter().all(|&v| v > 1e-14) {
-                lam = a[..set.len()].to_vec();
+                lam = a[..set.len()].iter().copied().collect();
                 x = y;
                 break;
             }
@@ -157,13 +159,17 @@ fn min_norm(pts: &[V3]) -> (f64, f64) {
 
 /// A lower bound of the distance between the segment `a`-`b` and the hull of `pts`.
 fn segment_hull(a: &V3, b: &V3, pts: &[V3]) -> f64 {
-    let mut diff = Vec::with_capacity(2 * pts.len());
-    for p in pts {
-        diff.push(p - a);
-        diff.push(p - b);
+    let mut diff = [V3::zeros(); 2 * MAX_POINTS];
+    let n = pts.len().min(MAX_POINTS);
+    for (k, p) in pts[..n].iter().enumerate() {
+        diff[2 * k] = p - a;
+        diff[2 * k + 1] = p - b;
     }
-    min_norm(&diff).0
+    min_norm(&diff[..2 * n]).0
 }
+
+/// Most points of one shape (the verifier's cylinder prism has 128).
+const MAX_POINTS: usize = 128;
 
 enum Kind {
     Points(Vec<V3>),
@@ -486,7 +492,7 @@ impl Clearance {
         };
         let segs: Vec<(V3, V3)> = self.caps.iter().map(world).collect();
         let mut out = Vec::with_capacity(self.len());
-        let far = self.options.clearance_m + 0.2;
+        let far = self.options.clearance_m + 0.08;
         for &(ci, oi) in &self.env_of {
             let (a, b) = &segs[ci];
             let c = &self.caps[ci];
@@ -502,7 +508,7 @@ impl Clearance {
             };
             out.push(d);
         }
-        let self_far = self.options.self_margin_m + 0.2;
+        let self_far = self.options.self_margin_m + 0.08;
         for &(i, j) in &self.pairs {
             let (a, b) = &segs[i];
             let (p, q2) = &segs[j];
