@@ -47,6 +47,7 @@ pub(crate) fn simulate_case(
     seq: &[Offset],
     label: &str,
     stop_at_s: Option<f64>,
+    guard: Option<std::sync::Arc<flexpath_core::collision::Checker>>,
 ) -> Result<SimCase> {
     let q0 = p.nodes[p.start as usize].q;
     let mut c: Box<dyn Compensator> = match comp {
@@ -66,6 +67,7 @@ pub(crate) fn simulate_case(
         &TimingOptions::default(),
         &RunOptions {
             stop_at_s,
+            guard,
             ..RunOptions::default()
         },
     )?;
@@ -215,7 +217,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         stages.set_message(format!("simulating ({comp})"));
         for (kind, seq, label) in &seqs {
             sims.push(simulate_case(
-                &model, &p, out, comp, kind, seq, label, None,
+                &model, &p, out, comp, kind, seq, label, None, None,
             )?);
         }
         stages.inc(1);
@@ -230,6 +232,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         &seqs[1].1,
         "breathing, stop requested at 5 s",
         Some(5.0),
+        None,
     )?);
 
     stages.set_message("baseline");
@@ -281,6 +284,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         "bang",
         &bang,
         "bang between the range ends at +-d",
+        None,
         None,
     )?;
     let joint = b_sine.stop.map_or(7, |s| s.joint);

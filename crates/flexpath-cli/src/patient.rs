@@ -170,9 +170,22 @@ pub(crate) fn run(out: &FsPath, dt_s: f64, q7_samples: usize) -> Result<Outcome>
     let breathing = |p: &Plan| offsets::sine(p, 0.005, 4.0);
     let label = "breathing: sine 5 mm, period 4 s";
     let mut sims = Vec::new();
+    let guarded = std::sync::Arc::new(checker.clone());
     for (kind, p) in [("with-scene", &safe), ("without-scene", &free)] {
-        let case =
-            crate::demo::simulate_case(&model, p, &dir, "paper", kind, &breathing(p), label, None)?;
+        // The collision-aware plan runs with the clearance guard (as `simulate` does), the
+        // other without it, to show where it would go.
+        let guard = (kind == "with-scene").then(|| guarded.clone());
+        let case = crate::demo::simulate_case(
+            &model,
+            p,
+            &dir,
+            "paper",
+            kind,
+            &breathing(p),
+            label,
+            None,
+            guard,
+        )?;
         let q: Vec<[f64; 7]> = case.run.log.iter().map(|c| c.q).collect();
         let sweep = checker.sweep_named(&q);
         let mut summary = serde_json::to_value(&case.summary)?;

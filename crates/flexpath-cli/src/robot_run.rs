@@ -56,7 +56,7 @@ pub(crate) fn run_robot(a: &RunArgs) -> Result<bool> {
         None => RobotModel::new(plan.robot.clone()).context("the plan's robot description")?,
     };
     plan.check_robot(&model)?;
-    let checker = crate::planning::run_checker(&plan, &model, &a.scene)?;
+    let checker = crate::planning::run_checker(&plan, &model, &a.scene)?.map(std::sync::Arc::new);
 
     // Ctrl-C (and SIGTERM) raise a flag; the loops brake to rest when they see it.
     let stop = Arc::new(AtomicBool::new(false));
@@ -137,6 +137,7 @@ pub(crate) fn run_robot(a: &RunArgs) -> Result<bool> {
     let mut exec = Executor::with_options(&plan, interpolation, &timing)?;
     let options = RunOptions {
         offset_timeout_s: a.offset_timeout_ms * 1e-3,
+        guard: checker.clone(),
         ..RunOptions::default()
     };
     eprintln!(

@@ -179,7 +179,7 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
         }
     };
     plan.check_robot(model)?;
-    let checker = crate::planning::run_checker(&plan, model, &a.scene)?;
+    let checker = crate::planning::run_checker(&plan, model, &a.scene)?.map(std::sync::Arc::new);
     let (seq, label) = offsets_for(&a.offsets, &plan)?;
     let q0 = plan.nodes[plan.start as usize].q;
     let (mut comp, interpolation) = compensator_for(&a.exec, model, q0, 1.0)?;
@@ -190,6 +190,7 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
     }
     let options = flexpath_rt::control::RunOptions {
         stop_at_s: a.stop_at,
+        guard: checker.clone(),
         ..flexpath_rt::control::RunOptions::default()
     };
     let run = sim::simulate_opts(

@@ -105,7 +105,7 @@ impl<F: FnMut(u32, u64) -> Offset> OffsetSource for F {
 }
 
 /// Options of [`run`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct RunOptions {
     /// Stop when a live offset source has been silent for longer than this, seconds.
     pub offset_timeout_s: f64,
@@ -115,6 +115,11 @@ pub struct RunOptions {
     /// Request a stop at this time, seconds (as if the stop flag were raised then): for tests
     /// and for `simulate --stop-at`.
     pub stop_at_s: Option<f64>,
+    /// The clearance guard: every command is checked against the plan's scene and its
+    /// self-collision pairs (exact distances, no allocation); the first command closer than
+    /// the clearance (or a self-collision) requests a stop along the path
+    /// ([`StopReason::Clearance`]).
+    pub guard: Option<std::sync::Arc<flexpath_core::collision::Checker>>,
 }
 
 impl Default for RunOptions {
@@ -123,6 +128,7 @@ impl Default for RunOptions {
             offset_timeout_s: 0.1,
             max_settle_s: MAX_SETTLE_S,
             stop_at_s: None,
+            guard: None,
         }
     }
 }
@@ -173,6 +179,14 @@ pub enum StopReason {
     Compensator(Error),
     /// The robot reported an error (in words); it stops by itself.
     Robot(String),
+    /// A command came closer to the scene than the clearance (or a self-collision pair
+    /// touched); the motion came to rest along the path.
+    Clearance {
+        /// When, seconds.
+        at_s: f64,
+        /// The smallest margin over the required distances then (negative), metres.
+        margin_m: f64,
+    },
 }
 
 impl std::fmt::Display for StopReason {
@@ -188,6 +202,11 @@ impl std::fmt::Display for StopReason {
             ),
             Self::Compensator(e) => write!(f, "compensator fault ({e}): came to rest"),
             Self::Robot(e) => write!(f, "robot error: {e}"),
+            Self::Clearance { at_s, margin_m } => write!(
+                f,
+                "the command at {at_s:.3} s came {:.1} mm closer to the scene than the clearance (or a self-collision): came to rest along the path",
+                -margin_m * 1e3
+            ),
         }
     }
 }
@@ -371,6 +390,20 @@ pub fn run<R: RobotIo>(
                     }
                 }
             };
+            if let (Some(g), None) = (&options.guard, &stopping) {
+                let margin = g.margin(&g.record(&cmd.q));
+                if margin < 0.0 {
+                    stopping = Some(StopReason::Clearance {
+                        at_s: cycle as f64 * CYCLE_S,
+                        margin_m: margin,
+                    });
+                    exec.request_stop();
+                    if mode != StopMode::Joints {
+                        mode = StopMode::Path;
+                    }
+                    braking_from_s = Some(cycle as f64 * CYCLE_S);
+                }
+            }
             let d = monitor.push(&cmd.q);
             let compute_ns = t.elapsed().as_nanos().min(u128::from(u32::MAX)) as u32;
             cycle += 1;

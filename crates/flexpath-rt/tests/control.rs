@@ -459,3 +459,59 @@ fn a_compensator_fault_hands_over_and_stops_along_the_path() {
     let dist = max_distance_from_path(&out, 0.0);
     assert!(dist < 1e-6, "{dist:.2e} m from the path");
 }
+
+#[test]
+fn the_clearance_guard_stops_along_the_path_before_an_object_that_the_plan_did_not_know() {
+    use flexpath_core::collision::scene::Scene;
+    use flexpath_core::collision::{Checker, CollisionOptions};
+    // The circle (radius 0.1 m about (0.6, 0) at z = 0.1, flange pointing down) runs into a
+    // ball placed on it half way round; the plan was made without it.
+    let scene = Scene::parse(
+        "[[object]]\nname = \"ball\"\nshape = \"sphere\"\ncenter = [0.7, 0.0, 0.1]\nradius = 0.02\n",
+        "test",
+    )
+    .unwrap();
+    let model = RobotModel::panda();
+    let guard = std::sync::Arc::new(
+        Checker::new(&model, Some(&scene), CollisionOptions::default()).unwrap(),
+    );
+    let p = circle_plan();
+    let mut exec = Executor::with_interpolation(p, MANIFOLD).unwrap();
+    let mut comp = compensator("paper", exec.start_q());
+    let mut robot = FollowingRobot::new(exec.start_q());
+    let stop = AtomicBool::new(false);
+    let out = control::run(
+        &mut exec,
+        model.limits(),
+        comp.as_mut(),
+        &mut robot,
+        &mut |_: u32, _: u64| Offset::Metres(0.0),
+        &stop,
+        &RunOptions {
+            guard: Some(guard.clone()),
+            ..RunOptions::default()
+        },
+    );
+    let StopReason::Clearance { at_s, margin_m } = out.stop else {
+        panic!("{}", out.stop)
+    };
+    assert!(
+        margin_m < 0.0 && at_s > 0.5 && at_s < 3.5,
+        "{at_s} {margin_m}"
+    );
+    assert_eq!(out.stop_mode, StopMode::Path);
+    assert_clean_stop(&out);
+    assert!(max_distance_from_path(&out, 0.0) < 1e-6);
+    // It stopped in time: every command before the request kept the clearance, and the
+    // closest approach while stopping stays well away from touching.
+    let before: Vec<Joints> = out
+        .log
+        .iter()
+        .filter(|c| c.t_s < at_s)
+        .map(|c| c.q)
+        .collect();
+    assert_eq!(guard.sweep(&before).below, 0);
+    let all: Vec<Joints> = out.log.iter().map(|c| c.q).collect();
+    let closest = guard.sweep(&all).min_scene_m.unwrap();
+    assert!(closest > 0.0, "touched the ball: {closest}");
+}

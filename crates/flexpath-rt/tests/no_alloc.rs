@@ -207,6 +207,23 @@ fn the_control_loop_with_live_udp_offsets_does_not_allocate() {
     let stop = AtomicBool::new(false);
     // Pace the loop at about 1 kHz with a sleep inside the offset poll (no allocation).
     let mut source = Paced(&mut udp);
+    // With the clearance guard on (a scene away from the path, and self-collision): every
+    // command's distances are computed, without allocating.
+    let scene = flexpath_core::collision::scene::Scene::parse(
+        "[[object]]\nname = \"bed\"\nshape = \"box\"\ncenter = [0.6, 0.0, -0.1]\nhalf_extents = [0.3, 0.5, 0.05]\n\n[[object]]\nname = \"post\"\nshape = \"convex\"\npoints = [[0.2,0.5,0],[0.3,0.5,0],[0.2,0.6,0],[0.3,0.6,0],[0.25,0.55,0.8]]\n",
+        "test",
+    )
+    .unwrap();
+    let guard = flexpath_core::collision::Checker::new(
+        &model,
+        Some(&scene),
+        flexpath_core::collision::CollisionOptions::default(),
+    )
+    .unwrap();
+    let options = RunOptions {
+        guard: Some(std::sync::Arc::new(guard)),
+        ..RunOptions::default()
+    };
     let out = control::run(
         &mut exec,
         model.limits(),
@@ -214,7 +231,7 @@ fn the_control_loop_with_live_udp_offsets_does_not_allocate() {
         &mut robot,
         &mut source,
         &stop,
-        &RunOptions::default(),
+        &options,
     );
     sender.join().unwrap();
     assert!(robot.cycles > 500, "{}", robot.cycles);

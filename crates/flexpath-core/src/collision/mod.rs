@@ -532,6 +532,17 @@ impl Checker {
             .all(|(d, e)| *d >= e.keep)
     }
 
+    /// The smallest margin of a record over the distances it must keep, metres (negative:
+    /// closer than required).
+    #[inline]
+    pub fn margin(&self, rec: &Record) -> f64 {
+        rec.values()
+            .iter()
+            .zip(&self.entries)
+            .map(|(d, e)| d - e.keep)
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// Writes the compact form of a free node's record (`record_len` entries).
     pub fn encode_record(&self, rec: &Record, out: &mut [u16]) {
         let ne = self.env.len();

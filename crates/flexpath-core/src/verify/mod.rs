@@ -9,7 +9,7 @@
 //! plan's guarantee: any offset sequence with steps of at most `d` can be followed.
 //!
 //! A plan made with collision checking is checked again with the distance code of
-//! [`clearance`] (which shares nothing with [`crate::collision`]): every node keeps the
+//! `verify/clearance.rs` (which shares nothing with [`crate::collision`]): every node keeps the
 //! clearance and the self-collision margin, and every edge is certified over its tube.
 
 mod clearance;
