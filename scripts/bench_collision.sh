@@ -27,7 +27,7 @@ row "H, no collision checking" --q7-samples 720 --no-self-collision
 row "H, self-collision (default)" --q7-samples 720
 row "H, scene bed_torso_lamp + self" --q7-samples 720 --scene examples/bed_torso_lamp.toml
 cp "$out/p.fxp" "$out/h-scene.fxp"
-P=(--robot examples/patient/robot_probe.toml --path examples/patient/scan.json --q7-samples 360 --offset-range=-0.02,0.01)
+P=(--robot examples/patient/robot_probe.toml --path examples/patient/scan.json --q7-samples 360 --offset-range=-0.015,0.015)
 row "patient scan, no collision checking" "${P[@]}" --no-self-collision
 row "patient scan, self-collision" "${P[@]}"
 row "patient scan, patient scene + self" "${P[@]}" --scene examples/patient/scene.toml

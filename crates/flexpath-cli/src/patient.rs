@@ -113,8 +113,8 @@ pub(crate) fn run(out: &FsPath, dt_s: f64, q7_samples: usize) -> Result<Outcome>
     let grid = GridSpec {
         dt_s,
         q7_samples,
-        offset_min_m: -0.02,
-        offset_max_m: 0.01,
+        offset_min_m: -0.015,
+        offset_max_m: 0.015,
         ..GridSpec::default()
     };
     let step_mm = (grid.offset_max_m - grid.offset_min_m) / (2.0 * grid.offset_steps as f64) * 1e3;
@@ -221,7 +221,7 @@ pub(crate) fn run(out: &FsPath, dt_s: f64, q7_samples: usize) -> Result<Outcome>
         Row {
             label: "patient scan".into(),
             value: format!(
-                "probe tip along the midline of a patient on a bed ({} points, dt {} ms, {} q7 samples, offsets -20..+10 mm along the probe axis in {:.1} mm steps); scene: bed, torso of 4 convex pieces, head, arms, lamp, monitor; clearance 30 mm, self-collision checked",
+                "probe tip along the midline of a patient on a bed ({} points, dt {} ms, {} q7 samples, offsets -15..+15 mm along the probe axis in {:.1} mm steps); scene: bed, torso of 4 convex pieces, head, arms, lamp, monitor; clearance 30 mm, self-collision checked",
                 path.len(),
                 dt_s * 1e3,
                 q7_samples,

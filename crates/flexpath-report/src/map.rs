@@ -248,7 +248,14 @@ pub fn draw_feasibility(
             "fig3_feasibility_t_q7",
             vec![o],
             (1000u32, 560u32),
-            format!("IK existence over (t, q7) at zero offset: {what}"),
+            if map.offsets_m[o].abs() < 1e-12 {
+                format!("IK existence over (t, q7) at zero offset: {what}")
+            } else {
+                format!(
+                    "IK existence over (t, q7) at the start offset {:+.1} mm: {what}",
+                    map.offsets_m[o] * 1e3
+                )
+            },
         ),
         (
             "fig4_feasibility_t_y_q7",
