@@ -209,6 +209,10 @@ pub struct Checker {
     /// Capsules checked against the scene (index into `caps`), in record order.
     env: Vec<usize>,
     pairs: Vec<(usize, usize)>,
+    /// The record entry (group) of each pair, counted from the first self entry.
+    group_of: Vec<usize>,
+    /// Number of self entries (groups).
+    groups: usize,
     entries: Vec<Entry>,
     /// Per joint, the largest `r_j` of the scene entries and of the self entries.
     env_rmax: Joints,
@@ -313,15 +317,32 @@ impl Checker {
                 tube_m: tube(&bounds[c]),
             });
         }
+        // Self pairs are grouped by their outer capsule (the one further down the chain): a
+        // group's entry is the smallest distance of its pairs, and its motion bound the outer
+        // capsule's over the joints after the innermost frame of the group, which bounds every
+        // pair of it (the distance of a pair depends only on the joints between their frames).
+        let mut group_of = Vec::with_capacity(pairs.len());
+        let mut groups: Vec<(usize, usize)> = Vec::new(); // (outer capsule, innermost frame)
         for &(i, j) in &pairs {
-            // The distance of a pair depends only on the joints between their frames; the
-            // outer capsule moves relative to the inner one's frame.
             let (inner, outer) = if caps[i].frame <= caps[j].frame {
                 (i, j)
             } else {
                 (j, i)
             };
             let fi = caps[inner].frame as usize;
+            let g = match groups.iter().position(|&(o, _)| o == outer) {
+                Some(g) => {
+                    groups[g].1 = groups[g].1.min(fi);
+                    g
+                }
+                None => {
+                    groups.push((outer, fi));
+                    groups.len() - 1
+                }
+            };
+            group_of.push(g);
+        }
+        for &(outer, fi) in &groups {
             let r: Joints =
                 std::array::from_fn(|c| if c + 1 > fi { bounds[outer][c] } else { 0.0 });
             entries.push(Entry {
@@ -345,6 +366,8 @@ impl Checker {
             caps,
             env,
             pairs,
+            groups: groups.len(),
+            group_of,
             entries,
             env_rmax,
             self_rmax,
@@ -505,7 +528,10 @@ impl Checker {
             }
         }
         let self_cutoff = self.options.self_margin_m + 0.05;
-        for &(i, j) in &self.pairs {
+        for x in n..n + self.groups {
+            d[x] = self_cutoff;
+        }
+        for (&(i, j), &g) in self.pairs.iter().zip(&self.group_of) {
             let (a, b) = &segs[i];
             let (p, q2) = &segs[j];
             let (ci, cj) = (&self.caps[i], &self.caps[j]);
@@ -513,13 +539,14 @@ impl Checker {
             // lower bound; compared squared).
             let reach = self_cutoff + ci.half_len + cj.half_len + ci.r + cj.r;
             let d2 = ((a + b) - (p + q2)).norm_squared() * 0.25;
-            d[n] = if d2 > reach * reach {
-                self_cutoff
-            } else {
-                segment_segment_sq(a, b, p, q2).sqrt() - ci.r - cj.r
-            };
-            n += 1;
+            if d2 <= reach * reach {
+                let v = segment_segment_sq(a, b, p, q2).sqrt() - ci.r - cj.r;
+                if v < d[n + g] {
+                    d[n + g] = v;
+                }
+            }
         }
+        n += self.groups;
         Record { d, n }
     }
 
