@@ -84,10 +84,11 @@ fn mm(v: Option<f64>) -> String {
 
 fn sweep_text(s: &Sweep) -> String {
     format!(
-        "closest approach of the 1 kHz commands: scene {}, self {}; {} commands closer than required{}",
+        "closest approach of the 1 kHz commands: scene {}, self {}; {} commands closer than required; the whole motion (linear between commands) certified to keep the clearance with {} to spare{}",
         mm(s.min_scene_m),
         mm(s.min_self_m),
         s.below,
+        mm(s.certified_margin_m),
         s.worst
             .first()
             .map(|w| format!(" (worst: {w})"))

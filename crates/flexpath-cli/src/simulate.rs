@@ -303,10 +303,11 @@ pub(crate) fn print_summary(s: &RunSummary, out: &Path) {
         let mm =
             |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{:.1} mm", v * 1e3));
         println!(
-            "  clearance of every command: scene {}, self {}; {} commands closer than required{}",
+            "  clearance of every command: scene {}, self {}; {} commands closer than required; certified margin of the whole motion {}{}",
             mm(c.min_scene_m),
             mm(c.min_self_m),
             c.below,
+            mm(c.certified_margin_m),
             if c.worst.is_empty() {
                 String::new()
             } else {

@@ -92,6 +92,12 @@ fn demo_writes_every_output_and_the_report_references_every_figure() {
         s["clearance"]
     );
     assert!(s["clearance"]["min_scene_m"].as_f64().unwrap() >= 0.03);
+    // The whole 1 kHz motion, linear between commands, certified to keep the clearance.
+    assert!(
+        s["clearance"]["certified_margin_m"].as_f64().unwrap() > 0.0,
+        "{}",
+        s["clearance"]
+    );
     assert!(html.contains("patient: plan with the scene"));
     // Every image the report shows exists.
     for chunk in html.split("src=\"").skip(1) {

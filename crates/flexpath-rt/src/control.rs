@@ -116,8 +116,9 @@ pub struct RunOptions {
     /// and for `simulate --stop-at`.
     pub stop_at_s: Option<f64>,
     /// The clearance guard: every command is checked against the plan's scene and its
-    /// self-collision pairs (exact distances, no allocation); the first command closer than
-    /// the clearance (or a self-collision) requests a stop along the path
+    /// self-collision pairs (exact distances, no allocation), and so is the straight joint
+    /// motion to it from the previous command (the certified bound of COLLISION.md section 5);
+    /// the first command whose certified margin is negative requests a stop along the path
     /// ([`StopReason::Clearance`]).
     pub guard: Option<std::sync::Arc<flexpath_core::collision::Checker>>,
 }
@@ -179,8 +180,8 @@ pub enum StopReason {
     Compensator(Error),
     /// The robot reported an error (in words); it stops by itself.
     Robot(String),
-    /// A command came closer to the scene than the clearance (or a self-collision pair
-    /// touched); the motion came to rest along the path.
+    /// A command, or the motion to it from the last one, could not be certified to keep the
+    /// clearance (or the self-collision margin); the motion came to rest along the path.
     Clearance {
         /// When, seconds.
         at_s: f64,
@@ -204,7 +205,7 @@ impl std::fmt::Display for StopReason {
             Self::Robot(e) => write!(f, "robot error: {e}"),
             Self::Clearance { at_s, margin_m } => write!(
                 f,
-                "the command at {at_s:.3} s came {:.1} mm closer to the scene than the clearance (or a self-collision): came to rest along the path",
+                "the motion to the command at {at_s:.3} s could not be certified to keep the clearance (short by {:.1} mm, or a self-collision): came to rest along the path",
                 -margin_m * 1e3
             ),
         }
@@ -295,6 +296,8 @@ pub fn run<R: RobotIo>(
     let mut fallback =
         PaperCompensator::new(limits, compensator.current().q).tracking(TRACKING_HORIZON_S);
     let mut fallback_active = false;
+    // The clearance guard's last command and its margin.
+    let mut guard_prev: Option<(Joints, f64)> = None;
     let outcome_stop: StopReason = 'run: loop {
         let state = match robot.read() {
             Ok(s) => s,
@@ -391,11 +394,19 @@ pub fn run<R: RobotIo>(
                 }
             };
             if let (Some(g), None) = (&options.guard, &stopping) {
+                // The command and the straight motion to it from the last one: certified
+                // with the bound of COLLISION.md section 5 (the robot interpolates between
+                // commands; at most 1 ms of joint travel).
                 let margin = g.margin(&g.record(&cmd.q));
-                if margin < 0.0 {
+                let certified = match guard_prev {
+                    Some((pq, pm)) => g.segment_margin(&pq, pm, &cmd.q, margin),
+                    None => margin,
+                };
+                guard_prev = Some((cmd.q, margin));
+                if certified < 0.0 {
                     stopping = Some(StopReason::Clearance {
                         at_s: cycle as f64 * CYCLE_S,
-                        margin_m: margin,
+                        margin_m: certified,
                     });
                     exec.request_stop();
                     if mode != StopMode::Joints {

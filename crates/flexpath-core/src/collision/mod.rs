@@ -217,6 +217,8 @@ pub struct Checker {
     /// Per joint, the largest `r_j` of the scene entries and of the self entries.
     env_rmax: Joints,
     self_rmax: Joints,
+    /// Per joint, the largest `r_j` of all entries.
+    all_rmax: Joints,
     scene: Option<Scene>,
     options: CollisionOptions,
     cutoff_m: f64,
@@ -361,6 +363,7 @@ impl Checker {
         };
         let env_rmax = rmax(0..env.len());
         let self_rmax = rmax(env.len()..entries.len());
+        let all_rmax = rmax(0..entries.len());
         Ok(Self {
             model: model.clone(),
             caps,
@@ -371,6 +374,7 @@ impl Checker {
             entries,
             env_rmax,
             self_rmax,
+            all_rmax,
             scene: scene.cloned(),
             options,
             cutoff_m: options.clearance_m + 0.05,
@@ -570,6 +574,23 @@ impl Checker {
             .fold(f64::INFINITY, f64::min)
     }
 
+    /// A bound of how much any distance of a record can change along the straight joint
+    /// motion from `a` to `b` (the bound of COLLISION.md section 5 with the largest `r_j`).
+    #[inline]
+    pub fn motion_bound(&self, a: &Joints, b: &Joints) -> f64 {
+        (0..DOF)
+            .map(|c| self.all_rmax[c] * (a[c] - b[c]).abs())
+            .sum()
+    }
+
+    /// The certified margin of the straight joint motion between two configurations whose
+    /// margins ([`Checker::margin`]) are `ma` and `mb`: every configuration on the segment
+    /// keeps every distance with at least `(ma + mb - motion_bound) / 2` to spare.
+    #[inline]
+    pub fn segment_margin(&self, a: &Joints, ma: f64, b: &Joints, mb: f64) -> f64 {
+        0.5 * (ma + mb - self.motion_bound(a, b))
+    }
+
     /// Writes the compact form of a free node's record (`record_len` entries).
     pub fn encode_record(&self, rec: &Record, out: &mut [u16]) {
         let ne = self.env.len();
@@ -741,6 +762,10 @@ pub struct Sweep {
     pub worst: Vec<String>,
     /// Configurations closer than required somewhere.
     pub below: usize,
+    /// The smallest certified margin over the straight joint motions between consecutive
+    /// configurations (the 1 kHz commands, linear in between), metres: every configuration of
+    /// the whole motion keeps every required distance plus this (negative: not certified).
+    pub certified_margin_m: Option<f64>,
 }
 
 /// A plan node or edge that a scene rules out.
@@ -765,6 +790,8 @@ impl Checker {
         let ne = self.env.len();
         let (mut min_scene, mut min_self) = (f64::INFINITY, f64::INFINITY);
         let (mut worst_margin, mut worst_index, mut below) = (f64::INFINITY, 0, 0);
+        let mut certified = f64::INFINITY;
+        let mut prev: Option<(Joints, f64)> = None;
         for (x, q) in configs.into_iter().enumerate() {
             let rec = self.record(q);
             let v = rec.values();
@@ -783,6 +810,10 @@ impl Checker {
             if margin < worst_margin {
                 (worst_margin, worst_index) = (margin, x);
             }
+            if let Some((pq, pm)) = &prev {
+                certified = certified.min(self.segment_margin(pq, *pm, q, margin));
+            }
+            prev = Some((*q, margin));
         }
         Sweep {
             min_scene_m: (ne > 0 && min_scene.is_finite()).then_some(min_scene),
@@ -790,6 +821,7 @@ impl Checker {
             worst_index,
             worst: Vec::new(),
             below,
+            certified_margin_m: certified.is_finite().then_some(certified),
         }
     }
 
