@@ -50,6 +50,25 @@ struct RobotRunSummary {
 }
 
 pub(crate) fn run_robot(a: &RunArgs) -> Result<bool> {
+    run_robot_inner(a).map_err(|e| with_realtime_hint(e, a.no_realtime))
+}
+
+/// libfranka's real-time errors ("Running kernel does not have realtime capabilities",
+/// "unable to set realtime scheduling") say what is missing but not what to do; add it.
+fn with_realtime_hint(e: anyhow::Error, no_realtime: bool) -> anyhow::Error {
+    let text = format!("{e:#}").to_lowercase();
+    if !no_realtime && (text.contains("realtime") || text.contains("real-time")) {
+        e.context(
+            "real-time scheduling is not available on this machine. A real arm needs a real-time \
+             kernel (PREEMPT_RT) and permission for real-time priority (see libfranka's \
+             installation guide); for a simulator such as franka-sim, pass --no-realtime",
+        )
+    } else {
+        e
+    }
+}
+
+fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     let plan = crate::planning::load_plan(&a.plan)?;
     let model = match &a.robot {
         Some(r) => crate::load_robot(r)?,
@@ -373,4 +392,21 @@ pub(crate) fn send_offsets(a: &SendOffsetsArgs) -> Result<()> {
         t0.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn realtime_errors_name_the_flag() {
+        let e = anyhow::anyhow!("libfranka: Running kernel does not have realtime capabilities.");
+        let msg = format!("{:#}", super::with_realtime_hint(e, false));
+        assert!(
+            msg.contains("--no-realtime") && msg.contains("Running kernel"),
+            "{msg}"
+        );
+        let e = anyhow::anyhow!("connection refused");
+        assert!(!format!("{:#}", super::with_realtime_hint(e, false)).contains("--no-realtime"));
+        let e = anyhow::anyhow!("libfranka: unable to set realtime scheduling: EPERM");
+        assert!(!format!("{:#}", super::with_realtime_hint(e, true)).contains("--no-realtime"));
+    }
 }
