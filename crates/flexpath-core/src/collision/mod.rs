@@ -29,8 +29,10 @@ pub use model::{ArmGeometry, LinkCapsule, ToolCapsule, ToolGeometry};
 
 type V3 = Vector3<f64>;
 
-/// Most objects a scene can have.
-pub const MAX_OBJECTS: usize = 256;
+/// Most objects a scene can have (the checker refuses more; nothing is left out silently).
+pub const MAX_OBJECTS: usize = 64;
+/// Most capsules a robot and its tool can have together.
+pub const MAX_CAPSULES: usize = 32;
 /// Most entries a record can have (capsules plus self-collision pairs).
 pub const MAX_ENTRIES: usize = 160;
 /// Deepest bisection of an edge (`2^6 = 64` pieces).
@@ -244,6 +246,14 @@ pub enum CheckerError {
     /// Too many capsules.
     #[error("{0} capsules and pairs: at most {MAX_ENTRIES}")]
     TooMany(usize),
+    /// Too many capsules on the robot and its tool.
+    #[error("{0} capsules on the robot and its tool: at most {MAX_CAPSULES}")]
+    TooManyCapsules(usize),
+    /// Too many objects in the scene.
+    #[error(
+        "{0} objects in the scene: at most {MAX_OBJECTS} (merge small ones into convex pieces)"
+    )]
+    TooManyObjects(usize),
 }
 
 impl Checker {
@@ -305,6 +315,12 @@ impl Checker {
         }
         if env.len() + pairs.len() > MAX_ENTRIES {
             return Err(CheckerError::TooMany(env.len() + pairs.len()));
+        }
+        if caps.len() > MAX_CAPSULES {
+            return Err(CheckerError::TooManyCapsules(caps.len()));
+        }
+        if let Some(s) = scene.filter(|s| s.len() > MAX_OBJECTS) {
+            return Err(CheckerError::TooManyObjects(s.len()));
         }
         let bounds: Vec<Joints> = caps
             .iter()
@@ -404,7 +420,7 @@ impl Checker {
     }
 
     /// The capsules' world segments at `q`.
-    fn segments(&self, q: &Joints, out: &mut [(V3, V3); MAX_ENTRIES]) {
+    fn segments(&self, q: &Joints, out: &mut [(V3, V3); MAX_CAPSULES]) {
         let frames = fk_frames(&self.model, q);
         for (c, o) in self.caps.iter().zip(out.iter_mut()) {
             if c.frame == 0 {
@@ -476,14 +492,15 @@ impl Checker {
     /// The record of `q`: every entry's distance (metres, lower bounds; far objects give a
     /// cheap bound above the clearance instead of the exact value).
     pub fn record(&self, q: &Joints) -> Record {
-        let mut segs = [(V3::zeros(), V3::zeros()); MAX_ENTRIES];
+        let mut segs = [(V3::zeros(), V3::zeros()); MAX_CAPSULES];
         self.segments(q, &mut segs);
         let mut d = [0.0; MAX_ENTRIES];
         let mut n = 0;
         if let Some(scene) = &self.scene {
             let objects = &scene.objects;
             let mut order = [(0.0f64, 0usize); MAX_OBJECTS];
-            let no = objects.len().min(MAX_OBJECTS);
+            // `Checker::new` refused scenes with more objects.
+            let no = objects.len();
             for &c in &self.env {
                 let cap = &self.caps[c];
                 let (a, b) = &segs[c];
@@ -495,7 +512,7 @@ impl Checker {
                 // every one whose ball bound beats the best so far.
                 let mut k = 0;
                 let mut best = f64::INFINITY;
-                for (x, o) in objects.iter().enumerate().take(no) {
+                for (x, o) in objects.iter().enumerate().take(no.min(MAX_OBJECTS)) {
                     if self.checked(cap, o) {
                         let lb = if o.bound_radius.is_finite() {
                             let reach = self.cutoff_m + cap.half_len + o.bound_radius + cap.r;
@@ -690,7 +707,7 @@ impl Checker {
 
     /// Every entry of `q` closer than it may be, worst first (for error messages).
     pub fn contacts(&self, q: &Joints) -> Vec<Contact> {
-        let mut segs = [(V3::zeros(), V3::zeros()); MAX_ENTRIES];
+        let mut segs = [(V3::zeros(), V3::zeros()); MAX_CAPSULES];
         self.segments(q, &mut segs);
         let mut out = Vec::new();
         let cap_name = |c: &Cap| {
@@ -974,6 +991,21 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn scenes_with_more_objects_than_the_checker_handles_are_refused() {
+        let text: String = (0..=MAX_OBJECTS)
+            .map(|k| format!("[[object]]\nname = \"b{k}\"\nshape = \"sphere\"\ncenter = [2, {k}, 0]\nradius = 0.1\n"))
+            .collect();
+        let scene = Scene::parse(&text, "many").unwrap();
+        let e = Checker::new(
+            &RobotModel::panda(),
+            Some(&scene),
+            CollisionOptions::default(),
+        )
+        .unwrap_err();
+        assert_eq!(e, CheckerError::TooManyObjects(MAX_OBJECTS + 1));
     }
 
     #[test]

@@ -321,7 +321,8 @@ pub(crate) struct Clearance {
     options: CollisionOptions,
 }
 
-fn dh_frames(robot: &RobotSpec, q: &Joints) -> [Matrix4<f64>; DOF + 1] {
+/// The verifier's forward kinematics: the 4x4 DH products of frames 0..7 (frame 0 the base).
+pub(super) fn dh_frames(robot: &RobotSpec, q: &Joints) -> [Matrix4<f64>; DOF + 1] {
     let mut out = [Matrix4::identity(); DOF + 1];
     let mut t = Matrix4::identity();
     for (k, (row, qi)) in robot.dh.iter().zip(q).enumerate() {

@@ -70,19 +70,7 @@ pub struct Violation {
 }
 
 fn dh_fk(robot: &RobotSpec, q: &Joints) -> Matrix4<f64> {
-    let mut t = Matrix4::identity();
-    for (row, qi) in robot.dh.iter().zip(q) {
-        let (sa, ca) = row.alpha_rad.sin_cos();
-        let (st, ct) = (qi + row.theta_offset_rad).sin_cos();
-        #[rustfmt::skip]
-        let link = Matrix4::new(
-            ct, -st, 0.0, row.a_m,
-            st * ca, ct * ca, -sa, -sa * row.d_m,
-            st * sa, ct * sa, ca, ca * row.d_m,
-            0.0, 0.0, 0.0, 1.0,
-        );
-        t *= link;
-    }
+    let mut t = clearance::dh_frames(robot, q)[crate::DOF];
     let mut flange = Matrix4::identity();
     flange[(2, 3)] = robot.flange_d_m;
     t *= flange;

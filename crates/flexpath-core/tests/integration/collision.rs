@@ -4,13 +4,12 @@
 use flexpath_core::collision::scene::Scene;
 use flexpath_core::collision::{Checker, CollisionOptions};
 use flexpath_core::ik::Branch;
-use flexpath_core::path::Path;
 use flexpath_core::plan::{plan, Branches, CollisionSetup, GridSpec, PlanConfig, PlanError};
 use flexpath_core::verify::verify;
 use flexpath_core::{Joints, RobotModel};
 use rand::Rng;
 
-use crate::common::{random_q, rng};
+use crate::common::{random_q, rng, short_path};
 
 /// Every kind of shape, around the space the arm works in.
 const SCENE: &str = r#"
@@ -176,24 +175,6 @@ fn the_self_collision_pairs_catch_the_hand_against_link_5() {
     assert!(c.contacts(&home).is_empty(), "{:?}", c.contacts(&home));
 }
 
-fn short_circle(points: usize) -> Path {
-    let full = Path::paper_circle(10.0, 0.01).unwrap();
-    let p = &full.points()[..points];
-    let t: Vec<f64> = p.iter().map(|x| x.t_s).collect();
-    let pos: Vec<[f64; 3]> = p
-        .iter()
-        .map(|x| x.base_from_target.translation.vector.into())
-        .collect();
-    let quat: Vec<[f64; 4]> = p
-        .iter()
-        .map(|x| {
-            let q = nalgebra::UnitQuaternion::from_rotation_matrix(&x.base_from_target.rotation);
-            [q.w, q.i, q.j, q.k]
-        })
-        .collect();
-    Path::from_rows(&t, &pos, &quat, None).unwrap()
-}
-
 /// A ball where the elbow of many of the circle's IK solutions goes.
 const ELBOW_SCENE: &str = r#"
 [[object]]
@@ -213,7 +194,7 @@ radius = 0.05
 fn plans_with_a_scene_keep_the_clearance_and_all_branches_never_do_worse() {
     let model = RobotModel::panda();
     let scene = Scene::parse(ELBOW_SCENE, "elbow scene").unwrap();
-    let path = short_circle(60);
+    let path = short_path(60, 0.01, 1.0);
     let mut checked = 0;
     for m in [180, 360] {
         let mut d = Vec::new();
@@ -298,7 +279,7 @@ radius = 0.05
     };
     let e = plan(
         &model,
-        &short_circle(5),
+        &short_path(5, 0.01, 1.0),
         &cfg,
         &mut flexpath_core::plan::NoProgress,
     )

@@ -1,6 +1,7 @@
 //! The planner against a brute-force adversary, the verifier against corrupted plans, and
 //! plan files.
 
+use crate::common::short_path;
 use flexpath_core::ik::{Branch, FrankaIk};
 use flexpath_core::path::Path;
 use flexpath_core::plan::file::PlanFileError;
@@ -91,24 +92,6 @@ fn brute_force_d_max(model: &RobotModel, path: &Path, spec: &GridSpec) -> i32 {
 
 /// A short arc of the paper circle, `points` samples `dt` apart, traversed at `speed` times
 /// the paper's speed.
-fn short_path(points: usize, dt: f64, speed: f64) -> Path {
-    let full = Path::paper_circle(10.0 / speed, dt).unwrap();
-    let p = &full.points()[..points];
-    let t: Vec<f64> = p.iter().map(|x| x.t_s).collect();
-    let pos: Vec<[f64; 3]> = p
-        .iter()
-        .map(|x| x.base_from_target.translation.vector.into())
-        .collect();
-    let quat: Vec<[f64; 4]> = p
-        .iter()
-        .map(|x| {
-            let q = nalgebra::UnitQuaternion::from_rotation_matrix(&x.base_from_target.rotation);
-            [q.w, q.i, q.j, q.k]
-        })
-        .collect();
-    Path::from_rows(&t, &pos, &quat, None).unwrap()
-}
-
 #[test]
 fn dp_equals_brute_force_adversary_on_tiny_grids() {
     let model = RobotModel::panda();
