@@ -220,21 +220,25 @@ pub fn sigma_min_j6(j: &Jacobian) -> f64 {
     j6.singular_values().min()
 }
 
-/// The three factors of `det J_1..6` that vanish on the singular sets of the
-/// q7-parameterized IK (IK.md sections 4 and 9), each in `[0, 1]`.
+/// The three factors that vanish on the singular sets of a redundancy-parameterized IK, each
+/// in `[0, 1]`. For the Franka arms (q7) they are the factors of `det J_1..6` (IK.md sections
+/// 4 and 9), built by [`SingularityFactors::of`]; for SRS arms (psi) `|sin q2|`, `|sin q6|`,
+/// `|sin q4|` (ARMS.md section 3: near q2 = 0 or q6 = 0 the joints move like `1 / factor`
+/// per unit of psi; q4 = 0 is the stretched arm).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SingularityFactors {
     /// `|sin q2|`: shoulder singularity (axes 1 and 3 aligned).
     pub shoulder: f64,
-    /// `|cos q5|`: wrist (the two q6 roots merge).
+    /// Franka `|cos q5|` (the two q6 roots merge); SRS `|sin q6|` (axes 5 and 7 aligned).
     pub wrist: f64,
-    /// `|sin(q4 - gamma)|`: elbow fully stretched.
+    /// Franka `|sin(q4 - gamma)|`, SRS `|sin q4|`: elbow fully stretched.
     pub elbow: f64,
 }
 
 impl SingularityFactors {
-    /// The factors of configuration `q`; `gamma_rad` is the stretched-elbow angle of the
-    /// model (see [`crate::ik::FrankaIk::gamma_rad`]).
+    /// The factors of a Franka configuration `q`; `gamma_rad` is the stretched-elbow angle of
+    /// the model (see [`crate::ik::FrankaIk::gamma_rad`]). For any robot:
+    /// [`crate::ik::RedundantIk::factors_of`].
     pub fn of(q: &Joints, gamma_rad: f64) -> Self {
         Self {
             shoulder: q[1].sin().abs(),

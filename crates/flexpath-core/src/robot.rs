@@ -2,7 +2,8 @@
 //!
 //! A [`RobotModel`] is built from a [`RobotSpec`], the plain serializable description that
 //! robot files (TOML or JSON) hold. The built-ins are [`RobotModel::panda`] and
-//! [`RobotModel::fr3`].
+//! [`RobotModel::fr3`] (Franka, modified DH) and [`RobotModel::iiwa7`], [`RobotModel::iiwa14`],
+//! [`RobotModel::med7`], [`RobotModel::med14`] (KUKA LBR, standard DH, `shared/ARMS.md`).
 
 use nalgebra::{Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -153,14 +154,42 @@ pub struct ToolSpec {
     pub rotation_wxyz: [f64; 4],
 }
 
+/// Which Denavit-Hartenberg convention the rows of a [`RobotSpec`] use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DhConvention {
+    /// Modified (Craig): `T_i = RotX(alpha_{i-1}) TransX(a_{i-1}) RotZ(q_i) TransZ(d_i)`, row `i`
+    /// holding `(a_{i-1}, alpha_{i-1}, d_i)` (the Franka documentation's table).
+    #[default]
+    Modified,
+    /// Standard: `A_i = RotZ(q_i) TransZ(d_i) TransX(a_i) RotX(alpha_i)` (the KUKA tables of
+    /// `shared/ARMS.md`). Converted exactly into modified rows when the model is built (row 7
+    /// must have `a = 0` and `alpha = 0`: the flange then lies along z7, use `flange_d_m` and
+    /// `tool` beyond it).
+    Standard,
+}
+
+impl DhConvention {
+    fn is_modified(&self) -> bool {
+        *self == Self::Modified
+    }
+}
+
 /// The serializable description of a robot (the schema of robot files).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RobotSpec {
     /// Name, e.g. `"panda"`; plan files record it so that a plan is not run on another robot.
     pub name: String,
-    /// Seven modified-DH rows, base to joint 7.
+    /// The convention of `dh` (default `modified`).
+    #[serde(default, skip_serializing_if = "DhConvention::is_modified")]
+    pub dh_convention: DhConvention,
+    /// Seven DH rows, base to joint 7 (modified DH unless `dh_convention = "standard"`).
     pub dh: [DhRow; DOF],
+    /// Where the joint acceleration and jerk limits come from, for robots whose maker
+    /// publishes none (shown by `flexpath robot`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub limits_source: Option<String>,
     /// Distance from DH frame 7 to the flange along z7, metres (0.107 for the Franka arms).
     pub flange_d_m: f64,
     /// Joint limits.
@@ -191,6 +220,8 @@ pub(crate) struct Link {
 #[derive(Debug, Clone, PartialEq)]
 pub struct RobotModel {
     spec: RobotSpec,
+    /// `spec.dh` in modified DH (a copy for modified specs, the exact conversion otherwise).
+    dh_modified: [DhRow; DOF],
     pub(crate) links: [Link; DOF],
     flange_from_tool: Option<Pose>,
     tool_capsules: Vec<ToolCapsule>,
@@ -242,6 +273,96 @@ const FR3_POSITION_VELOCITY_LIMITS: [PositionVelocityLimit; DOF] = {
     ]
 };
 
+/// Joint velocity limits of the iiwa 7 / Med 7, deg/s (lbr_fri_ros2_stack `joint_limits.yaml`).
+const KUKA_7_VELOCITY_DEG_S: [f64; DOF] = [98.0, 98.0, 100.0, 130.0, 140.0, 180.0, 180.0];
+/// Joint velocity limits of the iiwa 14 / Med 14, deg/s (the same source; Drake quotes them
+/// from KUKA's brochure).
+const KUKA_14_VELOCITY_DEG_S: [f64; DOF] = [85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 135.0];
+/// Position limits of all four KUKA arms, deg.
+const KUKA_POSITION_DEG: [f64; DOF] = [170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0];
+/// Joint accelerations of Drake's iiwa model, rad/s^2 (averages measured on a robot, Chalmers
+/// MSc thesis 2019; approximate for the 14). KUKA publishes none.
+const KUKA_ACCELERATION_RAD_S2: [f64; DOF] = [8.57, 8.57, 8.74, 11.36, 12.23, 15.72, 15.72];
+/// The jerk limit as a multiple of the acceleration limit: full acceleration in 2 ms, the
+/// ratio of Franka's published limits (KUKA publishes none; its controller interpolates).
+const KUKA_JERK_PER_ACCELERATION_S: f64 = 500.0;
+const KUKA_LIMITS_SOURCE: &str = "positions and velocities: KUKA data sheet values as \
+    lbr_fri_ros2_stack joint_limits.yaml quotes them; accelerations: Drake's iiwa model \
+    (measured averages, Chalmers MSc thesis 2019; approximate for the 14); jerk: chosen by \
+    flexpath as 500 x the acceleration (full acceleration in 2 ms, Franka's ratio), KUKA \
+    publishes none";
+
+/// A KUKA LBR arm in standard DH from `[d_bs, d_se, d_ew, d_wf]` (ARMS.md section 1).
+fn kuka_spec(name: &str, d: [f64; 4], velocity_deg_s: [f64; DOF]) -> RobotSpec {
+    const H: f64 = std::f64::consts::FRAC_PI_2;
+    let row = |alpha_rad: f64, d_m: f64| DhRow {
+        a_m: 0.0,
+        alpha_rad,
+        d_m,
+        theta_offset_rad: 0.0,
+    };
+    let [d_bs, d_se, d_ew, d_wf] = d;
+    RobotSpec {
+        name: name.into(),
+        dh_convention: DhConvention::Standard,
+        dh: [
+            row(-H, d_bs),
+            row(H, 0.0),
+            row(H, d_se),
+            row(-H, 0.0),
+            row(-H, d_ew),
+            row(H, 0.0),
+            row(0.0, d_wf),
+        ],
+        flange_d_m: 0.0,
+        limits: JointLimits {
+            q_min_rad: KUKA_POSITION_DEG.map(|v| -v.to_radians()),
+            q_max_rad: KUKA_POSITION_DEG.map(f64::to_radians),
+            qd_max_rad_s: velocity_deg_s.map(f64::to_radians),
+            qdd_max_rad_s2: KUKA_ACCELERATION_RAD_S2,
+            qddd_max_rad_s3: KUKA_ACCELERATION_RAD_S2.map(|a| a * KUKA_JERK_PER_ACCELERATION_S),
+            qd_position_based: None,
+        },
+        tool: None,
+        geometry: None,
+        tool_geometry: None,
+        limits_source: Some(KUKA_LIMITS_SOURCE.into()),
+    }
+}
+
+/// The rows of `spec` in modified DH. Standard rows regroup exactly:
+/// `A_1 A_2 ... A_7 = [Rz(q1) Tz(d1)] [Rx(alpha1) Tx(a1) Rz(q2) Tz(d2)] ... [Tx(a7) Rx(alpha7)]`
+/// (`Tx` and `Rx` commute), so modified row `i` is `(a_{i-1}, alpha_{i-1}, d_i)` and the last
+/// factor must be the identity.
+fn to_modified(spec: &RobotSpec) -> Result<[DhRow; DOF]> {
+    match spec.dh_convention {
+        DhConvention::Modified => Ok(spec.dh),
+        DhConvention::Standard => {
+            let last = &spec.dh[DOF - 1];
+            if last.a_m != 0.0 || last.alpha_rad != 0.0 {
+                return Err(invalid(
+                    "dh[6]",
+                    "with dh_convention = \"standard\" the last row needs a_m = 0 and \
+                     alpha_rad = 0 (put what lies beyond frame 7 into flange_d_m or tool)",
+                ));
+            }
+            Ok(std::array::from_fn(|i| {
+                let (a_m, alpha_rad) = if i == 0 {
+                    (0.0, 0.0)
+                } else {
+                    (spec.dh[i - 1].a_m, spec.dh[i - 1].alpha_rad)
+                };
+                DhRow {
+                    a_m,
+                    alpha_rad,
+                    d_m: spec.dh[i].d_m,
+                    theta_offset_rad: spec.dh[i].theta_offset_rad,
+                }
+            }))
+        }
+    }
+}
+
 impl RobotModel {
     /// Validates a description and builds the model.
     ///
@@ -249,7 +370,8 @@ impl RobotModel {
     /// [`Error::InvalidModel`] naming the first bad field.
     pub fn new(spec: RobotSpec) -> Result<Self> {
         validate(&spec)?;
-        let links = spec.dh.map(|r| Link {
+        let dh_modified = to_modified(&spec)?;
+        let links = dh_modified.map(|r| Link {
             a_m: r.a_m,
             d_m: r.d_m,
             cos_alpha: r.alpha_rad.cos(),
@@ -273,6 +395,7 @@ impl RobotModel {
         }
         Ok(Self {
             spec,
+            dh_modified,
             links,
             flange_from_tool,
             tool_capsules,
@@ -327,6 +450,8 @@ impl RobotModel {
             tool: None,
             geometry: Some(franka_arm_geometry()),
             tool_geometry: None,
+            dh_convention: DhConvention::Modified,
+            limits_source: None,
         })
     }
 
@@ -351,14 +476,63 @@ impl RobotModel {
             tool: None,
             geometry: Some(franka_arm_geometry()),
             tool_geometry: None,
+            dh_convention: DhConvention::Modified,
+            limits_source: None,
         })
     }
 
-    /// A built-in model by name (`"panda"` or `"fr3"`).
+    /// KUKA LBR iiwa 7 R800 (`shared/ARMS.md`: standard DH, limits of KUKA's data sheet as
+    /// lbr_fri_ros2_stack quotes them; accelerations Drake's measured averages, jerk chosen).
+    pub fn iiwa7() -> Self {
+        Self::builtin(kuka_spec(
+            "iiwa7",
+            [0.340, 0.400, 0.400, 0.126],
+            KUKA_7_VELOCITY_DEG_S,
+        ))
+    }
+
+    /// KUKA LBR iiwa 14 R820 (see [`RobotModel::iiwa7`] for the sources).
+    pub fn iiwa14() -> Self {
+        Self::builtin(kuka_spec(
+            "iiwa14",
+            [0.360, 0.420, 0.400, 0.126],
+            KUKA_14_VELOCITY_DEG_S,
+        ))
+    }
+
+    /// KUKA LBR Med 7 R800: the iiwa 7's kinematics and limits.
+    pub fn med7() -> Self {
+        Self::builtin(kuka_spec(
+            "med7",
+            [0.340, 0.400, 0.400, 0.126],
+            KUKA_7_VELOCITY_DEG_S,
+        ))
+    }
+
+    /// KUKA LBR Med 14 R820: the iiwa 14's limits, `d_bs` 0.5 mm lower (0.3595 m, from
+    /// lbr_fri_ros2_stack only).
+    pub fn med14() -> Self {
+        Self::builtin(kuka_spec(
+            "med14",
+            [0.3595, 0.420, 0.400, 0.126],
+            KUKA_14_VELOCITY_DEG_S,
+        ))
+    }
+
+    /// The names [`RobotModel::builtin_by_name`] knows.
+    pub const BUILTIN_NAMES: [&'static str; 6] =
+        ["panda", "fr3", "iiwa7", "iiwa14", "med7", "med14"];
+
+    /// A built-in model by name (`"panda"` (or `"fer"`), `"fr3"`, `"iiwa7"`, `"iiwa14"`,
+    /// `"med7"`, `"med14"`).
     pub fn builtin_by_name(name: &str) -> Option<Self> {
         match name {
             "panda" | "fer" => Some(Self::panda()),
             "fr3" => Some(Self::fr3()),
+            "iiwa7" => Some(Self::iiwa7()),
+            "iiwa14" => Some(Self::iiwa14()),
+            "med7" => Some(Self::med7()),
+            "med14" => Some(Self::med14()),
             _ => None,
         }
     }
@@ -393,6 +567,12 @@ impl RobotModel {
             message: e.to_string(),
         })?;
         Self::new(spec)
+    }
+
+    /// The DH rows in the modified convention (the frames [`crate::kinematics::fk_frames`]
+    /// returns, which the collision capsules are attached to).
+    pub fn dh_modified(&self) -> &[DhRow; DOF] {
+        &self.dh_modified
     }
 
     /// The description this model was built from.
@@ -548,7 +728,8 @@ mod tests {
 
     #[test]
     fn builtins_are_valid_and_round_trip_through_files() {
-        for m in [RobotModel::panda(), RobotModel::fr3()] {
+        for name in RobotModel::BUILTIN_NAMES {
+            let m = RobotModel::builtin_by_name(name).unwrap();
             let toml_text = toml::to_string(m.spec()).unwrap();
             assert_eq!(RobotModel::from_toml_str(&toml_text).unwrap(), m);
             let json_text = serde_json::to_string(m.spec()).unwrap();

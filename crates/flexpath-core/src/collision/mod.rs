@@ -120,7 +120,7 @@ pub(crate) fn robot_capsules(model: &RobotModel) -> Option<Vec<Cap>> {
 /// `|xy(o_{j+1})| + sum_{m>j+1} |o_m| + max |p| + r`; for the capsule's own frame it is
 /// exactly `max |xy(p)| + r`.
 pub(crate) fn axis_distance_bounds(model: &RobotModel, cap: &Cap) -> Joints {
-    let dh = &model.spec().dh;
+    let dh = model.dh_modified();
     let origin = |m: usize| {
         // Origin of frame m (1..=7) in frame m-1.
         let row = &dh[m - 1];

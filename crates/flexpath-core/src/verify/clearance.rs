@@ -322,12 +322,36 @@ pub(crate) struct Clearance {
 }
 
 /// The verifier's forward kinematics: the 4x4 DH products of frames 0..7 (frame 0 the base).
+/// Frame `k` has joint `k`'s axis as z (the modified-DH frames the capsules are attached
+/// to); for a standard-DH table it is the standard product up to joint `k - 1` followed by
+/// `Rz(q_k) Tz(d_k)`.
 pub(super) fn dh_frames(robot: &RobotSpec, q: &Joints) -> [Matrix4<f64>; DOF + 1] {
     let mut out = [Matrix4::identity(); DOF + 1];
     let mut t = Matrix4::identity();
+    let standard = robot.dh_convention == crate::robot::DhConvention::Standard;
     for (k, (row, qi)) in robot.dh.iter().zip(q).enumerate() {
         let (sa, ca) = row.alpha_rad.sin_cos();
         let (st, ct) = (qi + row.theta_offset_rad).sin_cos();
+        if standard {
+            // A = Rz(q) Tz(d) Tx(a) Rx(alpha).
+            #[rustfmt::skip]
+            let joint = Matrix4::new(
+                ct, -st, 0.0, 0.0,
+                st, ct, 0.0, 0.0,
+                0.0, 0.0, 1.0, row.d_m,
+                0.0, 0.0, 0.0, 1.0,
+            );
+            #[rustfmt::skip]
+            let link = Matrix4::new(
+                1.0, 0.0, 0.0, row.a_m,
+                0.0, ca, -sa, 0.0,
+                0.0, sa, ca, 0.0,
+                0.0, 0.0, 0.0, 1.0,
+            );
+            out[k + 1] = t * joint;
+            t = out[k + 1] * link;
+            continue;
+        }
         #[rustfmt::skip]
         let link = Matrix4::new(
             ct, -st, 0.0, row.a_m,

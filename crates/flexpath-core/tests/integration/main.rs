@@ -7,3 +7,4 @@ mod ik;
 mod jacobian;
 mod oracle;
 mod plan;
+mod srs;

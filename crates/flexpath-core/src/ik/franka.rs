@@ -1,161 +1,17 @@
-//! Closed-form inverse kinematics of the Franka arms (Panda, FR3) with q7 as the redundancy
-//! parameter: every in-limit solution, up to 8, each with a stable branch label.
-//!
-//! The derivation is in `shared/IK.md` section 3: q7 fixes frame 6 and the wrist point `W`;
-//! `|S - W|` fixes q4 (elbow, two roots), one scalar equation fixes q6 (wrist, two roots),
-//! q5 follows by `atan2`, and `(q1, q2, q3)` is a ZYZ decomposition (shoulder, two roots).
-//!
-//! ```
-//! use flexpath_core::{ik::FrankaIk, kinematics::fk, RobotModel};
-//! let model = RobotModel::panda();
-//! let ik = FrankaIk::new(&model).unwrap();
-//! let q = [0.1, -0.6, 0.2, -2.2, 0.3, 1.7, 0.5];
-//! let solutions = ik.solve(&fk(&model, &q), q[6]).unwrap();
-//! assert!(solutions.iter().any(|s| s.distance_to(&q) < 1e-9));
-//! ```
+//! The Franka solver: q7 as the redundancy parameter (`shared/IK.md` section 3).
 
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 
-use arrayvec::ArrayVec;
 use nalgebra::Vector3;
 
+use super::{
+    singular_split, Branch, IkFlags, IkSolution, IkSolutions, Parameter, RedundantIk,
+    DOUBLE_ROOT_RAD, LIMIT_TOLERANCE_RAD, SHOULDER_SINGULAR_EPS, TRIG_TOLERANCE,
+};
 use crate::kinematics::SingularityFactors;
 use crate::pose::{check_pose, Pose};
 use crate::robot::RobotModel;
 use crate::{Error, Joints, Result};
-
-/// Tolerance on joint limits: a solution within 1e-9 rad outside a limit is kept and clamped.
-pub const LIMIT_TOLERANCE_RAD: f64 = 1e-9;
-/// Tolerance on the `acos`/`asin` arguments before a pose counts as unreachable.
-pub const TRIG_TOLERANCE: f64 = 1e-9;
-/// Below this `|sin q2|` the shoulder is singular: only `q1 + q3` is defined.
-pub const SHOULDER_SINGULAR_EPS: f64 = 1e-12;
-/// Two elbow or wrist roots closer than this (rad) are one double root, emitted once.
-///
-/// Merging moves the pose by second-order amounts only (about 1e-14 m at this separation),
-/// while the two joint vectors of a near-double root differ by up to this much.
-pub const DOUBLE_ROOT_RAD: f64 = 1e-6;
-
-/// Which of the three binary choices a solution took (IK.md section 3.8).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub struct Branch {
-    /// Elbow: `true` for A+ (`q4 > gamma`), `false` for A- (`q4 < gamma`).
-    pub elbow_up: bool,
-    /// Wrist: `true` for B+ (`cos q5 >= 0`), `false` for B-.
-    pub wrist_pos: bool,
-    /// Shoulder: `true` for C+ (`q2 >= 0`), `false` for C-.
-    pub shoulder_pos: bool,
-}
-
-impl Branch {
-    /// All eight branches in the order of [`Branch::id`].
-    pub const ALL: [Branch; 8] = {
-        let mut all = [Branch {
-            elbow_up: false,
-            wrist_pos: false,
-            shoulder_pos: false,
-        }; 8];
-        let mut i = 0;
-        while i < 8 {
-            all[i] = Branch::from_id(i as u8);
-            i += 1;
-        }
-        all
-    };
-
-    /// The branch of a configuration, by the signs of the three determinant factors.
-    pub fn of(q: &Joints, gamma_rad: f64) -> Self {
-        Self {
-            elbow_up: q[3] > gamma_rad,
-            wrist_pos: q[4].cos() >= 0.0,
-            shoulder_pos: q[1] >= 0.0,
-        }
-    }
-
-    /// A compact id in `0..8`: bit 2 elbow A+, bit 1 wrist B-, bit 0 shoulder C-
-    /// (so 0 is `A-B+C+`, the most common branch).
-    pub const fn id(&self) -> u8 {
-        ((self.elbow_up as u8) << 2) | ((!self.wrist_pos as u8) << 1) | (!self.shoulder_pos as u8)
-    }
-
-    /// The branch of an id from [`Branch::id`] (only the low three bits are used).
-    pub const fn from_id(id: u8) -> Self {
-        Self {
-            elbow_up: id & 4 != 0,
-            wrist_pos: id & 2 == 0,
-            shoulder_pos: id & 1 == 0,
-        }
-    }
-
-    /// The label, e.g. `"A-B+C-"`.
-    pub fn label(&self) -> &'static str {
-        const LABELS: [&str; 8] = [
-            "A-B+C+", "A-B+C-", "A-B-C+", "A-B-C-", "A+B+C+", "A+B+C-", "A+B-C+", "A+B-C-",
-        ];
-        LABELS[self.id() as usize]
-    }
-
-    /// Parses a label such as `"A-B+C-"`.
-    pub fn from_label(s: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|b| b.label() == s)
-    }
-}
-
-impl std::fmt::Display for Branch {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.label())
-    }
-}
-
-/// Flags on a solution.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct IkFlags {
-    /// A joint lay up to [`LIMIT_TOLERANCE_RAD`] outside its limit and was clamped onto it;
-    /// the pose then holds to about 1e-9 m instead of 1e-12 m.
-    pub clamped: bool,
-    /// `|sin q2| <= 1e-12`: q1 was taken from the caller's reference, only `q1 + q3` is defined.
-    pub shoulder_singular: bool,
-    /// `|sin q2|` below the solver's near-singular threshold.
-    pub near_shoulder: bool,
-    /// `|cos q5|` below the threshold.
-    pub near_wrist: bool,
-    /// `|sin(q4 - gamma)|` below the threshold.
-    pub near_elbow: bool,
-}
-
-impl IkFlags {
-    /// Whether any near-singular flag is set.
-    pub fn near_singular(&self) -> bool {
-        self.shoulder_singular || self.near_shoulder || self.near_wrist || self.near_elbow
-    }
-}
-
-/// One IK solution.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct IkSolution {
-    /// Joint angles, rad, inside the limits.
-    pub q: Joints,
-    /// The branch this solution lies on.
-    pub branch: Branch,
-    /// The three singularity factors of `q`.
-    pub factors: SingularityFactors,
-    /// Singularity flags.
-    pub flags: IkFlags,
-}
-
-impl IkSolution {
-    /// Largest absolute joint difference to `q`, rad.
-    pub fn distance_to(&self, q: &Joints) -> f64 {
-        self.q
-            .iter()
-            .zip(q)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max)
-    }
-}
-
-/// Up to eight solutions, stored inline (no heap allocation).
-pub type IkSolutions = ArrayVec<IkSolution, 8>;
 
 /// The closed-form solver for one robot model; build once, call [`FrankaIk::solve`] often.
 #[derive(Debug, Clone, PartialEq)]
@@ -179,7 +35,7 @@ pub struct FrankaIk {
 const ZERO_TOL: f64 = 1e-12;
 
 fn geometry(model: &RobotModel) -> Result<()> {
-    let dh = &model.spec().dh;
+    let dh = model.dh_modified();
     let fail = |reason: String| Err(Error::UnsupportedGeometry { reason });
     // (row, expected alpha, a must be zero, d must be zero)
     let expect = [
@@ -232,7 +88,7 @@ impl FrankaIk {
     /// [`Error::UnsupportedGeometry`] naming the row that does not fit.
     pub fn new(model: &RobotModel) -> Result<Self> {
         geometry(model)?;
-        let dh = &model.spec().dh;
+        let dh = model.dh_modified();
         let (d1, d3, a4, a5, d5, a7) = (
             dh[0].d_m, dh[2].d_m, dh[3].a_m, dh[4].a_m, dh[4].d_m, dh[6].a_m,
         );
@@ -469,7 +325,12 @@ impl FrankaIk {
         } else if r33 > 0.0 {
             // Shoulder singular: R3 = Rz(q1 + q3). Keep q1 near the reference, q3 in limits.
             let sum = c0.y.atan2(c0.x);
-            let Some(q1) = self.singular_q1(sum, q1_ref) else {
+            let Some(q1) = singular_split(
+                sum,
+                q1_ref,
+                (self.q_min[0], self.q_max[0]),
+                (self.q_min[2], self.q_max[2]),
+            ) else {
                 return;
             };
             let (s1, c1v) = q1.sin_cos();
@@ -481,24 +342,6 @@ impl FrankaIk {
             self.emit(head, [q1, q2, q3], true, h, true, out);
         }
         // r33 < 0 with h ~ 0 means q2 = +-pi: outside every Franka limit.
-    }
-
-    /// The q1 closest to `q1_ref` with `q1` and `sum - q1` (mod 2 pi) both in limits.
-    fn singular_q1(&self, sum: f64, q1_ref: f64) -> Option<f64> {
-        let mut best: Option<f64> = None;
-        for k in -2..=2 {
-            let s = sum + TAU * f64::from(k);
-            let lo = self.q_min[0].max(s - self.q_max[2]);
-            let hi = self.q_max[0].min(s - self.q_min[2]);
-            if lo > hi {
-                continue;
-            }
-            let cand = q1_ref.clamp(lo, hi);
-            if best.is_none_or(|b| (cand - q1_ref).abs() < (b - q1_ref).abs()) {
-                best = Some(cand);
-            }
-        }
-        best
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -548,6 +391,38 @@ impl FrankaIk {
         };
         // At most 2 x 2 x 2 candidates are generated, so this never overflows.
         let _ = out.try_push(sol);
+    }
+}
+
+impl RedundantIk for FrankaIk {
+    fn parameter(&self) -> Parameter {
+        Parameter {
+            name: "q7",
+            min_rad: self.q_min[6],
+            max_rad: self.q_max[6],
+            wraps: false,
+        }
+    }
+
+    fn solve(&self, target: &Pose, param_rad: f64) -> Result<IkSolutions> {
+        FrankaIk::solve(self, target, param_rad)
+    }
+
+    #[inline]
+    fn solve_unchecked(&self, target: &Pose, param_rad: f64, q1_ref_rad: f64) -> IkSolutions {
+        self.solve_near_unchecked(target, param_rad, q1_ref_rad)
+    }
+
+    fn param_of(&self, q: &Joints) -> f64 {
+        q[6]
+    }
+
+    fn branch_of(&self, q: &Joints) -> Branch {
+        Branch::of(q, self.gamma)
+    }
+
+    fn factors_of(&self, q: &Joints) -> SingularityFactors {
+        SingularityFactors::of(q, self.gamma)
     }
 }
 

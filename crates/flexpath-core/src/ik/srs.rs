@@ -1,0 +1,549 @@
+//! The SRS solver: the arm angle psi as the redundancy parameter (`shared/ARMS.md` section 3),
+//! for arms with a spherical shoulder and wrist and no offsets (KUKA LBR iiwa / Med).
+//!
+//! **psi.** With `S` the shoulder, `W = p - d_wf R e_z` the wrist point and `u` the unit
+//! vector from `S` to `W`, psi is the angle of the elbow `E` about `u`, measured from a
+//! reference direction `r(u)` perpendicular to `u`. `r(u)` is `e_r = -x` carried from the
+//! straight-up direction `+z` to `u` by the shortest rotation: the stereographic-style
+//! reference of Elias and Wen (arXiv 2307.13122) with its singular direction `e_t = -z`, so
+//! psi is undefined only for a wrist point straight below the shoulder, which lies inside
+//! the mounting surface for every reachable pose of these arms (`W_z <= d_bs - 0.4 m`). For
+//! an arm reaching forward, `psi = 0` puts the elbow above the shoulder-wrist line. psi is
+//! physical: the same elbow position has the same psi on every branch.
+//!
+//! **Solution.** `|S - W|` fixes `|q4|`; psi places `E` on its circle about `u`; the
+//! shoulder frame 3 is then `[x3, y3, z3]` with `y3 = (E - S) / d_se`,
+//! `x3 = ((d_se + d_ew cos q4) y3 - (W - S)) / (d_ew sin q4)`, `z3 = x3 x y3`; q1..q3 and
+//! q5..q7 follow by ARMS.md's `atan2`/`acos` formulas, with the signs GC2, GC4, GC6 as the
+//! branch. Every entry of frame 3 and of the wrist rotation is `a sin psi + b cos psi + c`,
+//! which [`SrsIk::feasible_psi`] uses to find the feasible arcs exactly.
+
+use std::f64::consts::{PI, TAU};
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::{
+    singular_split, Branch, IkFlags, IkSolution, IkSolutions, Parameter, RedundantIk,
+    LIMIT_TOLERANCE_RAD, SHOULDER_SINGULAR_EPS, TRIG_TOLERANCE,
+};
+use crate::kinematics::SingularityFactors;
+use crate::pose::{check_pose, Pose};
+use crate::robot::RobotModel;
+use crate::{Error, Joints, Result};
+
+/// Below this `1 + u_z` (the wrist point straight below the shoulder) psi is undefined.
+pub const REFERENCE_SINGULAR_EPS: f64 = 1e-9;
+
+type V3 = Vector3<f64>;
+
+/// The closed-form SRS solver for one robot model; build once, call often.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SrsIk {
+    d_bs: f64,
+    d_se: f64,
+    d_ew: f64,
+    d_wf: f64,
+    q_min: Joints,
+    q_max: Joints,
+    tool_from_flange: Option<Pose>,
+    near_singular_threshold: f64,
+}
+
+/// What psi does not change at one pose and one elbow sign: the wrist point, the circle of
+/// the elbow and the coefficients of frame 3 in `(sin psi, cos psi, 1)`.
+struct Circle {
+    /// `W - S`.
+    x: V3,
+    /// `|q4|`.
+    q4_abs: f64,
+    /// `y3 = ys sin psi + yc cos psi + y0`.
+    ys: V3,
+    yc: V3,
+    y0: V3,
+}
+
+impl SrsIk {
+    /// Builds the solver for `model`, which must be an SRS arm: in modified DH all `a = 0`,
+    /// alphas `0, -pi/2, pi/2, pi/2, -pi/2, -pi/2, pi/2`, `d2 = d4 = d6 = 0`, no theta
+    /// offsets (the KUKA LBR table of ARMS.md), joint limits inside `(-pi, pi)`.
+    ///
+    /// # Errors
+    /// [`Error::UnsupportedGeometry`] naming the row that does not fit.
+    pub fn new(model: &RobotModel) -> Result<Self> {
+        const H: f64 = std::f64::consts::FRAC_PI_2;
+        let dh = model.dh_modified();
+        let fail = |reason: String| Err(Error::UnsupportedGeometry { reason });
+        let alphas = [0.0, -H, H, H, -H, -H, H];
+        for (i, r) in dh.iter().enumerate() {
+            if (r.alpha_rad - alphas[i]).abs() > 1e-12 {
+                return fail(format!(
+                    "modified dh[{i}].alpha_rad is {} (the SRS arm needs {})",
+                    r.alpha_rad, alphas[i]
+                ));
+            }
+            if r.a_m.abs() > 1e-12 {
+                return fail(format!("modified dh[{i}].a_m is {} (needs 0)", r.a_m));
+            }
+            if r.theta_offset_rad.abs() > 1e-12 {
+                return fail(format!(
+                    "dh[{i}].theta_offset_rad is {} (needs 0)",
+                    r.theta_offset_rad
+                ));
+            }
+            if i % 2 == 1 && r.d_m.abs() > 1e-12 {
+                return fail(format!("dh[{i}].d_m is {} (needs 0)", r.d_m));
+            }
+        }
+        let (d_se, d_ew) = (dh[2].d_m, dh[4].d_m);
+        if d_se <= 0.0 || d_ew <= 0.0 {
+            return fail(format!(
+                "the upper arm ({d_se} m) and forearm ({d_ew} m) must be positive"
+            ));
+        }
+        let l = model.limits();
+        for i in 0..7 {
+            if l.q_min_rad[i] <= -PI || l.q_max_rad[i] >= PI {
+                return fail(format!("joint {} range must lie inside (-pi, pi)", i + 1));
+            }
+        }
+        Ok(Self {
+            d_bs: dh[0].d_m,
+            d_se,
+            d_ew,
+            d_wf: dh[6].d_m + model.flange_d_m(),
+            q_min: l.q_min_rad,
+            q_max: l.q_max_rad,
+            tool_from_flange: model.flange_from_tool().map(|t| t.inverse()),
+            near_singular_threshold: 0.05,
+        })
+    }
+
+    /// Sets the threshold below which a singularity factor raises a `near_*` flag
+    /// (default 0.05).
+    #[must_use]
+    pub fn with_near_singular_threshold(mut self, threshold: f64) -> Self {
+        self.near_singular_threshold = threshold;
+        self
+    }
+
+    fn flange(&self, target: &Pose) -> Pose {
+        match &self.tool_from_flange {
+            Some(t) => target * t,
+            None => *target,
+        }
+    }
+
+    #[inline]
+    fn within(&self, i: usize, q: f64) -> bool {
+        q >= self.q_min[i] - LIMIT_TOLERANCE_RAD && q <= self.q_max[i] + LIMIT_TOLERANCE_RAD
+    }
+
+    /// The reference direction `r(u)` and `t = u x r(u)`; `None` at the singular direction.
+    #[inline]
+    fn reference(u: &V3) -> Option<(V3, V3)> {
+        let den = 1.0 + u.z;
+        if den < REFERENCE_SINGULAR_EPS {
+            return None;
+        }
+        let k = 1.0 / den;
+        // -x rotated by the shortest rotation from +z to u.
+        let r = V3::new(u.x * u.x * k - 1.0, u.x * u.y * k, u.x);
+        Some((r, u.cross(&r)))
+    }
+
+    /// The elbow circle of a flange pose; `None` if the pose is out of reach (or psi is
+    /// undefined there).
+    fn circle(&self, flange: &Pose) -> Option<Circle> {
+        let rot = flange.rotation.matrix();
+        let w = flange.translation.vector - rot.column(2) * self.d_wf;
+        let x = w - V3::new(0.0, 0.0, self.d_bs);
+        let l2 = x.norm_squared();
+        let l = l2.sqrt();
+        let (a, b) = (self.d_se, self.d_ew);
+        let c4 = (l2 - a * a - b * b) / (2.0 * a * b);
+        if !(c4.abs() <= 1.0 + TRIG_TOLERANCE) || l < 1e-12 {
+            return None;
+        }
+        let u = x / l;
+        let (r, t) = Self::reference(&u)?;
+        let cb = ((a * a + l2 - b * b) / (2.0 * a * l)).clamp(-1.0, 1.0);
+        let sb = (1.0 - cb * cb).max(0.0).sqrt();
+        Some(Circle {
+            x,
+            q4_abs: c4.clamp(-1.0, 1.0).acos(),
+            ys: t * sb,
+            yc: r * sb,
+            y0: u * cb,
+        })
+    }
+
+    /// All in-limit solutions; `q1_ref_rad` picks `q1` when the shoulder is singular
+    /// (`q2 = 0`), `q5` stays near 0 when the wrist is (`q6 = 0`). psi may be any finite
+    /// angle (it wraps). An unreachable pose gives an empty list.
+    ///
+    /// # Errors
+    /// [`Error::NonFinite`] for NaN or infinite input, [`Error::NotARotation`] when the
+    /// rotation is not orthonormal or has `det R < 0`.
+    pub fn solve_near(&self, target: &Pose, psi_rad: f64, q1_ref_rad: f64) -> Result<IkSolutions> {
+        check_pose(target, "pose")?;
+        if !psi_rad.is_finite() {
+            return Err(Error::NonFinite { what: "psi" });
+        }
+        if !q1_ref_rad.is_finite() {
+            return Err(Error::NonFinite { what: "q1_ref" });
+        }
+        Ok(self.solve_unchecked(target, psi_rad, q1_ref_rad))
+    }
+
+    /// [`SrsIk::solve_near`] without the input checks. Never panics, never allocates.
+    pub fn solve_unchecked(&self, target: &Pose, psi_rad: f64, q1_ref_rad: f64) -> IkSolutions {
+        let mut out = IkSolutions::new();
+        let flange = self.flange(target);
+        let Some(c) = self.circle(&flange) else {
+            return out;
+        };
+        let (sp, cp) = psi_rad.sin_cos();
+        let y3 = c.ys * sp + c.yc * cp + c.y0;
+        let rot = flange.rotation.matrix();
+        for elbow_up in [false, true] {
+            let q4 = if elbow_up { c.q4_abs } else { -c.q4_abs };
+            if !self.within(3, q4) {
+                continue;
+            }
+            let (s4, c4) = q4.sin_cos();
+            if s4.abs() < 1e-12 {
+                // Stretched arm: the elbow plane (and psi) is undefined.
+                continue;
+            }
+            let x3 = (y3 * (self.d_se + self.d_ew * c4) - c.x) / (self.d_ew * s4);
+            let z3 = x3.cross(&y3);
+            self.emit_elbow(q4, &x3, &y3, &z3, rot, q1_ref_rad, elbow_up, &mut out);
+        }
+        out
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn emit_elbow(
+        &self,
+        q4: f64,
+        x3: &V3,
+        y3: &V3,
+        z3: &V3,
+        rot: &Matrix3<f64>,
+        q1_ref: f64,
+        elbow_up: bool,
+        out: &mut IkSolutions,
+    ) {
+        // Shoulder: both signs of q2.
+        let mut shoulders = [(0.0, 0.0, 0.0, true); 2];
+        let mut n_sh = 0;
+        let h2 = y3.x.hypot(y3.y);
+        if h2 > SHOULDER_SINGULAR_EPS {
+            let q2a = h2.atan2(y3.z);
+            for pos in [true, false] {
+                let g = if pos { 1.0 } else { -1.0 };
+                let q = (
+                    (g * y3.y).atan2(g * y3.x),
+                    g * q2a,
+                    (-g * z3.z).atan2(-g * x3.z),
+                    pos,
+                );
+                if self.within(0, q.0) && self.within(1, q.1) && self.within(2, q.2) {
+                    shoulders[n_sh] = q;
+                    n_sh += 1;
+                }
+            }
+        } else if y3.z > 0.0 {
+            // q2 = 0: frame 3 is Rz(q1 + q3) Rx(pi/2).
+            let sum = x3.y.atan2(x3.x);
+            let r1 = (self.q_min[0], self.q_max[0]);
+            let r3 = (self.q_min[2], self.q_max[2]);
+            if let Some(q1) = singular_split(sum, q1_ref, r1, r3) {
+                let q3 = (sum - q1 + PI).rem_euclid(TAU) - PI;
+                shoulders[0] = (q1, 0.0, q3, true);
+                n_sh = 1;
+            }
+        }
+        if n_sh == 0 {
+            return;
+        }
+        // Wrist: R47 = R04^T R, R04 = [x3 c4 + y3 s4, -z3, -x3 s4 + y3 c4].
+        let (s4, c4) = q4.sin_cos();
+        let cols = [x3 * c4 + y3 * s4, -z3, y3 * c4 - x3 * s4];
+        let r47 = |i: usize, j: usize| cols[i].dot(&rot.column(j));
+        let mut wrists = [(0.0, 0.0, 0.0, true); 2];
+        let mut n_wr = 0;
+        let (a02, a12, a22) = (r47(0, 2), r47(1, 2), r47(2, 2));
+        let h6 = a02.hypot(a12);
+        if h6 > SHOULDER_SINGULAR_EPS {
+            let q6a = h6.atan2(a22);
+            let (a20, a21) = (r47(2, 0), r47(2, 1));
+            for pos in [true, false] {
+                let g = if pos { 1.0 } else { -1.0 };
+                let q = (
+                    (g * a12).atan2(g * a02),
+                    g * q6a,
+                    (g * a21).atan2(-g * a20),
+                    pos,
+                );
+                if self.within(4, q.0) && self.within(5, q.1) && self.within(6, q.2) {
+                    wrists[n_wr] = q;
+                    n_wr += 1;
+                }
+            }
+        } else if a22 > 0.0 {
+            // q6 = 0: the wrist rotation is Rz(q5 + q7).
+            let sum = r47(1, 0).atan2(r47(0, 0));
+            let r5 = (self.q_min[4], self.q_max[4]);
+            let r7 = (self.q_min[6], self.q_max[6]);
+            if let Some(q5) = singular_split(sum, 0.0, r5, r7) {
+                let q7 = (sum - q5 + PI).rem_euclid(TAU) - PI;
+                wrists[0] = (q5, 0.0, q7, true);
+                n_wr = 1;
+            }
+        }
+        let t = self.near_singular_threshold;
+        for &(q1, q2, q3, shoulder_pos) in &shoulders[..n_sh] {
+            for &(q5, q6, q7, wrist_pos) in &wrists[..n_wr] {
+                let mut q = [q1, q2, q3, q4, q5, q6, q7];
+                let mut clamped = false;
+                for (i, qi) in q.iter_mut().enumerate() {
+                    let c = qi.clamp(self.q_min[i], self.q_max[i]);
+                    clamped |= c != *qi;
+                    *qi = c;
+                }
+                let factors = factors(&q);
+                let sol = IkSolution {
+                    q,
+                    branch: Branch {
+                        elbow_up,
+                        wrist_pos,
+                        shoulder_pos,
+                    },
+                    factors,
+                    flags: IkFlags {
+                        clamped,
+                        shoulder_singular: h2 <= SHOULDER_SINGULAR_EPS,
+                        near_shoulder: factors.shoulder < t,
+                        near_wrist: factors.wrist < t,
+                        near_elbow: factors.elbow < t,
+                    },
+                };
+                // At most 2 x 2 x 2 solutions: never overflows.
+                let _ = out.try_push(sol);
+            }
+        }
+    }
+
+    /// The feasible arcs of psi for a target pose on one branch: sorted, disjoint
+    /// `(lo, hi)` with `-pi <= lo < hi`, where an arc through psi = +-pi is one arc with
+    /// `hi > pi`; `[(-pi, pi)]` is the whole circle. Empty when the pose is out of reach.
+    ///
+    /// Exact up to rounding: every joint is `atan2(N, D)` or `acos(C)` with `N`, `D`, `C` of
+    /// the form `a sin psi + b cos psi + c`; the arcs' ends are among the roots of
+    /// `joint(psi) = limit` (and the singular points, which are roots of every such equation
+    /// of their joint), and every piece between two roots is tested at its midpoint.
+    ///
+    /// # Errors
+    /// As [`SrsIk::solve_near`].
+    pub fn feasible_psi(&self, target: &Pose, branch: Branch) -> Result<Vec<(f64, f64)>> {
+        check_pose(target, "pose")?;
+        let flange = self.flange(target);
+        let Some(c) = self.circle(&flange) else {
+            return Ok(Vec::new());
+        };
+        let rot = flange.rotation.matrix();
+        let q4 = if branch.elbow_up { c.q4_abs } else { -c.q4_abs };
+        let (s4, c4) = q4.sin_cos();
+        if !self.within(3, q4) || s4.abs() < 1e-12 {
+            return Ok(Vec::new());
+        }
+        // Coefficients (sin, cos, 1) of frame 3's columns and of R47.
+        let k = (self.d_se + self.d_ew * c4) / (self.d_ew * s4);
+        let y = [c.ys, c.yc, c.y0];
+        let x = [y[0] * k, y[1] * k, y[2] * k - c.x / (self.d_ew * s4)];
+        let z = y.map(|yi| -(c.x.cross(&yi)) / (self.d_ew * s4));
+        let col = |i: usize, n: usize| match i {
+            0 => x[n] * c4 + y[n] * s4,
+            1 => -z[n],
+            _ => y[n] * c4 - x[n] * s4,
+        };
+        let r47 = |i: usize, j: usize| -> [f64; 3] {
+            std::array::from_fn(|n| col(i, n).dot(&rot.column(j)))
+        };
+        let comp = |v: &[V3; 3], e: usize| -> [f64; 3] { [v[0][e], v[1][e], v[2][e]] };
+        // (numerator, denominator) for tangent joints, the cosine for q2 and q6.
+        let tangent = [
+            (0, comp(&y, 1), comp(&y, 0)),
+            (2, comp(&z, 2), comp(&x, 2)),
+            (4, r47(1, 2), r47(0, 2)),
+            (6, r47(2, 1), r47(2, 0).map(|v| -v)),
+        ];
+        let cosine = [(1, comp(&y, 2)), (5, r47(2, 2))];
+        let mut roots: Vec<f64> = vec![-PI, PI];
+        let mut add = |a: f64, b: f64, g: f64| {
+            // a sin + b cos + g = 0.
+            let rr = a.hypot(b);
+            if rr < 1e-300 || g.abs() > rr {
+                return;
+            }
+            let phi = a.atan2(b);
+            let dlt = (-g / rr).clamp(-1.0, 1.0).acos();
+            for v in [phi + dlt, phi - dlt] {
+                roots.push((v + PI).rem_euclid(TAU) - PI);
+            }
+        };
+        for (i, n, d) in tangent {
+            for lim in [self.q_min[i], self.q_max[i]] {
+                let (sl, cl) = lim.sin_cos();
+                add(
+                    sl * d[0] - cl * n[0],
+                    sl * d[1] - cl * n[1],
+                    sl * d[2] - cl * n[2],
+                );
+            }
+        }
+        for (i, cc) in cosine {
+            for lim in [self.q_min[i], self.q_max[i]] {
+                add(cc[0], cc[1], cc[2] - lim.cos());
+            }
+            add(cc[0], cc[1], cc[2] - 1.0);
+        }
+        roots.sort_by(f64::total_cmp);
+        roots.dedup_by(|a, b| (*a - *b).abs() < 1e-15);
+        let feasible = |psi: f64| {
+            self.solve_unchecked(target, psi, 0.0)
+                .iter()
+                .any(|s| s.branch == branch)
+        };
+        let mut arcs: Vec<(f64, f64)> = Vec::new();
+        for w in roots.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            if b - a < 1e-12 || !feasible(0.5 * (a + b)) {
+                continue;
+            }
+            match arcs.last_mut() {
+                Some(last) if (last.1 - a).abs() < 1e-12 => last.1 = b,
+                _ => arcs.push((a, b)),
+            }
+        }
+        // One arc through +-pi.
+        if arcs.len() > 1 {
+            let (first, last) = (arcs[0], arcs[arcs.len() - 1]);
+            if first.0 <= -PI + 1e-12 && last.1 >= PI - 1e-12 {
+                arcs.remove(0);
+                let n = arcs.len();
+                arcs[n - 1].1 = first.1 + TAU;
+            }
+        }
+        Ok(arcs)
+    }
+}
+
+fn factors(q: &Joints) -> SingularityFactors {
+    SingularityFactors {
+        shoulder: q[1].sin().abs(),
+        wrist: q[5].sin().abs(),
+        elbow: q[3].sin().abs(),
+    }
+}
+
+impl RedundantIk for SrsIk {
+    fn parameter(&self) -> Parameter {
+        Parameter {
+            name: "psi",
+            min_rad: -PI,
+            max_rad: PI,
+            wraps: true,
+        }
+    }
+
+    fn solve(&self, target: &Pose, param_rad: f64) -> Result<IkSolutions> {
+        self.solve_near(target, param_rad, 0.0)
+    }
+
+    #[inline]
+    fn solve_unchecked(&self, target: &Pose, param_rad: f64, q1_ref_rad: f64) -> IkSolutions {
+        SrsIk::solve_unchecked(self, target, param_rad, q1_ref_rad)
+    }
+
+    /// psi of a configuration: the elbow's angle about `u` from `r(u)` (0 where psi is
+    /// undefined: stretched arm or the wrist straight below the shoulder).
+    fn param_of(&self, q: &Joints) -> f64 {
+        // The joint angles alone fix S, E, W (the frames at the origins of joints 3 and 5 of
+        // the modified-DH chain), so the flange and tool do not matter.
+        let (s1, c1) = q[0].sin_cos();
+        let (s2, c2) = q[1].sin_cos();
+        let (s3, c3) = q[2].sin_cos();
+        let (s4, c4) = q[3].sin_cos();
+        let y3 = V3::new(c1 * s2, s1 * s2, c2);
+        let x3 = V3::new(c1 * c2 * c3 - s1 * s3, s1 * c2 * c3 + c1 * s3, -s2 * c3);
+        let e = y3 * self.d_se;
+        let x = e + (y3 * c4 - x3 * s4) * self.d_ew;
+        let n = x.norm();
+        if n < 1e-12 {
+            return 0.0;
+        }
+        let u = x / n;
+        match Self::reference(&u) {
+            Some((r, t)) => {
+                let (a, b) = (t.dot(&e), r.dot(&e));
+                if a.hypot(b) < 1e-12 {
+                    0.0
+                } else {
+                    a.atan2(b)
+                }
+            }
+            None => 0.0,
+        }
+    }
+
+    fn branch_of(&self, q: &Joints) -> Branch {
+        Branch {
+            elbow_up: q[3] > 0.0,
+            wrist_pos: q[5] >= 0.0,
+            shoulder_pos: q[1] >= 0.0,
+        }
+    }
+
+    fn factors_of(&self, q: &Joints) -> SingularityFactors {
+        factors(q)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kinematics::fk;
+
+    /// psi of a configuration computed from the model's forward kinematics (the elbow and wrist
+    /// points of [`fk_frames`]); the same value as [`RedundantIk::param_of`], used by the tests.
+    fn psi_from_frames(model: &RobotModel, q: &Joints) -> Option<f64> {
+        let f = crate::kinematics::fk_frames(model, q);
+        let s = V3::new(0.0, 0.0, model.dh_modified()[0].d_m);
+        let e = f.base_from_link[2].translation.vector - s;
+        let x = f.base_from_link[4].translation.vector - s;
+        let u = x.normalize();
+        let (r, t) = SrsIk::reference(&u)?;
+        Some(t.dot(&e).atan2(r.dot(&e)))
+    }
+
+    #[test]
+    fn recovers_a_configuration_at_its_own_psi() {
+        let m = RobotModel::iiwa14();
+        let ik = SrsIk::new(&m).unwrap();
+        let q = [0.4, 0.7, -0.3, -1.2, 0.5, 0.9, -0.6];
+        let psi = ik.param_of(&q);
+        assert!((psi - psi_from_frames(&m, &q).unwrap()).abs() < 1e-12);
+        let sols = ik.solve_near(&fk(&m, &q), psi, 0.0).unwrap();
+        assert_eq!(sols.len(), 8, "{sols:?}");
+        let own = sols.iter().find(|s| s.branch == ik.branch_of(&q)).unwrap();
+        assert!(own.distance_to(&q) < 1e-10, "{:?} vs {q:?}", own.q);
+    }
+
+    #[test]
+    fn rejects_franka_geometry() {
+        let e = SrsIk::new(&RobotModel::panda()).unwrap_err();
+        assert!(e.to_string().contains("modified dh[3].a_m"), "{e}");
+    }
+}
