@@ -19,10 +19,11 @@ pub(crate) enum Command {
     /// With --q, one query; otherwise one JSON request per line from --input or stdin,
     /// e.g. {"q":[0,-0.785,0,-2.356,0,1.571,0.785]}, one JSON result per line on stdout.
     Fk(FkArgs),
-    /// Inverse kinematics: every in-limit solution for a flange pose and a value of q7.
+    /// Inverse kinematics: every in-limit solution for a flange pose and a value of the
+    /// redundancy parameter (q7 for the Franka arms, the arm angle psi for the KUKA LBR).
     ///
-    /// With --pose and --q7, one query; otherwise one JSON request per line from --input or
-    /// stdin, e.g. {"pose":[16 numbers, row-major 4x4],"q7":0.785}.
+    /// With --pose and --param (or --q7 for Franka), one query; otherwise one JSON request per
+    /// line from --input or stdin, e.g. {"pose":[16 numbers, row-major 4x4],"param":0.785}.
     Ik(IkArgs),
     /// Print a robot description (a template for your own robot file).
     Robot(RobotArgs),
@@ -30,7 +31,8 @@ pub(crate) enum Command {
     Plan(PlanArgs),
     /// Check a plan file independently of the planner (FK, limits, every allowed edge).
     Verify(VerifyArgs),
-    /// Draw feasibility maps: where IK nodes exist over (t, q7) and (t, y, q7), PNG and SVG.
+    /// Draw feasibility maps: where IK nodes exist over (t, parameter) and (t, y, parameter),
+    /// PNG and SVG (the parameter: q7 for Franka, psi for KUKA LBR).
     Map(MapArgs),
     /// Run a plan at 1 kHz against a simulated robot: CSV log, summary.json and figures.
     Simulate(SimulateArgs),
@@ -133,7 +135,16 @@ pub(crate) struct DemoArgs {
     /// Output directory.
     #[arg(long, short, default_value = "flexpath-demo")]
     pub(crate) out: PathBuf,
+    /// The robot: `panda` (the paper's), `fr3`, `iiwa7`, `iiwa14`, `med7`, `med14`. The KUKA
+    /// LBR arms get the paper circle with 0.75 probe turns (one turn is more than their
+    /// joints can absorb) and no patient scan (it needs collision capsules, which flexpath
+    /// has for the Franka arms only).
+    #[arg(long, default_value = "panda")]
+    pub(crate) robot: String,
 }
+
+/// The probe turns of the demo's circle for robots that cannot turn the probe once.
+pub(crate) const KUKA_PROBE_TURNS: f64 = 0.75;
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub(crate) enum NullSpaceArg {
@@ -324,6 +335,18 @@ pub(crate) struct PathSelect {
     /// Duration of the built-in paper circle, seconds.
     #[arg(long, default_value_t = 10.0)]
     pub(crate) tmax: f64,
+    /// Centre of the built-in paper circle `x,y,z`, metres (the paper's: 0.6,0,0.1).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        value_name = "X,Y,Z"
+    )]
+    pub(crate) circle_center: Option<Vec<f64>>,
+    /// Turns of the probe about its own axis over the built-in circle (the paper's: 1; the
+    /// KUKA LBR arms cannot absorb a whole turn, 0.75 plans).
+    #[arg(long, default_value_t = 1.0)]
+    pub(crate) probe_turns: f64,
 }
 
 #[derive(Debug, Args)]
@@ -331,9 +354,10 @@ pub(crate) struct GridArgs {
     /// Sampling interval, seconds (a multiple of 1 ms); the path is resampled at it.
     #[arg(long, default_value_t = 0.01)]
     pub(crate) dt: f64,
-    /// Number of q7 samples m over joint 7's range.
-    #[arg(long, default_value_t = 360)]
-    pub(crate) q7_samples: usize,
+    /// Number of samples m of the redundancy parameter: q7 over joint 7's range (Franka),
+    /// psi around the circle (KUKA LBR). `--q7-samples` is the old name.
+    #[arg(long = "samples", visible_alias = "q7-samples", default_value_t = 360)]
+    pub(crate) param_samples: usize,
     /// Offset range `ymin,ymax`, metres.
     #[arg(
         long,
@@ -351,7 +375,8 @@ pub(crate) struct GridArgs {
     /// The branch for `--branches single`, e.g. A-B+C+.
     #[arg(long, default_value = "A-B+C+", allow_hyphen_values = true)]
     pub(crate) branch: String,
-    /// Drop nodes whose |sin q2|, |cos q5| or |sin(q4 - gamma)| is below this (0 disables).
+    /// Drop nodes near a singularity of the parameterisation: a factor below this (Franka
+    /// |sin q2|, |cos q5|, |sin(q4 - gamma)|; KUKA |sin q2|, |sin q6|, |sin q4|; 0 disables).
     #[arg(long, default_value_t = 0.05)]
     pub(crate) singularity_threshold: f64,
     /// Do not shrink the joint limits by the braking distance.
@@ -429,8 +454,9 @@ pub(crate) struct VerifyArgs {
 
 #[derive(Debug, Args)]
 pub(crate) struct RobotSelect {
-    /// Robot model: `panda`, `fr3`, or a robot file (.toml or .json).
-    #[arg(long, default_value = "panda", value_name = "panda|fr3|FILE")]
+    /// Robot model: `panda`, `fr3`, `iiwa7`, `iiwa14`, `med7`, `med14`, or a robot file
+    /// (.toml or .json).
+    #[arg(long, default_value = "panda", value_name = "NAME|FILE")]
     pub(crate) robot: String,
 }
 
@@ -461,14 +487,18 @@ pub(crate) struct IkArgs {
     pub(crate) robot: RobotSelect,
     /// Target pose of the flange (or the tool, if the robot file has one): 16 comma-separated
     /// numbers, a row-major 4x4 homogeneous matrix (single query).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    pub(crate) pose: Option<Vec<f64>>,
+    /// The redundancy parameter, radians (single query): q7 for the Franka arms, psi for the
+    /// KUKA LBR arms (any angle).
     #[arg(
         long,
-        value_delimiter = ',',
-        allow_hyphen_values = true,
-        requires = "q7"
+        allow_negative_numbers = true,
+        requires = "pose",
+        conflicts_with = "q7"
     )]
-    pub(crate) pose: Option<Vec<f64>>,
-    /// The redundancy parameter q7, radians (single query).
+    pub(crate) param: Option<f64>,
+    /// q7, radians: the Franka arms' parameter under its own name (single query).
     #[arg(long, allow_negative_numbers = true, requires = "pose")]
     pub(crate) q7: Option<f64>,
     /// Reference for q1 when the shoulder is singular (q2 = 0), radians.

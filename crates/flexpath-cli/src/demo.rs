@@ -20,7 +20,7 @@ use flexpath_rt::executor::{Interpolation, Offset, TimingOptions};
 use flexpath_rt::{offsets, sim};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::args::{DemoArgs, Q7_FILTER_S};
+use crate::args::{DemoArgs, KUKA_PROBE_TURNS, Q7_FILTER_S};
 use crate::planning::Bar;
 
 fn figure(dir: &str, name: &str, caption: &str) -> Figure {
@@ -147,7 +147,24 @@ pub(crate) fn motion_line(s: &RunSummary) -> String {
 }
 
 pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
-    let model = RobotModel::panda();
+    let model = RobotModel::builtin_by_name(&a.robot).with_context(|| {
+        format!(
+            "the demo runs on a built-in robot ({}), not `{}`",
+            RobotModel::BUILTIN_NAMES.join(", "),
+            a.robot
+        )
+    })?;
+    let franka = matches!(
+        flexpath_core::ik::ArmIk::new(&model),
+        Ok(flexpath_core::ik::ArmIk::Franka(_))
+    );
+    let param = if franka { "q7" } else { "psi" };
+    let turns = if franka { 1.0 } else { KUKA_PROBE_TURNS };
+    let path_name = if franka {
+        "paper circle (10 s)".to_string()
+    } else {
+        format!("paper circle (10 s) with {turns} probe turns")
+    };
     let (dt, m, name) = if a.tiny {
         (0.02, 240, "test configuration")
     } else if a.quick {
@@ -157,11 +174,12 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     };
     let grid = GridSpec {
         dt_s: dt,
-        q7_samples: m,
+        param_samples: m,
         ..GridSpec::default()
     };
     println!(
-        "flexpath demo ({name}): paper circle (10 s), dt = {} ms, {m} q7 samples, offsets -20..20 mm in {} steps, all branches",
+        "flexpath demo ({name}, robot {}): {path_name}, dt = {} ms, {m} {param} samples, offsets -20..20 mm in {} steps, all branches",
+        model.name(),
         dt * 1e3,
         2 * grid.offset_steps + 1
     );
@@ -175,7 +193,8 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     );
 
     stages.set_message("planning");
-    let path = Path::paper_circle(10.0, dt)?;
+    let path =
+        Path::paper_circle_with(10.0, dt, flexpath_core::path::PAPER_CIRCLE_CENTER_M, turns)?;
     let cfg = PlanConfig {
         grid: grid.clone(),
         ..PlanConfig::default()
@@ -302,7 +321,15 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     stages.inc(1);
 
     stages.set_message("patient scan (collision-aware)");
-    let patient = crate::patient::run(out, dt, if a.tiny { 120 } else { 360 })?;
+    let patient = if franka {
+        Some(crate::patient::run(
+            out,
+            dt,
+            if a.tiny { 120 } else { 360 },
+        )?)
+    } else {
+        None
+    };
     stages.inc(1);
 
     stages.set_message("report");
@@ -311,7 +338,8 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         Row {
             label: "configuration".into(),
             value: format!(
-                "{name}: dt {} ms, {m} q7 samples, {} offsets of {step_mm} mm",
+                "{name}, robot {}, {path_name}: dt {} ms, {m} {param} samples, {} offsets of {step_mm} mm",
+                model.name(),
                 dt * 1e3,
                 2 * grid.offset_steps + 1
             ),
@@ -367,12 +395,12 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
             figure(
                 "map/",
                 "fig3_feasibility_t_q7",
-                "IK nodes over (t, q7) at zero offset, coloured by L",
+                &format!("IK nodes over (t, {param}) at zero offset, coloured by L"),
             ),
             figure(
                 "map/",
                 "fig4_feasibility_t_y_q7",
-                "IK nodes over (t, y, q7): five offset slices",
+                &format!("IK nodes over (t, y, {param}): five offset slices"),
             ),
         ],
     )];
@@ -423,11 +451,22 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         "Baseline: online Cartesian follower (Figs. 8-10)".to_string(),
         base_figs,
     ));
-    rows.extend(patient.rows.iter().cloned());
-    sections.push((
-        "Patient scan: planning among a bed, a patient and a monitor".to_string(),
-        patient.figures.clone(),
-    ));
+    if let Some(patient) = &patient {
+        rows.extend(patient.rows.iter().cloned());
+        sections.push((
+            "Patient scan: planning among a bed, a patient and a monitor".to_string(),
+            patient.figures.clone(),
+        ));
+    } else {
+        rows.push(Row {
+            label: "patient scan".into(),
+            value: format!(
+                "not run for {}: it needs the arm's collision capsules, which flexpath has for the \
+                 Franka arms only",
+                model.name()
+            ),
+        });
+    }
     let intro = "flexpath planned the paper's test path offline, verified the plan independently, ran it at 1 kHz \
                  against a simulated robot from rest to rest under three offset sequences with both motion \
                  compensators (and once with a stop requested mid-path), and ran an online Cartesian follower (the \
@@ -437,7 +476,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
                  limits); and how the run ended.";
     write_report(
         &out.join("report.html"),
-        "flexpath demo: the paper circle",
+        &format!("flexpath demo: the paper circle, {}", model.name()),
         intro,
         &rows,
         &sections,
@@ -462,7 +501,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     println!("  baseline full speed: {}", stop_text(&b_fast));
     println!("  baseline half speed: {}", stop_text(&b_slow));
     println!("  baseline, offsets stepping by d: {}", stop_text(&b_sine));
-    for l in &patient.lines {
+    for l in patient.iter().flat_map(|p| &p.lines) {
         println!("  {l}");
     }
     println!("  report: {}", out.join("report.html").display());

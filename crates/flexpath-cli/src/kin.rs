@@ -1,6 +1,6 @@
 //! `flexpath fk` and `flexpath ik`: request and response schemas and their handlers.
 
-use flexpath_core::ik::{FrankaIk, IkSolution};
+use flexpath_core::ik::{ArmIk, IkSolution, RedundantIk};
 use flexpath_core::kinematics::{
     fk_frames, fk_tool, jacobian, manipulability, sigma_min_j6, SingularityFactors,
 };
@@ -46,17 +46,30 @@ pub(crate) struct FkResponse {
     manipulability: f64,
     sigma_min_j6: f64,
     singularity_factors: Factors,
+    /// The configuration's redundancy parameter (q7 or psi, see `param_name`), rad.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    param: Option<f64>,
+    /// `"q7"` (Franka) or `"psi"` (KUKA LBR).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    param_name: Option<&'static str>,
+    /// The configuration's IK branch label.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    branch: Option<&'static str>,
     /// Poses of DH frames 1..7, when requested.
     #[serde(skip_serializing_if = "Option::is_none")]
     frames: Option<Vec<[f64; 16]>>,
 }
 
-/// `{"pose":[16 numbers, row-major], "q7": x, "q1_ref": x (optional)}`
+/// `{"pose":[16 numbers, row-major], "param": x, "q1_ref": x (optional)}`; `"q7"` instead of
+/// `"param"` for the Franka arms.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub(crate) struct IkRequest {
     pub(crate) pose: [f64; 16],
-    pub(crate) q7: f64,
+    #[serde(default)]
+    pub(crate) param: Option<f64>,
+    #[serde(default)]
+    pub(crate) q7: Option<f64>,
     #[serde(default)]
     pub(crate) q1_ref: f64,
 }
@@ -110,12 +123,11 @@ fn check_joints(q: &Joints) -> Result<(), String> {
 
 pub(crate) fn fk(
     model: &RobotModel,
-    ik: Option<&FrankaIk>,
+    ik: Option<&ArmIk>,
     req: FkRequest,
 ) -> Result<FkResponse, String> {
     check_joints(&req.q)?;
     let (pose, j) = jacobian(model, &req.q);
-    let gamma = ik.map_or(-0.467_002, FrankaIk::gamma_rad);
     Ok(FkResponse {
         pose: pose_to_row_major(&pose),
         tool_pose: model
@@ -124,7 +136,15 @@ pub(crate) fn fk(
         jacobian: j.transpose().iter().copied().collect(),
         manipulability: manipulability(&j),
         sigma_min_j6: sigma_min_j6(&j),
-        singularity_factors: SingularityFactors::of(&req.q, gamma).into(),
+        singularity_factors: ik
+            .map_or_else(
+                || SingularityFactors::of(&req.q, -0.467_002),
+                |ik| ik.factors_of(&req.q),
+            )
+            .into(),
+        param: ik.map(|ik| ik.param_of(&req.q)),
+        param_name: ik.map(|ik| ik.parameter().name),
+        branch: ik.map(|ik| ik.branch_of(&req.q).label()),
         frames: req.frames.then(|| {
             fk_frames(model, &req.q)
                 .base_from_link
@@ -135,11 +155,25 @@ pub(crate) fn fk(
     })
 }
 
-pub(crate) fn ik(solver: &FrankaIk, req: IkRequest) -> Result<IkResponse, String> {
+pub(crate) fn ik(solver: &ArmIk, req: IkRequest) -> Result<IkResponse, String> {
     let pose = pose_from_row_major(&req.pose).map_err(|e| e.to_string())?;
-    let sols = solver
-        .solve_near(&pose, req.q7, req.q1_ref)
-        .map_err(|e| e.to_string())?;
+    let name = solver.parameter().name;
+    let value = match (req.param, req.q7) {
+        (Some(v), None) => v,
+        (None, Some(v)) if name == "q7" => v,
+        (None, Some(_)) => {
+            return Err(format!(
+                "`q7` is the Franka arms' parameter; this robot's is {name}: give \"param\""
+            ))
+        }
+        (Some(_), Some(_)) => return Err("give either \"param\" or \"q7\", not both".into()),
+        (None, None) => return Err(format!("missing \"param\" (this robot's {name}, rad)")),
+    };
+    let sols = match solver {
+        ArmIk::Franka(f) => f.solve_near(&pose, value, req.q1_ref),
+        ArmIk::Srs(s) => s.solve_near(&pose, value, req.q1_ref),
+    }
+    .map_err(|e| e.to_string())?;
     Ok(IkResponse {
         solutions: sols.iter().map(IkSolutionOut::from).collect(),
     })

@@ -16,7 +16,7 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
-use flexpath_core::ik::FrankaIk;
+use flexpath_core::ik::ArmIk;
 use flexpath_core::RobotModel;
 
 use crate::args::{BatchInput, Cli, Command, SpecFormat};
@@ -44,7 +44,10 @@ pub(crate) fn load_robot(name: &str) -> Result<RobotModel> {
     }
     let path = Path::new(name);
     if !path.exists() {
-        bail!("unknown robot `{name}`: use `panda`, `fr3`, or the path of a robot file (.toml or .json)");
+        bail!(
+            "unknown robot `{name}`: use one of {} or the path of a robot file (.toml or .json)",
+            RobotModel::BUILTIN_NAMES.join(", ")
+        );
     }
     let (text, is_json) = read_text_file(path, "robot file")?;
     let model = if is_json {
@@ -73,7 +76,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
     let stats = match cli.command {
         Command::Fk(a) => {
             let model = load_robot(&a.robot.robot)?;
-            let ik = FrankaIk::new(&model).ok();
+            let ik = ArmIk::new(&model).ok();
             let handle = |r| kin::fk(&model, ik.as_ref(), r);
             match a.q {
                 Some(q) => {
@@ -95,11 +98,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::Ik(a) => {
             let model = load_robot(&a.robot.robot)?;
-            let solver =
-                FrankaIk::new(&model).with_context(|| format!("robot `{}`", model.name()))?;
+            let solver = ArmIk::new(&model).with_context(|| format!("robot `{}`", model.name()))?;
             let handle = |r| kin::ik(&solver, r);
-            match (a.pose, a.q7) {
-                (Some(p), Some(q7)) => {
+            match (a.pose, a.param.or(a.q7)) {
+                (Some(p), Some(_)) => {
                     let pose: [f64; 16] = p.try_into().map_err(|v: Vec<f64>| {
                         anyhow::anyhow!(
                             "--pose needs 16 comma-separated numbers (row-major 4x4), got {}",
@@ -108,7 +110,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     })?;
                     let req = kin::IkRequest {
                         pose,
-                        q7,
+                        param: a.param,
+                        q7: a.q7,
                         q1_ref: a.q1_ref,
                     };
                     single("ik", req, handle, &mut out)?

@@ -97,7 +97,7 @@ fn sweep_text(s: &Sweep) -> String {
 }
 
 /// Runs the scenario into `out/patient/`.
-pub(crate) fn run(out: &FsPath, dt_s: f64, q7_samples: usize) -> Result<Outcome> {
+pub(crate) fn run(out: &FsPath, dt_s: f64, param_samples: usize) -> Result<Outcome> {
     let dir = out.join("patient");
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let model =
@@ -113,7 +113,7 @@ pub(crate) fn run(out: &FsPath, dt_s: f64, q7_samples: usize) -> Result<Outcome>
     )?;
     let grid = GridSpec {
         dt_s,
-        q7_samples,
+        param_samples,
         offset_min_m: -0.015,
         offset_max_m: 0.015,
         ..GridSpec::default()
@@ -225,7 +225,7 @@ pub(crate) fn run(out: &FsPath, dt_s: f64, q7_samples: usize) -> Result<Outcome>
                 "probe tip along the midline of a patient on a bed ({} points, dt {} ms, {} q7 samples, offsets -15..+15 mm along the probe axis in {:.1} mm steps); scene: bed, torso of 4 convex pieces, head, arms, lamp, monitor; clearance 30 mm, self-collision checked",
                 path.len(),
                 dt_s * 1e3,
-                q7_samples,
+                param_samples,
                 step_mm
             ),
         },

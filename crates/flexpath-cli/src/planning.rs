@@ -134,7 +134,18 @@ impl Progress for Bar {
 
 pub(crate) fn load_path(sel: &PathSelect, dt_s: f64) -> Result<Path> {
     if sel.path == "paper-circle" {
-        return Path::paper_circle(sel.tmax, dt_s).context("built-in path paper-circle");
+        let center = match &sel.circle_center {
+            None => flexpath_core::path::PAPER_CIRCLE_CENTER_M,
+            Some(c) => match c[..] {
+                [x, y, z] if c.iter().all(|v| v.is_finite()) => [x, y, z],
+                _ => anyhow::bail!("--circle-center needs three finite numbers x,y,z in metres"),
+            },
+        };
+        if !sel.probe_turns.is_finite() {
+            anyhow::bail!("--probe-turns must be a finite number");
+        }
+        return Path::paper_circle_with(sel.tmax, dt_s, center, sel.probe_turns)
+            .context("built-in path paper-circle");
     }
     let p = FsPath::new(&sel.path);
     let (text, is_json) = crate::read_text_file(p, "path file")?;
@@ -159,7 +170,7 @@ pub(crate) fn grid_spec(g: &GridArgs) -> Result<GridSpec> {
     };
     Ok(GridSpec {
         dt_s: g.dt,
-        q7_samples: g.q7_samples,
+        param_samples: g.param_samples,
         offset_min_m: lo,
         offset_max_m: hi,
         offset_steps: g.offset_steps,
@@ -183,7 +194,9 @@ pub(crate) struct PlanSummary {
     pub(crate) robot: String,
     pub(crate) path_points: usize,
     pub(crate) dt_s: f64,
-    pub(crate) q7_samples: usize,
+    /// The redundancy parameter: `"q7"` or `"psi"`.
+    pub(crate) param: &'static str,
+    pub(crate) param_samples: usize,
     pub(crate) offset_steps: usize,
     pub(crate) offset_step_mm: f64,
     pub(crate) branches: String,
@@ -213,7 +226,8 @@ pub(crate) fn summary(
         robot: robot.name().into(),
         path_points: plan.path.len(),
         dt_s: g.dt_s,
-        q7_samples: g.q7_samples,
+        param: plan.parameter().name,
+        param_samples: g.param_samples,
         offset_steps: g.offset_steps,
         offset_step_mm: step_mm,
         branches: match g.branches {
@@ -241,9 +255,10 @@ pub(crate) fn summary(
 pub(crate) fn print_summary(s: &PlanSummary) {
     println!("plan: {} ({} bytes)", s.plan_file, s.plan_file_bytes);
     println!(
-        "  grid: {} points x {} q7 samples x {} offsets of {:.3} mm, branches {}, policy {:?}",
+        "  grid: {} points x {} {} samples x {} offsets of {:.3} mm, branches {}, policy {:?}",
         s.path_points,
-        s.q7_samples,
+        s.param_samples,
+        s.param,
         2 * s.offset_steps + 1,
         s.offset_step_mm,
         s.branches,

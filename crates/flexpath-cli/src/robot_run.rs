@@ -75,6 +75,17 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         None => RobotModel::new(plan.robot.clone()).context("the plan's robot description")?,
     };
     plan.check_robot(&model)?;
+    if !matches!(
+        flexpath_core::ik::ArmIk::new(&model),
+        Ok(flexpath_core::ik::ArmIk::Franka(_))
+    ) {
+        anyhow::bail!(
+            "`flexpath run` drives Franka arms (FR3, Panda) over FCI; robot `{}` is not one. \
+             For the KUKA LBR arms no open real-time client of KUKA's FRI exists, so flexpath \
+             plans, verifies and simulates them (`flexpath simulate`) but does not drive them",
+            model.name()
+        );
+    }
     let checker = crate::planning::run_checker(&plan, &model, &a.scene)?.map(std::sync::Arc::new);
 
     // Ctrl-C (and SIGTERM) raise a flag; the loops brake to rest when they see it.

@@ -211,6 +211,9 @@ fn row_err(row: usize, t_s: f64, reason: impl Into<String>) -> PathError {
     }
 }
 
+/// The centre of the paper's circle, metres: (0.6, 0, 0.1) (DESIGN.md section 3).
+pub const PAPER_CIRCLE_CENTER_M: [f64; 3] = [0.6, 0.0, 0.1];
+
 impl Path {
     /// Builds a path from raw rows, validating every row (the first bad row is named).
     ///
@@ -401,22 +404,53 @@ impl Path {
     /// # Errors
     /// [`PathError::Interval`] if `dt_s` does not divide `t_max_s` into whole 1 ms periods.
     pub fn paper_circle(t_max_s: f64, dt_s: f64) -> Result<Self, PathError> {
+        Self::paper_circle_at(t_max_s, dt_s, PAPER_CIRCLE_CENTER_M)
+    }
+
+    /// [`Path::paper_circle`] with its centre moved to `center_m` (the paper's is
+    /// [`PAPER_CIRCLE_CENTER_M`]); the same radius, orientation and timing.
+    ///
+    /// # Errors
+    /// As [`Path::paper_circle`].
+    pub fn paper_circle_at(t_max_s: f64, dt_s: f64, center_m: [f64; 3]) -> Result<Self, PathError> {
+        Self::paper_circle_with(t_max_s, dt_s, center_m, 1.0)
+    }
+
+    /// [`Path::paper_circle_at`] with the probe turning `probe_turns` times about its own axis
+    /// over the circle instead of once (its x axis at angle `probe_turns * th`). One turn is
+    /// more than the KUKA LBR arms' joints can absorb (their plans end about 90 % of the way
+    /// round); 0.75 turns plan.
+    ///
+    /// # Errors
+    /// As [`Path::paper_circle`].
+    pub fn paper_circle_with(
+        t_max_s: f64,
+        dt_s: f64,
+        center_m: [f64; 3],
+        probe_turns: f64,
+    ) -> Result<Self, PathError> {
         let n = sample_count(t_max_s, dt_s)?;
+        let [cx, cy, cz] = center_m;
         let points = (0..=n)
             .map(|i| {
                 let t = i as f64 * dt_s;
                 let th = 2.0 * PI * t / t_max_s - PI;
                 let (s, c) = th.sin_cos();
+                let (sr, cr) = if probe_turns == 1.0 {
+                    (s, c)
+                } else {
+                    (probe_turns * th).sin_cos()
+                };
                 #[rustfmt::skip]
                 let r = Matrix3::new(
-                    c, s, 0.0,
-                    s, -c, 0.0,
+                    cr, sr, 0.0,
+                    sr, -cr, 0.0,
                     0.0, 0.0, -1.0,
                 );
                 PathPoint {
                     t_s: t,
                     base_from_target: Pose::from_parts(
-                        Translation3::new(0.6 + 0.1 * c, 0.1 * s, 0.1),
+                        Translation3::new(cx + 0.1 * c, cy + 0.1 * s, cz),
                         Rotation3::from_matrix_unchecked(r),
                     ),
                     normal: Vector3::new(0.0, 0.0, -1.0),

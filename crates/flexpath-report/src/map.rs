@@ -1,5 +1,5 @@
-//! Feasibility maps: where IK nodes exist over (t, q7) at zero offset (the paper's Fig. 3) and
-//! over (t, y, q7) as slices at several offsets (Fig. 4), coloured by the number of branches
+//! Feasibility maps: where IK nodes exist over (t, parameter) at zero offset (the paper's
+//! Fig. 3; the parameter is q7 for Franka, psi for KUKA LBR) and over (t, y, parameter) as slices at several offsets (Fig. 4), coloured by the number of branches
 //! or by the DP's `L`.
 
 use std::path::{Path, PathBuf};
@@ -36,7 +36,7 @@ struct Slice {
 }
 
 fn bin_slice(map: &FeasibilityMap, kk: usize, color: MapColor) -> Slice {
-    let (nt, m) = (map.times_s.len(), map.q7_values_rad.len());
+    let (nt, m) = (map.times_s.len(), map.param_values_rad.len());
     let tb = nt.min(MAX_T_BINS);
     let qb = m.min(MAX_Q7_BINS);
     let mut values = vec![vec![None; qb]; tb];
@@ -67,10 +67,10 @@ fn bin_slice(map: &FeasibilityMap, kk: usize, color: MapColor) -> Slice {
         0.5
     };
     let (t0, t1) = (map.times_s[0] - half_dt, map.times_s[nt - 1] + half_dt);
-    let half_dq = 0.5 * (map.q7_values_rad[1] - map.q7_values_rad[0]);
+    let half_dq = 0.5 * (map.param_values_rad[1] - map.param_values_rad[0]);
     let (q0, q1) = (
-        map.q7_values_rad[0] - half_dq,
-        map.q7_values_rad[m - 1] + half_dq,
+        map.param_values_rad[0] - half_dq,
+        map.param_values_rad[m - 1] + half_dq,
     );
     Slice {
         values,
@@ -117,6 +117,7 @@ fn draw_slice<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     slice: &Slice,
     title: &str,
+    y_desc: &str,
     colour: &dyn Fn(i32) -> RGBColor,
 ) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     let (t0, t1) = (slice.t_edges[0], slice.t_edges[slice.t_edges.len() - 1]);
@@ -131,7 +132,7 @@ fn draw_slice<DB: DrawingBackend>(
         .configure_mesh()
         .disable_mesh()
         .x_desc("t [s]")
-        .y_desc("q7 [rad]")
+        .y_desc(y_desc)
         .label_style(("sans-serif", 13))
         .draw()?;
     chart.draw_series(slice.values.iter().enumerate().flat_map(|(bi, row)| {
@@ -207,7 +208,8 @@ fn render<DB: DrawingBackend>(
     for (panel, &kk) in panels.iter().zip(slices) {
         let slice = bin_slice(map, kk, color);
         let t = format!("offset y = {:+.1} mm", map.offsets_m[kk] * 1e3);
-        draw_slice(panel, &slice, &t, &colour)?;
+        let y_desc = format!("{} [rad]", map.param_name);
+        draw_slice(panel, &slice, &t, &y_desc, &colour)?;
     }
     let label = match (color, &map.max_l) {
         (MapColor::L, Some(_)) => "L",
@@ -243,16 +245,17 @@ pub fn draw_feasibility(
         _ => "number of IK branches with a node",
     };
     let mut written = Vec::new();
+    let pn = map.param_name;
     for (name, sl, size, title) in [
         (
             "fig3_feasibility_t_q7",
             vec![o],
             (1000u32, 560u32),
             if map.offsets_m[o].abs() < 1e-12 {
-                format!("IK existence over (t, q7) at zero offset: {what}")
+                format!("IK existence over (t, {pn}) at zero offset: {what}")
             } else {
                 format!(
-                    "IK existence over (t, q7) at the start offset {:+.1} mm: {what}",
+                    "IK existence over (t, {pn}) at the start offset {:+.1} mm: {what}",
                     map.offsets_m[o] * 1e3
                 )
             },
@@ -261,7 +264,7 @@ pub fn draw_feasibility(
             "fig4_feasibility_t_y_q7",
             slices.clone(),
             (1300, 1100),
-            format!("IK existence over (t, y, q7), slices at five offsets: {what}"),
+            format!("IK existence over (t, y, {pn}), slices at five offsets: {what}"),
         ),
     ] {
         let png = out_dir.join(format!("{name}.png"));

@@ -17,7 +17,7 @@ fn cycle(c: &mut Criterion) {
     let path = Path::paper_circle(10.0, 0.01).unwrap();
     let cfg = PlanConfig {
         grid: GridSpec {
-            q7_samples: 720,
+            param_samples: 720,
             ..GridSpec::default()
         },
         ..PlanConfig::default()

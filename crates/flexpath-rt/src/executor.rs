@@ -10,7 +10,7 @@
 //! slower traversal traces the same geometric curve in joint space: the arm stays on the
 //! offset path while it speeds up and slows down.
 
-use flexpath_core::ik::FrankaIk;
+use flexpath_core::ik::{ArmIk, Parameter, RedundantIk};
 use flexpath_core::path::PathSegment;
 use flexpath_core::plan::Plan;
 use flexpath_core::{Joints, RobotModel};
@@ -108,11 +108,12 @@ pub enum Interpolation {
     /// Linear in joint space between the plan's nodes (constant joint velocity at a constant
     /// path rate), as the paper.
     Joint,
-    /// On the self-motion manifold: q7 follows the nodes' q7 through a critically damped
+    /// On the self-motion manifold: the redundancy parameter (q7, or psi for SRS arms, taken
+    /// continuously across +-pi) follows the nodes' parameter through a critically damped
     /// third-order filter (three first-order stages with this time constant each, run on the
-    /// path time), and joints 1-6 come from the IK of the smoothly interpolated target pose at
-    /// that q7 (on the node's branch), so the reference is exact in Cartesian space at every
-    /// cycle, smooth, and free of the q7 grid's staircase. Falls back to
+    /// path time), and the joints come from the IK of the smoothly interpolated target pose at
+    /// that parameter (on the node's branch), so the reference is exact in Cartesian space at
+    /// every cycle, smooth, and free of the grid's staircase. Falls back to
     /// [`Interpolation::Joint`] for a cycle whose IK has no solution on the branch.
     Manifold {
         /// Time constant of each filter stage, seconds of path time.
@@ -122,9 +123,10 @@ pub enum Interpolation {
 
 #[derive(Debug, Clone)]
 struct ManifoldState {
-    ik: FrankaIk,
+    ik: ArmIk,
+    param: Parameter,
     omega: f64,
-    /// The three filter stages; the last is the q7 used.
+    /// The three filter stages; the last is the parameter used (unwrapped for psi).
     q7: [f64; 3],
     /// Weight of the look-ahead (0..1): faded out after an offset step of more than one grid
     /// step (the chain ahead is then no forecast), back in over the look-ahead's length.
@@ -385,11 +387,13 @@ impl<'p> Executor<'p> {
             holds: 0,
         };
         if let Interpolation::Manifold { q7_time_constant_s } = interpolation {
-            let ik = FrankaIk::new(&model).map_err(|_| Error::Robot)?;
+            let ik = ArmIk::new(&model).map_err(|_| Error::Robot)?;
+            let p0 = e.node_param(e.plan.start);
             e.manifold = Some(ManifoldState {
+                param: ik.parameter(),
                 ik,
                 omega: 1.0 / q7_time_constant_s.max(1e-3),
-                q7: [q0[6]; 3],
+                q7: [p0; 3],
                 lead_weight: 1.0,
                 fallbacks: 0,
                 node_deviation_max: 0.0,
@@ -601,8 +605,9 @@ impl<'p> Executor<'p> {
             return;
         };
         let tau = 1.0 / omega;
-        let q0 = self.start_q()[6];
+        let q0 = self.node_param(self.plan.start);
         let ahead = self.q7_ahead(3.0 * tau);
+        let ahead = self.unwrap_near(q0, ahead);
         let slope = (ahead - q0) / (3.0 * tau);
         if let Some(m) = &mut self.manifold {
             // Stage k lags a ramp by k time constants.
@@ -621,7 +626,7 @@ impl<'p> Executor<'p> {
         let seg = a.i as f64;
         if x < seg + 1.0 {
             let u = (x - seg).clamp(0.0, 1.0);
-            return a.q[6] + (b.q[6] - a.q[6]) * u;
+            return self.param_lerp(self.from, self.to, u);
         }
         let k = b.k;
         // Continue from where the last look-ahead of this segment got to (the look-ahead
@@ -634,17 +639,50 @@ impl<'p> Executor<'p> {
         for _ in 0..self.plan.n() {
             let next = match self.plan.successor(cur, k) {
                 Some(nx) => nx,
-                None => return nodes[cur as usize].q[6],
+                None => return self.node_param(cur),
             };
             if x < at + 1.0 {
                 self.ahead_cache = Some((self.to, cur, at));
-                let (p, q) = (&nodes[cur as usize], &nodes[next as usize]);
-                return p.q[6] + (q.q[6] - p.q[6]) * (x - at);
+                return self.param_lerp(cur, next, x - at);
             }
             cur = next;
             at += 1.0;
         }
-        nodes[cur as usize].q[6]
+        self.node_param(cur)
+    }
+
+    /// The parameter value of plan node `x` (its grid sample).
+    #[inline]
+    fn node_param(&self, x: u32) -> f64 {
+        let j = self.plan.nodes[x as usize].j as usize;
+        self.plan.param_values_rad.get(j).copied().unwrap_or(0.0)
+    }
+
+    /// The parameter between nodes `a` and `b` at fraction `u` (the short way round for
+    /// psi; for q7 exactly the joint interpolation of q7).
+    #[inline]
+    fn param_lerp(&self, a: u32, b: u32, u: f64) -> f64 {
+        let nodes = &self.plan.nodes;
+        match &self.manifold {
+            Some(m) if m.param.wraps => {
+                let (pa, pb) = (self.node_param(a), self.node_param(b));
+                pa + m.param.diff(pa, pb) * u
+            }
+            _ => {
+                let (pa, pb) = (nodes[a as usize].q[6], nodes[b as usize].q[6]);
+                pa + (pb - pa) * u
+            }
+        }
+    }
+
+    /// `v` expressed next to `reference`: unchanged for q7, the representative of the angle
+    /// nearest `reference` for psi (so the filter runs continuously across +-pi).
+    #[inline]
+    fn unwrap_near(&self, reference: f64, v: f64) -> f64 {
+        match &self.manifold {
+            Some(m) if m.param.wraps => reference + m.param.diff(reference, v),
+            _ => v,
+        }
     }
 
     /// Advances one cycle. `offset` is consumed when a segment begins (when the path time
@@ -769,17 +807,21 @@ impl<'p> Executor<'p> {
             let left = (path_end - s).max(0.0) / 3.0;
             1.0 / tau.min(left).max(1e-3)
         });
-        let lookahead = if self.manifold.is_some() {
-            Some(self.q7_ahead(s + 3.0 / omega))
-        } else {
-            None
+        // The parameter of the joint interpolation at this cycle (q7 there for the Franka
+        // arms) and the nodes' parameter ahead, both next to the filter's output.
+        let (input, lookahead) = match self.manifold.as_ref().map(|m| m.q7[2]) {
+            Some(last) => {
+                let input = self.unwrap_near(last, self.param_lerp(self.from, self.to, u));
+                let ahead = self.q7_ahead(s + 3.0 / omega);
+                (input, Some(self.unwrap_near(input, ahead)))
+            }
+            None => (0.0, None),
         };
         if let Some(m) = &mut self.manifold {
             // q7 through three first-order stages on the path time (exact discretization),
             // fed with the nodes' q7 three time constants ahead (along the chain the current
             // offset would follow), which cancels the filter's delay on a steady trend.
             let alpha = 1.0 - (-omega * ds).exp();
-            let input = tick.q_ref[6];
             m.lead_weight = (m.lead_weight + ds * m.omega / 3.0).min(1.0);
             let ahead = input + m.lead_weight * (lookahead.unwrap_or(input) - input);
             m.q7[0] += (ahead - m.q7[0]) * alpha;
@@ -790,7 +832,7 @@ impl<'p> Executor<'p> {
             let q1 = tick.q_ref[0];
             let ik = &m.ik;
             let solve = |q7: f64| {
-                ik.solve_near_unchecked(&pose, q7, q1)
+                ik.solve_unchecked(&pose, q7, q1)
                     .into_iter()
                     .find(|s| s.branch.id() == branch)
             };

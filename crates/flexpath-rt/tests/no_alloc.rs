@@ -56,7 +56,7 @@ fn small_plan(model: &RobotModel, t_max_s: f64) -> flexpath_core::plan::Plan {
     let cfg = PlanConfig {
         grid: GridSpec {
             dt_s: 0.02,
-            q7_samples: 240,
+            param_samples: 240,
             ..GridSpec::default()
         },
         ..PlanConfig::default()

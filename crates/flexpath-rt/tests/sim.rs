@@ -320,7 +320,7 @@ fn manifold_reference_is_exact_in_cartesian_space_and_tracks_closely() {
     let path = Path::paper_circle(10.0, 0.01).unwrap();
     let cfg = PlanConfig {
         grid: GridSpec {
-            q7_samples: 720,
+            param_samples: 720,
             ..GridSpec::default()
         },
         ..PlanConfig::default()

@@ -54,6 +54,8 @@ pub struct SrsIk {
 struct Circle {
     /// `W - S`.
     x: V3,
+    /// `(W - S) / |W - S|`.
+    u: V3,
     /// `|q4|`.
     q4_abs: f64,
     /// `y3 = ys sin psi + yc cos psi + y0`.
@@ -170,11 +172,23 @@ impl SrsIk {
         let sb = (1.0 - cb * cb).max(0.0).sqrt();
         Some(Circle {
             x,
+            u,
             q4_abs: c4.clamp(-1.0, 1.0).acos(),
             ys: t * sb,
             yc: r * sb,
             y0: u * cb,
         })
+    }
+
+    /// The frame `[u, r(u), u x r(u)]` of the elbow circle and the shoulder angle `beta`
+    /// between `u` and the upper arm, for a target pose (`None` out of reach). The planner
+    /// bounds psi's change per step with it.
+    pub(crate) fn circle_frame(&self, target: &Pose) -> Option<(Matrix3<f64>, f64)> {
+        let c = self.circle(&self.flange(target))?;
+        let u = c.u;
+        let (r, t) = Self::reference(&u)?;
+        let beta = c.ys.norm().atan2(c.y0.dot(&u));
+        Some((Matrix3::from_columns(&[u, r, t]), beta))
     }
 
     /// All in-limit solutions; `q1_ref_rad` picks `q1` when the shoulder is singular

@@ -6,6 +6,7 @@ use rayon::prelude::*;
 
 use super::grid::{CellClass, GridContext, Layer, B};
 use super::{PlanError, PlanStats, Progress};
+use crate::ik::RedundantIk;
 use crate::Joints;
 
 /// What the backward pass leaves for the forward pass.
@@ -106,8 +107,8 @@ impl LiveStore {
     }
 }
 
-/// `min(cap, max L')` over the velocity-feasible successors of `q` (at cell `j`) among the
-/// nodes of offset row `kp` of the next layer; `-1` if there is none. The scan stops as soon
+/// `min(cap, max L')` over the velocity-feasible successors of `q` (at offset row `kk`, cell
+/// `j`) among the nodes of offset row `kp` of the next layer; `-1` if there is none. The scan stops as soon
 /// as a successor reaches `cap`: the caller only uses the value through a minimum with it.
 #[inline]
 #[allow(clippy::too_many_arguments)]
@@ -115,6 +116,7 @@ fn best_successor(
     ctx: &GridContext,
     q: &Joints,
     rq: &[u16],
+    kk: usize,
     kp: usize,
     j: usize,
     next: &Layer,
@@ -122,7 +124,7 @@ fn best_successor(
     cap: i8,
 ) -> i8 {
     let mut best = -1i8;
-    for jp in ctx.window_of(j) {
+    for jp in ctx.window_of(j, kp.abs_diff(kk)) {
         let cell = kp * ctx.m + jp;
         let mut mask = next.mask[cell];
         while mask != 0 {
@@ -153,7 +155,7 @@ fn node_l(
     next: &Layer,
     l_next: &[i8],
 ) -> i8 {
-    let b0 = best_successor(ctx, q, rq, kk, j, next, l_next, ctx.d_sat);
+    let b0 = best_successor(ctx, q, rq, kk, kk, j, next, l_next, ctx.d_sat);
     if b0 < 0 {
         return -1;
     }
@@ -167,6 +169,7 @@ fn node_l(
                 ctx,
                 q,
                 rq,
+                kk,
                 kk - step,
                 j,
                 next,
@@ -182,6 +185,7 @@ fn node_l(
                 ctx,
                 q,
                 rq,
+                kk,
                 kk + step,
                 j,
                 next,
@@ -219,8 +223,8 @@ fn collision_detail(ctx: &GridContext, i: usize, kk: usize) -> String {
     };
     let pose = ctx.points[i].adjusted(ctx.offsets_m[kk]);
     let mut best: Option<(f64, f64, String, Vec<crate::collision::Contact>)> = None;
-    for &q7 in &ctx.q7_values {
-        for s in &ctx.ik.solve_near_unchecked(&pose, q7, 0.0) {
+    for &q7 in &ctx.param_values {
+        for s in &ctx.ik.solve_unchecked(&pose, q7, 0.0) {
             if !ctx.limits.contains(&s.q) {
                 continue;
             }
@@ -252,7 +256,8 @@ fn collision_detail(ctx: &GridContext, i: usize, kk: usize) -> String {
                 })
                 .collect();
             format!(
-                "\n  Closest to free: q7 = {q7:.4} rad, branch {branch}: {}",
+                "\n  Closest to free: {} = {q7:.4} rad, branch {branch}: {}",
+                ctx.param.name,
                 list.join("; ")
             )
         }
@@ -410,7 +415,7 @@ fn diagnose_no_plan(ctx: &GridContext, layer0: &Layer) -> PlanError {
                 let cand = q[b];
                 let rc = &rec[b * rl..(b + 1) * rl];
                 let mut ok = false;
-                for j in ctx.window_of(jp) {
+                for j in ctx.window_of(jp, 0) {
                     for (r, rr) in &reach[j] {
                         if ctx.edge_in_limits(r, &cand) {
                             if ctx.edge_ok(r, rr, &cand, rc) {

@@ -7,7 +7,7 @@
 //! | 8 | magic `FLEXPLAN` |
 //! | 4 | format version, `u32` (1) |
 //! | 4 | header length `h`, `u32` |
-//! | h | header, UTF-8 JSON ([`PlanHeader`]: robot, grid, policy, limits, `d`, sizes, q7 values) |
+//! | h | header, UTF-8 JSON ([`PlanHeader`]: robot, grid, policy, limits, `d`, sizes, parameter samples) |
 //! | 128 per point | `t, R (row-major 3x3), p, normal`: 16 `f64` |
 //! | 72 per node | `i u32, k i32, j u32, branch u8, L i8, 2 bytes padding, q 7 f64` |
 //! | 4 per entry | successor table, `u32` (`0xFFFFFFFF` = none) |
@@ -57,8 +57,10 @@ pub struct PlanHeader {
     pub n_nodes: u64,
     /// Number of successor entries.
     pub n_next: u64,
-    /// q7 samples, rad.
-    pub q7_values_rad: Vec<f64>,
+    /// Samples of the redundancy parameter, rad (files written before it was generic call
+    /// them `q7_values_rad`).
+    #[serde(alias = "q7_values_rad")]
+    pub param_values_rad: Vec<f64>,
     /// The collision checking the plan was made with (absent: joint limits only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub collision: Option<PlanCollision>,
@@ -110,7 +112,7 @@ impl Plan {
             n_points: self.path.len() as u64,
             n_nodes: self.nodes.len() as u64,
             n_next: self.next.len() as u64,
-            q7_values_rad: self.q7_values_rad.clone(),
+            param_values_rad: self.param_values_rad.clone(),
             collision: self.collision.clone(),
         }
     }
@@ -263,7 +265,7 @@ impl Plan {
             policy: header.policy,
             limits: header.limits,
             path,
-            q7_values_rad: header.q7_values_rad,
+            param_values_rad: header.param_values_rad,
             d: header.d,
             d_max: header.d_max,
             start: header.start,
@@ -299,7 +301,7 @@ impl Plan {
             if (nd.i as usize) > n || nd.i < prev_i || nd.k.abs() > self.o() || nd.branch >= 8 {
                 return Err(corrupt(format!("node {x} has invalid indices")));
             }
-            if nd.j as usize >= self.q7_values_rad.len() {
+            if nd.j as usize >= self.param_values_rad.len() {
                 return Err(corrupt(format!(
                     "node {x}: q7 sample {} out of range",
                     nd.j
@@ -341,12 +343,15 @@ impl Plan {
     pub fn export(&self) -> PlanExport {
         let w = 2 * self.d + 1;
         let n = self.n();
+        let param = self.parameter().name;
         PlanExport {
             format: "flexpath-plan-export".into(),
             version: 1,
             d: self.d,
             offsets_m: self.grid.offsets_m(),
-            q7_values_rad: self.q7_values_rad.clone(),
+            param: param.into(),
+            param_values_rad: self.param_values_rad.clone(),
+            q7_values_rad: (param == "q7").then(|| self.param_values_rad.clone()),
             times_s: self.path.iter().map(|p| p.t_s).collect(),
             poses: self
                 .path
@@ -397,8 +402,13 @@ pub struct PlanExport {
     pub d: i32,
     /// `2o + 1` offsets, index 0 is `k = -o`, metres.
     pub offsets_m: Vec<f64>,
-    /// `m` q7 samples, rad.
-    pub q7_values_rad: Vec<f64>,
+    /// The redundancy parameter, `"q7"` (Franka) or `"psi"` (SRS arms).
+    pub param: String,
+    /// `m` samples of the parameter, rad.
+    pub param_values_rad: Vec<f64>,
+    /// The same samples under their old name, for q7 plans only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q7_values_rad: Option<Vec<f64>>,
     /// `n + 1` times, seconds.
     pub times_s: Vec<f64>,
     /// Nominal target poses, row-major 4x4.
@@ -434,7 +444,7 @@ pub struct ExportNode {
     pub i: i64,
     /// Offset index.
     pub k: i64,
-    /// q7 sample.
+    /// Parameter sample.
     pub j: i64,
     /// Branch id.
     pub branch: i64,

@@ -7,30 +7,33 @@ use rayon::prelude::*;
 
 use super::{Branches, EnforcedLimits, GridSpec, NoNodeReason, PlanError};
 use crate::collision::Checker;
-use crate::ik::FrankaIk;
+use crate::ik::{ArmIk, Parameter, RedundantIk};
 use crate::path::{Path, PathPoint};
 use crate::robot::RobotModel;
 use crate::Joints;
 
-/// Branch slots per (offset, q7) cell.
+/// Branch slots per (offset, parameter) cell.
 pub(super) const B: usize = 8;
 
 /// Everything the passes share: the solver, the resampled path, grid values and limits.
 #[derive(Debug)]
 pub(super) struct GridContext {
     pub(super) model: RobotModel,
-    pub(super) ik: FrankaIk,
+    pub(super) ik: ArmIk,
+    /// The redundancy parameter (q7 or psi).
+    pub(super) param: Parameter,
     pub(super) spec: GridSpec,
     pub(super) points: Vec<PathPoint>,
     pub(super) offsets_m: Vec<f64>,
-    pub(super) q7_values: Vec<f64>,
+    pub(super) param_values: Vec<f64>,
     pub(super) limits: EnforcedLimits,
     /// Largest joint change per sampling step, `qd_max * dt`.
     pub(super) step_max: Joints,
     /// Weights of the motion cost, `1 / (qd_max dt)^2`.
     pub(super) motion_weight: Joints,
-    /// q7 window half-width in samples.
-    pub(super) window: usize,
+    /// Parameter window half-width in samples: how far the parameter can move in one step,
+    /// per offset-row difference `|k' - k|` of the edge (`0..=2o`; all equal for q7).
+    pub(super) windows: Vec<usize>,
     pub(super) n_points: usize,
     pub(super) n_offsets: usize,
     pub(super) m: usize,
@@ -61,13 +64,13 @@ impl GridContext {
         spec: &GridSpec,
         checker: Option<Checker>,
     ) -> Result<Self, PlanError> {
-        let ik = FrankaIk::new(model)?.with_near_singular_threshold(spec.singularity_threshold);
+        let ik = ArmIk::new(model)?.with_near_singular_threshold(spec.singularity_threshold);
+        let param = ik.parameter();
         let limits = EnforcedLimits::new(model, spec);
         let dt = spec.dt_s;
         let step_max: Joints = std::array::from_fn(|c| limits.qd_max_rad_s[c] * dt);
-        let q7_values = spec.q7_values_rad(model);
-        let spacing = q7_values[1] - q7_values[0];
-        let window = ((step_max[6] / spacing) * (1.0 + 1e-12)).floor() as usize;
+        let param_values = param.samples(spec.param_samples);
+        let spacing = param_values[1] - param_values[0];
         for (i, p) in path.points().iter().enumerate() {
             for y in [spec.offset_min_m, spec.offset_max_m] {
                 crate::pose::check_pose(&p.adjusted(y), "path pose").map_err(|e| {
@@ -84,6 +87,22 @@ impl GridContext {
                 });
             }
         }
+        let param_steps = match &ik {
+            // q7 is joint 7: it moves at most its own velocity step.
+            ArmIk::Franka(_) => vec![step_max[6]; 2 * spec.offset_steps + 1],
+            ArmIk::Srs(srs) => srs_param_steps(srs, path, spec, &step_max),
+        };
+        let windows: Vec<usize> = param_steps
+            .iter()
+            .map(|step| {
+                let w = ((step / spacing) * (1.0 + 1e-12)).floor() as usize;
+                if param.wraps {
+                    w.min((param_values.len() - 1) / 2)
+                } else {
+                    w
+                }
+            })
+            .collect();
         let o = spec.offset_steps;
         if 2 * o > i8::MAX as usize {
             return Err(PlanError::InvalidSpec {
@@ -94,16 +113,17 @@ impl GridContext {
         Ok(Self {
             model: model.clone(),
             ik,
+            param,
             spec: spec.clone(),
             points: path.points().to_vec(),
             offsets_m: spec.offsets_m(),
-            window,
+            windows,
             motion_weight: std::array::from_fn(|c| 1.0 / (step_max[c] * step_max[c])),
             step_max,
             n_points: path.len(),
             n_offsets: 2 * o + 1,
-            m: q7_values.len(),
-            q7_values,
+            m: param_values.len(),
+            param_values,
             limits,
             d_sat: (2 * o) as i8,
             rec_len: checker.as_ref().map_or(0, Checker::record_len),
@@ -170,6 +190,12 @@ impl GridContext {
         ok
     }
 
+    /// The parameter value of a layer slot (its sample's value).
+    #[inline]
+    pub(super) fn param_of_slot(&self, slot: usize) -> f64 {
+        self.param_values[(slot / B) % self.m]
+    }
+
     /// Weighted joint motion of an edge.
     #[inline]
     pub(super) fn motion(&self, a: &Joints, b: &Joints) -> f64 {
@@ -178,10 +204,25 @@ impl GridContext {
             .sum()
     }
 
-    /// The q7 samples that can follow sample `j`.
+    /// The parameter samples that can follow sample `j` on an edge between offset rows `dk`
+    /// apart (around the circle for psi).
     #[inline]
-    pub(super) fn window_of(&self, j: usize) -> std::ops::RangeInclusive<usize> {
-        j.saturating_sub(self.window)..=(j + self.window).min(self.m - 1)
+    pub(super) fn window_of(&self, j: usize, dk: usize) -> Window {
+        let window = self.windows[dk];
+        if self.param.wraps {
+            // 2 window + 1 <= m: every sample at most once.
+            Window {
+                next: j + self.m - window,
+                end: j + self.m + window + 1,
+                m: self.m,
+            }
+        } else {
+            Window {
+                next: j.saturating_sub(window),
+                end: (j + window).min(self.m - 1) + 1,
+                m: usize::MAX,
+            }
+        }
     }
 
     /// Evaluates one cell: writes the node joint vectors into `q` (8 slots) and their
@@ -197,8 +238,8 @@ impl GridContext {
         spent: &mut (u64, u64),
     ) -> (u8, CellClass) {
         let pose = self.points[i].adjusted(self.offsets_m[kk]);
-        // Poses were validated once in `new`; q7 samples lie inside joint 7's limits.
-        let sols = self.ik.solve_near_unchecked(&pose, self.q7_values[j], 0.0);
+        // Poses were validated once in `new`; the samples lie inside the parameter's range.
+        let sols = self.ik.solve_unchecked(&pose, self.param_values[j], 0.0);
         let mut mask = 0u8;
         let mut class = CellClass::NoIk;
         for s in &sols {
@@ -233,6 +274,103 @@ impl GridContext {
         }
         (mask, class)
     }
+}
+
+/// The parameter samples of a window, `j mod m` for `j` in `next..end` (no wrap: `m = MAX`).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Window {
+    next: usize,
+    end: usize,
+    m: usize,
+}
+
+impl Window {
+    /// The window as at most two runs of consecutive samples, `[a, b)` each (the second
+    /// empty unless the window wraps around the circle's end).
+    #[inline]
+    pub(super) fn runs(&self) -> [(usize, usize); 2] {
+        if self.m == usize::MAX {
+            return [(self.next, self.end), (0, 0)];
+        }
+        let len = self.end.saturating_sub(self.next);
+        let a = self.next % self.m;
+        if a + len <= self.m {
+            [(a, a + len), (0, 0)]
+        } else {
+            [(a, self.m), (0, a + len - self.m)]
+        }
+    }
+}
+
+impl Iterator for Window {
+    type Item = usize;
+
+    #[inline(always)]
+    fn next(&mut self) -> Option<usize> {
+        if self.next >= self.end {
+            return None;
+        }
+        let j = self.next;
+        self.next += 1;
+        Some(if j >= self.m { j % self.m } else { j })
+    }
+}
+
+/// How far psi can move between two nodes at consecutive sampling points, per offset-row
+/// difference `dk = |k' - k|` of the edge (ARMS.md section 3): frame 3 is
+/// `F(u) Rx(psi) G(beta)` with `F = [u, r(u), u x r(u)]` fixed by the wrist point and `G` a
+/// rotation about `F`'s third axis by the shoulder angle `beta`; frame 3 turns by at most
+/// `|dq1| + |dq2| + |dq3|` (a product of three joint rotations), so by the triangle inequality
+/// of rotation angles `|dpsi| <= sum of the three velocity steps + angle(F' F^T) + |d beta|`,
+/// the last two taken as their largest over every pair of offset rows `dk` apart at every
+/// pair of consecutive points.
+fn srs_param_steps(
+    srs: &crate::ik::SrsIk,
+    path: &Path,
+    spec: &GridSpec,
+    step_max: &Joints,
+) -> Vec<f64> {
+    let offsets = spec.offsets_m();
+    let rows = offsets.len();
+    let frames: Vec<Vec<Option<(nalgebra::Matrix3<f64>, f64)>>> = path
+        .points()
+        .par_iter()
+        .map(|p| {
+            offsets
+                .iter()
+                .map(|&y| srs.circle_frame(&p.adjusted(y)))
+                .collect()
+        })
+        .collect();
+    let extra = frames
+        .par_windows(2)
+        .map(|w| {
+            let mut e = vec![0.0f64; rows];
+            for (ka, a) in w[0].iter().enumerate() {
+                for (kb, b) in w[1].iter().enumerate() {
+                    if let (Some(a), Some(b)) = (a, b) {
+                        let rel = a.0.transpose() * b.0;
+                        let cos = ((rel.trace() - 1.0) * 0.5).clamp(-1.0, 1.0);
+                        let dk = ka.abs_diff(kb);
+                        e[dk] = e[dk].max(cos.acos() + (a.1 - b.1).abs());
+                    }
+                }
+            }
+            e
+        })
+        .reduce(
+            || vec![0.0; rows],
+            |a, b| a.iter().zip(&b).map(|(x, y)| x.max(*y)).collect(),
+        );
+    // A window for a larger offset change is never smaller than for a smaller one.
+    let mut run = 0.0f64;
+    extra
+        .iter()
+        .map(|e| {
+            run = run.max(*e);
+            step_max[0] + step_max[1] + step_max[2] + run * (1.0 + 1e-9) + 1e-12
+        })
+        .collect()
 }
 
 /// The best that happened in a cell (ordered: a later class overrides an earlier one).

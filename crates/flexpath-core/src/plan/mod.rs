@@ -29,7 +29,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::collision::scene::{Scene, SceneError, SceneSpec};
 use crate::collision::{Checker, CollisionOptions};
-use crate::ik::Branch;
+use crate::ik::{Branch, RedundantIk};
 use crate::path::{Path, PathPoint};
 use crate::robot::{PositionVelocityLimit, RobotModel, RobotSpec};
 use crate::{Joints, DOF};
@@ -78,14 +78,17 @@ pub enum PolicyRule {
     SmoothQ7,
 }
 
-/// The grid: sampling interval, q7 samples, offsets, and what counts as a node.
+/// The grid: sampling interval, redundancy-parameter samples, offsets, and what counts as a node.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GridSpec {
     /// Sampling interval, seconds (default 0.01); the path is resampled at it.
     pub dt_s: f64,
-    /// Number of q7 samples `m` over joint 7's full range (default 360).
-    pub q7_samples: usize,
+    /// Number of samples `m` of the redundancy parameter (default 360): q7 over joint 7's
+    /// full range for the Franka arms, psi around the circle (`2 pi / m` apart) for SRS arms.
+    /// Files written before the parameter was generic call it `q7_samples`.
+    #[serde(alias = "q7_samples")]
+    pub param_samples: usize,
     /// Lower end of the offset range, metres (default -0.02).
     pub offset_min_m: f64,
     /// Upper end of the offset range, metres (default 0.02).
@@ -94,8 +97,9 @@ pub struct GridSpec {
     pub offset_steps: usize,
     /// Which IK branches become nodes (default all).
     pub branches: Branches,
-    /// A node is dropped when any of `|sin q2|`, `|cos q5|`, `|sin(q4 - gamma)|` is below this
-    /// (default 0.05; 0 disables).
+    /// A node is dropped when any of its singularity factors is below this (Franka
+    /// `|sin q2|`, `|cos q5|`, `|sin(q4 - gamma)|`; SRS `|sin q2|`, `|sin q6|`, `|sin q4|`;
+    /// default 0.05; 0 disables).
     pub singularity_threshold: f64,
     /// Shrink the position limits by the braking distance `v^2 / (2 a_max)` (default true).
     pub braking_margins: bool,
@@ -107,7 +111,7 @@ impl Default for GridSpec {
     fn default() -> Self {
         Self {
             dt_s: 0.01,
-            q7_samples: 360,
+            param_samples: 360,
             offset_min_m: -0.02,
             offset_max_m: 0.02,
             offset_steps: 10,
@@ -132,22 +136,22 @@ impl GridSpec {
         (-o..=o).map(|k| self.offset_m(k)).collect()
     }
 
-    /// The q7 samples `a_j = q7_min + j (q7_max - q7_min) / (m - 1)` over joint 7's range.
-    pub fn q7_values_rad(&self, model: &RobotModel) -> Vec<f64> {
-        let (lo, hi) = (model.limits().q_min_rad[6], model.limits().q_max_rad[6]);
-        let m = self.q7_samples;
-        (0..m)
-            .map(|j| lo + j as f64 * (hi - lo) / (m - 1) as f64)
-            .collect()
+    /// The parameter samples `a_j` (see [`crate::ik::Parameter::samples`]): for q7
+    /// `q7_min + j (q7_max - q7_min) / (m - 1)`, for psi `-pi + j 2 pi / m`. Empty for a robot
+    /// no closed-form IK fits.
+    pub fn param_values_rad(&self, model: &RobotModel) -> Vec<f64> {
+        crate::ik::ArmIk::new(model)
+            .map(|ik| ik.parameter().samples(self.param_samples))
+            .unwrap_or_default()
     }
 
     fn validate(&self) -> Result<(), PlanError> {
         let bad =
             |field: &'static str, reason: String| Err(PlanError::InvalidSpec { field, reason });
-        if self.q7_samples < 2 || self.q7_samples > 65_535 {
+        if self.param_samples < 2 || self.param_samples > 65_535 {
             return bad(
-                "q7_samples",
-                format!("{} must be in 2..=65535", self.q7_samples),
+                "samples",
+                format!("{} must be in 2..=65535", self.param_samples),
             );
         }
         if self.offset_steps < 1 || self.offset_steps > 60 {
@@ -363,7 +367,7 @@ pub struct PlanNode {
     pub i: u32,
     /// Offset index `-o..=o`.
     pub k: i32,
-    /// q7 sample index `0..m`.
+    /// Parameter sample index `0..m` (q7 or psi).
     pub j: u32,
     /// IK branch id ([`Branch::id`]).
     pub branch: u8,
@@ -389,8 +393,8 @@ pub struct Plan {
     pub limits: EnforcedLimits,
     /// The resampled path, `n + 1` points.
     pub path: Vec<PathPoint>,
-    /// The q7 samples, rad.
-    pub q7_values_rad: Vec<f64>,
+    /// The redundancy parameter's samples, rad (q7 or psi: see [`Plan::parameter`]).
+    pub param_values_rad: Vec<f64>,
     /// The guaranteed step bound of this plan (offset indices per sampling step).
     pub d: i32,
     /// The best `L` over all start nodes (equals `d` unless `start_q` chose another start).
@@ -407,6 +411,27 @@ pub struct Plan {
 }
 
 impl Plan {
+    /// The robot's closed-form IK and its redundancy parameter (`None` for a robot description
+    /// no solver fits, which a valid plan never has).
+    pub fn ik(&self) -> Option<crate::ik::ArmIk> {
+        let model = RobotModel::new(self.robot.clone()).ok()?;
+        crate::ik::ArmIk::new(&model).ok()
+    }
+
+    /// The redundancy parameter the plan's grid samples (q7 if the robot fits no solver).
+    pub fn parameter(&self) -> crate::ik::Parameter {
+        use crate::ik::RedundantIk;
+        self.ik().map_or(
+            crate::ik::Parameter {
+                name: "q7",
+                min_rad: self.param_values_rad.first().copied().unwrap_or(0.0),
+                max_rad: self.param_values_rad.last().copied().unwrap_or(0.0),
+                wraps: false,
+            },
+            |ik| ik.parameter(),
+        )
+    }
+
     /// Number of sampling intervals `n`.
     pub fn n(&self) -> usize {
         self.path.len() - 1
@@ -595,6 +620,10 @@ pub struct PlanStats {
     pub edge_full_s: f64,
     /// Total, seconds.
     pub total_s: f64,
+    /// Largest half-width of the parameter window in samples: a node's successors are searched
+    /// at most this many samples away (q7: joint 7's velocity step; psi: a bound from the
+    /// shoulder's velocity steps and the motion of the wrist point, per offset change).
+    pub param_window: u64,
 }
 
 /// Plans `path` for `model`: the largest guaranteed step `d` and its policy.
@@ -622,6 +651,7 @@ pub fn plan(
     let ctx = grid::GridContext::new(model, &path, &config.grid, checker)?;
     let mut stats = PlanStats {
         grid_cells: (ctx.n_points * ctx.n_offsets * ctx.m) as u64,
+        param_window: ctx.windows.iter().copied().max().unwrap_or(0) as u64,
         ..PlanStats::default()
     };
     let backward = dp::backward(&ctx, progress, &mut stats, true)?;
@@ -653,8 +683,10 @@ pub struct FeasibilityMap {
     pub times_s: Vec<f64>,
     /// Offsets, metres (`2o + 1`, index 0 is `k = -o`).
     pub offsets_m: Vec<f64>,
-    /// q7 samples, rad (`m`).
-    pub q7_values_rad: Vec<f64>,
+    /// Parameter samples (q7 or psi), rad (`m`).
+    pub param_values_rad: Vec<f64>,
+    /// The parameter's name, `"q7"` or `"psi"`.
+    pub param_name: &'static str,
     /// Number of node branches per cell, indexed `(i * (2o + 1) + kk) * m + j`.
     pub branch_count: Vec<u8>,
     /// Largest `L` over the cell's branches (`-1`: no node or no guarantee), same indexing;
@@ -668,7 +700,7 @@ pub struct FeasibilityMap {
 impl FeasibilityMap {
     /// Index of cell `(i, kk, j)`.
     pub fn cell(&self, i: usize, kk: usize, j: usize) -> usize {
-        (i * self.offsets_m.len() + kk) * self.q7_values_rad.len() + j
+        (i * self.offsets_m.len() + kk) * self.param_values_rad.len() + j
     }
 }
 
@@ -723,7 +755,8 @@ pub fn feasibility_map(
     Ok(FeasibilityMap {
         times_s: ctx.points.iter().map(|p| p.t_s).collect(),
         offsets_m: ctx.offsets_m.clone(),
-        q7_values_rad: ctx.q7_values.clone(),
+        param_values_rad: ctx.param_values.clone(),
+        param_name: ctx.param.name,
         branch_count,
         max_l,
         collision_removed,

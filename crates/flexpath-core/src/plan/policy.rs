@@ -34,7 +34,7 @@ fn choose_start(
             let q = bw.live.get(0, cell, b, l0);
             let dist = match prefer_q7 {
                 // Among the best starts, the one nearest the smooth schedule's start.
-                Some(t) if start_q.is_none() => (q[6] - t).abs(),
+                Some(t) if start_q.is_none() => ctx.param.diff(t, ctx.param_values[j]).abs(),
                 _ => ctx.motion(q, start_q.unwrap_or(&mid)),
             };
             let better = match best {
@@ -58,7 +58,7 @@ fn choose_start(
 /// The candidates of one offset row of a layer: live nodes with `L >= d`, grouped by cell.
 #[derive(Debug, Default, Clone)]
 struct RowCandidates {
-    /// Per q7 sample, the index of its first candidate (`m + 1` entries).
+    /// Per parameter sample, the index of its first candidate (`m + 1` entries).
     start: Vec<u32>,
     slot: Vec<u32>,
     l: Vec<i8>,
@@ -136,11 +136,12 @@ fn gaussian_smooth(x: &[f64], sigma: f64) -> Vec<f64> {
         .collect()
 }
 
-/// The smooth q7 schedule of [`PolicyRule::SmoothQ7`]: per sampling point, the q7 band of the
-/// slots that keep the guarantee (`L >= d`) at offset 0 (the arc of it that continues the
-/// previous point's); its middle, then alternately smoothed (a Gaussian of
-/// [`TARGET_SIGMA_S`]) and pulled back into the band's inner 60 %, twenty times; the start
-/// pinned to the start node's q7.
+/// The smooth parameter schedule of [`PolicyRule::SmoothQ7`]: per sampling point, the band
+/// of parameter values of the slots that keep the guarantee (`L >= d`) at offset 0 (the arc
+/// of it that continues the previous point's); its middle, then alternately smoothed (a
+/// Gaussian of [`TARGET_SIGMA_S`]) and pulled back into the band's inner 60 %, twenty times;
+/// the start pinned to the start node's parameter. For psi (a circle) the schedule is
+/// unwrapped: continuous across +-pi.
 pub(super) fn smooth_q7_target(
     ctx: &GridContext,
     bw: &Backward,
@@ -149,49 +150,101 @@ pub(super) fn smooth_q7_target(
 ) -> Vec<f64> {
     let kk0 = ctx.spec.offset_steps;
     let n = ctx.n_points;
+    let m = ctx.m;
     // Unpinned: the first point's band is that of the whole first layer's arc nearest the
-    // middle of joint 7's range.
-    let mid7 = 0.5 * (ctx.q7_values[0] + ctx.q7_values[ctx.m - 1]);
+    // middle of the parameter's range (q7) or psi = 0 (the elbow up).
+    let mid7 = if ctx.param.wraps {
+        0.0
+    } else {
+        0.5 * (ctx.param_values[0] + ctx.param_values[m - 1])
+    };
     let pin = q7_start.unwrap_or(mid7);
     let (mut lo, mut hi) = (vec![pin; n], vec![pin; n]);
-    // Per point, the feasible q7 samples form one or more arcs (runs of samples no further
-    // apart than q7 can move in one step); keep the arc nearest the previous point's, so that
-    // the band is one connected tube from the start.
+    let spacing = ctx.param_values[1] - ctx.param_values[0];
+    // Per point, the feasible samples form one or more arcs (runs of samples no further
+    // apart than the parameter can move in one step); keep the arc nearest the previous
+    // point's, so that the band is one connected tube from the start.
     let mut prev_mid = pin;
-    let mut arc: Option<(usize, usize)> = None;
+    let mut arc: Option<(f64, f64)> = None;
     for i in usize::from(q7_start.is_some())..n {
         let layer = &bw.l[i];
         let feasible = |j: usize| {
-            let cell = kk0 * ctx.m + j;
+            let cell = kk0 * m + j % m;
             layer[cell * B..(cell + 1) * B].iter().any(|&l| l >= d)
         };
-        let mut best: Option<(usize, usize, f64)> = None;
-        let mut j = 0;
-        while j < ctx.m {
-            if !feasible(j) {
-                j += 1;
-                continue;
-            }
-            // One arc: feasible samples no further apart than q7 moves in one step.
-            let (first, mut last) = (j, j);
-            j += 1;
-            while j < ctx.m && j - last <= ctx.window {
+        // On a circle, scan from the start of a gap wider than the window (none: the arcs
+        // join into one around the whole circle).
+        let origin = if ctx.param.wraps {
+            let mut run = 0;
+            let mut at = None;
+            for j in 0..2 * m {
                 if feasible(j) {
-                    last = j;
+                    run = 0;
+                } else {
+                    run += 1;
+                    if run > ctx.windows[0] {
+                        at = Some((j + 1) % m);
+                        break;
+                    }
                 }
-                j += 1;
             }
-            let (a, b) = (ctx.q7_values[first], ctx.q7_values[last]);
-            let dist = (a - prev_mid).max(prev_mid - b).max(0.0);
-            if best.is_none_or(|(_, _, bd)| dist < bd) {
-                best = Some((first, last, dist));
+            at
+        } else {
+            Some(0)
+        };
+        let mut best: Option<(f64, f64, f64)> = None;
+        match origin {
+            None => {
+                if (0..m).any(feasible) {
+                    let a = ctx.param_values[0];
+                    best = Some((a, a + spacing * (m - 1) as f64, 0.0));
+                }
+            }
+            Some(o) => {
+                let mut j = 0;
+                while j < m {
+                    if !feasible(o + j) {
+                        j += 1;
+                        continue;
+                    }
+                    // One arc: feasible samples no further apart than one step's motion.
+                    let (first, mut last) = (j, j);
+                    j += 1;
+                    while j < m && j - last <= ctx.windows[0] {
+                        if feasible(o + j) {
+                            last = j;
+                        }
+                        j += 1;
+                    }
+                    let (a, b) = if ctx.param.wraps {
+                        // Unwrapped next to the previous middle.
+                        let a0 = ctx.param_values[(o + first) % m];
+                        let a = prev_mid + ctx.param.diff(prev_mid, a0);
+                        (a, a + spacing * (last - first) as f64)
+                    } else {
+                        (ctx.param_values[first], ctx.param_values[last])
+                    };
+                    let dist_of = |a: f64, b: f64| (a - prev_mid).max(prev_mid - b).max(0.0);
+                    let (a, b) = if ctx.param.wraps
+                        && dist_of(a - std::f64::consts::TAU, b - std::f64::consts::TAU)
+                            < dist_of(a, b)
+                    {
+                        (a - std::f64::consts::TAU, b - std::f64::consts::TAU)
+                    } else {
+                        (a, b)
+                    };
+                    let dist = dist_of(a, b);
+                    if best.is_none_or(|(_, _, bd)| dist < bd) {
+                        best = Some((a, b, dist));
+                    }
+                }
             }
         }
-        if let Some((first, last, _)) = best {
-            arc = Some((first, last));
+        if let Some((a, b, _)) = best {
+            arc = Some((a, b));
         }
-        if let Some((first, last)) = arc {
-            (lo[i], hi[i]) = (ctx.q7_values[first], ctx.q7_values[last]);
+        if let Some((a, b)) = arc {
+            (lo[i], hi[i]) = (a, b);
             prev_mid = prev_mid.clamp(lo[i], hi[i]);
         }
     }
@@ -213,8 +266,10 @@ pub(super) fn smooth_q7_target(
 /// The successor of `node` for next offset row `kp` under `rule`: among the candidates
 /// (`L >= d`) reachable within the velocity limits, the best key. Returns the index into
 /// `cands`. `target_q7`: the smooth schedule's q7 at the next point ([`PolicyRule::SmoothQ7`]).
+#[allow(clippy::too_many_arguments)]
 fn successor(
     ctx: &GridContext,
+    kk: usize,
     row: &RowCandidates,
     rule: PolicyRule,
     node: &PlanNode,
@@ -223,10 +278,14 @@ fn successor(
     target_q7: f64,
 ) -> Option<usize> {
     let rl = ctx.rec_len;
-    let spacing = ctx.q7_values[1] - ctx.q7_values[0];
+    let spacing = ctx.param_values[1] - ctx.param_values[0];
     let mut best: Option<(usize, PlanRuleKey)> = None;
-    let window = ctx.window_of(node.j as usize);
-    for x in row.start[*window.start()] as usize..row.start[window.end() + 1] as usize {
+    let dk = (node.k + ctx.spec.offset_steps as i32).abs_diff(kk as i32) as usize;
+    let runs = ctx.window_of(node.j as usize, dk).runs();
+    let candidates = runs
+        .iter()
+        .flat_map(|&(a, b)| row.start[a] as usize..row.start[b] as usize);
+    for x in candidates {
         let q = &row.q[x];
         let at = row.at[x] as usize;
         let rec = layer_recs.get(at * rl..(at + 1) * rl).unwrap_or(&[]);
@@ -238,7 +297,8 @@ fn successor(
             PolicyRule::MinMotion => PlanRuleKey(0, motion),
             PolicyRule::MaxL => PlanRuleKey(-i32::from(row.l[x]), motion),
             PolicyRule::SmoothQ7 => {
-                let off = (q[6] - target_q7) / spacing;
+                let p = ctx.param_of_slot(row.slot[x] as usize);
+                let off = ctx.param.diff(target_q7, p) / spacing;
                 PlanRuleKey(0, off * off + motion)
             }
         };
@@ -292,7 +352,12 @@ pub(super) fn forward(
     let mut layer_begin = 0usize;
     let mut cands = Candidates::default();
     let target = match config.policy {
-        PolicyRule::SmoothQ7 => smooth_q7_target(ctx, &bw, start_l, Some(nodes[0].q[6])),
+        PolicyRule::SmoothQ7 => smooth_q7_target(
+            ctx,
+            &bw,
+            start_l,
+            Some(ctx.param_values[nodes[0].j as usize]),
+        ),
         _ => Vec::new(),
     };
     progress.start("policy", n as u64);
@@ -322,6 +387,7 @@ pub(super) fn forward(
                         let t = target.get(i + 1).copied().unwrap_or(0.0);
                         successor(
                             ctx,
+                            kk,
                             &cands.rows[kk],
                             config.policy,
                             node,
@@ -332,9 +398,9 @@ pub(super) fn forward(
                         .map(|x| ((kk as u32) << 24) | x as u32)
                         .ok_or_else(|| {
                             PlanError::Internal(format!(
-                                "node at point {i}, offset {}, q7 sample {} has L = {} >= d = {d} \
+                                "node at point {i}, offset {}, {} sample {} has L = {} >= d = {d} \
                                      but no successor at offset {kp}",
-                                node.k, node.j, node.l
+                                node.k, ctx.param.name, node.j, node.l
                             ))
                         })
                     })
@@ -383,7 +449,7 @@ pub(super) fn forward(
         policy: config.policy,
         limits: ctx.limits,
         path: ctx.points.clone(),
-        q7_values_rad: ctx.q7_values.clone(),
+        param_values_rad: ctx.param_values.clone(),
         d,
         d_max: i32::from(bw.d_max),
         start: 0,

@@ -137,6 +137,7 @@ pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
         return Err(fail(start, format!("d = {d} is negative")));
     }
     let mut seen = vec![false; plan.nodes.len()];
+    let psi_param = plan.parameter().name == "psi";
     let mut stack = vec![start];
     seen[start] = true;
     while let Some(x) = stack.pop() {
@@ -172,12 +173,27 @@ pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
                 format!("FK misses the adjusted pose by {ep:.3e} m / {er:.3e} rad"),
             ));
         }
-        if (nd.q[6] - plan.q7_values_rad[nd.j as usize]).abs() > LIMIT_TOLERANCE {
+        let grid_value = plan.param_values_rad[nd.j as usize];
+        if psi_param {
+            // The arm angle from this verifier's own frames (ARMS.md section 3).
+            let psi = own_psi(&plan.robot, &nd.q);
+            let gap = (psi - grid_value + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            if !(gap.abs() <= POSE_TOLERANCE) {
+                return Err(fail(
+                    x,
+                    format!(
+                        "psi = {psi} is not the grid value a_{} = {grid_value}",
+                        nd.j
+                    ),
+                ));
+            }
+        } else if (nd.q[6] - grid_value).abs() > LIMIT_TOLERANCE {
             return Err(fail(
                 x,
                 format!(
-                    "q7 = {} is not the grid value a_{} = {}",
-                    nd.q[6], nd.j, plan.q7_values_rad[nd.j as usize]
+                    "q7 = {} is not the grid value a_{} = {grid_value}",
+                    nd.q[6], nd.j
                 ),
             ));
         }
@@ -379,4 +395,27 @@ fn verify_clearance(
         report.min_self_distance_m = Some(min_self);
     }
     Ok(())
+}
+
+/// The arm angle of a configuration of an SRS arm from the verifier's own DH frames: the
+/// elbow (origin of frame 3) about the shoulder-wrist line (shoulder at frame 1's origin,
+/// wrist at frame 5's), measured from `-x` carried from `+z` to that line by Rodrigues'
+/// rotation (the convention of ARMS.md's stereographic reference with `e_t = -z`).
+fn own_psi(robot: &RobotSpec, q: &Joints) -> f64 {
+    let f = clearance::dh_frames(robot, q);
+    let at = |k: usize| Vector3::new(f[k][(0, 3)], f[k][(1, 3)], f[k][(2, 3)]);
+    let s = at(1);
+    let e = at(3) - s;
+    let u = (at(5) - s).normalize();
+    let z = Vector3::z();
+    let axis = z.cross(&u);
+    let r = if axis.norm() < 1e-15 {
+        -Vector3::x()
+    } else {
+        let angle = z.dot(&u).clamp(-1.0, 1.0).acos();
+        nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), angle)
+            * -Vector3::x()
+    };
+    let ep = e - u * e.dot(&u);
+    u.dot(&r.cross(&ep)).atan2(r.dot(&ep))
 }

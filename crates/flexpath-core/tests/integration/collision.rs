@@ -204,7 +204,7 @@ fn plans_with_a_scene_keep_the_clearance_and_all_branches_never_do_worse() {
         ] {
             let cfg = PlanConfig {
                 grid: GridSpec {
-                    q7_samples: m,
+                    param_samples: m,
                     offset_steps: 5,
                     branches,
                     ..GridSpec::default()
@@ -267,7 +267,7 @@ radius = 0.05
 "#;
     let cfg = PlanConfig {
         grid: GridSpec {
-            q7_samples: 90,
+            param_samples: 90,
             offset_steps: 2,
             ..GridSpec::default()
         },

@@ -18,7 +18,7 @@ fn enumerate_nodes(model: &RobotModel, path: &Path, spec: &GridSpec) -> Vec<Vec<
     let ik = FrankaIk::new(model).unwrap();
     let lim = EnforcedLimits::new(model, spec);
     let o = spec.offset_steps as i32;
-    let q7s = spec.q7_values_rad(model);
+    let q7s = spec.param_values_rad(model);
     path.points()
         .iter()
         .map(|p| {
@@ -108,7 +108,7 @@ fn dp_equals_brute_force_adversary_on_tiny_grids() {
         for branches in [Branches::All, Branches::Single(Branch::from_id(0))] {
             let spec = GridSpec {
                 dt_s: 0.01,
-                q7_samples: m,
+                param_samples: m,
                 offset_min_m: -range_mm * 1e-3,
                 offset_max_m: range_mm * 1e-3,
                 offset_steps: steps,
@@ -148,7 +148,7 @@ fn dp_equals_brute_force_adversary_on_tiny_grids() {
 /// At dt = 10 ms, q7 may move 0.026 rad per step: 360 samples (0.016 rad apart) let it.
 fn paper_spec(m: usize) -> GridSpec {
     GridSpec {
-        q7_samples: m,
+        param_samples: m,
         ..GridSpec::default()
     }
 }
@@ -360,6 +360,9 @@ fn export_json_has_the_documented_schema() {
         "version",
         "d",
         "offsets_m",
+        "param",
+        "param_values_rad",
+        // The old name, kept for q7 plans.
         "q7_values_rad",
         "times_s",
         "poses",
@@ -378,6 +381,8 @@ fn export_json_has_the_documented_schema() {
     assert_eq!(got, want);
     assert_eq!(v["format"], "flexpath-plan-export");
     assert_eq!(v["version"], 1);
+    assert_eq!(v["param"], "q7");
+    assert_eq!(v["param_values_rad"], v["q7_values_rad"]);
     let o = p.o() as usize;
     assert_eq!(v["offsets_m"].as_array().unwrap().len(), 2 * o + 1);
     assert_eq!(v["poses"][0].as_array().unwrap().len(), 16);
