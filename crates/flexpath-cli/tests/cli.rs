@@ -207,3 +207,47 @@ fn comma_lists_may_start_with_a_negative_number() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+#[test]
+fn kuka_fk_names_psi_and_ik_takes_param_and_recovers_the_configuration() {
+    let q = [0.3, 0.6, -0.2, -1.4, 0.4, 1.1, 0.2];
+    let q_arg = q.map(|v| v.to_string()).join(",");
+    for robot in ["iiwa7", "iiwa14", "med7", "med14"] {
+        let out = flexpath(&["fk", "--robot", robot, "--q", &q_arg], "");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v = &json_lines(&out)[0];
+        assert_eq!(v["param_name"], "psi");
+        assert_eq!(v["branch"], "A-B+C+");
+        let psi = v["param"].as_f64().unwrap();
+        let pose: Vec<f64> = serde_json::from_value(v["pose"].clone()).unwrap();
+        let req = serde_json::json!({"pose": pose, "param": psi}).to_string();
+        let out = flexpath(&["ik", "--robot", robot], &req);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let sols = json_lines(&out)[0]["solutions"].as_array().unwrap().clone();
+        assert_eq!(sols.len(), 8, "{robot}");
+        let own = sols.iter().find(|s| s["branch"] == "A-B+C+").unwrap();
+        let got: Vec<f64> = serde_json::from_value(own["q"].clone()).unwrap();
+        assert!(
+            got.iter().zip(q).all(|(a, b)| (a - b).abs() < 1e-9),
+            "{got:?}"
+        );
+        // "q7" is the Franka arms' name; a KUKA request with it is refused by name.
+        let req = serde_json::json!({"pose": pose, "q7": psi}).to_string();
+        let out = flexpath(&["ik", "--robot", robot], &req);
+        assert!(!out.status.success());
+        assert!(String::from_utf8_lossy(&out.stderr).contains("psi"));
+    }
+    // The Franka arms report q7 as their parameter and still take "q7".
+    let out = flexpath(&["fk", "--q", READY], "");
+    let v = &json_lines(&out)[0];
+    assert_eq!(v["param_name"], "q7");
+    assert!((v["param"].as_f64().unwrap() - std::f64::consts::FRAC_PI_4).abs() < 1e-15);
+}

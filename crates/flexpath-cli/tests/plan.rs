@@ -522,3 +522,74 @@ fn scenes_are_planned_for_verified_and_enforced_on_runs() {
         "{err}"
     );
 }
+
+#[test]
+fn the_iiwa_plans_verifies_and_simulates_and_run_refuses_it() {
+    let dir = temp_dir("iiwa");
+    let plan = dir.join("p.fxp");
+    let out = flexpath(&[
+        "plan",
+        "--robot",
+        "iiwa14",
+        "--probe-turns",
+        "0.75",
+        "--dt",
+        "0.02",
+        "--samples",
+        "240",
+        "--out",
+        plan.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(s["robot"], "iiwa14");
+    assert_eq!(s["param"], "psi");
+    assert!(s["d"].as_i64().unwrap() >= 0);
+    let out = flexpath(&["verify", plan.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let sim = dir.join("sim");
+    let out = flexpath(&[
+        "simulate",
+        plan.to_str().unwrap(),
+        "--offsets",
+        "sine",
+        "--out",
+        sim.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(sim.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["finished"], true, "{summary}");
+    // `run` drives Franka arms only, and says so.
+    let out = flexpath(&["run", plan.to_str().unwrap(), "--robot-ip", "127.0.0.1"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("Franka") && err.contains("FRI"), "{err}");
+    // The unturned paper circle names where the iiwa runs out of joint range.
+    let out = flexpath(&[
+        "plan",
+        "--robot",
+        "iiwa14",
+        "--dt",
+        "0.02",
+        "--samples",
+        "240",
+        "--out",
+        dir.join("q.fxp").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("sampling point"));
+}

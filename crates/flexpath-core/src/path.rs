@@ -307,7 +307,7 @@ impl Path {
     }
 
     /// Builds a path from points that are already valid (used for built-in paths).
-    fn from_points_unchecked(points: Vec<PathPoint>) -> Self {
+    pub(crate) fn from_points_unchecked(points: Vec<PathPoint>) -> Self {
         Self { points }
     }
 

@@ -387,3 +387,54 @@ fn the_baseline_stops_where_the_plan_does_not() {
         "plan under the same offsets",
     );
 }
+
+#[test]
+fn the_iiwa_follows_its_plan_inside_its_limits_on_the_path() {
+    // The KUKA LBR iiwa 14: the paper circle with 0.75 probe turns (psi grid, 360 samples).
+    let model = RobotModel::iiwa14();
+    let path = Path::paper_circle_with(10.0, 0.01, [0.6, 0.0, 0.1], 0.75).unwrap();
+    let cfg = PlanConfig {
+        grid: GridSpec::default(),
+        ..PlanConfig::default()
+    };
+    let p = plan(&model, &path, &cfg, &mut NoProgress).unwrap().0;
+    assert!(p.d >= 1, "d = {}", p.d);
+    let l = *model.limits();
+    for (which, seq) in [
+        ("paper", offsets::zero(&p)),
+        ("paper", offsets::sine(&p, 0.01, 4.0)),
+        ("ruckig", offsets::random(&p, p.d, 3)),
+    ] {
+        let q0 = p.nodes[p.start as usize].q;
+        let mut comp: Box<dyn Compensator> = match which {
+            "paper" => Box::new(PaperCompensator::new(&l, q0).tracking(TRACKING_HORIZON_S)),
+            _ => Box::new(RuckigCompensator::new(&l, q0)),
+        };
+        let r =
+            sim::simulate_with(&p, &l, comp.as_mut(), &mut sim::sequence(&seq), MANIFOLD).unwrap();
+        assert_clean(&r, &format!("iiwa14 {which}"));
+        assert_eq!(r.manifold_fallbacks, 0, "psi filter never lost the branch");
+        // On the offset path (the manifold reference is exact in Cartesian space) for the
+        // smooth offsets; every cycle inside the iiwa's own limits.
+        if which == "paper" {
+            let mut worst = 0.0f64;
+            for c in &r.log {
+                let x = (c.s_s / p.grid.dt_s).clamp(0.0, p.n() as f64);
+                let i = (x.floor() as usize).min(p.n() - 1);
+                let (pos, nrm) = PathSegment::new(&p.path, i).position_normal(x - i as f64);
+                let e = flexpath_core::kinematics::fk(&model, &c.q_ref)
+                    .translation
+                    .vector
+                    - (pos + nrm * c.offset_m);
+                worst = worst.max(e.norm());
+            }
+            assert!(worst < 1e-6, "{which}: reference {worst} m from the path");
+        }
+        for c in &r.log {
+            for j in 0..7 {
+                assert!(c.q[j] >= l.q_min_rad[j] - 1e-9 && c.q[j] <= l.q_max_rad[j] + 1e-9);
+                assert!(c.qd[j].abs() <= l.qd_max_rad_s[j] * (1.0 + 1e-9));
+            }
+        }
+    }
+}

@@ -163,7 +163,7 @@ impl SrsIk {
         let l = l2.sqrt();
         let (a, b) = (self.d_se, self.d_ew);
         let c4 = (l2 - a * a - b * b) / (2.0 * a * b);
-        if !(c4.abs() <= 1.0 + TRIG_TOLERANCE) || l < 1e-12 {
+        if c4.is_nan() || c4.abs() > 1.0 + TRIG_TOLERANCE || l < 1e-12 {
             return None;
         }
         let u = x / l;
@@ -553,6 +553,48 @@ mod tests {
         assert_eq!(sols.len(), 8, "{sols:?}");
         let own = sols.iter().find(|s| s.branch == ik.branch_of(&q)).unwrap();
         assert!(own.distance_to(&q) < 1e-10, "{:?} vs {q:?}", own.q);
+    }
+
+    #[test]
+    fn psi_moves_at_most_the_shoulder_rotation_plus_the_circle_frame_motion() {
+        // The bound the planner's psi window rests on (plan/grid.rs `srs_param_steps`):
+        // |dpsi| <= |dq1| + |dq2| + |dq3| + angle(F' F^T) + |d beta|, over random motions.
+        let m = RobotModel::iiwa14();
+        let ik = SrsIk::new(&m).unwrap();
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut uniform = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let lim = *m.limits();
+        let (mut checked, mut tightest) = (0, f64::INFINITY);
+        for _ in 0..50_000 {
+            let q: Joints = std::array::from_fn(|i| {
+                lim.q_min_rad[i] + uniform() * (lim.q_max_rad[i] - lim.q_min_rad[i])
+            });
+            let size = [0.001, 0.01, 0.05][checked % 3];
+            let dq: Joints = std::array::from_fn(|_| size * (2.0 * uniform() - 1.0));
+            let q2: Joints = std::array::from_fn(|i| q[i] + dq[i]);
+            if factors(&q).min() < 0.05 || factors(&q2).min() < 0.05 {
+                continue;
+            }
+            let (a, b) = (fk(&m, &q), fk(&m, &q2));
+            let (Some(fa), Some(fb)) = (ik.circle_frame(&a), ik.circle_frame(&b)) else {
+                continue;
+            };
+            let rel = fa.0.transpose() * fb.0;
+            let turn = ((rel.trace() - 1.0) * 0.5).clamp(-1.0, 1.0).acos();
+            let bound = dq[0].abs() + dq[1].abs() + dq[2].abs() + turn + (fa.1 - fb.1).abs();
+            let dpsi = ik.parameter().diff(ik.param_of(&q), ik.param_of(&q2)).abs();
+            assert!(dpsi <= bound + 1e-9, "{q:?} + {dq:?}: {dpsi} > {bound}");
+            tightest = tightest.min(bound - dpsi);
+            checked += 1;
+        }
+        assert!(checked > 30_000, "{checked}");
+        // The bound is not vacuous: some motions come close to it.
+        assert!(tightest < 1e-3, "{tightest}");
     }
 
     #[test]

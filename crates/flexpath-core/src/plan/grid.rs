@@ -332,7 +332,8 @@ fn srs_param_steps(
 ) -> Vec<f64> {
     let offsets = spec.offsets_m();
     let rows = offsets.len();
-    let frames: Vec<Vec<Option<(nalgebra::Matrix3<f64>, f64)>>> = path
+    type CircleFrame = Option<(nalgebra::Matrix3<f64>, f64)>;
+    let frames: Vec<Vec<CircleFrame>> = path
         .points()
         .par_iter()
         .map(|p| {
@@ -467,5 +468,62 @@ impl Layer {
             .collect();
         self.class = classes;
         rows
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn context(model: &RobotModel, m: usize) -> GridContext {
+        let path = Path::paper_circle(10.0, 0.01).unwrap();
+        let short = Path::from_points_unchecked(path.points()[..3].to_vec());
+        let spec = GridSpec {
+            param_samples: m,
+            ..GridSpec::default()
+        };
+        GridContext::new(model, &short, &spec, None).unwrap()
+    }
+
+    #[test]
+    fn the_psi_window_wraps_around_the_circle_and_the_q7_window_does_not() {
+        let ctx = context(&RobotModel::iiwa14(), 360);
+        assert!(ctx.param.wraps);
+        for dk in [0, 5, 20] {
+            let w = ctx.windows[dk];
+            assert!(w >= 1, "dk {dk}: window {w}");
+            for j in 0..ctx.m {
+                let mut got: Vec<usize> = ctx.window_of(j, dk).collect();
+                let mut want: Vec<usize> =
+                    (0..=2 * w).map(|d| (j + ctx.m + d - w) % ctx.m).collect();
+                got.sort_unstable();
+                want.sort_unstable();
+                assert_eq!(got, want, "j {j}, dk {dk}");
+                let mut runs: Vec<usize> = ctx
+                    .window_of(j, dk)
+                    .runs()
+                    .iter()
+                    .flat_map(|&(a, b)| a..b)
+                    .collect();
+                runs.sort_unstable();
+                assert_eq!(runs, want, "runs of j {j}");
+            }
+        }
+        // Windows never shrink with the offset change, and a larger one is needed for
+        // larger changes (the wrist point moves with the offset).
+        assert!(ctx.windows.windows(2).all(|w| w[0] <= w[1]));
+        assert!(ctx.windows[20] > ctx.windows[0]);
+        // The Franka q7 window is joint 7's velocity step, clamped at the range's ends.
+        let ctx = context(&RobotModel::panda(), 360);
+        assert!(!ctx.param.wraps);
+        assert!(ctx.windows.iter().all(|&w| w == ctx.windows[0]));
+        let w = ctx.windows[0];
+        assert_eq!(
+            ctx.window_of(0, 0).collect::<Vec<_>>(),
+            (0..=w).collect::<Vec<_>>()
+        );
+        let last: Vec<usize> = ctx.window_of(ctx.m - 1, 3).collect();
+        assert_eq!(last, (ctx.m - 1 - w..ctx.m).collect::<Vec<_>>());
+        assert_eq!(ctx.window_of(7, 0).runs()[0], (7 - w, 8 + w));
     }
 }

@@ -2,7 +2,7 @@
 //! (DESIGN.md sections 3-4, which are the specification).
 //!
 //! Node `(i, k, s)`: an IK solution of the adjusted pose `T_i(b_k)` with `s = (j, branch)`,
-//! `q7 = a_j`, inside the (margin-shrunk) limits and not near-singular. `L(i, k, s)` is the
+//! the redundancy parameter (q7, or psi for SRS arms) `= a_j`, inside the (margin-shrunk) limits and not near-singular. `L(i, k, s)` is the
 //! largest step bound `t` for which, standing on the node, every offset sequence with
 //! `|c_x - c_{x-1}| <= t` can be followed to the end when each offset is revealed only at its
 //! sampling point. `d_max = max_s L(0, 0, s)`.
@@ -493,7 +493,7 @@ pub enum PlanError {
     /// Some sampling point has no node at some offset.
     #[error(
         "no IK node at sampling point {i} (t = {t_s:.3} s), offset index {k} ({offset_mm:+.2} mm): \
-         {reason}.{detail}\n  Try: {hint}\n  See `flexpath map` for where IK exists over (t, q7) and (t, y, q7)."
+         {reason}.{detail}\n  Try: {hint}\n  See `flexpath map` for where IK exists over (t, parameter) and (t, y, parameter)."
     )]
     NoNode {
         /// Sampling point.
@@ -538,7 +538,7 @@ pub enum PlanError {
 /// Which filter removed every IK solution of a grid cell.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NoNodeReason {
-    /// The pose is unreachable for every q7 sample (and branch).
+    /// The pose is unreachable for every parameter sample (and branch).
     NoIk,
     /// Solutions exist but all lie outside the margin-shrunk limits.
     OutsideLimits,
@@ -553,7 +553,9 @@ pub enum NoNodeReason {
 impl std::fmt::Display for NoNodeReason {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {
-            Self::NoIk => "no IK solution for any q7 sample (the pose is out of reach)",
+            Self::NoIk => {
+                "no IK solution at any sample of the redundancy parameter (the pose is out of reach)"
+            }
             Self::OutsideLimits => {
                 "IK solutions exist only outside the joint limits shrunk by the braking margins"
             }

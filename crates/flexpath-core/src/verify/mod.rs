@@ -179,7 +179,7 @@ pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
             let psi = own_psi(&plan.robot, &nd.q);
             let gap = (psi - grid_value + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
                 - std::f64::consts::PI;
-            if !(gap.abs() <= POSE_TOLERANCE) {
+            if gap.is_nan() || gap.abs() > POSE_TOLERANCE {
                 return Err(fail(
                     x,
                     format!(

@@ -2,7 +2,7 @@
 //! plan files.
 
 use crate::common::short_path;
-use flexpath_core::ik::{Branch, FrankaIk};
+use flexpath_core::ik::{ArmIk, Branch, RedundantIk};
 use flexpath_core::path::Path;
 use flexpath_core::plan::file::PlanFileError;
 use flexpath_core::plan::NoProgress;
@@ -15,10 +15,28 @@ use flexpath_core::{Joints, RobotModel};
 /// Every node of a grid, enumerated straight from the IK (independently of the planner):
 /// `nodes[i][kk]` lists the joint vectors at point `i`, offset row `kk`.
 fn enumerate_nodes(model: &RobotModel, path: &Path, spec: &GridSpec) -> Vec<Vec<Vec<Joints>>> {
-    let ik = FrankaIk::new(model).unwrap();
+    enumerate_cells(model, path, spec)
+        .into_iter()
+        .map(|layer| {
+            layer
+                .into_iter()
+                .map(|row| row.into_iter().map(|(_, q)| q).collect())
+                .collect()
+        })
+        .collect()
+}
+
+/// [`enumerate_nodes`] with each node's parameter sample index.
+fn enumerate_cells(
+    model: &RobotModel,
+    path: &Path,
+    spec: &GridSpec,
+) -> Vec<Vec<Vec<(usize, Joints)>>> {
+    let ik = ArmIk::new(model).unwrap();
     let lim = EnforcedLimits::new(model, spec);
     let o = spec.offset_steps as i32;
     let q7s = spec.param_values_rad(model);
+    assert_eq!(q7s.len(), spec.param_samples);
     path.points()
         .iter()
         .map(|p| {
@@ -26,8 +44,8 @@ fn enumerate_nodes(model: &RobotModel, path: &Path, spec: &GridSpec) -> Vec<Vec<
                 .map(|k| {
                     let pose = p.adjusted(spec.offset_m(k));
                     let mut v = Vec::new();
-                    for &q7 in &q7s {
-                        for s in ik.solve_near(&pose, q7, 0.0).unwrap() {
+                    for (j, &q7) in q7s.iter().enumerate() {
+                        for s in ik.solve(&pose, q7).unwrap() {
                             let ok_branch = match spec.branches {
                                 Branches::All => true,
                                 Branches::Single(b) => s.branch == b,
@@ -37,7 +55,7 @@ fn enumerate_nodes(model: &RobotModel, path: &Path, spec: &GridSpec) -> Vec<Vec<
                                 && (spec.singularity_threshold == 0.0
                                     || s.factors.min() >= spec.singularity_threshold)
                             {
-                                v.push(s.q);
+                                v.push((j, s.q));
                             }
                         }
                     }
@@ -143,6 +161,148 @@ fn dp_equals_brute_force_adversary_on_tiny_grids() {
     }
     // The comparison proves little if every case saturates or fails.
     assert!(interesting >= 2, "d_max values {seen:?}");
+}
+
+/// A short path through the pose of `q`: `points` samples, the flange moving `step_m` along
+/// base x and tilting `tilt_rad` about its own x axis per sample (which moves the wrist point
+/// around the flange, so the arm angle must change to follow).
+fn line_through(
+    model: &RobotModel,
+    q: &Joints,
+    points: usize,
+    dt: f64,
+    step_m: f64,
+    tilt_rad: f64,
+) -> Path {
+    let pose = flexpath_core::kinematics::fk(model, q);
+    let r0 = nalgebra::UnitQuaternion::from_rotation_matrix(&pose.rotation);
+    let p0 = pose.translation.vector;
+    let t: Vec<f64> = (0..points).map(|i| i as f64 * dt).collect();
+    let pos: Vec<[f64; 3]> = (0..points)
+        .map(|i| [p0.x + step_m * i as f64, p0.y, p0.z])
+        .collect();
+    let quat = (0..points)
+        .map(|i| {
+            let r = r0
+                * nalgebra::UnitQuaternion::from_axis_angle(
+                    &nalgebra::Vector3::x_axis(),
+                    tilt_rad * i as f64,
+                );
+            [r.w, r.i, r.j, r.k]
+        })
+        .collect::<Vec<_>>();
+    Path::from_rows(&t, &pos, &quat, None).unwrap()
+}
+
+#[test]
+fn dp_equals_brute_force_adversary_for_the_iiwa_including_across_psi_pi() {
+    // The brute force takes every node of the next layer (no parameter window): it checks
+    // the window bound for psi and the wrap of the window across +-pi.
+    let model = RobotModel::iiwa14();
+    let ik = ArmIk::new(&model).unwrap();
+    // A configuration whose arm angle is -3.10 rad: the feasible psi arcs there run across
+    // the seam at +-pi.
+    let q_wrap = [0.432, 0.624, -0.423, 0.466, 1.467, 0.516, 1.212];
+    assert!(ik.param_of(&q_wrap) < -3.0);
+    let mut interesting = 0;
+    let mut cells_compared = 0;
+    let mut seen = Vec::new();
+    for (name, path) in [
+        ("circle start", short_path(4, 0.01, 1.0)),
+        (
+            "across psi = pi",
+            line_through(&model, &q_wrap, 4, 0.01, 1e-3, 0.0),
+        ),
+        (
+            "across psi = pi, tilting",
+            line_through(&model, &q_wrap, 4, 0.01, 1e-3, 0.02),
+        ),
+        (
+            "across psi = pi, tilting back",
+            line_through(&model, &q_wrap, 4, 0.01, -1e-3, -0.02),
+        ),
+    ] {
+        for (range_mm, steps, m) in [(6.0, 2, 180), (20.0, 2, 360), (12.0, 3, 120)] {
+            let spec = GridSpec {
+                dt_s: 0.01,
+                param_samples: m,
+                offset_min_m: -range_mm * 1e-3,
+                offset_max_m: range_mm * 1e-3,
+                offset_steps: steps,
+                ..GridSpec::default()
+            };
+            if name.starts_with("across") {
+                // Nodes on both sides of the seam at the first point.
+                let map = flexpath_core::plan::feasibility_map(
+                    &model,
+                    &path,
+                    &spec,
+                    None,
+                    false,
+                    &mut NoProgress,
+                )
+                .unwrap();
+                let kk = spec.offset_steps;
+                assert!(map.branch_count[map.cell(0, kk, 0)] > 0, "psi = -pi");
+                assert!(
+                    map.branch_count[map.cell(0, kk, m - 1)] > 0,
+                    "psi = pi - step"
+                );
+            }
+            let brute = brute_force_d_max(&model, &path, &spec);
+            let cfg = PlanConfig {
+                grid: spec.clone(),
+                ..PlanConfig::default()
+            };
+            let got = match plan(&model, &path, &cfg, &mut NoProgress) {
+                Ok((p, _)) => {
+                    verify(&p).unwrap();
+                    p.d_max
+                }
+                Err(PlanError::NoPlan { .. }) => -1,
+                Err(e) => panic!("{e}"),
+            };
+            assert_eq!(got, brute, "{name}: range {range_mm} mm, o {steps}, m {m}");
+            // Node by node at the first point: the best L of every cell, also at the edges of
+            // the feasible arcs, where keeping the guarantee needs psi to move.
+            let cells = enumerate_cells(&model, &path, &spec);
+            let nodes = enumerate_nodes(&model, &path, &spec);
+            let lim = EnforcedLimits::new(&model, &spec);
+            let step: Joints = std::array::from_fn(|c| lim.qd_max_rad_s[c] * spec.dt_s);
+            let map = flexpath_core::plan::feasibility_map(
+                &model,
+                &path,
+                &spec,
+                None,
+                true,
+                &mut NoProgress,
+            )
+            .unwrap();
+            let max_l = map.max_l.as_ref().unwrap();
+            let kk0 = spec.offset_steps;
+            for jj in 0..m {
+                let mut best = -1i32;
+                for (_, q) in cells[0][kk0].iter().filter(|(j, _)| *j == jj) {
+                    for t in 0..=2 * spec.offset_steps {
+                        if wins(&nodes, &step, 0, kk0, q, t) {
+                            best = best.max(t as i32);
+                        } else {
+                            break;
+                        }
+                    }
+                }
+                let dp = i32::from(max_l[map.cell(0, kk0, jj)]);
+                assert_eq!(dp, best, "{name}: m {m}, o {steps}, cell j = {jj}");
+                cells_compared += usize::from(best >= 0);
+            }
+            if got > 0 && got < 2 * steps as i32 {
+                interesting += 1;
+            }
+            seen.push(got);
+        }
+    }
+    assert!(interesting >= 2, "d_max values {seen:?}");
+    assert!(cells_compared > 500, "{cells_compared} cells with nodes compared");
 }
 
 /// At dt = 10 ms, q7 may move 0.026 rad per step: 360 samples (0.016 rad apart) let it.
@@ -471,4 +631,76 @@ fn start_q_picks_the_nearest_start_node() {
     verify(&p).unwrap();
     assert!((p.nodes[0].q[6] - want[6]).abs() < (free.nodes[0].q[6] - want[6]).abs());
     assert!(p.d <= p.d_max);
+}
+
+/// The paper circle for a KUKA LBR arm: the same circle with 0.75 probe turns (one turn is
+/// more than its joints can absorb).
+fn plan_kuka_circle(model: &RobotModel, spec: GridSpec) -> Plan {
+    let path = Path::paper_circle_with(10.0, spec.dt_s, [0.6, 0.0, 0.1], 0.75).unwrap();
+    let cfg = PlanConfig {
+        grid: spec,
+        ..PlanConfig::default()
+    };
+    plan(model, &path, &cfg, &mut NoProgress).unwrap().0
+}
+
+#[test]
+fn the_iiwa_plans_the_circle_verifies_and_the_verifier_rejects_corruption() {
+    let model = RobotModel::iiwa14();
+    let good = plan_kuka_circle(
+        &model,
+        GridSpec {
+            dt_s: 0.02,
+            ..paper_spec(360)
+        },
+    );
+    assert!(good.d >= 1 && good.d < 20, "d = {}", good.d);
+    assert_eq!(good.parameter().name, "psi");
+    let r = verify(&good).unwrap();
+    assert_eq!(r.nodes_checked, good.nodes.len());
+    // Every node's joints and parameter: psi of the configuration is its grid value, its
+    // label is its branch.
+    let ik = ArmIk::new(&model).unwrap();
+    for nd in &good.nodes {
+        let psi = ik.param_of(&nd.q);
+        let grid = good.param_values_rad[nd.j as usize];
+        assert!(ik.parameter().diff(psi, grid).abs() < 1e-9);
+        assert_eq!(ik.branch_of(&nd.q).id(), nd.branch);
+    }
+    // The whole circle in one turn of the probe cannot be planned, and the error names the
+    // point where the arm runs out of joint range.
+    let path = Path::paper_circle(10.0, 0.02).unwrap();
+    let cfg = PlanConfig {
+        grid: GridSpec {
+            dt_s: 0.02,
+            ..paper_spec(360)
+        },
+        ..PlanConfig::default()
+    };
+    match plan(&model, &path, &cfg, &mut NoProgress) {
+        Err(e @ PlanError::NoPlan { .. }) => {
+            let text = e.to_string();
+            assert!(text.contains("sampling point"), "{text}");
+        }
+        other => panic!("expected no plan, got {:?}", other.map(|p| p.0.d)),
+    }
+
+    let mid = good.nodes.iter().position(|n| n.i == 250).unwrap();
+    // A node moved off the pose.
+    let mut bad = good.clone();
+    bad.nodes[mid].q[1] += 1e-3;
+    let e = verify(&bad).unwrap_err();
+    assert!(e.what.contains("FK"), "{e}");
+    // A node labelled with another psi sample than its configuration has.
+    let mut bad = good.clone();
+    let m = good.param_values_rad.len() as u32;
+    bad.nodes[mid].j = (bad.nodes[mid].j + 1) % m;
+    let e = verify(&bad).unwrap_err();
+    assert!(e.what.contains("psi"), "{e}");
+    assert_eq!(e.node, mid);
+    // The file round-trips (standard DH robot in the header) and still verifies.
+    let bytes = good.to_bytes();
+    let back = Plan::from_bytes(&bytes).unwrap();
+    assert_eq!(back, good);
+    verify(&back).unwrap();
 }
