@@ -2,7 +2,7 @@
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use flexpath_core::ik::FrankaIk;
+use flexpath_core::ik::{FrankaIk, RedundantIk, SrsIk};
 use flexpath_core::kinematics::{fk, jacobian};
 use flexpath_core::{Joints, RobotModel};
 use rand::{rngs::StdRng, Rng, SeedableRng};
@@ -47,6 +47,29 @@ fn kinematics(c: &mut Criterion) {
     });
 }
 
+/// The SRS (psi) IK of the KUKA LBR iiwa 14, all 8 branches, on the FK of random
+/// configurations at their own psi; and psi of a configuration.
+fn srs(c: &mut Criterion) {
+    let m = RobotModel::iiwa14();
+    let ik = SrsIk::new(&m).unwrap();
+    let qs = random_configurations(&m, 1024);
+    let poses: Vec<_> = qs.iter().map(|q| (fk(&m, q), ik.param_of(q))).collect();
+    let mut i = 0usize;
+    c.bench_function("srs ik all branches (iiwa14)", |b| {
+        b.iter(|| {
+            i = (i + 1) & 1023;
+            let (pose, psi) = &poses[i];
+            black_box(ik.solve_near(black_box(pose), *psi, 0.0))
+        })
+    });
+    c.bench_function("srs psi of a configuration", |b| {
+        b.iter(|| {
+            i = (i + 1) & 1023;
+            black_box(ik.param_of(black_box(&qs[i])))
+        })
+    });
+}
+
 /// The floor of FK with the platform's libm: seven `sin_cos` calls.
 fn trig(c: &mut Criterion) {
     let qs: Vec<[f64; 7]> = (0..1024)
@@ -66,5 +89,5 @@ fn trig(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, kinematics, trig);
+criterion_group!(benches, kinematics, srs, trig);
 criterion_main!(benches);

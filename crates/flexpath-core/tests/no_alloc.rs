@@ -94,3 +94,34 @@ fn kinematics_and_ik_do_not_allocate() {
     assert!(total > 0);
     assert_eq!(n, 0, "{n} allocations on the kinematics/IK path");
 }
+
+#[test]
+fn srs_ik_and_the_arm_ik_dispatch_do_not_allocate() {
+    use flexpath_core::ik::{ArmIk, RedundantIk, SrsIk};
+    let m = RobotModel::iiwa14();
+    let ik = SrsIk::new(&m).unwrap();
+    let arm = ArmIk::new(&m).unwrap();
+    let qs = [
+        [0.3, 0.6, -0.2, -1.4, 0.4, 1.1, 0.2],
+        [0.3, 0.0, -0.2, -1.4, 0.4, 1.1, 0.2], // shoulder singular
+        [0.3, 0.6, -0.2, -1.4, 0.4, 0.0, 0.2], // wrist singular
+    ];
+    let poses: Vec<Pose> = qs.iter().map(|q| fk(&m, q)).collect();
+    let mut bad = poses[0];
+    bad.translation.vector.x = f64::NAN;
+    let mut total = 0usize;
+    let n = allocations_during(|| {
+        for (q, pose) in qs.iter().zip(&poses) {
+            let psi = ik.param_of(q);
+            let sols = ik.solve_near(pose, psi, q[0]).unwrap();
+            total += sols.len();
+            let via = arm.solve_unchecked(pose, psi, q[0]);
+            total += via.len();
+            std::hint::black_box((sols, via, arm.branch_of(q), arm.factors_of(q)));
+        }
+        assert!(RedundantIk::solve(&ik, &bad, 0.5).is_err());
+        assert!(RedundantIk::solve(&ik, &poses[0], f64::NAN).is_err());
+    });
+    assert!(total > 0);
+    assert_eq!(n, 0, "{n} allocations on the SRS IK path");
+}

@@ -210,6 +210,11 @@ impl SrsIk {
     }
 
     /// [`SrsIk::solve_near`] without the input checks. Never panics, never allocates.
+    ///
+    /// The eight branches come from one: y3 (so q1, q2) does not depend on the elbow's sign,
+    /// and flipping a sign is a representation flip (ARMS.md section 3 step 6): GC2 takes
+    /// `(q1, q2, q3)` to `(q1 + pi, -q2, q3 + pi)`, GC4 `(q3, q4, q5)` to `(q3 + pi, -q4,
+    /// q5 + pi)`, GC6 `(q5, q6, q7)` to `(q5 + pi, -q6, q7 + pi)`; so six `atan2` serve all.
     pub fn solve_unchecked(&self, target: &Pose, psi_rad: f64, q1_ref_rad: f64) -> IkSolutions {
         let mut out = IkSolutions::new();
         let flange = self.flange(target);
@@ -219,134 +224,125 @@ impl SrsIk {
         let (sp, cp) = psi_rad.sin_cos();
         let y3 = c.ys * sp + c.yc * cp + c.y0;
         let rot = flange.rotation.matrix();
-        for elbow_up in [false, true] {
-            let q4 = if elbow_up { c.q4_abs } else { -c.q4_abs };
-            if !self.within(3, q4) {
-                continue;
-            }
-            let (s4, c4) = q4.sin_cos();
-            if s4.abs() < 1e-12 {
-                // Stretched arm: the elbow plane (and psi) is undefined.
-                continue;
-            }
-            let x3 = (y3 * (self.d_se + self.d_ew * c4) - c.x) / (self.d_ew * s4);
-            let z3 = x3.cross(&y3);
-            self.emit_elbow(q4, &x3, &y3, &z3, rot, q1_ref_rad, elbow_up, &mut out);
+        // Elbow A+ (q4 > 0) first; A- mirrors it.
+        let q4 = c.q4_abs;
+        let (s4, c4) = q4.sin_cos();
+        if s4.abs() < 1e-12 {
+            // Stretched arm: the elbow plane (and psi) is undefined.
+            return out;
         }
-        out
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn emit_elbow(
-        &self,
-        q4: f64,
-        x3: &V3,
-        y3: &V3,
-        z3: &V3,
-        rot: &Matrix3<f64>,
-        q1_ref: f64,
-        elbow_up: bool,
-        out: &mut IkSolutions,
-    ) {
-        // Shoulder: both signs of q2.
-        let mut shoulders = [(0.0, 0.0, 0.0, true); 2];
-        let mut n_sh = 0;
-        let h2 = y3.x.hypot(y3.y);
-        if h2 > SHOULDER_SINGULAR_EPS {
-            let q2a = h2.atan2(y3.z);
-            for pos in [true, false] {
-                let g = if pos { 1.0 } else { -1.0 };
-                let q = (
-                    (g * y3.y).atan2(g * y3.x),
-                    g * q2a,
-                    (-g * z3.z).atan2(-g * x3.z),
-                    pos,
-                );
-                if self.within(0, q.0) && self.within(1, q.1) && self.within(2, q.2) {
-                    shoulders[n_sh] = q;
-                    n_sh += 1;
-                }
-            }
+        let x3 = (y3 * (self.d_se + self.d_ew * c4) - c.x) / (self.d_ew * s4);
+        let z3 = x3.cross(&y3);
+        // Shoulder of A+ on C+ (q2 >= 0).
+        let h2 = (y3.x * y3.x + y3.y * y3.y).sqrt();
+        let shoulder_singular = h2 <= SHOULDER_SINGULAR_EPS;
+        let (q1, q2, q3) = if !shoulder_singular {
+            (y3.y.atan2(y3.x), h2.atan2(y3.z), (-z3.z).atan2(-x3.z))
         } else if y3.z > 0.0 {
             // q2 = 0: frame 3 is Rz(q1 + q3) Rx(pi/2).
             let sum = x3.y.atan2(x3.x);
             let r1 = (self.q_min[0], self.q_max[0]);
             let r3 = (self.q_min[2], self.q_max[2]);
-            if let Some(q1) = singular_split(sum, q1_ref, r1, r3) {
-                let q3 = (sum - q1 + PI).rem_euclid(TAU) - PI;
-                shoulders[0] = (q1, 0.0, q3, true);
-                n_sh = 1;
-            }
-        }
-        if n_sh == 0 {
-            return;
-        }
-        // Wrist: R47 = R04^T R, R04 = [x3 c4 + y3 s4, -z3, -x3 s4 + y3 c4].
-        let (s4, c4) = q4.sin_cos();
-        let cols = [x3 * c4 + y3 * s4, -z3, y3 * c4 - x3 * s4];
-        let r47 = |i: usize, j: usize| cols[i].dot(&rot.column(j));
-        let mut wrists = [(0.0, 0.0, 0.0, true); 2];
-        let mut n_wr = 0;
-        let (a02, a12, a22) = (r47(0, 2), r47(1, 2), r47(2, 2));
-        let h6 = a02.hypot(a12);
-        if h6 > SHOULDER_SINGULAR_EPS {
-            let q6a = h6.atan2(a22);
-            let (a20, a21) = (r47(2, 0), r47(2, 1));
-            for pos in [true, false] {
-                let g = if pos { 1.0 } else { -1.0 };
-                let q = (
-                    (g * a12).atan2(g * a02),
-                    g * q6a,
-                    (g * a21).atan2(-g * a20),
-                    pos,
-                );
-                if self.within(4, q.0) && self.within(5, q.1) && self.within(6, q.2) {
-                    wrists[n_wr] = q;
-                    n_wr += 1;
-                }
-            }
+            let Some(q1) = singular_split(sum, q1_ref_rad, r1, r3) else {
+                return out;
+            };
+            (q1, 0.0, wrap(sum - q1))
+        } else {
+            return out;
+        };
+        // Wrist of A+ on B+ (q6 >= 0): R47 = R04^T R, R04 = [x3 c4 + y3 s4, -z3, y3 c4 - x3 s4].
+        let col0 = x3 * c4 + y3 * s4;
+        let col1 = -z3;
+        let col2 = y3 * c4 - x3 * s4;
+        let (r0, r1, r2) = (rot.column(0), rot.column(1), rot.column(2));
+        let (a02, a12, a22) = (col0.dot(&r2), col1.dot(&r2), col2.dot(&r2));
+        let h6 = (a02 * a02 + a12 * a12).sqrt();
+        let wrist_singular = h6 <= SHOULDER_SINGULAR_EPS;
+        let (q5, q6, q7) = if !wrist_singular {
+            let (a20, a21) = (col2.dot(&r0), col2.dot(&r1));
+            (a12.atan2(a02), h6.atan2(a22), a21.atan2(-a20))
         } else if a22 > 0.0 {
             // q6 = 0: the wrist rotation is Rz(q5 + q7).
-            let sum = r47(1, 0).atan2(r47(0, 0));
+            let sum = col1.dot(&r0).atan2(col0.dot(&r0));
             let r5 = (self.q_min[4], self.q_max[4]);
             let r7 = (self.q_min[6], self.q_max[6]);
-            if let Some(q5) = singular_split(sum, 0.0, r5, r7) {
-                let q7 = (sum - q5 + PI).rem_euclid(TAU) - PI;
-                wrists[0] = (q5, 0.0, q7, true);
-                n_wr = 1;
-            }
-        }
+            let Some(q5) = singular_split(sum, 0.0, r5, r7) else {
+                return out;
+            };
+            (q5, 0.0, wrap(sum - q5))
+        } else {
+            return out;
+        };
+        let factors = SingularityFactors {
+            shoulder: h2,
+            wrist: h6,
+            elbow: s4.abs(),
+        };
         let t = self.near_singular_threshold;
-        for &(q1, q2, q3, shoulder_pos) in &shoulders[..n_sh] {
-            for &(q5, q6, q7, wrist_pos) in &wrists[..n_wr] {
-                let mut q = [q1, q2, q3, q4, q5, q6, q7];
-                let mut clamped = false;
-                for (i, qi) in q.iter_mut().enumerate() {
-                    let c = qi.clamp(self.q_min[i], self.q_max[i]);
-                    clamped |= c != *qi;
-                    *qi = c;
+        let flags = IkFlags {
+            clamped: false,
+            shoulder_singular,
+            near_shoulder: factors.shoulder < t,
+            near_wrist: factors.wrist < t,
+            near_elbow: factors.elbow < t,
+        };
+        // Branch order: A- before A+, then C+ before C-, then B+ before B-.
+        for elbow_up in [false, true] {
+            // A-: (q3 + pi, -q4, q5 + pi).
+            let (e3, e4, e5) = if elbow_up {
+                (q3, q4, q5)
+            } else {
+                (flip(q3), -q4, flip(q5))
+            };
+            if !self.within(3, e4) {
+                continue;
+            }
+            for shoulder_pos in [true, false] {
+                if shoulder_singular && !shoulder_pos {
+                    continue;
                 }
-                let factors = factors(&q);
-                let sol = IkSolution {
-                    q,
-                    branch: Branch {
-                        elbow_up,
-                        wrist_pos,
-                        shoulder_pos,
-                    },
-                    factors,
-                    flags: IkFlags {
-                        clamped,
-                        shoulder_singular: h2 <= SHOULDER_SINGULAR_EPS,
-                        near_shoulder: factors.shoulder < t,
-                        near_wrist: factors.wrist < t,
-                        near_elbow: factors.elbow < t,
-                    },
+                let (s1, s2, s3) = if shoulder_pos {
+                    (q1, q2, e3)
+                } else {
+                    (flip(q1), -q2, flip(e3))
                 };
-                // At most 2 x 2 x 2 solutions: never overflows.
-                let _ = out.try_push(sol);
+                if !(self.within(0, s1) && self.within(1, s2) && self.within(2, s3)) {
+                    continue;
+                }
+                for wrist_pos in [true, false] {
+                    if wrist_singular && !wrist_pos {
+                        continue;
+                    }
+                    let (w5, w6, w7) = if wrist_pos {
+                        (e5, q6, q7)
+                    } else {
+                        (flip(e5), -q6, flip(q7))
+                    };
+                    if !(self.within(4, w5) && self.within(5, w6) && self.within(6, w7)) {
+                        continue;
+                    }
+                    let mut q = [s1, s2, s3, e4, w5, w6, w7];
+                    let mut clamped = false;
+                    for (i, qi) in q.iter_mut().enumerate() {
+                        let c = qi.clamp(self.q_min[i], self.q_max[i]);
+                        clamped |= c != *qi;
+                        *qi = c;
+                    }
+                    // At most 2 x 2 x 2 solutions: never overflows.
+                    let _ = out.try_push(IkSolution {
+                        q,
+                        branch: Branch {
+                            elbow_up,
+                            wrist_pos,
+                            shoulder_pos,
+                        },
+                        factors,
+                        flags: IkFlags { clamped, ..flags },
+                    });
+                }
             }
         }
+        out
     }
 
     /// The feasible arcs of psi for a target pose on one branch: sorted, disjoint
@@ -452,6 +448,22 @@ impl SrsIk {
         }
         Ok(arcs)
     }
+}
+
+/// `x + pi` taken back into `(-pi, pi]`.
+#[inline(always)]
+fn flip(x: f64) -> f64 {
+    if x > 0.0 {
+        x - PI
+    } else {
+        x + PI
+    }
+}
+
+/// `x` taken into `[-pi, pi)`.
+#[inline]
+fn wrap(x: f64) -> f64 {
+    (x + PI).rem_euclid(TAU) - PI
 }
 
 fn factors(q: &Joints) -> SingularityFactors {

@@ -108,14 +108,18 @@ impl LiveStore {
 }
 
 /// `min(cap, max L')` over the velocity-feasible successors of `q` (at offset row `kk`, cell
-/// `j`) among the nodes of offset row `kp` of the next layer; `-1` if there is none. The scan stops as soon
-/// as a successor reaches `cap`: the caller only uses the value through a minimum with it.
+/// `j`, branch `own`) among the nodes of offset row `kp` of the next layer; `-1` if there is
+/// none. Successors on the node's own branch are tried first (a branch change moves some joint
+/// by far more than a step except next to a singular set), and the scan stops as soon as a
+/// successor reaches `cap`: the caller only uses the value through a minimum with it, so the
+/// order changes nothing but the time.
 #[inline]
 #[allow(clippy::too_many_arguments)]
 fn best_successor(
     ctx: &GridContext,
     q: &Joints,
     rq: &[u16],
+    own: usize,
     kk: usize,
     kp: usize,
     j: usize,
@@ -124,9 +128,24 @@ fn best_successor(
     cap: i8,
 ) -> i8 {
     let mut best = -1i8;
-    for jp in ctx.window_of(j, kp.abs_diff(kk)) {
+    let window = ctx.window_of(j, kp.abs_diff(kk));
+    for jp in window {
         let cell = kp * ctx.m + jp;
-        let mut mask = next.mask[cell];
+        if next.mask[cell] & (1 << own) == 0 {
+            continue;
+        }
+        let slot = cell * B + own;
+        let lp = l_next[slot];
+        if lp > best && ctx.edge_ok(q, rq, &next.q[slot], ctx.rec(&next.rec, slot)) {
+            best = lp;
+            if best >= cap {
+                return cap;
+            }
+        }
+    }
+    for jp in window {
+        let cell = kp * ctx.m + jp;
+        let mut mask = next.mask[cell] & !(1u8 << own);
         while mask != 0 {
             let b = mask.trailing_zeros() as usize;
             mask &= mask - 1;
@@ -146,16 +165,18 @@ fn best_successor(
 /// `L` of a node with joints `q` at offset row `kk`, q7 sample `j` (DESIGN.md section 4):
 /// `-1` if no live successor at the same offset, else the largest `t <= D` with
 /// `min over k' in [k - t, k + t] of B(k') >= t`, scanning `t` upwards.
+#[allow(clippy::too_many_arguments)]
 fn node_l(
     ctx: &GridContext,
     q: &Joints,
     rq: &[u16],
+    own: usize,
     kk: usize,
     j: usize,
     next: &Layer,
     l_next: &[i8],
 ) -> i8 {
-    let b0 = best_successor(ctx, q, rq, kk, kk, j, next, l_next, ctx.d_sat);
+    let b0 = best_successor(ctx, q, rq, own, kk, kk, j, next, l_next, ctx.d_sat);
     if b0 < 0 {
         return -1;
     }
@@ -169,6 +190,7 @@ fn node_l(
                 ctx,
                 q,
                 rq,
+                own,
                 kk,
                 kk - step,
                 j,
@@ -185,6 +207,7 @@ fn node_l(
                 ctx,
                 q,
                 rq,
+                own,
                 kk,
                 kk + step,
                 j,
@@ -341,7 +364,7 @@ pub(super) fn backward(
                 mask &= mask - 1;
                 let slot = cell * B + b;
                 let rq = ctx.rec(&cur_ref.rec, slot);
-                out[b] = node_l(ctx, &cur_ref.q[slot], rq, kk, j, next_ref, l_next);
+                out[b] = node_l(ctx, &cur_ref.q[slot], rq, b, kk, j, next_ref, l_next);
             }
         });
         dp_time += t_dp.elapsed().as_secs_f64();

@@ -302,7 +302,10 @@ fn dp_equals_brute_force_adversary_for_the_iiwa_including_across_psi_pi() {
         }
     }
     assert!(interesting >= 2, "d_max values {seen:?}");
-    assert!(cells_compared > 500, "{cells_compared} cells with nodes compared");
+    assert!(
+        cells_compared > 500,
+        "{cells_compared} cells with nodes compared"
+    );
 }
 
 /// At dt = 10 ms, q7 may move 0.026 rad per step: 360 samples (0.016 rad apart) let it.
