@@ -221,3 +221,56 @@ fn demo_writes_every_output_and_the_report_references_every_figure() {
     assert!(png.len() > 20_000, "screenshot looks empty");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn the_demo_runs_for_a_kuka_arm_and_says_what_it_left_out() {
+    let dir = std::env::temp_dir().join(format!("flexpath-demo-kuka-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = Command::new(env!("CARGO_BIN_EXE_flexpath"))
+        .args([
+            "demo",
+            "--tiny",
+            "--robot",
+            "iiwa14",
+            "--out",
+            dir.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("robot iiwa14") && stdout.contains("psi samples"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("plan verified"), "{stdout}");
+    let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
+    assert!(html.contains("iiwa14") && html.contains("0.75 probe turns"));
+    assert!(
+        html.contains("not run for iiwa14"),
+        "the patient scan's absence is stated"
+    );
+    let mut pngs = Vec::new();
+    files(&dir, "png", &mut pngs);
+    assert!(pngs.len() > 2 + 3 * 8 + 3, "{} figures", pngs.len());
+    // Every simulated run finished (but the one with a stop requested mid-path).
+    let mut sums = Vec::new();
+    files(&dir, "json", &mut sums);
+    let runs: Vec<_> = sums
+        .iter()
+        .filter(|f| {
+            let s = f.to_string_lossy();
+            s.contains("sim-") && !s.contains("-stop")
+        })
+        .collect();
+    assert_eq!(runs.len(), 7);
+    for f in runs {
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(f).unwrap()).unwrap();
+        assert_eq!(v["finished"], true, "{}", f.display());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
