@@ -34,8 +34,12 @@ pub(crate) enum Command {
     /// Draw feasibility maps: where IK nodes exist over (t, parameter) and (t, y, parameter),
     /// PNG and SVG (the parameter: q7 for Franka, psi for KUKA LBR).
     Map(MapArgs),
-    /// Run a plan at 1 kHz against a simulated robot: CSV log, summary.json and figures.
+    /// Run a plan at 1 kHz against a simulated robot: CSV log, summary.json, figures and a 3D view.
     Simulate(SimulateArgs),
+    /// A 3D view of a plan or a run: one standalone HTML file (three.js inlined, no network)
+    /// with the arm, the path and its offset band, the commanded and expected flange, the
+    /// scene; play, pause, a time slider, an orbiting camera and a readout.
+    View(ViewArgs),
     /// Plan the paper circle, verify it, simulate it, run the baseline, and write every figure
     /// and report.html into flexpath-demo/.
     Demo(DemoArgs),
@@ -257,6 +261,23 @@ pub(crate) struct ExecArgs {
 }
 
 #[derive(Debug, Args)]
+pub(crate) struct ViewArgs {
+    /// A plan file (the zero-offset policy is animated) or a run directory of `flexpath
+    /// simulate` or `flexpath run` (its sim.csv or run.csv is replayed).
+    pub(crate) input: PathBuf,
+    /// The page to write (default: view.html in the run directory, or beside the plan).
+    #[arg(long, short)]
+    pub(crate) out: Option<PathBuf>,
+    /// Draw this scene (default: the plan's own scene, if it was planned with one).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) scene: Option<PathBuf>,
+    /// The plan of a run directory (default: plan.fxp in it or in its parent, as `flexpath
+    /// demo` leaves them, or the plan named in its summary.json).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) plan: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
 pub(crate) struct SimulateArgs {
     /// The plan file.
     pub(crate) plan: PathBuf,
@@ -277,7 +298,7 @@ pub(crate) struct SimulateArgs {
     /// Output directory.
     #[arg(long, short, default_value = "flexpath-sim")]
     pub(crate) out: PathBuf,
-    /// Skip the figures (CSV and summary only).
+    /// Skip the figures and the 3D view (CSV and summary only).
     #[arg(long)]
     pub(crate) no_plots: bool,
 }

@@ -7,7 +7,7 @@ use flexpath_core::path::Path;
 use flexpath_core::plan::{self, GridSpec, Plan, PlanConfig};
 use flexpath_core::verify::verify;
 use flexpath_core::RobotModel;
-use flexpath_report::html::{write_report, Figure, Row};
+use flexpath_report::html::{write_report, Figure, Lead, Row};
 use flexpath_report::run::{
     analyse, draw_joint_comparison, draw_joints_figure, draw_run, summarize, write_csv, RunSummary,
 };
@@ -48,6 +48,7 @@ pub(crate) fn simulate_case(
     label: &str,
     stop_at_s: Option<f64>,
     guard: Option<std::sync::Arc<flexpath_core::collision::Checker>>,
+    scene: Option<&flexpath_core::collision::scene::SceneSpec>,
 ) -> Result<SimCase> {
     let q0 = p.nodes[p.start as usize].q;
     let mut c: Box<dyn Compensator> = match comp {
@@ -79,6 +80,17 @@ pub(crate) fn simulate_case(
     let summary = summarize(model, p, &run, &errors, c.name(), label);
     crate::write_summary(&path, &summary)?;
     draw_run(&path, model, &run, &errors, &format!("{comp}, {label}"))?;
+    flexpath_report::view::write_view(
+        &path.join("view.html"),
+        &format!(
+            "flexpath view: {}, {comp} compensator, {label}",
+            model.name()
+        ),
+        model,
+        p,
+        scene,
+        &flexpath_report::view::run_moments(&run),
+    )?;
     Ok(SimCase { dir, summary, run })
 }
 
@@ -236,7 +248,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         stages.set_message(format!("simulating ({comp})"));
         for (kind, seq, label) in &seqs {
             sims.push(simulate_case(
-                &model, &p, out, comp, kind, seq, label, None, None,
+                &model, &p, out, comp, kind, seq, label, None, None, None,
             )?);
         }
         stages.inc(1);
@@ -251,6 +263,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         &seqs[1].1,
         "breathing, stop requested at 5 s",
         Some(5.0),
+        None,
         None,
     )?);
 
@@ -303,6 +316,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         "bang",
         &bang,
         "bang between the range ends at +-d",
+        None,
         None,
         None,
     )?;
@@ -474,10 +488,54 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
                  distance of the flange from the offset path over the whole run, start, end and stop included; how \
                  smooth the commands are (99th percentile of the largest joint acceleration and jerk over their \
                  limits); and how the run ended.";
+    // The first screen: did it work? The plans' d, every run's distance from the path and
+    // limit use; and links to the 3D views.
+    let sat = 2 * p.o();
+    let mut plans = vec![(format!("paper circle, {}", model.name()), p.d, sat)];
+    let mut runs: Vec<(String, flexpath_report::run::RunSummary)> = sims
+        .iter()
+        .map(|s| {
+            (
+                format!("{}, {}", s.summary.compensator, s.summary.offsets),
+                s.summary.clone(),
+            )
+        })
+        .collect();
+    let mut views: Vec<(String, String)> = sims
+        .iter()
+        .map(|s| {
+            (
+                format!(
+                    "paper circle, {} compensator, {}",
+                    s.summary.compensator, s.summary.offsets
+                ),
+                format!("{}view.html", s.dir),
+            )
+        })
+        .collect();
+    if let Some(pt) = &patient {
+        plans.extend(pt.plans.iter().cloned());
+        runs.extend(pt.runs.iter().cloned());
+        views.extend(pt.views.iter().cloned());
+    }
+    let run_refs: Vec<(String, &flexpath_report::run::RunSummary)> =
+        runs.iter().map(|(l, s)| (l.clone(), s)).collect();
+    flexpath_report::overview::draw_overview(out, "overview", &plans, &run_refs)?;
+    let lead = Lead {
+        overview: Some(figure(
+            "",
+            "overview",
+            "Overview: each plan's guaranteed offset step d; each run's largest distance from the \
+             offset path over the whole run (green: finished within every limit) and its largest \
+             use of the position, velocity, acceleration and jerk limits",
+        )),
+        views,
+    };
     write_report(
         &out.join("report.html"),
         &format!("flexpath demo: the paper circle, {}", model.name()),
         intro,
+        &lead,
         &rows,
         &sections,
     )?;

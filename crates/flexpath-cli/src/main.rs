@@ -8,6 +8,7 @@ mod patient;
 mod planning;
 mod robot_run;
 mod simulate;
+mod view;
 
 use std::fs::File;
 use std::io::{self, BufRead, BufReader, Write};
@@ -127,6 +128,15 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Map(a) => {
             let model = load_robot(&a.robot.robot)?;
             planning::run_map(&a, &model)?;
+            batch::BatchStats { ok: 1, failed: 0 }
+        }
+        Command::View(a) => {
+            let (path, bytes) = view::run_view(&a)?;
+            println!(
+                "wrote {} ({:.1} MiB; open it in a browser, no server needed)",
+                path.display(),
+                bytes as f64 / 1048576.0
+            );
             batch::BatchStats { ok: 1, failed: 0 }
         }
         Command::Simulate(a) => {

@@ -55,6 +55,12 @@ pub(crate) struct Outcome {
     pub(crate) rows: Vec<Row>,
     pub(crate) figures: Vec<Figure>,
     pub(crate) lines: Vec<String>,
+    /// The plans for the overview: (label, d, saturation 2o).
+    pub(crate) plans: Vec<(String, i32, i32)>,
+    /// The runs for the overview: (label, summary), and their 3D views (label, path
+    /// relative to the demo's directory).
+    pub(crate) runs: Vec<(String, flexpath_report::run::RunSummary)>,
+    pub(crate) views: Vec<(String, String)>,
 }
 
 fn plan_with(
@@ -186,6 +192,7 @@ pub(crate) fn run(out: &FsPath, dt_s: f64, param_samples: usize) -> Result<Outco
             label,
             None,
             guard,
+            Some(scene.spec()),
         )?;
         let q: Vec<[f64; 7]> = case.run.log.iter().map(|c| c.q).collect();
         let sweep = checker.sweep_named(&q);
@@ -295,10 +302,46 @@ pub(crate) fn run(out: &FsPath, dt_s: f64, param_samples: usize) -> Result<Outco
         format!("  run with the scene: {}", sweep_text(&sim_safe.2)),
         format!("  run without the scene: {}", sweep_text(&sim_free.2)),
     ];
+    let sat = 2 * safe.o();
+    let plans = vec![
+        (
+            "patient scan, planned without the scene".to_string(),
+            free.d,
+            sat,
+        ),
+        (
+            "patient scan, planned with the scene".to_string(),
+            safe.d,
+            sat,
+        ),
+    ];
+    let runs = vec![
+        (
+            "patient, plan with the scene".to_string(),
+            sim_safe.1.summary.clone(),
+        ),
+        (
+            "patient, plan without the scene".to_string(),
+            sim_free.1.summary.clone(),
+        ),
+    ];
+    let views = vec![
+        (
+            "patient scan, the plan made with the scene, under breathing".to_string(),
+            format!("patient/{}view.html", sim_safe.1.dir),
+        ),
+        (
+            "patient scan, the plan made without the scene (it runs into the monitor)".to_string(),
+            format!("patient/{}view.html", sim_free.1.dir),
+        ),
+    ];
     Ok(Outcome {
         rows,
         figures,
         lines,
+        plans,
+        runs,
+        views,
     })
 }
 

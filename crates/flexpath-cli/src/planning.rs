@@ -23,6 +23,17 @@ use flexpath_core::plan::CollisionSetup;
 
 /// The collision checker of a run: `--scene` (the plan must keep it: checked here unless the
 /// plan was made with the same scene and at least that clearance) or the plan's own.
+/// The scene a run's view draws: `--scene FILE`, else the plan's own.
+pub(crate) fn scene_spec_for_run(
+    plan: &Plan,
+    a: &crate::args::SceneCheckArgs,
+) -> Result<Option<flexpath_core::collision::scene::SceneSpec>> {
+    Ok(match &a.scene {
+        Some(file) => Some(load_scene(file)?.spec().clone()),
+        None => plan.collision.as_ref().and_then(|c| c.scene.clone()),
+    })
+}
+
 pub(crate) fn run_checker(
     plan: &Plan,
     model: &RobotModel,

@@ -213,6 +213,19 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
     }
     crate::write_summary(&a.out, &summary)?;
     if !a.no_plots {
+        let scene = crate::planning::scene_spec_for_run(&plan, &a.scene)?;
+        flexpath_report::view::write_view(
+            &a.out.join("view.html"),
+            &format!(
+                "flexpath view: {}, {} compensator, {label}",
+                model.name(),
+                comp.name()
+            ),
+            model,
+            &plan,
+            scene.as_ref(),
+            &flexpath_report::view::run_moments(&run),
+        )?;
         draw_run(
             &a.out,
             model,
@@ -319,7 +332,7 @@ pub(crate) fn print_summary(s: &RunSummary, out: &Path) {
         println!("  fault: {f}");
     }
     println!(
-        "  wrote {}/sim.csv, summary.json and figures",
+        "  wrote {}/sim.csv, summary.json, figures and view.html (3D)",
         out.display()
     );
 }

@@ -1,6 +1,8 @@
 //! `flexpath demo` end to end at a reduced size, and its report in headless Chromium.
 #![allow(clippy::unwrap_used, missing_docs)]
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -30,15 +32,6 @@ fn files(dir: &Path, ext: &str, out: &mut Vec<PathBuf>) {
             out.push(p);
         }
     }
-}
-
-fn chromium() -> Option<PathBuf> {
-    std::env::var_os("CHROMIUM").map(PathBuf::from).or_else(|| {
-        ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
-            .iter()
-            .map(PathBuf::from)
-            .find(|p| p.exists())
-    })
 }
 
 #[test]
@@ -99,6 +92,19 @@ fn demo_writes_every_output_and_the_report_references_every_figure() {
         s["clearance"]
     );
     assert!(html.contains("patient: plan with the scene"));
+    // The first screen: the overview figure, and a 3D view of every run that exists.
+    assert!(html.contains("id=\"overview\"") && html.contains("src=\"overview.png\""));
+    let views: Vec<&str> = html
+        .split("href=\"")
+        .skip(1)
+        .map(|c| &c[..c.find('"').unwrap()])
+        .filter(|h| h.ends_with("view.html"))
+        .collect();
+    assert_eq!(views.len(), 8 + 2, "{views:?}");
+    for v in &views {
+        let page = std::fs::read_to_string(dir.join(v)).unwrap();
+        assert!(!page.contains("__DATA__") && page.len() > 500_000, "{v}");
+    }
     // Every image the report shows exists.
     for chunk in html.split("src=\"").skip(1) {
         let rel = &chunk[..chunk.find('"').unwrap()];
@@ -150,12 +156,7 @@ fn demo_writes_every_output_and_the_report_references_every_figure() {
     );
 
     // The report in headless Chromium: no console errors, every image loaded, a screenshot.
-    let Some(browser) = chromium() else {
-        assert!(
-            std::env::var_os("FLEXPATH_REQUIRE_BROWSER").is_none(),
-            "FLEXPATH_REQUIRE_BROWSER is set but no chromium was found"
-        );
-        eprintln!("\n*** SKIPPED the browser check: no chromium (install Debian's `chromium`, or set CHROMIUM) ***\n");
+    let Some(browser) = common::chromium("report.html") else {
         std::fs::remove_dir_all(&dir).unwrap();
         return;
     };

@@ -33,6 +33,33 @@ fn escape(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
+/// One `<figure>` with its image, caption and SVG link; `attrs` go into the element.
+fn figure_html(h: &mut String, f: &Figure, attrs: &str) {
+    let svg = f
+        .svg
+        .as_ref()
+        .map(|s| format!(" (<a href=\"{}\">SVG</a>)", escape(s)))
+        .unwrap_or_default();
+    let _ = writeln!(
+        h,
+        "<figure{attrs}><img src=\"{}\" alt=\"{}\"><figcaption>{}{}</figcaption></figure>",
+        escape(&f.png),
+        escape(&f.caption),
+        escape(&f.caption),
+        svg
+    );
+}
+
+/// What the first screen of the report shows above the table: an overview figure and links
+/// to the 3D views (`view.html` pages), each `(label, relative path)`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Lead {
+    /// The overview figure.
+    pub overview: Option<Figure>,
+    /// Links to 3D views.
+    pub views: Vec<(String, String)>,
+}
+
 /// Writes the report page to `path`.
 ///
 /// # Errors
@@ -41,6 +68,7 @@ pub fn write_report(
     path: &Path,
     title: &str,
     intro: &str,
+    lead: &Lead,
     rows: &[Row],
     sections: &[(String, Vec<Figure>)],
 ) -> Result<()> {
@@ -52,11 +80,27 @@ pub fn write_report(
          table {{ border-collapse: collapse; margin: 1em 0; }}\n\
          td, th {{ border: 1px solid #bbb; padding: 4px 10px; text-align: left; vertical-align: top; }}\n\
          figure {{ margin: 1.5em 0; }} img {{ max-width: 100%; border: 1px solid #ddd; }}\n\
-         figcaption {{ color: #555; }}\n</style>\n</head>\n<body>\n<h1>{}</h1>\n<p>{}</p>\n<h2>Summary</h2>\n<table>\n",
+         figcaption {{ color: #555; }}\n</style>\n</head>\n<body>\n<h1>{}</h1>\n<p>{}</p>\n",
         escape(title),
         escape(title),
         escape(intro)
     );
+    if let Some(f) = &lead.overview {
+        figure_html(&mut h, f, " id=\"overview\"");
+    }
+    if !lead.views.is_empty() {
+        h.push_str("<p>See the arm move (3D, opens from the file system, nothing loaded from the network):</p>\n<ul id=\"views\">\n");
+        for (label, href) in &lead.views {
+            let _ = writeln!(
+                h,
+                "<li><a href=\"{}\">{}</a></li>",
+                escape(href),
+                escape(label)
+            );
+        }
+        h.push_str("</ul>\n");
+    }
+    h.push_str("<h2>Summary</h2>\n<table>\n");
     for r in rows {
         let _ = writeln!(
             h,
@@ -69,19 +113,7 @@ pub fn write_report(
     for (name, figs) in sections {
         let _ = writeln!(h, "<h2>{}</h2>", escape(name));
         for f in figs {
-            let svg = f
-                .svg
-                .as_ref()
-                .map(|s| format!(" (<a href=\"{}\">SVG</a>)", escape(s)))
-                .unwrap_or_default();
-            let _ = writeln!(
-                h,
-                "<figure><img src=\"{}\" alt=\"{}\"><figcaption>{}{}</figcaption></figure>",
-                escape(&f.png),
-                escape(&f.caption),
-                escape(&f.caption),
-                svg
-            );
+            figure_html(&mut h, f, "");
         }
     }
     // Marks how many images loaded, for automated checks (no network, no console output).

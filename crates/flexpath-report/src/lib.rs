@@ -5,7 +5,9 @@
 
 pub mod html;
 pub mod map;
+pub mod overview;
 pub mod run;
+pub mod view;
 
 use std::path::PathBuf;
 use std::sync::Once;

@@ -83,11 +83,21 @@ fn bin_slice(map: &FeasibilityMap, kk: usize, color: MapColor) -> Slice {
     }
 }
 
-/// The colour scale: (value range, colour of a value).
+/// The colour scale: (value range, colour of a value). The range is that of the values that
+/// occur (`L` from -1, grey, to its largest; branches from 1 to the most), so that the
+/// colours separate the nodes even when `d` is small.
 fn palette(map: &FeasibilityMap, color: MapColor) -> (i32, i32, impl Fn(i32) -> RGBColor) {
     let (lo, hi) = match (color, &map.max_l) {
-        (MapColor::L, Some(_)) => (-1, (map.offsets_m.len() - 1) as i32),
-        _ => (1, 8),
+        (MapColor::L, Some(l)) => (-1, l.iter().copied().max().map_or(0, i32::from).max(0)),
+        _ => (
+            1,
+            map.branch_count
+                .iter()
+                .copied()
+                .max()
+                .map_or(1, i32::from)
+                .max(1),
+        ),
     };
     let f = move |v: i32| {
         if v == COLLISION {
@@ -289,4 +299,38 @@ pub fn draw_feasibility(
         written.push(svg);
     }
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn map_with(l: Vec<i8>, branches: Vec<u8>) -> FeasibilityMap {
+        FeasibilityMap {
+            times_s: vec![0.0, 0.01],
+            offsets_m: (0..21).map(|k| f64::from(k) * 0.002 - 0.02).collect(),
+            param_values_rad: vec![0.0, 0.1],
+            param_name: "q7",
+            branch_count: branches,
+            max_l: Some(l),
+            collision_removed: vec![false; 4],
+        }
+    }
+
+    #[test]
+    fn the_colour_scale_spans_the_values_that_occur() {
+        // d of 1-3 on a grid whose saturation 2o is 20: the scale ends at 3, not 20, so the
+        // nodes of L = 0 and L = 3 get the two ends of the palette.
+        let m = map_with(vec![-1, 0, 2, 3], vec![0, 1, 2, 2]);
+        let (lo, hi, c) = palette(&m, MapColor::L);
+        assert_eq!((lo, hi), (-1, 3));
+        assert_eq!(c(0), ViridisRGB::get_color(0.0));
+        assert_eq!(c(3), ViridisRGB::get_color(1.0));
+        assert_eq!(c(-1), RGBColor(170, 170, 170));
+        let (lo, hi, _) = palette(&m, MapColor::Branches);
+        assert_eq!((lo, hi), (1, 2));
+        // Nothing live: the scale still has a top.
+        let (_, hi, _) = palette(&map_with(vec![-1; 4], vec![0; 4]), MapColor::L);
+        assert_eq!(hi, 0);
+    }
 }

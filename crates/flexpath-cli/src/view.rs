@@ -1,0 +1,126 @@
+//! `flexpath view`: a plan's zero-offset policy or a run's log as a standalone 3D page.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use flexpath_core::collision::scene::SceneSpec;
+use flexpath_core::plan::Plan;
+use flexpath_core::RobotModel;
+use flexpath_report::view::{plan_moments, subsample, write_view, ViewMoment};
+
+use crate::args::ViewArgs;
+
+/// The scene to draw: the given file, else the plan's own.
+fn scene_for(file: Option<&Path>, plan: &Plan) -> Result<Option<SceneSpec>> {
+    match file {
+        Some(f) => Ok(Some(crate::planning::load_scene(f)?.spec().clone())),
+        None => Ok(plan.collision.as_ref().and_then(|c| c.scene.clone())),
+    }
+}
+
+/// The plan of a run directory: `--plan`, else `plan.fxp` in it or its parent, else the plan
+/// its summary.json names.
+fn plan_of_run(dir: &Path, given: Option<&Path>) -> Result<PathBuf> {
+    if let Some(p) = given {
+        return Ok(p.to_path_buf());
+    }
+    for cand in [dir.join("plan.fxp"), dir.join("..").join("plan.fxp")] {
+        if cand.is_file() {
+            return Ok(cand);
+        }
+    }
+    if let Ok(text) = std::fs::read_to_string(dir.join("summary.json")) {
+        if let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) {
+            if let Some(p) = v["plan_file"].as_str() {
+                return Ok(PathBuf::from(p));
+            }
+        }
+    }
+    bail!(
+        "no plan found for the run in {}: give it with --plan FILE",
+        dir.display()
+    )
+}
+
+/// The moments of a run's CSV log (`sim.csv` of `simulate`, `run.csv` of `run`): the
+/// columns `t`, `q1..q7`, `s` and `offset_m`, subsampled for the page.
+fn csv_moments(file: &Path) -> Result<Vec<ViewMoment>> {
+    let text = std::fs::read_to_string(file)
+        .with_context(|| format!("cannot read the run log {}", file.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .with_context(|| format!("{}: no column `{name}`", file.display()))
+    };
+    let t = col("t")?;
+    let q: Vec<usize> = (1..=7)
+        .map(|j| col(&format!("q{j}")))
+        .collect::<Result<_>>()?;
+    let (s, y) = (col("s")?, col("offset_m")?);
+    let mut rows = Vec::new();
+    for (n, line) in lines.enumerate() {
+        let v: Vec<&str> = line.split(',').collect();
+        let num = |c: usize| -> Result<f64> {
+            let x: f64 = v
+                .get(c)
+                .and_then(|x| x.parse().ok())
+                .with_context(|| format!("{} line {}: column {c}", file.display(), n + 2))?;
+            if !x.is_finite() {
+                bail!("{} line {}: a value is not finite", file.display(), n + 2);
+            }
+            Ok(x)
+        };
+        let mut joints = [0.0; 7];
+        for (j, &c) in q.iter().enumerate() {
+            joints[j] = num(c)?;
+        }
+        rows.push(ViewMoment {
+            t_s: num(t)?,
+            q: joints,
+            s_s: num(s)?,
+            offset_m: num(y)?,
+        });
+    }
+    if rows.is_empty() {
+        bail!("{} has no rows", file.display());
+    }
+    let times: Vec<f64> = rows.iter().map(|r| r.t_s).collect();
+    Ok(subsample(&times).into_iter().map(|i| rows[i]).collect())
+}
+
+/// Writes the page; returns its path and size.
+pub(crate) fn run_view(a: &ViewArgs) -> Result<(PathBuf, u64)> {
+    let (plan_file, moments, default_out, what) = if a.input.is_dir() {
+        let log = ["sim.csv", "run.csv"]
+            .iter()
+            .map(|f| a.input.join(f))
+            .find(|p| p.is_file())
+            .with_context(|| format!("{} has no sim.csv or run.csv", a.input.display()))?;
+        let plan = plan_of_run(&a.input, a.plan.as_deref())?;
+        (
+            plan,
+            Some(csv_moments(&log)?),
+            a.input.join("view.html"),
+            format!("run {}", a.input.display()),
+        )
+    } else {
+        let dir = a.input.parent().map(Path::to_path_buf).unwrap_or_default();
+        (
+            a.input.clone(),
+            None,
+            dir.join("view.html"),
+            format!("plan {} (zero offset)", a.input.display()),
+        )
+    };
+    let plan = crate::planning::load_plan(&plan_file)?;
+    let model = RobotModel::new(plan.robot.clone()).context("the plan's robot description")?;
+    let moments = moments.unwrap_or_else(|| plan_moments(&plan));
+    let scene = scene_for(a.scene.as_deref(), &plan)?;
+    let out = a.out.clone().unwrap_or(default_out);
+    let title = format!("flexpath view: {}, {what}", model.name());
+    let bytes = write_view(&out, &title, &model, &plan, scene.as_ref(), &moments)?;
+    Ok((out, bytes))
+}
