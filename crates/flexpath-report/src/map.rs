@@ -84,11 +84,24 @@ fn bin_slice(map: &FeasibilityMap, kk: usize, color: MapColor) -> Slice {
 }
 
 /// The colour scale: (value range, colour of a value). The range is that of the values that
-/// occur (`L` from -1, grey, to its largest; branches from 1 to the most), so that the
-/// colours separate the nodes even when `d` is small.
+/// occur (`L` from -1, grey, to its largest before the last point, whose nodes all have the
+/// saturation `2o` by definition; branches from 1 to the most), so that the colours separate
+/// the nodes even when `d` is small. Larger values (the last point) get the top colour.
 fn palette(map: &FeasibilityMap, color: MapColor) -> (i32, i32, impl Fn(i32) -> RGBColor) {
+    let layer = map.offsets_m.len() * map.param_values_rad.len();
     let (lo, hi) = match (color, &map.max_l) {
-        (MapColor::L, Some(l)) => (-1, l.iter().copied().max().map_or(0, i32::from).max(0)),
+        (MapColor::L, Some(l)) => {
+            let before_last = &l[..l.len().saturating_sub(layer).max(l.len().min(layer))];
+            (
+                -1,
+                before_last
+                    .iter()
+                    .copied()
+                    .max()
+                    .map_or(0, i32::from)
+                    .max(0),
+            )
+        }
         _ => (
             1,
             map.branch_count
@@ -168,6 +181,7 @@ fn draw_colorbar<DB: DrawingBackend>(
     label: &str,
     colour: &dyn Fn(i32) -> RGBColor,
     with_collision: bool,
+    top_plus: bool,
 ) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     let (w, h) = area.dim_in_pixel();
     let steps = (hi - lo + 1).max(1);
@@ -183,7 +197,11 @@ fn draw_colorbar<DB: DrawingBackend>(
             colour(v).filled(),
         ))?;
         area.draw(&Text::new(
-            v.to_string(),
+            if v == hi && top_plus {
+                format!("{v}+")
+            } else {
+                v.to_string()
+            },
             (34, y + cell / 2 - 6),
             ("sans-serif", 13),
         ))?;
@@ -226,7 +244,11 @@ fn render<DB: DrawingBackend>(
         _ => "branches",
     };
     let with_collision = map.collision_removed.iter().any(|&c| c);
-    draw_colorbar(&bar, lo, hi, label, &colour, with_collision)?;
+    let top_plus = match (color, &map.max_l) {
+        (MapColor::L, Some(l)) => l.iter().any(|&v| i32::from(v) > hi),
+        _ => false,
+    };
+    draw_colorbar(&bar, lo, hi, label, &colour, with_collision, top_plus)?;
     root.present()?;
     Ok(())
 }
@@ -305,10 +327,12 @@ pub fn draw_feasibility(
 mod tests {
     use super::*;
 
+    /// Two points, one offset, two parameter samples: cells 0-1 the first point, 2-3 the
+    /// last.
     fn map_with(l: Vec<i8>, branches: Vec<u8>) -> FeasibilityMap {
         FeasibilityMap {
             times_s: vec![0.0, 0.01],
-            offsets_m: (0..21).map(|k| f64::from(k) * 0.002 - 0.02).collect(),
+            offsets_m: vec![0.0],
             param_values_rad: vec![0.0, 0.1],
             param_name: "q7",
             branch_count: branches,
@@ -319,13 +343,14 @@ mod tests {
 
     #[test]
     fn the_colour_scale_spans_the_values_that_occur() {
-        // d of 1-3 on a grid whose saturation 2o is 20: the scale ends at 3, not 20, so the
-        // nodes of L = 0 and L = 3 get the two ends of the palette.
-        let m = map_with(vec![-1, 0, 2, 3], vec![0, 1, 2, 2]);
+        // d of 1-3 on a grid whose saturation 2o is 20 (the last point's nodes): the scale
+        // ends at 3, not 20, so the nodes of L = 0 and L = 3 get the two ends of the palette.
+        let m = map_with(vec![0, 3, 20, 20], vec![0, 1, 2, 2]);
         let (lo, hi, c) = palette(&m, MapColor::L);
         assert_eq!((lo, hi), (-1, 3));
         assert_eq!(c(0), ViridisRGB::get_color(0.0));
         assert_eq!(c(3), ViridisRGB::get_color(1.0));
+        assert_eq!(c(20), ViridisRGB::get_color(1.0));
         assert_eq!(c(-1), RGBColor(170, 170, 170));
         let (lo, hi, _) = palette(&m, MapColor::Branches);
         assert_eq!((lo, hi), (1, 2));
