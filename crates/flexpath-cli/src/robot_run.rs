@@ -222,6 +222,20 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     write_csv(&a.out.join("run.csv"), &result, &errors)?;
+    let scene = crate::planning::scene_spec_for_run(&plan, &a.scene)?;
+    flexpath_report::view::write_view(
+        &a.out.join("view.html"),
+        &format!(
+            "flexpath view: {} over FCI at {}, {} compensator, {label}",
+            model.name(),
+            a.robot_ip,
+            comp.name()
+        ),
+        &model,
+        &plan,
+        scene.as_ref(),
+        &flexpath_report::view::run_moments(&result),
+    )?;
     let mut run_summary = summarize(&model, &plan, &result, &errors, comp.name(), &label);
     if let Some(c) = &checker {
         let q: Vec<[f64; 7]> = result.log.iter().map(|c| c.q).collect();
@@ -295,7 +309,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         );
     }
     println!(
-        "  wrote {}/run.csv, summary.json and figures",
+        "  wrote {}/run.csv, summary.json, figures and view.html (3D)",
         a.out.display()
     );
     Ok(stop_reason == StopReason::Finished && s.cycles_over_limit == 0)

@@ -267,6 +267,9 @@ fn flexpath_run_drives_franka_sim_with_live_offsets() {
     // when the machine is busy and the simulator falls behind, losing cycles).
     let tracking = max_of(&s["tracking_max_rad"]);
     assert!(tracking < 3e-2, "tracking {tracking} rad");
+    // The run's 3D view is written beside its log (the browser checks of the view are in
+    // tests/view.rs).
+    assert!(std::fs::metadata(run1.join("view.html")).unwrap().len() > 500_000);
     // Every libfranka rule held on the command stream (checked again from the CSV).
     let csv = std::fs::read_to_string(run1.join("run.csv")).unwrap();
     let mut lines = csv.lines();
