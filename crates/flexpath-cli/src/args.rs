@@ -167,8 +167,10 @@ pub(crate) struct BaselineArgs {
     pub(crate) path: PathSelect,
     #[command(flatten)]
     pub(crate) grid: GridArgs,
-    #[command(flatten)]
-    pub(crate) robot: RobotSelect,
+    /// Robot model: a built-in name or a robot file (default: the plan's own robot, or
+    /// `panda` when the path is planned here).
+    #[arg(long, value_name = "NAME|FILE")]
+    pub(crate) robot: Option<String>,
     #[command(flatten)]
     pub(crate) offsets: OffsetArgs,
     /// Slow the path by this factor (>= 1).

@@ -168,7 +168,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
             batch::BatchStats { ok: 1, failed: 0 }
         }
         Command::Baseline(a) => {
-            let model = load_robot(&a.robot.robot)?;
+            let model = match (&a.robot, &a.plan) {
+                (Some(r), _) => load_robot(r)?,
+                (None, Some(p)) => RobotModel::new(planning::load_plan(p)?.robot)
+                    .context("the plan's robot description")?,
+                (None, None) => RobotModel::panda(),
+            };
             // Stopping is the baseline's expected outcome, not a failure of the command.
             simulate::run_baseline(&a, &model)?;
             batch::BatchStats { ok: 1, failed: 0 }

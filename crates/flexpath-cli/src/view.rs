@@ -93,6 +93,13 @@ fn csv_moments(file: &Path) -> Result<Vec<ViewMoment>> {
 
 /// Writes the page; returns its path and size.
 pub(crate) fn run_view(a: &ViewArgs) -> Result<(PathBuf, u64)> {
+    if !a.input.exists() {
+        bail!(
+            "{}: no such plan file or run directory (give a plan file, or the directory that \
+             `flexpath simulate` or `flexpath run` wrote)",
+            a.input.display()
+        );
+    }
     let (plan_file, moments, default_out, what) = if a.input.is_dir() {
         let log = ["sim.csv", "run.csv"]
             .iter()

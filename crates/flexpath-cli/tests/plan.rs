@@ -573,6 +573,20 @@ fn the_iiwa_plans_verifies_and_simulates_and_run_refuses_it() {
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(sim.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["finished"], true, "{summary}");
+    // The baseline follower on the iiwa plan (its robot is the plan's).
+    let base = dir.join("baseline");
+    let out = flexpath(&[
+        "baseline",
+        plan.to_str().unwrap(),
+        "--out",
+        base.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(base.join("summary.json").exists());
     // `run` drives Franka arms only, and says so.
     let out = flexpath(&["run", plan.to_str().unwrap(), "--robot-ip", "127.0.0.1"]);
     assert!(!out.status.success());
