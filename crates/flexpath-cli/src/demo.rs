@@ -525,9 +525,19 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         overview: Some(figure(
             "",
             "overview",
-            "Overview: each plan's guaranteed offset step d; each run's largest distance from the \
-             offset path over the whole run (green: finished within every limit) and its largest \
-             use of the position, velocity, acceleration and jerk limits",
+            &format!(
+                "Overview: each plan's guaranteed offset step d; each run's largest distance from \
+                 the offset path over the whole run, start, end and stop included (green: it \
+                 ended as asked, at the path's end or at rest after the requested stop, with no \
+                 cycle over a limit) and its largest use of the position, velocity, acceleration \
+                 and jerk limits.{}",
+                if patient.is_some() {
+                    " Collisions are not in this figure: the patient plan made without the scene \
+                     runs into the monitor (see the patient scan below)."
+                } else {
+                    ""
+                }
+            ),
         )),
         views,
     };
