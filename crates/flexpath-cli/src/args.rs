@@ -231,7 +231,7 @@ pub(crate) enum InterpolationArg {
 }
 
 /// The default time constant of each q7 filter stage, seconds of path time.
-pub(crate) const Q7_FILTER_S: f64 = 0.15;
+pub(crate) const Q7_FILTER_S: f64 = flexpath_rt::setup::Q7_FILTER_S;
 
 /// How a plan is executed (`simulate` and `run`).
 #[derive(Debug, Args)]

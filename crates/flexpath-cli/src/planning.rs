@@ -91,25 +91,13 @@ pub(crate) fn collision_setup(
     robot: &RobotModel,
 ) -> Result<Option<CollisionSetup>> {
     let scene = a.scene.as_deref().map(load_scene).transpose()?;
-    let self_collision = !a.no_self_collision && robot.spec().geometry.is_some();
-    if scene.is_none() && !self_collision {
-        return Ok(None);
-    }
-    if robot.spec().geometry.is_none() {
-        bail!(
-            "--scene needs the robot's collision geometry, but robot `{}` has none (add a [geometry] table with capsules to its robot file; `flexpath robot` prints the built-in one)",
-            robot.name()
-        );
-    }
-    Ok(Some(CollisionSetup {
+    Ok(CollisionSetup::for_robot(
+        robot,
         scene,
-        options: CollisionOptions {
-            clearance_m: a.clearance,
-            self_collision,
-            tube_rad: a.tube,
-            ..CollisionOptions::default()
-        },
-    }))
+        a.clearance,
+        !a.no_self_collision,
+        a.tube,
+    )?)
 }
 
 /// A progress bar on stderr (drawn only when stderr is a terminal).
@@ -202,21 +190,8 @@ pub(crate) fn peak_rss_bytes() -> Option<u64> {
 
 #[derive(Debug, Serialize)]
 pub(crate) struct PlanSummary {
-    pub(crate) robot: String,
-    pub(crate) path_points: usize,
-    pub(crate) dt_s: f64,
-    /// The redundancy parameter: `"q7"` or `"psi"`.
-    pub(crate) param: &'static str,
-    pub(crate) param_samples: usize,
-    pub(crate) offset_steps: usize,
-    pub(crate) offset_step_mm: f64,
-    pub(crate) branches: String,
-    pub(crate) policy: PolicyRule,
-    pub(crate) d: i32,
-    pub(crate) d_max: i32,
-    pub(crate) d_mm_per_step: f64,
-    pub(crate) d_mm_per_s: f64,
-    pub(crate) saturated: bool,
+    #[serde(flatten)]
+    pub(crate) plan: flexpath_core::plan::PlanSummary,
     pub(crate) stats: PlanStats,
     pub(crate) ik_ratio: f64,
     pub(crate) peak_rss_mib: Option<f64>,
@@ -224,47 +199,23 @@ pub(crate) struct PlanSummary {
     pub(crate) plan_file_bytes: u64,
 }
 
-pub(crate) fn summary(
-    plan: &Plan,
-    stats: &PlanStats,
-    robot: &RobotModel,
-    out: &FsPath,
-    bytes: u64,
-) -> PlanSummary {
-    let g = &plan.grid;
-    let step_mm = (g.offset_max_m - g.offset_min_m) / (2.0 * g.offset_steps as f64) * 1e3;
+pub(crate) fn summary(plan: &Plan, stats: &PlanStats, out: &FsPath, bytes: u64) -> PlanSummary {
     PlanSummary {
-        robot: robot.name().into(),
-        path_points: plan.path.len(),
-        dt_s: g.dt_s,
-        param: plan.parameter().name,
-        param_samples: g.param_samples,
-        offset_steps: g.offset_steps,
-        offset_step_mm: step_mm,
-        branches: match g.branches {
-            Branches::All => "all".into(),
-            Branches::Single(b) => format!("single {b}"),
-        },
-        policy: plan.policy,
-        d: plan.d,
-        d_max: plan.d_max,
-        d_mm_per_step: f64::from(plan.d) * step_mm,
-        d_mm_per_s: f64::from(plan.d) * step_mm / g.dt_s,
-        saturated: plan.d == 2 * g.offset_steps as i32,
+        plan: plan.summary(),
         stats: stats.clone(),
-        ik_ratio: if stats.ik_s > 0.0 {
-            stats.total_s / stats.ik_s
-        } else {
-            f64::NAN
-        },
+        ik_ratio: stats.ik_ratio(),
         peak_rss_mib: peak_rss_bytes().map(|b| b as f64 / (1024.0 * 1024.0)),
         plan_file: out.display().to_string(),
         plan_file_bytes: bytes,
     }
 }
 
-pub(crate) fn print_summary(s: &PlanSummary) {
-    println!("plan: {} ({} bytes)", s.plan_file, s.plan_file_bytes);
+pub(crate) fn print_summary(summary: &PlanSummary) {
+    let s = &summary.plan;
+    println!(
+        "plan: {} ({} bytes)",
+        summary.plan_file, summary.plan_file_bytes
+    );
     println!(
         "  grid: {} points x {} {} samples x {} offsets of {:.3} mm, branches {}, policy {:?}",
         s.path_points,
@@ -292,14 +243,20 @@ pub(crate) fn print_summary(s: &PlanSummary) {
             ""
         }
     );
-    let st = &s.stats;
+    let st = &summary.stats;
     println!(
         "  nodes: {} built, {} live (L >= 0), {} kept in the plan",
         st.nodes_built, st.nodes_live, st.nodes_kept
     );
     println!(
         "  time: {:.2} s total = {:.2} s backward (IK {:.2} s, DP {:.2} s, storing live nodes {:.2} s) + {:.2} s forward; total / IK = {:.2}",
-        st.total_s, st.backward_s, st.ik_s, st.dp_s, st.store_s, st.forward_s, s.ik_ratio
+        st.total_s,
+        st.backward_s,
+        st.ik_s,
+        st.dp_s,
+        st.store_s,
+        st.forward_s,
+        summary.ik_ratio
     );
     if st.collision_records > 0 {
         println!(
@@ -307,7 +264,7 @@ pub(crate) fn print_summary(s: &PlanSummary) {
             st.collision_records, st.edges_full, st.edge_full_s
         );
     }
-    if let Some(m) = s.peak_rss_mib {
+    if let Some(m) = summary.peak_rss_mib {
         println!("  peak resident memory: {m:.0} MiB");
     }
 }
@@ -344,7 +301,7 @@ pub(crate) fn run_plan(a: &PlanArgs, robot: &RobotModel) -> Result<()> {
             std::fs::File::create(p).with_context(|| format!("cannot write {}", p.display()))?;
         serde_json::to_writer(std::io::BufWriter::new(f), &plan.export())?;
     }
-    let s = summary(&plan, &stats, robot, &a.out, bytes);
+    let s = summary(&plan, &stats, &a.out, bytes);
     if a.json {
         println!("{}", serde_json::to_string_pretty(&s)?);
     } else {

@@ -6,10 +6,9 @@ use anyhow::{bail, Context, Result};
 use flexpath_core::plan::Plan;
 use flexpath_core::RobotModel;
 use flexpath_report::run::{analyse, draw_run, summarize, write_csv, RunSummary};
-use flexpath_rt::compensation::{
-    Compensator, PaperCompensator, RuckigCompensator, TRACKING_HORIZON_S,
-};
+use flexpath_rt::compensation::Compensator;
 use flexpath_rt::executor::{Interpolation, Offset};
+use flexpath_rt::setup::{self, CompensatorKind, ExecOptions, OffsetKind};
 use flexpath_rt::{offsets, sim};
 
 use crate::args::{CompensatorArg, ExecArgs, InterpolationArg, OffsetArgs, SimulateArgs};
@@ -23,110 +22,43 @@ fn read_offset_file(plan: &Plan, path: &Path) -> Result<Vec<Offset>> {
 pub(crate) fn read_offset_series(path: &Path) -> Result<Vec<(f64, Offset)>> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read offsets file {}", path.display()))?;
-    let mut lines = text
-        .lines()
-        .map(str::trim)
-        .filter(|l| !l.is_empty() && !l.starts_with('#'));
-    let header = lines.next().context("offsets file is empty")?;
-    let metres = match header.replace(' ', "").as_str() {
-        "t,y" => true,
-        "t,k" => false,
-        other => {
-            bail!("offsets file header must be `t,y` (metres) or `t,k` (index), got `{other}`")
-        }
-    };
-    let mut samples = Vec::new();
-    for (r, line) in lines.enumerate() {
-        let mut it = line.split(',').map(str::trim);
-        let (Some(t), Some(v), None) = (it.next(), it.next(), it.next()) else {
-            bail!(
-                "offsets file row {}: expected two values, got `{line}`",
-                r + 1
-            );
-        };
-        let t: f64 = t
-            .parse()
-            .with_context(|| format!("offsets file row {}: time `{t}`", r + 1))?;
-        let off = if metres {
-            // NaN is allowed here: the executor holds the previous offset and counts it.
-            Offset::Metres(
-                v.parse()
-                    .with_context(|| format!("offsets file row {}: offset `{v}`", r + 1))?,
-            )
-        } else {
-            Offset::Index(
-                v.parse()
-                    .with_context(|| format!("offsets file row {}: index `{v}`", r + 1))?,
-            )
-        };
-        samples.push((t, off));
-    }
-    Ok(samples)
+    setup::parse_offsets_csv(&text).with_context(|| format!("{}", path.display()))
 }
 
 pub(crate) fn offsets_for(a: &OffsetArgs, plan: &Plan) -> Result<(Vec<Offset>, String)> {
-    Ok(match a.offsets.as_str() {
-        "zero" => (offsets::zero(plan), "zero".into()),
-        "random" => {
-            let s = a.step.unwrap_or(plan.d);
-            if s < 0 || s > plan.d {
-                bail!("--step {s} must be between 0 and the plan's d = {}", plan.d);
-            }
-            (
-                offsets::random(plan, s, a.seed),
-                format!("random steps in -{s}..{s}, seed {}", a.seed),
-            )
-        }
-        "random-m" => {
-            if !(a.step_mm.is_finite() && a.step_mm >= 0.0) {
-                bail!("--step-mm must be a non-negative number");
-            }
-            (
-                offsets::random_metres(plan, a.step_mm * 1e-3, a.seed),
-                format!("random walk, steps up to {} mm, seed {}", a.step_mm, a.seed),
-            )
-        }
-        "sine" => {
-            if !(a.amplitude.is_finite() && a.period.is_finite() && a.period > 0.0) {
-                bail!("--amplitude must be finite and --period positive");
-            }
-            (
-                offsets::sine(plan, a.amplitude, a.period),
-                format!("sine {:.1} mm, period {} s", a.amplitude * 1e3, a.period),
-            )
-        }
-        "bang" => (
-            offsets::bang(plan),
-            "bang between the range ends at +-d".into(),
-        ),
-        "zigzag" => (offsets::zigzag(plan), "zigzag +d/-d".into()),
-        live if live.starts_with("udp://") => {
-            bail!("live offsets ({live}) are for `flexpath run`; give a precomputed kind or a file")
-        }
-        file => (
-            read_offset_file(plan, Path::new(file))?,
-            format!("file {file}"),
-        ),
-    })
+    let name = a.offsets.as_str();
+    if let Some(kind) =
+        OffsetKind::from_name(name, a.step, a.step_mm, a.amplitude, a.period, a.seed)
+    {
+        return Ok(kind.sequence(plan)?);
+    }
+    if name.starts_with("udp://") {
+        bail!("live offsets ({name}) are for `flexpath run`; give a precomputed kind or a file")
+    }
+    Ok((
+        read_offset_file(plan, Path::new(name))?,
+        format!("file {name}"),
+    ))
+}
+
+/// The execution options the flags ask for.
+pub(crate) fn exec_options(a: &ExecArgs, default_limit_use: f64) -> ExecOptions {
+    ExecOptions {
+        compensator: match a.compensator {
+            CompensatorArg::Paper => CompensatorKind::Paper,
+            CompensatorArg::Ruckig => CompensatorKind::Ruckig,
+        },
+        manifold: matches!(a.interpolation, InterpolationArg::Manifold),
+        q7_filter_s: a.q7_filter,
+        limit_use: a.limit_use.unwrap_or(default_limit_use),
+        ramp_limit_use: a.ramp_limit_use,
+        ramp_max_s: a.ramp_max_s,
+    }
 }
 
 /// The path rate's ramps the flags ask for.
 pub(crate) fn timing_for(a: &ExecArgs) -> Result<flexpath_rt::executor::TimingOptions> {
-    let f = a.ramp_limit_use;
-    if !(f > 0.0 && f <= 1.0) {
-        bail!("--ramp-limit-use must be in (0, 1], got {f}");
-    }
-    if !(a.ramp_max_s.is_finite() && a.ramp_max_s > 0.0) {
-        bail!("--ramp-max-s must be a positive number of seconds");
-    }
-    if !(a.q7_filter.is_finite() && a.q7_filter > 0.0) {
-        bail!("--q7-filter must be a positive number of seconds");
-    }
-    Ok(flexpath_rt::executor::TimingOptions {
-        ramp_limit_use: (f, 0.375 * f),
-        ramp_max_s: a.ramp_max_s,
-        ..flexpath_rt::executor::TimingOptions::default()
-    })
+    Ok(exec_options(a, 1.0).timing()?)
 }
 
 /// The compensator and interpolation the flags ask for, at rest at `q0`.
@@ -139,32 +71,7 @@ pub(crate) fn compensator_for(
     q0: flexpath_core::Joints,
     default_limit_use: f64,
 ) -> Result<(Box<dyn Compensator>, Interpolation)> {
-    let f = a.limit_use.unwrap_or(default_limit_use);
-    if !(f > 0.0 && f <= 1.0) {
-        bail!("--limit-use must be in (0, 1], got {f}");
-    }
-    let l = model.limits();
-    let limits = flexpath_core::robot::JointLimits {
-        qdd_max_rad_s2: l.qdd_max_rad_s2.map(|v| v * f),
-        qddd_max_rad_s3: l.qddd_max_rad_s3.map(|v| v * f),
-        ..*l
-    };
-    let manifold = matches!(a.interpolation, InterpolationArg::Manifold);
-    let comp: Box<dyn Compensator> = match a.compensator {
-        CompensatorArg::Paper if manifold => {
-            Box::new(PaperCompensator::new(&limits, q0).tracking(TRACKING_HORIZON_S))
-        }
-        CompensatorArg::Paper => Box::new(PaperCompensator::new(&limits, q0)),
-        CompensatorArg::Ruckig => Box::new(RuckigCompensator::new(&limits, q0)),
-    };
-    let interpolation = if manifold {
-        Interpolation::Manifold {
-            q7_time_constant_s: a.q7_filter,
-        }
-    } else {
-        Interpolation::Joint
-    };
-    Ok((comp, interpolation))
+    Ok(exec_options(a, default_limit_use).compensator(model.limits(), q0)?)
 }
 
 /// Runs `simulate`; the robot is the plan's own unless `model` is given.

@@ -216,7 +216,7 @@ impl Arm {
     /// [`Error::Franka`] if the motion cannot be started.
     pub fn run(
         &self,
-        exec: &mut Executor<'_>,
+        exec: &mut Executor<&flexpath_core::plan::Plan>,
         limits: &JointLimits,
         compensator: &mut dyn Compensator,
         offsets: &mut dyn OffsetSource,

@@ -8,7 +8,7 @@ use flexpath_core::kinematics::fk_tool;
 use flexpath_core::path::PathSegment;
 use flexpath_core::plan::Plan;
 use flexpath_core::{Joints, RobotModel};
-use flexpath_rt::sim::RunResult;
+use flexpath_rt::sim::{CycleLog, RunResult};
 use nalgebra::Vector3;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -538,43 +538,99 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
 pub fn write_csv(path: &Path, run: &RunResult, errors: &[CycleError]) -> Result<()> {
     let f = std::fs::File::create(path).map_err(io_err(path))?;
     let mut w = std::io::BufWriter::new(f);
-    let mut header = String::from("t");
-    for name in ["q", "qd", "qdd", "qddd", "qref", "qmeas"] {
-        for j in 1..=7 {
-            header += &format!(",{name}{j}");
-        }
-    }
-    header +=
-        ",x,y,z,ex,ey,ez,error,error_interp,error_comp,path_distance,s,rate,point,offset_index,offset_m,clamped,held,violation\n";
-    w.write_all(header.as_bytes()).map_err(io_err(path))?;
+    let columns = csv_columns();
+    let kinds: Vec<ColumnKind> = columns.iter().map(|(_, k)| *k).collect();
+    let header: Vec<&str> = columns.iter().map(|(n, _)| n.as_str()).collect();
+    w.write_all((header.join(",") + "\n").as_bytes())
+        .map_err(io_err(path))?;
+    let mut values = Vec::with_capacity(CSV_COLUMNS);
+    let mut line = String::new();
     for (c, e) in run.log.iter().zip(errors) {
-        let mut line = format!("{:.3}", c.t_s);
-        for arr in [&c.q, &c.qd, &c.qdd, &c.qddd, &c.q_ref, &c.q_measured] {
-            for v in arr.iter() {
-                line += &format!(",{v:.9e}");
+        values.clear();
+        csv_row(c, e, &mut values);
+        line.clear();
+        for (i, (v, kind)) in values.iter().zip(&kinds).enumerate() {
+            if i > 0 {
+                line.push(',');
             }
+            use std::fmt::Write as _;
+            let _ = match kind {
+                ColumnKind::Time => write!(line, "{v:.3}"),
+                ColumnKind::Value => write!(line, "{v:.9e}"),
+                ColumnKind::Error => write!(line, "{v:.6e}"),
+                ColumnKind::Integer => write!(line, "{}", *v as i64),
+            };
         }
-        for v in e.actual_m.iter().chain(e.expected_m.iter()) {
-            line += &format!(",{v:.9e}");
-        }
-        line += &format!(
-            ",{:.6e},{:.6e},{:.6e},{:.6e},{:.9e},{:.9e},{},{},{:.9e},{},{},{}\n",
-            e.error_m,
-            e.interpolation_m,
-            e.compensation_m,
-            e.path_m,
-            c.s_s,
-            c.rate,
-            c.point,
-            c.offset_index,
-            c.offset_m,
-            u8::from(c.clamped),
-            u8::from(c.held),
-            u8::from(c.violation)
-        );
+        line.push('\n');
         w.write_all(line.as_bytes()).map_err(io_err(path))?;
     }
     w.flush().map_err(io_err(path))
+}
+
+/// How a column of `sim.csv` is written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ColumnKind {
+    /// Seconds, to the millisecond.
+    Time,
+    /// A measured or commanded value, 10 significant digits.
+    Value,
+    /// A distance from the path, 7 significant digits.
+    Error,
+    /// An index or a 0/1 flag.
+    Integer,
+}
+
+/// Columns of `sim.csv` (and of the Python package's `Run.table`).
+pub const CSV_COLUMNS: usize = 61;
+
+/// The names and kinds of the columns of `sim.csv`, in order.
+pub fn csv_columns() -> Vec<(String, ColumnKind)> {
+    let mut out = vec![("t".to_string(), ColumnKind::Time)];
+    for name in ["q", "qd", "qdd", "qddd", "qref", "qmeas"] {
+        for j in 1..=7 {
+            out.push((format!("{name}{j}"), ColumnKind::Value));
+        }
+    }
+    for name in ["x", "y", "z", "ex", "ey", "ez"] {
+        out.push((name.into(), ColumnKind::Value));
+    }
+    for name in ["error", "error_interp", "error_comp", "path_distance"] {
+        out.push((name.into(), ColumnKind::Error));
+    }
+    for name in ["s", "rate"] {
+        out.push((name.into(), ColumnKind::Value));
+    }
+    for name in ["point", "offset_index"] {
+        out.push((name.into(), ColumnKind::Integer));
+    }
+    out.push(("offset_m".into(), ColumnKind::Value));
+    for name in ["clamped", "held", "violation"] {
+        out.push((name.into(), ColumnKind::Integer));
+    }
+    out
+}
+
+/// Appends one cycle's row of `sim.csv` ([`CSV_COLUMNS`] values, unrounded) to `out`.
+pub fn csv_row(c: &CycleLog, e: &CycleError, out: &mut Vec<f64>) {
+    out.push(c.t_s);
+    for arr in [&c.q, &c.qd, &c.qdd, &c.qddd, &c.q_ref, &c.q_measured] {
+        out.extend_from_slice(arr);
+    }
+    out.extend(e.actual_m.iter().chain(e.expected_m.iter()));
+    out.extend([
+        e.error_m,
+        e.interpolation_m,
+        e.compensation_m,
+        e.path_m,
+        c.s_s,
+        c.rate,
+        f64::from(c.point),
+        f64::from(c.offset_index),
+        c.offset_m,
+        f64::from(u8::from(c.clamped)),
+        f64::from(u8::from(c.held)),
+        f64::from(u8::from(c.violation)),
+    ]);
 }
 
 /// Every `step`-th index so that a series has at most `max` points.

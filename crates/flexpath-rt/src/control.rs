@@ -15,6 +15,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
+use flexpath_core::plan::Plan;
 use flexpath_core::robot::JointLimits;
 use flexpath_core::Joints;
 
@@ -259,9 +260,297 @@ pub const START_HOLD_CYCLES: u32 = 5;
 /// Cycles reserved in the log for braking to rest.
 const BRAKE_RESERVE: u64 = 3000;
 
+/// The 1 kHz loop's state between cycles: [`run`] drives it against a [`RobotIo`], and it can
+/// be driven one cycle at a time by code that talks to its own robot or simulator (the
+/// Python package's executor does). Built once; a cycle allocates nothing.
+#[derive(Debug, Clone)]
+pub struct Cycler {
+    limits: JointLimits,
+    monitor: CommandMonitor,
+    settle_cycles: u64,
+    timeout_cycles: u64,
+    stop_at_cycle: Option<u64>,
+    violation_cycles: u64,
+    cycle: u64,
+    after_end: u64,
+    /// Some(reason) once a stop has been requested (along the path or braking every joint).
+    stopping: Option<StopReason>,
+    mode: StopMode,
+    stopping_cycles: u64,
+    braking_from_s: Option<f64>,
+    brake_cmd: Command,
+    /// Takes over if the compensator faults (built here, before the loop: nothing is allocated
+    /// per cycle).
+    fallback: PaperCompensator,
+    fallback_active: bool,
+    /// The clearance guard, its last command and that command's margin.
+    guard: Option<std::sync::Arc<flexpath_core::collision::Checker>>,
+    guard_prev: Option<(Joints, f64)>,
+}
+
+/// What one cycle of a [`Cycler`] commanded.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleOutput {
+    /// The cycle as [`run`] logs it (the command is `log.q`).
+    pub log: CycleLog,
+    /// The motion is at rest for good: the last command (the robot may end the motion).
+    pub done: bool,
+}
+
+impl Cycler {
+    /// The loop's state before the first cycle, with the stream at the compensator's current
+    /// position.
+    pub fn new(limits: &JointLimits, compensator: &dyn Compensator, options: &RunOptions) -> Self {
+        let q0 = compensator.current().q;
+        Self {
+            limits: *limits,
+            monitor: CommandMonitor::new(*limits, q0),
+            settle_cycles: (options.max_settle_s / CYCLE_S) as u64,
+            timeout_cycles: (options.offset_timeout_s / CYCLE_S).ceil() as u64,
+            stop_at_cycle: options
+                .stop_at_s
+                .filter(|t| t.is_finite())
+                .map(|t| (t.max(0.0) / CYCLE_S).round() as u64),
+            violation_cycles: 0,
+            cycle: 0,
+            after_end: 0,
+            stopping: None,
+            mode: StopMode::End,
+            stopping_cycles: 0,
+            braking_from_s: None,
+            brake_cmd: Command::default(),
+            fallback: PaperCompensator::new(limits, q0).tracking(TRACKING_HORIZON_S),
+            fallback_active: false,
+            guard: options.guard.clone(),
+            guard_prev: None,
+        }
+    }
+
+    /// Starts the command stream at rest at `q_commanded` (where the robot's stream stands:
+    /// a robot holding still between motions may have moved its `q_d` a little since the
+    /// compensator was made).
+    pub fn begin(&mut self, compensator: &mut dyn Compensator, q_commanded: Joints) {
+        compensator.reset_at_rest(q_commanded);
+        self.monitor = CommandMonitor::new(self.limits, q_commanded);
+    }
+
+    /// The last commanded position, rad.
+    pub fn last_q(&self) -> Joints {
+        self.monitor.last().q
+    }
+
+    /// Cycles run so far.
+    pub fn cycles(&self) -> u64 {
+        self.cycle
+    }
+
+    /// How the motion is coming (or came) to rest.
+    pub fn stop_mode(&self) -> StopMode {
+        self.mode
+    }
+
+    /// Cycles reserved for a run's log: the path, settling and braking.
+    pub fn log_capacity<P: std::ops::Deref<Target = Plan>>(&self, exec: &Executor<P>) -> usize {
+        (exec.path_cycles() + 2 * self.settle_cycles + BRAKE_RESERVE) as usize
+    }
+
+    /// One 1 ms cycle: takes the newest offset from `offsets`, steps the executor and the
+    /// compensator (or the fallback, or the brake), checks the clearance and the command stream
+    /// and returns the command. `stop` raised requests a stop along the path; `q_measured` is
+    /// only logged. Never allocates.
+    pub fn cycle<P: std::ops::Deref<Target = Plan>>(
+        &mut self,
+        exec: &mut Executor<P>,
+        compensator: &mut dyn Compensator,
+        offsets: &mut dyn OffsetSource,
+        stop: &AtomicBool,
+        q_measured: Joints,
+    ) -> CycleOutput {
+        let limits = &self.limits;
+        let t = Instant::now();
+        let cycle = self.cycle;
+        let offset = offsets.poll(exec.point(), cycle);
+        if self.stopping.is_none() {
+            let asked = stop.load(Ordering::Relaxed) || self.stop_at_cycle == Some(cycle);
+            if asked {
+                self.stopping = Some(StopReason::Interrupted);
+            } else if let Some(s) = offsets.silent_cycles(cycle) {
+                if s > self.timeout_cycles {
+                    self.stopping = Some(StopReason::OffsetsLost {
+                        silent_s: s as f64 * CYCLE_S,
+                    });
+                }
+            }
+            if self.stopping.is_some() {
+                // Along the path: the path rate decelerates to rest (or the end ramp, already
+                // under way, finishes), the offset is held.
+                exec.request_stop();
+                self.mode = StopMode::Path;
+                self.braking_from_s = Some(cycle as f64 * CYCLE_S);
+            }
+        }
+        let tick = exec.step(if self.stopping.is_some() {
+            Offset::Missing
+        } else {
+            offset
+        });
+        let cmd = if self.mode == StopMode::Joints {
+            self.brake_cmd = brake(&self.brake_cmd, limits);
+            self.brake_cmd
+        } else {
+            let active: &mut dyn Compensator = if self.fallback_active {
+                &mut self.fallback
+            } else {
+                &mut *compensator
+            };
+            match active.update(&tick) {
+                Ok(c) => c,
+                Err(e) if !self.fallback_active => {
+                    // The compensator faulted: the paper compensator (which cannot fault)
+                    // takes over from the stream as the robot sees it, and the path rate
+                    // comes to rest along the path.
+                    self.stopping.get_or_insert(StopReason::Compensator(e));
+                    self.braking_from_s.get_or_insert(cycle as f64 * CYCLE_S);
+                    exec.request_stop();
+                    self.mode = StopMode::Path;
+                    self.fallback.take_over(&stream_state(&self.monitor));
+                    self.fallback_active = true;
+                    match self.fallback.update(&tick) {
+                        Ok(c) => c,
+                        Err(_) => {
+                            self.mode = StopMode::Joints;
+                            self.brake_cmd = brake(&stream_state(&self.monitor), limits);
+                            self.brake_cmd
+                        }
+                    }
+                }
+                Err(e) => {
+                    // Without a compensator the path cannot be followed: brake every joint.
+                    self.stopping.get_or_insert(StopReason::Compensator(e));
+                    self.mode = StopMode::Joints;
+                    self.braking_from_s.get_or_insert(cycle as f64 * CYCLE_S);
+                    self.brake_cmd = brake(&stream_state(&self.monitor), limits);
+                    self.brake_cmd
+                }
+            }
+        };
+        if let (Some(g), None) = (&self.guard, &self.stopping) {
+            // The command and the straight motion to it from the last one: certified with the
+            // bound of COLLISION.md section 5 (the robot interpolates between commands; at
+            // most 1 ms of joint travel).
+            let margin = g.margin(&g.record(&cmd.q));
+            let certified = match self.guard_prev {
+                Some((pq, pm)) => g.segment_margin(&pq, pm, &cmd.q, margin),
+                None => margin,
+            };
+            self.guard_prev = Some((cmd.q, margin));
+            if certified < 0.0 {
+                self.stopping = Some(StopReason::Clearance {
+                    at_s: cycle as f64 * CYCLE_S,
+                    margin_m: certified,
+                });
+                exec.request_stop();
+                if self.mode != StopMode::Joints {
+                    self.mode = StopMode::Path;
+                }
+                self.braking_from_s = Some(cycle as f64 * CYCLE_S);
+            }
+        }
+        let d = self.monitor.push(&cmd.q);
+        let compute_ns = t.elapsed().as_nanos().min(u128::from(u32::MAX)) as u32;
+        self.cycle += 1;
+        self.violation_cycles += u64::from(d.any_violation());
+        let log = CycleLog {
+            t_s: self.cycle as f64 * CYCLE_S,
+            q: cmd.q,
+            q_measured,
+            qd: d.qd,
+            qdd: d.qdd,
+            qddd: d.qddd,
+            q_ref: tick.q_ref,
+            s_s: tick.s_s,
+            rate: tick.rate,
+            point: tick.point,
+            offset_index: tick.offset_index,
+            offset_m: tick.offset_m,
+            clamped: tick.clamped,
+            held: tick.held,
+            violation: d.any_violation(),
+            compute_ns,
+        };
+        let stream_rest =
+            d.qd.iter().all(|v| v.abs() < 1e-6) && d.qdd.iter().all(|v| v.abs() < 1e-3);
+        if self.mode == StopMode::Joints {
+            let done = stream_rest && self.brake_cmd.qd.iter().all(|v| v.abs() < 1e-9);
+            return CycleOutput { log, done };
+        }
+        let active_rest = if self.fallback_active {
+            self.fallback.at_rest(&tick.target)
+        } else {
+            compensator.at_rest(&tick.target)
+        };
+        if tick.at_rest() && active_rest && stream_rest {
+            return CycleOutput { log, done: true };
+        }
+        // Bounded waits: after the end, or after a stop request, the motion must come to rest
+        // in time; otherwise every joint is braked.
+        let waited = if self.stopping.is_some() {
+            self.stopping_cycles += 1;
+            self.stopping_cycles
+        } else if tick.finished {
+            self.after_end += 1;
+            self.after_end
+        } else {
+            0
+        };
+        if waited > self.settle_cycles {
+            if self.stopping.is_none() {
+                self.stopping = Some(StopReason::NotSettled);
+            }
+            self.mode = StopMode::Joints;
+            self.brake_cmd = stream_state(&self.monitor);
+        }
+        CycleOutput { log, done: false }
+    }
+
+    /// Why the motion ended, once a cycle returned `done`.
+    pub fn finish_reason(&mut self) -> StopReason {
+        self.stopping.take().unwrap_or(StopReason::Finished)
+    }
+
+    /// The robot faulted: the run ends at once with `message`.
+    pub fn robot_fault(&mut self, message: String) -> StopReason {
+        self.mode = StopMode::Robot;
+        StopReason::Robot(message)
+    }
+
+    /// The run's outcome after it ended with `stop`.
+    pub fn outcome<P: std::ops::Deref<Target = Plan>>(
+        &self,
+        exec: &Executor<P>,
+        log: Vec<CycleLog>,
+        stop: StopReason,
+        lost_cycles: u64,
+    ) -> RunOutcome {
+        RunOutcome {
+            log,
+            stop,
+            clamps: exec.clamp_count(),
+            holds: exec.hold_count(),
+            violation_cycles: self.violation_cycles,
+            manifold_fallbacks: exec.manifold_fallbacks(),
+            node_deviation_max_rad: exec.node_deviation_max_rad(),
+            braking_from_s: self.braking_from_s,
+            stop_mode: self.mode,
+            at_rest_s: self.cycle as f64 * CYCLE_S,
+            lost_cycles,
+        }
+    }
+}
+
 /// Runs the plan behind `exec` on `robot`; see the module documentation.
 pub fn run<R: RobotIo>(
-    exec: &mut Executor<'_>,
+    exec: &mut Executor<&Plan>,
     limits: &JointLimits,
     compensator: &mut dyn Compensator,
     robot: &mut R,
@@ -271,231 +560,48 @@ pub fn run<R: RobotIo>(
 ) -> RunOutcome {
     // The stream continues from the compensator's state (on a robot: its last commanded
     // position, which can differ a little from the plan's start).
-    let mut monitor = CommandMonitor::new(*limits, compensator.current().q);
-    let settle_cycles = (options.max_settle_s / CYCLE_S) as u64;
-    let timeout_cycles = (options.offset_timeout_s / CYCLE_S).ceil() as u64;
-    let stop_at_cycle = options
-        .stop_at_s
-        .filter(|t| t.is_finite())
-        .map(|t| (t.max(0.0) / CYCLE_S).round() as u64);
-    let mut log =
-        Vec::with_capacity((exec.path_cycles() + 2 * settle_cycles + BRAKE_RESERVE) as usize);
-    let mut violation_cycles = 0u64;
-    let mut cycle = 0u64;
-    let mut after_end = 0u64;
-    // Some(reason) once a stop has been requested (along the path or braking every joint).
-    let mut stopping: Option<StopReason> = None;
-    let mut mode = StopMode::End;
-    let mut stopping_cycles = 0u64;
-    let mut braking_from_s = None;
-    let mut brake_cmd = Command::default();
+    let mut cycler = Cycler::new(limits, compensator, options);
+    let mut log = Vec::with_capacity(cycler.log_capacity(exec));
     let mut lost_cycles = 0u64;
     let mut hold = START_HOLD_CYCLES;
-    // Takes over if the compensator faults (built here, before the loop: nothing is allocated
-    // per cycle).
-    let mut fallback =
-        PaperCompensator::new(limits, compensator.current().q).tracking(TRACKING_HORIZON_S);
-    let mut fallback_active = false;
-    // The clearance guard's last command and its margin.
-    let mut guard_prev: Option<(Joints, f64)> = None;
-    let outcome_stop: StopReason = 'run: loop {
+    let stop_reason: StopReason = 'run: loop {
         let state = match robot.read() {
             Ok(s) => s,
-            Err(e) => {
-                mode = StopMode::Robot;
-                break 'run StopReason::Robot(e.to_string());
-            }
+            Err(e) => break 'run cycler.robot_fault(e.to_string()),
         };
         if hold > 0 {
-            // Continue exactly from where the robot's stream stands (a robot holding still
-            // between motions may have moved its q_d a little since the compensator was made),
-            // and answer the motion's first states with that position itself: a motion starts
-            // at rest where the robot is (the robot takes its first command as the start).
+            // Answer the motion's first states with the position the robot's stream stands
+            // at: a motion starts at rest where the robot is (the robot takes its first
+            // command as the start).
             if hold == START_HOLD_CYCLES {
-                compensator.reset_at_rest(state.q_commanded);
-                monitor = CommandMonitor::new(*limits, state.q_commanded);
+                cycler.begin(compensator, state.q_commanded);
             }
             hold -= 1;
-            let q = monitor.last().q;
-            if let Err(e) = robot.write(&q, false) {
-                mode = StopMode::Robot;
-                break 'run StopReason::Robot(e.to_string());
+            if let Err(e) = robot.write(&cycler.last_q(), false) {
+                break 'run cycler.robot_fault(e.to_string());
             }
             continue;
         }
         let mut done = false;
         lost_cycles += u64::from(state.period_cycles.max(1) - 1);
-        let mut last_q = monitor.last().q;
+        let mut last_q = cycler.last_q();
         for _ in 0..state.period_cycles.max(1) {
-            let t = Instant::now();
-            let offset = offsets.poll(exec.point(), cycle);
-            if stopping.is_none() {
-                let asked = stop.load(Ordering::Relaxed) || stop_at_cycle == Some(cycle);
-                if asked {
-                    stopping = Some(StopReason::Interrupted);
-                } else if let Some(s) = offsets.silent_cycles(cycle) {
-                    if s > timeout_cycles {
-                        stopping = Some(StopReason::OffsetsLost {
-                            silent_s: s as f64 * CYCLE_S,
-                        });
-                    }
-                }
-                if stopping.is_some() {
-                    // Along the path: the path rate decelerates to rest (or the end ramp,
-                    // already under way, finishes), the offset is held.
-                    exec.request_stop();
-                    mode = StopMode::Path;
-                    braking_from_s = Some(cycle as f64 * CYCLE_S);
-                }
-            }
-            let tick = exec.step(if stopping.is_some() {
-                Offset::Missing
-            } else {
-                offset
-            });
-            let cmd = if mode == StopMode::Joints {
-                brake_cmd = brake(&brake_cmd, limits);
-                brake_cmd
-            } else {
-                let active: &mut dyn Compensator = if fallback_active {
-                    &mut fallback
-                } else {
-                    &mut *compensator
-                };
-                match active.update(&tick) {
-                    Ok(c) => c,
-                    Err(e) if !fallback_active => {
-                        // The compensator faulted: the paper compensator (which cannot fault)
-                        // takes over from the stream as the robot sees it, and the path rate
-                        // comes to rest along the path.
-                        stopping.get_or_insert(StopReason::Compensator(e));
-                        braking_from_s.get_or_insert(cycle as f64 * CYCLE_S);
-                        exec.request_stop();
-                        mode = StopMode::Path;
-                        fallback.take_over(&stream_state(&monitor));
-                        fallback_active = true;
-                        match fallback.update(&tick) {
-                            Ok(c) => c,
-                            Err(_) => {
-                                mode = StopMode::Joints;
-                                brake_cmd = brake(&stream_state(&monitor), limits);
-                                brake_cmd
-                            }
-                        }
-                    }
-                    Err(e) => {
-                        // Without a compensator the path cannot be followed: brake every joint.
-                        stopping.get_or_insert(StopReason::Compensator(e));
-                        mode = StopMode::Joints;
-                        braking_from_s.get_or_insert(cycle as f64 * CYCLE_S);
-                        brake_cmd = brake(&stream_state(&monitor), limits);
-                        brake_cmd
-                    }
-                }
-            };
-            if let (Some(g), None) = (&options.guard, &stopping) {
-                // The command and the straight motion to it from the last one: certified
-                // with the bound of COLLISION.md section 5 (the robot interpolates between
-                // commands; at most 1 ms of joint travel).
-                let margin = g.margin(&g.record(&cmd.q));
-                let certified = match guard_prev {
-                    Some((pq, pm)) => g.segment_margin(&pq, pm, &cmd.q, margin),
-                    None => margin,
-                };
-                guard_prev = Some((cmd.q, margin));
-                if certified < 0.0 {
-                    stopping = Some(StopReason::Clearance {
-                        at_s: cycle as f64 * CYCLE_S,
-                        margin_m: certified,
-                    });
-                    exec.request_stop();
-                    if mode != StopMode::Joints {
-                        mode = StopMode::Path;
-                    }
-                    braking_from_s = Some(cycle as f64 * CYCLE_S);
-                }
-            }
-            let d = monitor.push(&cmd.q);
-            let compute_ns = t.elapsed().as_nanos().min(u128::from(u32::MAX)) as u32;
-            cycle += 1;
-            violation_cycles += u64::from(d.any_violation());
+            let out = cycler.cycle(exec, compensator, offsets, stop, state.q_measured);
             if log.len() < log.capacity() {
-                log.push(CycleLog {
-                    t_s: cycle as f64 * CYCLE_S,
-                    q: cmd.q,
-                    q_measured: state.q_measured,
-                    qd: d.qd,
-                    qdd: d.qdd,
-                    qddd: d.qddd,
-                    q_ref: tick.q_ref,
-                    s_s: tick.s_s,
-                    rate: tick.rate,
-                    point: tick.point,
-                    offset_index: tick.offset_index,
-                    offset_m: tick.offset_m,
-                    clamped: tick.clamped,
-                    held: tick.held,
-                    violation: d.any_violation(),
-                    compute_ns,
-                });
+                log.push(out.log);
             }
-            last_q = cmd.q;
-            let stream_rest =
-                d.qd.iter().all(|v| v.abs() < 1e-6) && d.qdd.iter().all(|v| v.abs() < 1e-3);
-            if mode == StopMode::Joints {
-                if stream_rest && brake_cmd.qd.iter().all(|v| v.abs() < 1e-9) {
-                    done = true;
-                    break;
-                }
-                continue;
-            }
-            let active_rest = if fallback_active {
-                fallback.at_rest(&tick.target)
-            } else {
-                compensator.at_rest(&tick.target)
-            };
-            if tick.at_rest() && active_rest && stream_rest {
+            last_q = out.log.q;
+            if out.done {
                 done = true;
                 break;
             }
-            // Bounded waits: after the end, or after a stop request, the motion must come to
-            // rest in time; otherwise every joint is braked.
-            let waited = if stopping.is_some() {
-                stopping_cycles += 1;
-                stopping_cycles
-            } else if tick.finished {
-                after_end += 1;
-                after_end
-            } else {
-                0
-            };
-            if waited > settle_cycles {
-                if stopping.is_none() {
-                    stopping = Some(StopReason::NotSettled);
-                }
-                mode = StopMode::Joints;
-                brake_cmd = stream_state(&monitor);
-            }
         }
         if let Err(e) = robot.write(&last_q, done) {
-            mode = StopMode::Robot;
-            break 'run StopReason::Robot(e.to_string());
+            break 'run cycler.robot_fault(e.to_string());
         }
         if done {
-            break 'run stopping.take().unwrap_or(StopReason::Finished);
+            break 'run cycler.finish_reason();
         }
     };
-    RunOutcome {
-        log,
-        stop: outcome_stop,
-        clamps: exec.clamp_count(),
-        holds: exec.hold_count(),
-        violation_cycles,
-        manifold_fallbacks: exec.manifold_fallbacks(),
-        node_deviation_max_rad: exec.node_deviation_max_rad(),
-        braking_from_s,
-        stop_mode: mode,
-        at_rest_s: cycle as f64 * CYCLE_S,
-        lost_cycles,
-    }
+    cycler.outcome(exec, log, stop_reason, lost_cycles)
 }

@@ -177,10 +177,11 @@ impl Default for TimingOptions {
     }
 }
 
-/// Executes a plan: build once, call [`Executor::step`] every 1 ms.
+/// Executes a plan: build once, call [`Executor::step`] every 1 ms. `P` holds the plan: a
+/// `&Plan`, or an `Arc<Plan>` for an executor that owns its share of it.
 #[derive(Debug, Clone)]
-pub struct Executor<'p> {
-    plan: &'p Plan,
+pub struct Executor<P> {
+    plan: P,
     manifold: Option<ManifoldState>,
     timing: PathTiming,
     /// Node at the start of the current segment.
@@ -308,13 +309,13 @@ fn rate_limits(
     }
 }
 
-impl<'p> Executor<'p> {
+impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
     /// Prepares the execution of `plan` from its start node (joint interpolation).
     ///
     /// # Errors
     /// [`Error::Interval`] if the sampling interval is not a whole number of cycles,
     /// [`Error::EmptyPlan`], [`Error::Robot`] if the plan's robot description is unusable.
-    pub fn new(plan: &'p Plan) -> Result<Self, Error> {
+    pub fn new(plan: P) -> Result<Self, Error> {
         Self::with_options(plan, Interpolation::Joint, &TimingOptions::default())
     }
 
@@ -324,7 +325,7 @@ impl<'p> Executor<'p> {
     /// As [`Executor::new`]; [`Error::Robot`] also if the IK cannot handle the plan's robot
     /// (manifold interpolation).
     pub fn with_options(
-        plan: &'p Plan,
+        plan: P,
         interpolation: Interpolation,
         timing: &TimingOptions,
     ) -> Result<Self, Error> {
@@ -338,32 +339,34 @@ impl<'p> Executor<'p> {
             return Err(Error::EmptyPlan);
         }
         let model = RobotModel::new(plan.robot.clone()).map_err(|_| Error::Robot)?;
-        let g = &plan.grid;
+        let grid = plan.grid.clone();
+        let g = &grid;
         let n = plan.n();
         let o = timing;
         let window = ((o.ramp_max_s.max(0.0) / g.dt_s).ceil() as usize + 1).min(n);
         // The start ramp for the chain the arm starts on (offset 0): the offsets revealed
         // during the ramp move along the normal at a path-rate-scaled speed too.
         let up = rate_limits(
-            &chain_speeds(plan, plan.start, 0, window),
+            &chain_speeds(&plan, plan.start, 0, window),
             model.limits(),
             o.ramp_limit_use,
             o.ramp_max_s,
         );
         // The end ramp for every node near the end (refined for the chain followed just before
         // it begins), stops for every node of the plan.
-        let (near_end, everywhere) = joint_speeds(plan, n - window);
+        let (near_end, everywhere) = joint_speeds(&plan, n - window);
         let down = rate_limits(&near_end, model.limits(), o.ramp_limit_use, o.ramp_max_s);
         let stop = rate_limits(&everywhere, model.limits(), o.stop_limit_use, o.stop_max_s);
         let duration = plan.path[n].t_s - plan.path[0].t_s;
         let q0 = plan.nodes[plan.start as usize].q;
+        let (start, shape) = (plan.start, PathSegment::new(&plan.path, 0));
         let mut e = Self {
             plan,
             manifold: None,
             timing: PathTiming::new(duration, up, down, stop),
-            from: plan.start,
-            to: plan.start,
-            shape: PathSegment::new(&plan.path, 0),
+            from: start,
+            to: start,
+            shape,
             started: false,
             model_limits: *model.limits(),
             timing_options: *timing,
@@ -406,7 +409,7 @@ impl<'p> Executor<'p> {
     ///
     /// # Errors
     /// As [`Executor::with_options`].
-    pub fn with_interpolation(plan: &'p Plan, interpolation: Interpolation) -> Result<Self, Error> {
+    pub fn with_interpolation(plan: P, interpolation: Interpolation) -> Result<Self, Error> {
         Self::with_options(plan, interpolation, &TimingOptions::default())
     }
 
@@ -688,7 +691,6 @@ impl<'p> Executor<'p> {
     /// Advances one cycle. `offset` is consumed when a segment begins (when the path time
     /// passes a sampling point) and ignored otherwise. Never allocates, never panics.
     pub fn step(&mut self, offset: Offset) -> Tick {
-        let nodes = &self.plan.nodes;
         let n = self.plan.n();
         let dt = self.plan.grid.dt_s;
         let (mut new_segment, mut clamped, mut held) = (false, false, false);
@@ -707,7 +709,7 @@ impl<'p> Executor<'p> {
         let s_steps = s / dt;
         // Pass the sampling points the path time has reached.
         while !self.finished {
-            let seg = nodes[self.from as usize].i as usize;
+            let seg = self.plan.nodes[self.from as usize].i as usize;
             let at_end = self.timing.phase() == Phase::Done;
             if s_steps < (seg + 1) as f64 - 1e-9 && !(at_end && seg + 1 >= n) {
                 break;
@@ -727,13 +729,16 @@ impl<'p> Executor<'p> {
             // being followed, which is never longer, so it begins no earlier. (Here, after
             // this cycle's advance, so that `point` can foresee the next one.)
             self.end_refined = true;
-            let to = &nodes[self.to as usize];
+            let to = self.plan.nodes[self.to as usize];
             let o = &self.timing_options;
-            let v = chain_speeds(self.plan, self.to, to.k, n.saturating_sub(to.i as usize));
+            let v = chain_speeds(&self.plan, self.to, to.k, n.saturating_sub(to.i as usize));
             let limits = rate_limits(&v, &self.model_limits, o.ramp_limit_use, o.ramp_max_s);
             self.timing.refine_end(limits);
         }
-        let (a, b) = (nodes[self.from as usize], nodes[self.to as usize]);
+        let (a, b) = (
+            self.plan.nodes[self.from as usize],
+            self.plan.nodes[self.to as usize],
+        );
         let seg = a.i as usize;
         let u = if self.finished {
             1.0

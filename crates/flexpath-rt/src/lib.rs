@@ -17,6 +17,8 @@
 //! - [`udp`]: live offsets over UDP (a documented 32-byte datagram), received without
 //!   blocking or allocating.
 //! - [`sim`]: the loop against a simulated robot that follows the commanded positions.
+//! - [`setup`]: a run's compensator, ramps and offsets from plain values (shared by the
+//!   command-line tool and the Python package).
 //!
 //! After construction, the executor, the paper compensator and the monitor allocate nothing
 //! and cannot panic on any input (`tests/no_alloc.rs`); the `ruckig` crate's Rust wrapper
@@ -28,6 +30,7 @@ pub mod control;
 pub mod executor;
 pub mod monitor;
 pub mod offsets;
+pub mod setup;
 pub mod sim;
 pub mod timing;
 pub mod udp;

@@ -374,6 +374,10 @@ pub(super) fn backward(
         store_time += t_store.elapsed().as_secs_f64();
         std::mem::swap(&mut cur, &mut next);
         progress.advance((n - i + 1) as u64);
+        if progress.cancelled() {
+            progress.finish();
+            return Err(PlanError::Cancelled);
+        }
     }
     progress.finish();
     // After the last swap, `next` holds layer 0.

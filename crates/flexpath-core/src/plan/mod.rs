@@ -211,6 +211,42 @@ pub struct CollisionSetup {
 }
 
 impl CollisionSetup {
+    /// What the planning options ask of `robot`: `scene`, and self-collision if
+    /// `self_collision` and the robot has collision geometry; `None` when nothing is checked.
+    ///
+    /// # Errors
+    /// [`PlanError::InvalidSpec`] for a scene with a robot without collision geometry.
+    pub fn for_robot(
+        robot: &RobotModel,
+        scene: Option<Scene>,
+        clearance_m: f64,
+        self_collision: bool,
+        tube_rad: f64,
+    ) -> Result<Option<Self>, PlanError> {
+        let self_collision = self_collision && robot.spec().geometry.is_some();
+        if scene.is_none() && !self_collision {
+            return Ok(None);
+        }
+        if robot.spec().geometry.is_none() {
+            return Err(PlanError::InvalidSpec {
+                field: "scene",
+                reason: format!(
+                    "a scene needs the robot's collision geometry, but robot `{}` has none (add a [geometry] table with capsules to its robot file; `flexpath robot` prints the built-in one)",
+                    robot.name()
+                ),
+            });
+        }
+        Ok(Some(Self {
+            scene,
+            options: CollisionOptions {
+                clearance_m,
+                self_collision,
+                tube_rad,
+                ..CollisionOptions::default()
+            },
+        }))
+    }
+
     /// The checker for `model`.
     ///
     /// # Errors
@@ -487,6 +523,9 @@ pub enum PlanError {
     /// `start_q` is not a valid configuration.
     #[error("start_q: {0}")]
     StartQ(String),
+    /// [`Progress::cancelled`] asked planning to stop.
+    #[error("planning was interrupted")]
+    Cancelled,
     /// A bug: an invariant of the dynamic program did not hold.
     #[error("internal planner error (please report): {0}")]
     Internal(String),
@@ -576,6 +615,11 @@ pub trait Progress {
     fn advance(&mut self, done: u64);
     /// The current stage has ended.
     fn finish(&mut self);
+    /// Planning should stop ([`PlanError::Cancelled`]): asked after every sampling point (a
+    /// Ctrl-C handler's flag, say). Never, by default.
+    fn cancelled(&self) -> bool {
+        false
+    }
 }
 
 /// A [`Progress`] that ignores everything.
@@ -626,6 +670,78 @@ pub struct PlanStats {
     /// at most this many samples away (q7: joint 7's velocity step; psi: a bound from the
     /// shoulder's velocity steps and the motion of the wrist point, per offset change).
     pub param_window: u64,
+}
+
+impl PlanStats {
+    /// Total planning time over the IK evaluation's (NaN when no IK was timed).
+    pub fn ik_ratio(&self) -> f64 {
+        if self.ik_s > 0.0 {
+            self.total_s / self.ik_s
+        } else {
+            f64::NAN
+        }
+    }
+}
+
+/// What a plan is, in a few numbers (`flexpath plan --json` and the Python package's
+/// `Plan.summary`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlanSummary {
+    /// The robot's name.
+    pub robot: String,
+    /// Sampling points, `n + 1`.
+    pub path_points: usize,
+    /// Sampling interval, seconds.
+    pub dt_s: f64,
+    /// The redundancy parameter: `"q7"` or `"psi"`.
+    pub param: &'static str,
+    /// Parameter samples.
+    pub param_samples: usize,
+    /// Offset steps `o` on each side of 0.
+    pub offset_steps: usize,
+    /// One offset step, millimetres.
+    pub offset_step_mm: f64,
+    /// `"all"` or `"single LABEL"`.
+    pub branches: String,
+    /// The successor rule.
+    pub policy: PolicyRule,
+    /// The guaranteed step.
+    pub d: i32,
+    /// The largest `L` of any start node.
+    pub d_max: i32,
+    /// `d` in millimetres per sampling step.
+    pub d_mm_per_step: f64,
+    /// `d` in millimetres per second.
+    pub d_mm_per_s: f64,
+    /// `d = 2o`: any jump across the whole range.
+    pub saturated: bool,
+}
+
+impl Plan {
+    /// The plan in a few numbers.
+    pub fn summary(&self) -> PlanSummary {
+        let g = &self.grid;
+        let step_mm = (g.offset_max_m - g.offset_min_m) / (2.0 * g.offset_steps as f64) * 1e3;
+        PlanSummary {
+            robot: self.robot.name.clone(),
+            path_points: self.path.len(),
+            dt_s: g.dt_s,
+            param: self.parameter().name,
+            param_samples: g.param_samples,
+            offset_steps: g.offset_steps,
+            offset_step_mm: step_mm,
+            branches: match g.branches {
+                Branches::All => "all".into(),
+                Branches::Single(b) => format!("single {b}"),
+            },
+            policy: self.policy,
+            d: self.d,
+            d_max: self.d_max,
+            d_mm_per_step: f64::from(self.d) * step_mm,
+            d_mm_per_s: f64::from(self.d) * step_mm / g.dt_s,
+            saturated: self.d == 2 * g.offset_steps as i32,
+        }
+    }
 }
 
 /// Plans `path` for `model`: the largest guaranteed step `d` and its policy.
@@ -752,6 +868,10 @@ pub fn feasibility_map(
         branch_count.extend(layer.mask.iter().map(|m| m.count_ones() as u8));
         collision_removed.extend(layer.class.iter().map(|c| *c == grid::CellClass::Collision));
         progress.advance((i + 1) as u64);
+        if progress.cancelled() {
+            progress.finish();
+            return Err(PlanError::Cancelled);
+        }
     }
     progress.finish();
     Ok(FeasibilityMap {

@@ -440,6 +440,10 @@ pub(super) fn forward(
         bw.live.q[i] = Vec::new();
         bw.live.rec[i] = Vec::new();
         progress.advance((i + 1) as u64);
+        if progress.cancelled() {
+            progress.finish();
+            return Err(PlanError::Cancelled);
+        }
     }
     progress.finish();
     stats.nodes_kept = nodes.len() as u64;
