@@ -87,17 +87,7 @@ pub(crate) struct IkSolutionOut {
 
 impl From<&IkSolution> for IkSolutionOut {
     fn from(s: &IkSolution) -> Self {
-        let f = s.flags;
-        let flags = [
-            (f.clamped, "clamped"),
-            (f.shoulder_singular, "shoulder_singular"),
-            (f.near_shoulder, "near_shoulder"),
-            (f.near_wrist, "near_wrist"),
-            (f.near_elbow, "near_elbow"),
-        ]
-        .into_iter()
-        .filter_map(|(on, name)| on.then_some(name))
-        .collect();
+        let flags = s.flags.names();
         Self {
             q: s.q,
             branch: s.branch.label(),

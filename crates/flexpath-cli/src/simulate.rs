@@ -5,7 +5,7 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use flexpath_core::plan::Plan;
 use flexpath_core::RobotModel;
-use flexpath_report::run::{analyse, draw_run, summarize, write_csv, RunSummary};
+use flexpath_report::run::{analysed, draw_run, summarize, write_csv, RunSummary};
 use flexpath_rt::compensation::Compensator;
 use flexpath_rt::executor::{Interpolation, Offset};
 use flexpath_rt::setup::{self, CompensatorKind, ExecOptions, OffsetKind};
@@ -109,15 +109,10 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
         &timing_for(&a.exec)?,
         &options,
     )?;
-    let errors = analyse(&plan, model, &run);
+    let (errors, summary) = analysed(model, &plan, &run, comp.name(), &label, checker.as_deref());
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     write_csv(&a.out.join("sim.csv"), &run, &errors)?;
-    let mut summary = summarize(model, &plan, &run, &errors, comp.name(), &label);
-    if let Some(c) = &checker {
-        let q: Vec<[f64; 7]> = run.log.iter().map(|c| c.q).collect();
-        summary.clearance = Some(c.sweep_named(&q));
-    }
     crate::write_summary(&a.out, &summary)?;
     if !a.no_plots {
         let scene = crate::planning::scene_spec_for_run(&plan, &a.scene)?;

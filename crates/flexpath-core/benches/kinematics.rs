@@ -3,7 +3,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use flexpath_core::ik::{FrankaIk, RedundantIk, SrsIk};
-use flexpath_core::kinematics::{fk, jacobian};
+use flexpath_core::kinematics::{fk, fk_batch_row_major, jacobian};
 use flexpath_core::{Joints, RobotModel};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use std::hint::black_box;
@@ -31,6 +31,15 @@ fn kinematics(c: &mut Criterion) {
             i = (i + 1) & 1023;
             black_box(fk(&m, black_box(&qs[i])))
         })
+    });
+    // What the Python package's Robot.fk_batch runs after converting its input: 100 000
+    // configurations into row-major poses.
+    let batch: Vec<f64> = random_configurations(&m, 100_000)
+        .into_iter()
+        .flatten()
+        .collect();
+    c.bench_function("fk_batch_row_major 100k", |b| {
+        b.iter(|| black_box(fk_batch_row_major(&m, black_box(&batch))))
     });
     c.bench_function("fk+jacobian", |b| {
         b.iter(|| {

@@ -68,6 +68,19 @@ pub fn fk_tool(model: &RobotModel, q: &Joints) -> Pose {
     }
 }
 
+/// Flange poses of many configurations: `q` holds 7 joint angles per configuration, one after
+/// the other (a trailing partial row is ignored); the result 16 values per configuration, the
+/// row-major 4x4 pose (what the Python package's `Robot.fk_batch` returns).
+pub fn fk_batch_row_major(model: &RobotModel, q: &[f64]) -> Vec<f64> {
+    let mut out = Vec::with_capacity(q.len() / DOF * 16);
+    for row in q.chunks_exact(DOF) {
+        let mut c = [0.0; DOF];
+        c.copy_from_slice(row);
+        out.extend_from_slice(&crate::pose::pose_to_row_major(&fk(model, &c)));
+    }
+    out
+}
+
 /// Poses of every DH frame and of the flange.
 pub fn fk_frames(model: &RobotModel, q: &Joints) -> Frames {
     let mut r = Matrix3::identity();

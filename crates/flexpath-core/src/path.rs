@@ -306,6 +306,32 @@ impl Path {
         Ok(Self { points })
     }
 
+    /// A path of `points` (a plan's, say): at least two, times finite and increasing, poses
+    /// and normals finite.
+    ///
+    /// # Errors
+    /// [`PathError::TooShort`], or [`PathError::Row`] naming the first bad point.
+    pub fn from_points(points: Vec<PathPoint>) -> Result<Self, PathError> {
+        if points.len() < 2 {
+            return Err(PathError::TooShort(points.len()));
+        }
+        for (r, p) in points.iter().enumerate() {
+            let finite = p.t_s.is_finite()
+                && p.base_from_target
+                    .to_homogeneous()
+                    .iter()
+                    .all(|v| v.is_finite())
+                && p.normal.iter().all(|v| v.is_finite());
+            if !finite {
+                return Err(row_err(r + 1, p.t_s, "a value is not finite"));
+            }
+            if r > 0 && p.t_s <= points[r - 1].t_s {
+                return Err(row_err(r + 1, p.t_s, "time does not increase"));
+            }
+        }
+        Ok(Self { points })
+    }
+
     /// Builds a path from points that are already valid (used for built-in paths).
     pub(crate) fn from_points_unchecked(points: Vec<PathPoint>) -> Self {
         Self { points }

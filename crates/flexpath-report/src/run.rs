@@ -418,6 +418,25 @@ pub fn offset_bound(plan: &Plan, model: &RobotModel, run: &RunResult) -> OffsetB
     out
 }
 
+/// A run's per-cycle errors ([`analyse`]) and its summary ([`summarize`]), with the
+/// clearance of every command when the run was checked against a scene (`checker`).
+pub fn analysed(
+    model: &RobotModel,
+    plan: &Plan,
+    run: &RunResult,
+    compensator: &str,
+    offsets: &str,
+    checker: Option<&flexpath_core::collision::Checker>,
+) -> (Vec<CycleError>, RunSummary) {
+    let errors = analyse(plan, model, run);
+    let mut summary = summarize(model, plan, run, &errors, compensator, offsets);
+    if let Some(c) = checker {
+        let q: Vec<Joints> = run.log.iter().map(|c| c.q).collect();
+        summary.clearance = Some(c.sweep_named(&q));
+    }
+    (errors, summary)
+}
+
 /// Builds the summary of a run.
 pub fn summarize(
     model: &RobotModel,

@@ -134,16 +134,44 @@ pub fn simulate_opts(
     timing: &TimingOptions,
     options: &RunOptions,
 ) -> Result<RunResult, Error> {
+    let never = AtomicBool::new(false);
+    simulate_until(
+        plan,
+        limits,
+        compensator,
+        offsets,
+        interpolation,
+        timing,
+        options,
+        &never,
+    )
+}
+
+/// [`simulate_opts`] that stops along the path (as on Ctrl-C) once `stop` is raised (by
+/// another thread).
+///
+/// # Errors
+/// As [`simulate`].
+#[allow(clippy::too_many_arguments)]
+pub fn simulate_until(
+    plan: &Plan,
+    limits: &JointLimits,
+    compensator: &mut dyn Compensator,
+    offsets: &mut dyn FnMut(u32, u64) -> Offset,
+    interpolation: Interpolation,
+    timing: &TimingOptions,
+    options: &RunOptions,
+    stop: &AtomicBool,
+) -> Result<RunResult, Error> {
     let mut exec = Executor::with_options(plan, interpolation, timing)?;
     let mut robot = FollowingRobot::new(exec.start_q());
-    let never = AtomicBool::new(false);
     let out = control::run(
         &mut exec,
         limits,
         compensator,
         &mut robot,
         &mut |point, cycle| offsets(point, cycle),
-        &never,
+        stop,
         options,
     );
     Ok(RunResult::from(out))

@@ -148,6 +148,21 @@ pub struct IkFlags {
 }
 
 impl IkFlags {
+    /// The names of the set flags, in field order (`clamped`, `shoulder_singular`,
+    /// `near_shoulder`, `near_wrist`, `near_elbow`).
+    pub fn names(&self) -> Vec<&'static str> {
+        [
+            (self.clamped, "clamped"),
+            (self.shoulder_singular, "shoulder_singular"),
+            (self.near_shoulder, "near_shoulder"),
+            (self.near_wrist, "near_wrist"),
+            (self.near_elbow, "near_elbow"),
+        ]
+        .into_iter()
+        .filter_map(|(on, name)| on.then_some(name))
+        .collect()
+    }
+
     /// Whether any near-singular flag is set.
     pub fn near_singular(&self) -> bool {
         self.shoulder_singular || self.near_shoulder || self.near_wrist || self.near_elbow

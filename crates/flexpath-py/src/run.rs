@@ -1,0 +1,675 @@
+//! `simulate()`, `Run`, and the step-by-step `Executor` with its `Command`.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use flexpath_core::collision::Checker;
+use flexpath_core::plan::Plan as CorePlan;
+use flexpath_core::{Joints, RobotModel};
+use flexpath_report::run::{
+    analysed, csv_columns, csv_row, write_csv, CycleError, RunSummary, CSV_COLUMNS,
+};
+use flexpath_rt::compensation::Compensator;
+use flexpath_rt::control::{Cycler, RunOptions};
+use flexpath_rt::executor::{Executor as RtExecutor, Offset};
+use flexpath_rt::setup::{CompensatorKind, ExecOptions, OffsetKind};
+use flexpath_rt::sim::{self, CycleLog, RunResult};
+use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::prelude::*;
+use pyo3::types::PyAny;
+
+use crate::arrays::{joints, out, values, vector, ArrayIn};
+use crate::planning::Plan;
+use crate::{error, interruptible, os_error, to_python};
+
+/// The execution options of `simulate` and `Plan.executor`.
+pub(crate) fn exec_options(
+    compensator: &str,
+    interpolation: &str,
+    q7_filter: f64,
+    limit_use: f64,
+    ramp_limit_use: f64,
+    ramp_max_s: f64,
+) -> PyResult<ExecOptions> {
+    let compensator: CompensatorKind = compensator.parse().map_err(error)?;
+    let manifold = match interpolation {
+        "manifold" => true,
+        "joint" => false,
+        other => {
+            return Err(error(format!(
+                "unknown interpolation `{other}`: use `manifold` or `joint`"
+            )))
+        }
+    };
+    let options = ExecOptions {
+        compensator,
+        manifold,
+        q7_filter_s: q7_filter,
+        limit_use,
+        ramp_limit_use,
+        ramp_max_s,
+    };
+    // Checked here, before any thread starts.
+    options.timing().map_err(error)?;
+    Ok(options)
+}
+
+/// An offset sequence by kind name or offsets file, and its label.
+pub(crate) fn offset_sequence(
+    plan: &CorePlan,
+    kind: &str,
+    amplitude: f64,
+    period: f64,
+    step: Option<i32>,
+    step_mm: f64,
+    seed: u64,
+) -> PyResult<(Vec<Offset>, String)> {
+    if let Some(k) = OffsetKind::from_name(kind, step, step_mm, amplitude, period, seed) {
+        return k.sequence(plan).map_err(error);
+    }
+    let text = std::fs::read_to_string(kind).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::NotFound {
+            error(format!(
+                "unknown offsets `{kind}`: use zero, random, random-m, sine, bang, zigzag, an offsets file or an array"
+            ))
+        } else {
+            os_error("read offsets file", kind, &e)
+        }
+    })?;
+    let samples =
+        flexpath_rt::setup::parse_offsets_csv(&text).map_err(|e| error(format!("{kind}: {e}")))?;
+    Ok((
+        flexpath_rt::offsets::from_series(plan, &samples),
+        format!("file {kind}"),
+    ))
+}
+
+/// An offset sequence as an array: int32 indices if every entry is an index, else metres
+/// (NaN where nothing was given).
+pub(crate) fn offsets_to_array<'py>(
+    py: Python<'py>,
+    plan: &CorePlan,
+    seq: &[Offset],
+) -> PyResult<Bound<'py, PyAny>> {
+    if seq.iter().all(|o| matches!(o, Offset::Index(_))) {
+        let k: Vec<i32> = seq
+            .iter()
+            .map(|o| if let Offset::Index(k) = o { *k } else { 0 })
+            .collect();
+        return Ok(PyArray1::from_vec(py, k).into_any());
+    }
+    let y: Vec<f64> = seq
+        .iter()
+        .map(|o| match *o {
+            Offset::Missing => f64::NAN,
+            Offset::Index(k) => plan.grid.offset_m(k),
+            Offset::Metres(y) => y,
+        })
+        .collect();
+    Ok(PyArray1::from_vec(py, y).into_any())
+}
+
+/// An array of offsets: integers are offset indices, floats metres.
+fn offsets_from_array(plan: &CorePlan, a: &Bound<'_, PyAny>) -> PyResult<Vec<Offset>> {
+    let n = plan.path.len() - 1;
+    let seq: Vec<Offset> = if let Ok(k) = a.cast::<PyArray1<i32>>() {
+        k.readonly()
+            .as_array()
+            .iter()
+            .map(|&k| Offset::Index(k))
+            .collect()
+    } else if let Ok(k) = a.cast::<PyArray1<i64>>() {
+        let mut v = Vec::with_capacity(k.len());
+        for &k in k.readonly().as_array() {
+            let k =
+                i32::try_from(k).map_err(|_| error(format!("offset index {k} is out of range")))?;
+            v.push(Offset::Index(k));
+        }
+        v
+    } else {
+        let y: ArrayIn<'_> = a.extract()?;
+        values(&y, "offsets", &[None])?
+            .into_iter()
+            .map(Offset::Metres)
+            .collect()
+    };
+    if seq.len() != n {
+        return Err(error(format!(
+            "offsets must have one entry per sampling point after the first: {n}, got {}",
+            seq.len()
+        )));
+    }
+    Ok(seq)
+}
+
+/// The clearance guard of a run: the plan's own scene and self-collision pairs.
+fn plan_checker(plan: &CorePlan, model: &RobotModel) -> PyResult<Option<Arc<Checker>>> {
+    match &plan.collision {
+        None => Ok(None),
+        Some(c) => {
+            let setup = c
+                .setup()
+                .map_err(|e| error(format!("the plan file's scene: {e}")))?;
+            Ok(Some(Arc::new(setup.checker(model).map_err(error)?)))
+        }
+    }
+}
+
+/// What a simulation did: every 1 ms cycle (the rows of `sim.csv`) and its summary.
+#[pyclass(module = "flexpath._core", frozen)]
+#[derive(Debug)]
+pub(crate) struct Run {
+    run: RunResult,
+    errors: Vec<CycleError>,
+    summary: RunSummary,
+}
+
+/// Simulates `plan` against a robot that follows the commands exactly (`flexpath simulate`,
+/// with its defaults). `offsets` is a kind (`zero`, `random`, `random-m`, `sine`, `bang`,
+/// `zigzag`), an offsets file, or an array with one entry per sampling point after the first
+/// (floats: metres, integers: offset indices).
+#[pyfunction]
+#[pyo3(signature = (
+    plan, offsets=None, *, amplitude=0.01, period=4.0, step=None, step_mm=0.5, seed=1,
+    compensator="paper", interpolation="manifold", q7_filter=flexpath_rt::setup::Q7_FILTER_S,
+    limit_use=1.0, ramp_limit_use=0.04, ramp_max_s=0.95, stop_at=None
+))]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn simulate(
+    py: Python<'_>,
+    plan: &Plan,
+    offsets: Option<&Bound<'_, PyAny>>,
+    amplitude: f64,
+    period: f64,
+    step: Option<i32>,
+    step_mm: f64,
+    seed: u64,
+    compensator: &str,
+    interpolation: &str,
+    q7_filter: f64,
+    limit_use: f64,
+    ramp_limit_use: f64,
+    ramp_max_s: f64,
+    stop_at: Option<f64>,
+) -> PyResult<Run> {
+    let core = plan.plan.clone();
+    let model = plan.robot.model.clone();
+    let (seq, label) = match offsets {
+        None => offset_sequence(&core, "zero", amplitude, period, step, step_mm, seed)?,
+        Some(o) => match o.extract::<String>() {
+            Ok(kind) => offset_sequence(&core, &kind, amplitude, period, step, step_mm, seed)?,
+            Err(_) => (offsets_from_array(&core, o)?, "array".to_string()),
+        },
+    };
+    let options = exec_options(
+        compensator,
+        interpolation,
+        q7_filter,
+        limit_use,
+        ramp_limit_use,
+        ramp_max_s,
+    )?;
+    if let Some(t) = stop_at {
+        if !(t.is_finite() && t >= 0.0) {
+            return Err(error(format!(
+                "stop_at must be a time in seconds, at least 0, got {t}"
+            )));
+        }
+    }
+    let checker = plan_checker(&core, &model)?;
+    let result = interruptible(py, |stop| -> Result<Run, String> {
+        let q0 = core.nodes[core.start as usize].q;
+        let (mut comp, interpolation) = options
+            .compensator(model.limits(), q0)
+            .map_err(|e| e.to_string())?;
+        let timing = options.timing().map_err(|e| e.to_string())?;
+        let run_options = RunOptions {
+            stop_at_s: stop_at,
+            guard: checker.clone(),
+            ..RunOptions::default()
+        };
+        let run = sim::simulate_until(
+            &core,
+            model.limits(),
+            comp.as_mut(),
+            &mut sim::sequence(&seq),
+            interpolation,
+            &timing,
+            &run_options,
+            stop,
+        )
+        .map_err(|e| e.to_string())?;
+        let (errors, summary) =
+            analysed(&model, &core, &run, comp.name(), &label, checker.as_deref());
+        Ok(Run {
+            run,
+            errors,
+            summary,
+        })
+    })?;
+    result.map_err(error)
+}
+
+impl Run {
+    fn joints<'py>(
+        &self,
+        py: Python<'py>,
+        f: impl Fn(&CycleLog) -> Joints,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let v: Vec<f64> = self.run.log.iter().flat_map(f).collect();
+        out(py, v, [self.run.log.len(), 7])
+    }
+
+    fn scalars<'py>(
+        &self,
+        py: Python<'py>,
+        f: impl Fn(&CycleLog, &CycleError) -> f64,
+    ) -> Bound<'py, PyArray1<f64>> {
+        let v: Vec<f64> = self
+            .run
+            .log
+            .iter()
+            .zip(&self.errors)
+            .map(|(c, e)| f(c, e))
+            .collect();
+        PyArray1::from_vec(py, v)
+    }
+
+    fn ints<'py>(
+        &self,
+        py: Python<'py>,
+        f: impl Fn(&CycleLog) -> i64,
+    ) -> Bound<'py, PyArray1<i64>> {
+        PyArray1::from_vec(py, self.run.log.iter().map(f).collect())
+    }
+
+    fn flags<'py>(
+        &self,
+        py: Python<'py>,
+        f: impl Fn(&CycleLog) -> bool,
+    ) -> Bound<'py, PyArray1<bool>> {
+        PyArray1::from_vec(py, self.run.log.iter().map(f).collect())
+    }
+}
+
+#[pymethods]
+impl Run {
+    fn __len__(&self) -> usize {
+        self.run.log.len()
+    }
+
+    /// Time of each cycle, seconds, `(N,)`.
+    #[getter]
+    fn t<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.scalars(py, |c, _| c.t_s)
+    }
+    /// Commanded joint positions, rad, `(N, 7)`.
+    #[getter]
+    fn q<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.joints(py, |c| c.q)
+    }
+    /// Backward-difference velocity of the commands, rad/s, `(N, 7)`.
+    #[getter]
+    fn qd<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.joints(py, |c| c.qd)
+    }
+    /// Backward-difference acceleration, rad/s^2, `(N, 7)`.
+    #[getter]
+    fn qdd<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.joints(py, |c| c.qdd)
+    }
+    /// Backward-difference jerk, rad/s^3, `(N, 7)`.
+    #[getter]
+    fn qddd<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.joints(py, |c| c.qddd)
+    }
+    /// The executor's reference before compensation, rad, `(N, 7)`.
+    #[getter]
+    fn q_ref<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.joints(py, |c| c.q_ref)
+    }
+    /// Measured positions (the simulated robot reports the previous command), rad, `(N, 7)`.
+    #[getter]
+    fn q_measured<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.joints(py, |c| c.q_measured)
+    }
+    /// Distance of the commanded target from where it should be, metres, `(N,)`.
+    #[getter]
+    fn error<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.scalars(py, |_, e| e.error_m)
+    }
+    /// Distance of the commanded target from the offset path, metres, `(N,)`.
+    #[getter]
+    fn path_distance<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.scalars(py, |_, e| e.path_m)
+    }
+    /// Commanded target positions (FK of `q`), metres, `(N, 3)`.
+    #[getter]
+    fn position<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let v: Vec<f64> = self
+            .errors
+            .iter()
+            .flat_map(|e| e.actual_m.iter().copied())
+            .collect();
+        out(py, v, [self.errors.len(), 3])
+    }
+    /// Expected target positions, metres, `(N, 3)`.
+    #[getter]
+    fn expected<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let v: Vec<f64> = self
+            .errors
+            .iter()
+            .flat_map(|e| e.expected_m.iter().copied())
+            .collect();
+        out(py, v, [self.errors.len(), 3])
+    }
+    /// Path time of the reference, seconds, `(N,)`.
+    #[getter]
+    fn s<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.scalars(py, |c, _| c.s_s)
+    }
+    /// Path rate, `(N,)`.
+    #[getter]
+    fn rate<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.scalars(py, |c, _| c.rate)
+    }
+    /// Requested offset, metres, `(N,)`.
+    #[getter]
+    fn offset_m<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.scalars(py, |c, _| c.offset_m)
+    }
+    /// Sampling point of each cycle's segment, `(N,)`.
+    #[getter]
+    fn point<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<i64>> {
+        self.ints(py, |c| i64::from(c.point))
+    }
+    /// Offset index of each cycle's target, `(N,)`.
+    #[getter]
+    fn offset_index<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<i64>> {
+        self.ints(py, |c| i64::from(c.offset_index))
+    }
+    /// The offset read was clamped, `(N,)`.
+    #[getter]
+    fn clamped<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        self.flags(py, |c| c.clamped)
+    }
+    /// No valid offset arrived, `(N,)`.
+    #[getter]
+    fn held<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        self.flags(py, |c| c.held)
+    }
+    /// The command broke a limit, `(N,)`.
+    #[getter]
+    fn violation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        self.flags(py, |c| c.violation)
+    }
+    /// The names of `table`'s columns (the header of `sim.csv`).
+    #[getter]
+    fn columns(&self) -> Vec<String> {
+        csv_columns().into_iter().map(|(n, _)| n).collect()
+    }
+    /// Every column of `sim.csv`, unrounded, `(N, 61)`.
+    #[getter]
+    fn table<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let mut v = Vec::with_capacity(self.run.log.len() * CSV_COLUMNS);
+        for (c, e) in self.run.log.iter().zip(&self.errors) {
+            csv_row(c, e, &mut v);
+        }
+        out(py, v, [self.run.log.len(), CSV_COLUMNS])
+    }
+    /// The path's end was reached and the motion came to rest.
+    #[getter]
+    fn finished(&self) -> bool {
+        self.run.finished
+    }
+    /// Why the run ended, in words.
+    #[getter]
+    fn stop_reason(&self) -> String {
+        self.run.stop_reason.clone()
+    }
+    /// `summary.json` of `flexpath simulate` as a dict.
+    #[getter]
+    fn summary<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        to_python(py, &self.summary)
+    }
+    /// Writes `sim.csv` (byte for byte what `flexpath simulate` writes).
+    fn to_csv(&self, file: std::path::PathBuf) -> PyResult<()> {
+        write_csv(&file, &self.run, &self.errors).map_err(error)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Run({} cycles, {}, {} over a limit)",
+            self.run.log.len(),
+            self.run.stop_reason,
+            self.run.violation_cycles
+        )
+    }
+}
+
+/// A step-by-step executor: the 1 kHz loop of `simulate` and `flexpath run`, one cycle per
+/// `step`, for a robot or simulator of your own. Make it with `Plan.executor(...)`; before the
+/// first step the robot must be at `start_q`, at rest.
+#[pyclass(module = "flexpath._core", unsendable)]
+pub(crate) struct Executor {
+    exec: RtExecutor<Arc<CorePlan>>,
+    compensator: Box<dyn Compensator>,
+    cycler: Cycler,
+    stop: AtomicBool,
+    q_prev: Joints,
+    done: bool,
+}
+
+impl std::fmt::Debug for Executor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Executor")
+            .field("cycles", &self.cycler.cycles())
+            .field("done", &self.done)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Executor {
+    pub(crate) fn new(plan: &Plan, options: &ExecOptions, guard: bool) -> PyResult<Self> {
+        let core = plan.plan.clone();
+        let model = &plan.robot.model;
+        let q0 = core.nodes[core.start as usize].q;
+        let (mut compensator, interpolation) =
+            options.compensator(model.limits(), q0).map_err(error)?;
+        let timing = options.timing().map_err(error)?;
+        let run_options = RunOptions {
+            guard: if guard {
+                plan_checker(&core, model)?
+            } else {
+                None
+            },
+            ..RunOptions::default()
+        };
+        let exec = RtExecutor::with_options(core, interpolation, &timing).map_err(error)?;
+        let mut cycler = Cycler::new(model.limits(), compensator.as_ref(), &run_options);
+        let start = exec.start_q();
+        cycler.begin(compensator.as_mut(), start);
+        Ok(Self {
+            exec,
+            compensator,
+            cycler,
+            stop: AtomicBool::new(false),
+            q_prev: start,
+            done: false,
+        })
+    }
+}
+
+#[pymethods]
+impl Executor {
+    /// One 1 ms cycle. The offset for the next sampling point is `offset_m` (metres) or
+    /// `offset_index`; neither holds the previous one. `q_measured` (rad) is only logged
+    /// (default: the previous command, as a robot that follows exactly). Returns the command.
+    #[pyo3(signature = (offset_m=None, offset_index=None, q_measured=None))]
+    fn step(
+        &mut self,
+        offset_m: Option<f64>,
+        offset_index: Option<i32>,
+        q_measured: Option<ArrayIn<'_>>,
+    ) -> PyResult<Command> {
+        let offset = match (offset_m, offset_index) {
+            (Some(y), None) => Offset::Metres(y),
+            (None, Some(k)) => Offset::Index(k),
+            (None, None) => Offset::Missing,
+            (Some(_), Some(_)) => {
+                return Err(error("give either offset_m= or offset_index=, not both"))
+            }
+        };
+        let q_measured = match q_measured {
+            Some(q) => joints(&q, "q_measured")?,
+            None => self.q_prev,
+        };
+        let out = self.cycler.cycle(
+            &mut self.exec,
+            self.compensator.as_mut(),
+            &mut |_: u32, _: u64| offset,
+            &self.stop,
+            q_measured,
+        );
+        self.q_prev = out.log.q;
+        self.done |= out.done;
+        Ok(Command {
+            log: out.log,
+            done: out.done,
+        })
+    }
+
+    /// Asks for a stop along the path (as Ctrl-C in `flexpath run`): the path rate comes to
+    /// rest within the limits and the offset is held; keep stepping until `done`.
+    fn request_stop(&self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+
+    /// The sampling point the current segment started at: the offset given to `step` is the
+    /// one for the point after it (with a precomputed sequence `seq`, `seq[ex.point]`).
+    #[getter]
+    fn point(&self) -> u32 {
+        self.exec.point()
+    }
+
+    /// Cycles stepped so far.
+    #[getter]
+    fn cycle(&self) -> u64 {
+        self.cycler.cycles()
+    }
+
+    /// Where the robot must be before the first step, rad.
+    #[getter]
+    fn start_q<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        vector(py, &self.exec.start_q())
+    }
+
+    /// The motion is at rest for good (the path's end, or a completed stop).
+    #[getter]
+    fn done(&self) -> bool {
+        self.done
+    }
+
+    /// Offsets clamped so far (jumps larger than `d`, or outside the range).
+    #[getter]
+    fn clamps(&self) -> u64 {
+        self.exec.clamp_count()
+    }
+
+    /// Cycles without a valid offset so far.
+    #[getter]
+    fn holds(&self) -> u64 {
+        self.exec.hold_count()
+    }
+}
+
+/// One cycle's command and what the loop saw.
+#[pyclass(module = "flexpath._core", frozen)]
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Command {
+    log: CycleLog,
+    /// The motion is at rest for good: this is the last command.
+    #[pyo3(get)]
+    done: bool,
+}
+
+#[pymethods]
+impl Command {
+    /// Commanded joint positions, rad, `(7,)`.
+    #[getter]
+    fn q<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        vector(py, &self.log.q)
+    }
+    /// Backward-difference velocity, rad/s, `(7,)`.
+    #[getter]
+    fn qd<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        vector(py, &self.log.qd)
+    }
+    /// Backward-difference acceleration, rad/s^2, `(7,)`.
+    #[getter]
+    fn qdd<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        vector(py, &self.log.qdd)
+    }
+    /// Backward-difference jerk, rad/s^3, `(7,)`.
+    #[getter]
+    fn qddd<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        vector(py, &self.log.qddd)
+    }
+    /// The executor's reference, rad, `(7,)`.
+    #[getter]
+    fn q_ref<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        vector(py, &self.log.q_ref)
+    }
+    /// Time after this cycle, seconds.
+    #[getter]
+    fn t(&self) -> f64 {
+        self.log.t_s
+    }
+    /// Path time, seconds.
+    #[getter]
+    fn s(&self) -> f64 {
+        self.log.s_s
+    }
+    /// Path rate.
+    #[getter]
+    fn rate(&self) -> f64 {
+        self.log.rate
+    }
+    /// Sampling point of the segment.
+    #[getter]
+    fn point(&self) -> u32 {
+        self.log.point
+    }
+    /// Offset index of the segment's target.
+    #[getter]
+    fn offset_index(&self) -> i32 {
+        self.log.offset_index
+    }
+    /// Requested offset, metres.
+    #[getter]
+    fn offset_m(&self) -> f64 {
+        self.log.offset_m
+    }
+    /// The offset read was clamped.
+    #[getter]
+    fn clamped(&self) -> bool {
+        self.log.clamped
+    }
+    /// No valid offset arrived.
+    #[getter]
+    fn held(&self) -> bool {
+        self.log.held
+    }
+    /// The command broke a limit.
+    #[getter]
+    fn violation(&self) -> bool {
+        self.log.violation
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Command(t={:.3}, point={}, offset_index={}, done={})",
+            self.log.t_s, self.log.point, self.log.offset_index, self.done
+        )
+    }
+}

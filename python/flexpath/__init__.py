@@ -1,0 +1,216 @@
+"""flexpath: redundant robot arms along a Cartesian path shifted in real time along its normal.
+
+Offline, :func:`plan` samples the closed-form IK over a grid (path point x redundancy
+parameter x offset) and a dynamic program finds the largest per-step offset change ``d`` the
+arm can *always* follow within its joint position and velocity limits. Online, an
+:class:`Executor` turns each newly read offset into the next joint command in O(1), and a
+motion-compensation stage keeps acceleration and jerk within the limits.
+
+Everything here is a thin layer over the Rust crates (``flexpath._core``): the same code as
+the ``flexpath`` command-line tool, with numpy arrays in and out.
+
+>>> import flexpath
+>>> robot = flexpath.Robot("panda")
+>>> T = robot.fk([0, 0, 0, -1.5, 0, 1.5, 0.7])
+>>> T.shape
+(4, 4)
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from typing import Callable, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from . import _core
+from ._core import (
+    BUILTIN_ROBOTS,
+    Command,
+    Executor,
+    FlexpathError,
+    IkSolution,
+    Path,
+    Plan,
+    Robot,
+    Run,
+    __version__,
+)
+
+__all__ = [
+    "BUILTIN_ROBOTS",
+    "Command",
+    "Executor",
+    "FlexpathError",
+    "IkSolution",
+    "Path",
+    "Plan",
+    "Robot",
+    "Run",
+    "__version__",
+    "load_plan",
+    "plan",
+    "simulate",
+]
+
+PathLike = Union[str, "os.PathLike[str]"]
+ProgressCallback = Callable[[str, int, int], None]
+
+
+def _stderr_progress(stage: str, done: int, total: int) -> None:
+    """A one-line progress report on stderr (``progress=True``)."""
+    width = 30
+    filled = width * done // total if total else width
+    sys.stderr.write(
+        f"\r{stage:>28} [{'=' * filled}{' ' * (width - filled)}] {done}/{total} points"
+    )
+    if done >= total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def plan(
+    robot: Union[Robot, str],
+    path: Union[str, "os.PathLike[str]", Path, None] = "paper-circle",
+    *,
+    dt: float = 0.01,
+    q7_samples: Optional[int] = None,
+    samples: Optional[int] = None,
+    offset_range: Tuple[float, float] = (-0.02, 0.02),
+    offset_steps: int = 10,
+    branches: str = "all",
+    branch: str = "A-B+C+",
+    singularity_threshold: float = 0.05,
+    braking_margins: bool = True,
+    velocity_scale: float = 1.0,
+    policy: str = "min-motion",
+    start_q: Optional[Sequence[float]] = None,
+    tmax: float = 10.0,
+    circle_center: Optional[Tuple[float, float, float]] = None,
+    probe_turns: float = 1.0,
+    scene: Optional[PathLike] = None,
+    clearance: float = 0.03,
+    self_collision: bool = True,
+    tube: float = 0.002,
+    progress: Union[bool, ProgressCallback, None] = None,
+) -> Plan:
+    """Plan ``path`` for ``robot``: ``flexpath plan`` with the same options and defaults.
+
+    Args:
+        robot: a :class:`Robot`, a built-in name (see ``BUILTIN_ROBOTS``) or a robot file.
+        path: ``"paper-circle"`` (shaped by ``tmax``, ``circle_center``, ``probe_turns``), a
+            path file (CSV, or JSON by its extension), or a :class:`Path`.
+        dt: sampling interval, seconds (a whole number of milliseconds).
+        q7_samples / samples: samples of the redundancy parameter (q7 for the Franka arms,
+            the arm angle psi for the KUKA arms); 360 by default.
+        offset_range: the offset range ``(ymin, ymax)``, metres.
+        offset_steps: ``o``, offset steps on each side of 0.
+        branches: ``"all"`` IK branches, or ``"single"`` (the one named by ``branch``).
+        singularity_threshold: nodes closer to a singularity are dropped.
+        braking_margins: keep every node able to brake to rest within the limits.
+        velocity_scale: fraction of the velocity limits the plan may use.
+        policy: ``"min-motion"``, ``"max-l"`` or ``"smooth-q7"``.
+        start_q: start at the node nearest this configuration (rad).
+        scene: a scene file (bed, patient, ...); self-collision is checked for robots with
+            collision geometry unless ``self_collision=False``.
+        clearance: distance kept from the scene, metres.
+        tube: the joint-space tube every certified edge keeps free, rad.
+        progress: ``True`` for a progress line on stderr, or ``callable(stage, done, total)``.
+
+    Raises:
+        FlexpathError: bad options, or no plan exists (the message names the path point).
+        OSError: a file cannot be read.
+        KeyboardInterrupt: Ctrl-C (planning stops at the next sampling point).
+    """
+    callback = _stderr_progress if progress is True else (progress or None)
+    return _core.plan(
+        robot,
+        None if path is None else (path if isinstance(path, Path) else os.fspath(path)),
+        dt=dt,
+        q7_samples=q7_samples,
+        samples=samples,
+        offset_range=offset_range,
+        offset_steps=offset_steps,
+        branches=branches,
+        branch=branch,
+        singularity_threshold=singularity_threshold,
+        braking_margins=braking_margins,
+        velocity_scale=velocity_scale,
+        policy=policy,
+        start_q=None if start_q is None else np.asarray(start_q, dtype=float),
+        tmax=tmax,
+        circle_center=circle_center,
+        probe_turns=probe_turns,
+        scene=None if scene is None else os.fspath(scene),
+        clearance=clearance,
+        self_collision=self_collision,
+        tube=tube,
+        progress=callback,
+    )
+
+
+def load_plan(file: PathLike) -> Plan:
+    """Read a plan file (written by ``flexpath plan`` or :meth:`Plan.save`).
+
+    Raises:
+        FlexpathError: the file is not a plan, is corrupt (checksum) or of another version.
+        OSError: it cannot be read.
+    """
+    return _core.load_plan(os.fspath(file))
+
+
+def simulate(
+    plan: Plan,
+    offsets: Union[str, "os.PathLike[str]", np.ndarray, Sequence[float]] = "zero",
+    *,
+    amplitude: float = 0.01,
+    period: float = 4.0,
+    step: Optional[int] = None,
+    step_mm: float = 0.5,
+    seed: int = 1,
+    compensator: str = "paper",
+    interpolation: str = "manifold",
+    q7_filter: float = 0.15,
+    limit_use: float = 1.0,
+    ramp_limit_use: float = 0.04,
+    ramp_max_s: float = 0.95,
+    stop_at: Optional[float] = None,
+) -> Run:
+    """Simulate ``plan`` at 1 kHz against a robot that follows the commands exactly
+    (``flexpath simulate`` with the same options and defaults).
+
+    Args:
+        offsets: ``"zero"``, ``"random"`` (``step``, ``seed``), ``"random-m"`` (``step_mm``,
+            ``seed``), ``"sine"`` (``amplitude`` metres, ``period`` seconds), ``"bang"``,
+            ``"zigzag"``, an offsets file (CSV ``t,y`` or ``t,k``), or an array with one entry
+            per sampling point after the first (floats: metres, NaN holds; integers: offset
+            indices; :meth:`Plan.offsets` makes them).
+        compensator: ``"paper"`` (Algorithm 2) or ``"ruckig"``.
+        interpolation: ``"manifold"`` or ``"joint"``.
+        stop_at: request a stop along the path at this time, seconds.
+
+    Raises:
+        FlexpathError: bad options or offsets.
+        KeyboardInterrupt: Ctrl-C (the simulated arm stops along the path first).
+    """
+    if isinstance(offsets, os.PathLike):
+        offsets = os.fspath(offsets)
+    elif not isinstance(offsets, str):
+        offsets = np.asarray(offsets)
+    return _core.simulate(
+        plan,
+        offsets,
+        amplitude=amplitude,
+        period=period,
+        step=step,
+        step_mm=step_mm,
+        seed=seed,
+        compensator=compensator,
+        interpolation=interpolation,
+        q7_filter=q7_filter,
+        limit_use=limit_use,
+        ramp_limit_use=ramp_limit_use,
+        ramp_max_s=ramp_max_s,
+        stop_at=stop_at,
+    )

@@ -1,0 +1,267 @@
+"""Planning, verification, simulation and the executor through the Python API, compared with
+the command-line tool on the same grid."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import signal
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import flexpath
+from conftest import SMALL, cli
+
+
+def test_plan_d_equals_the_cli_on_the_same_grid(cli_plan, py_plan, work) -> None:
+    file, summary = cli_plan
+    assert py_plan.d == summary["d"] > 0
+    assert py_plan.d_max == summary["d_max"]
+    s = py_plan.summary
+    for key in ["path_points", "param", "param_samples", "offset_steps", "d_mm_per_s", "branches"]:
+        assert s[key] == summary[key], key
+    assert s["stats"]["nodes_kept"] == summary["stats"]["nodes_kept"]
+    # The same planner on the same input: the same file, byte for byte.
+    py_plan.save(str(work / "py.fxp"))
+    assert (work / "py.fxp").read_bytes() == file.read_bytes()
+
+
+def test_plan_files_round_trip_and_verify(cli_plan, work) -> None:
+    file, summary = cli_plan
+    plan = flexpath.load_plan(file)
+    assert plan.d == summary["d"]
+    report = plan.verify()
+    assert report["d"] == plan.d and report["edges_checked"] > 0
+    assert plan.n_points == summary["path_points"]
+    assert plan.robot.name == "panda"
+    nodes = plan.nodes()
+    assert nodes["q"].shape == (len(nodes["point"]), 7)
+    assert nodes["next"].shape[1] == 2 * plan.d + 1
+    start = nodes["start"]
+    assert np.array_equal(nodes["q"][start], plan.start_q)
+    assert plan.export()["d"] == plan.d
+    assert plan.path.poses.shape == (plan.n_points, 4, 4)
+
+
+def test_corrupt_and_foreign_plan_files_are_refused(cli_plan, work) -> None:
+    data = bytearray(cli_plan[0].read_bytes())
+    flipped = bytearray(data)
+    flipped[len(flipped) // 2] ^= 0x40
+    (work / "flipped.fxp").write_bytes(flipped)
+    with pytest.raises(flexpath.FlexpathError, match="flipped.fxp: corrupt plan file"):
+        flexpath.load_plan(work / "flipped.fxp")
+    other = bytearray(data)
+    other[8:12] = struct.pack("<I", 99)
+    (work / "v99.fxp").write_bytes(other)
+    with pytest.raises(flexpath.FlexpathError, match="format version 99"):
+        flexpath.load_plan(work / "v99.fxp")
+    (work / "text.fxp").write_text("t,x,y,z\n")
+    with pytest.raises(flexpath.FlexpathError, match="not a flexpath plan file"):
+        flexpath.load_plan(work / "text.fxp")
+    with pytest.raises(OSError, match="cannot read plan file"):
+        flexpath.load_plan(work / "missing.fxp")
+
+
+def test_simulation_equals_the_cli_sim_csv(cli_plan, work) -> None:
+    file, _ = cli_plan
+    cli("simulate", str(file), "--offsets", "sine", "--out", "sim", "--no-plots", cwd=work)
+    plan = flexpath.load_plan(file)
+    run = flexpath.simulate(plan, "sine")
+    assert run.finished and run.summary["cycles_over_limit"] == 0
+    run.to_csv(str(work / "py_sim.csv"))
+    expected = (work / "sim" / "sim.csv").read_bytes()
+    assert (work / "py_sim.csv").read_bytes() == expected
+    # The arrays are the CSV's columns, unrounded (the CSV keeps 7 to 10 digits).
+    table = np.loadtxt(work / "sim" / "sim.csv", delimiter=",", skiprows=1)
+    header = (work / "sim" / "sim.csv").read_text().split("\n", 1)[0].split(",")
+    assert run.columns == header
+    assert run.table.shape == table.shape == (len(run), 61)
+    np.testing.assert_allclose(run.table, table, rtol=1e-6, atol=1e-12)
+    col = {name: i for i, name in enumerate(header)}
+    np.testing.assert_allclose(run.t, table[:, col["t"]], atol=5e-4)
+    np.testing.assert_allclose(run.q, table[:, col["q1"] : col["q7"] + 1], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(run.qd, table[:, col["qd1"] : col["qd7"] + 1], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(run.error, table[:, col["error"]], rtol=1e-6, atol=1e-15)
+    assert np.array_equal(run.point, table[:, col["point"]].astype(int))
+    cli_summary = json.loads((work / "sim" / "summary.json").read_text())
+    for key in ["cycles", "finished", "cycles_over_limit", "max_ratio", "error", "offsets"]:
+        assert run.summary[key] == cli_summary[key], key
+
+
+def test_the_executor_reproduces_simulate_cycle_for_cycle(py_plan) -> None:
+    seq = py_plan.offsets("sine", amplitude=0.01, period=2.0)
+    run = flexpath.simulate(py_plan, seq)
+    ex = py_plan.executor()
+    assert np.array_equal(ex.start_q, py_plan.start_q)
+    q, qdd, points = [], [], []
+    while not ex.done:
+        cmd = ex.step(offset_m=seq[ex.point] if ex.point < len(seq) else None)
+        q.append(cmd.q)
+        qdd.append(cmd.qdd)
+        points.append(cmd.point)
+        assert len(q) < 10 * len(run), "the executor did not come to rest"
+    assert len(q) == len(run)
+    assert np.array_equal(np.array(q), run.q)
+    assert np.array_equal(np.array(qdd), run.qdd)
+    assert np.array_equal(np.array(points), run.point)
+    # Index offsets too (the paper's random test).
+    seq = py_plan.offsets("random", seed=3)
+    assert seq.dtype == np.int32
+    run = flexpath.simulate(py_plan, seq)
+    ex = py_plan.executor()
+    q = []
+    while not ex.done:
+        q.append(ex.step(offset_index=int(seq[ex.point]) if ex.point < len(seq) else None).q)
+    assert np.array_equal(np.array(q), run.q)
+
+
+def test_executor_stop_comes_to_rest_within_the_limits(py_plan) -> None:
+    ex = py_plan.executor()
+    for _ in range(1500):
+        cmd = ex.step(offset_index=0)
+    ex.request_stop()
+    n = 0
+    while not ex.done:
+        cmd = ex.step(offset_index=0)
+        assert not cmd.violation
+        n += 1
+    assert 0 < n < 3000 and cmd.point < py_plan.n_points - 1
+
+
+def test_paths_from_arrays_and_files(work) -> None:
+    circle = flexpath.Path.paper_circle()
+    p = flexpath.Path.from_arrays(circle.t, circle.poses, circle.normals)
+    assert len(p) == len(circle)
+    np.testing.assert_allclose(p.poses, circle.poses, atol=1e-12)
+    a = flexpath.plan("panda", p, **SMALL)
+    assert a.d == flexpath.plan("panda", circle, **SMALL).d
+    rows = ["t,x,y,z,qw,qx,qy,qz", "0,0.6,0,0.3,0,1,0,0", "0.01,0.6,0,0.3,0,1,0,0", "0.02,0.6,0,nan,0,1,0,0"]
+    (work / "bad.csv").write_text("\n".join(rows) + "\n")
+    with pytest.raises(flexpath.FlexpathError, match=r"bad.csv: .*row 3"):
+        flexpath.Path.from_csv(str(work / "bad.csv"))
+    with pytest.raises(flexpath.FlexpathError, match=r"bad.csv: .*row 3"):
+        flexpath.plan("panda", work / "bad.csv")
+    bad = circle.poses.copy()
+    bad[5, :3, :3] *= 1.01
+    with pytest.raises(flexpath.FlexpathError, match=r"poses\[5\]: not a rotation matrix"):
+        flexpath.Path.from_arrays(circle.t, bad)
+    with pytest.raises(flexpath.FlexpathError, match=r"poses must have shape \(1001, 4, 4\)"):
+        flexpath.Path.from_arrays(circle.t, circle.poses[:10])
+
+
+def test_bad_options_and_offsets_are_refused(py_plan, work) -> None:
+    with pytest.raises(flexpath.FlexpathError, match="unknown policy"):
+        flexpath.plan("panda", policy="fastest")
+    with pytest.raises(flexpath.FlexpathError, match="invalid grid parameter"):
+        flexpath.plan("panda", q7_samples=0)
+    with pytest.raises(flexpath.FlexpathError, match="offsets must have one entry per sampling point"):
+        flexpath.simulate(py_plan, np.zeros(5))
+    with pytest.raises(flexpath.FlexpathError, match="unknown offsets `wobble`"):
+        flexpath.simulate(py_plan, "wobble")
+    with pytest.raises(flexpath.FlexpathError, match="--limit-use must be in"):
+        flexpath.simulate(py_plan, limit_use=2.0)
+    with pytest.raises(flexpath.FlexpathError, match="unknown compensator"):
+        py_plan.executor(compensator="pid")
+    (work / "offsets.csv").write_text("t,y\n0,0.001\nzero,0.002\n")
+    with pytest.raises(flexpath.FlexpathError, match="offsets file row 2: time `zero`"):
+        flexpath.simulate(py_plan, str(work / "offsets.csv"))
+    with pytest.raises(flexpath.FlexpathError, match="give either offset_m= or offset_index="):
+        py_plan.executor().step(offset_m=0.0, offset_index=0)
+    # NaN offsets are held (and counted), not an error.
+    y = py_plan.offsets("zero").astype(float)
+    y[10:20] = np.nan
+    run = flexpath.simulate(py_plan, y)
+    assert run.finished and run.held.any()
+
+
+def test_planning_errors_name_the_path_point() -> None:
+    # The circle moved out of reach: the planner names where it fails.
+    with pytest.raises(flexpath.FlexpathError, match=r"point \d+"):
+        flexpath.plan("panda", circle_center=(1.2, 0.0, 0.1))
+
+
+def test_progress_callback_and_its_exception_stops_planning() -> None:
+    seen = []
+
+    def progress(stage: str, done: int, total: int) -> None:
+        seen.append((stage, done, total))
+
+    flexpath.plan("panda", progress=progress)
+    assert seen and seen[-1][1] == seen[-1][2]
+    assert {s for s, _, _ in seen} >= {"IK grid and dynamic program", "policy"}
+
+    def stop_early(stage: str, done: int, total: int) -> None:
+        if done > 20:
+            raise RuntimeError("enough")
+
+    with pytest.raises(RuntimeError, match="enough"):
+        flexpath.plan("panda", progress=stop_early)
+
+
+def test_ctrl_c_interrupts_planning_and_simulation() -> None:
+    def interrupt_soon() -> None:
+        time.sleep(0.3)
+        signal.raise_signal(signal.SIGINT)
+
+    t0 = time.monotonic()
+    threading.Thread(target=interrupt_soon).start()
+    with pytest.raises(KeyboardInterrupt):
+        flexpath.plan("panda", tmax=60.0)
+    # A 60 s plan takes well over 10 s here; interrupted, it returns within a layer or two.
+    assert time.monotonic() - t0 < 5.0
+
+
+def test_the_gil_is_released_while_planning() -> None:
+    ticks = 0
+    done = threading.Event()
+
+    def count() -> None:
+        nonlocal ticks
+        while not done.is_set():
+            ticks += 1
+            time.sleep(0.001)
+
+    counter = threading.Thread(target=count)
+    counter.start()
+    t0 = time.monotonic()
+    flexpath.plan("panda")
+    elapsed = time.monotonic() - t0
+    done.set()
+    counter.join()
+    # With the GIL held, the counter could not run at all during the call.
+    assert elapsed > 0.2 and ticks > 0.2 * elapsed * 1000 / 2
+
+
+def test_kuka_plan_and_simulation() -> None:
+    # The README's KUKA circle: the paper's with 0.75 probe turns.
+    plan = flexpath.plan("iiwa14", probe_turns=0.75)
+    assert plan.summary["param"] == "psi"
+    run = flexpath.simulate(plan, "sine")
+    assert run.finished and run.summary["cycles_over_limit"] == 0
+    with pytest.raises(flexpath.FlexpathError, match="give either samples= or q7_samples="):
+        flexpath.plan("iiwa14", samples=10, q7_samples=10)
+
+
+def test_readme_example_runs(tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The Python example of the README, as written there (matplotlib without a display).
+    `.ci/run` installs matplotlib and sets FLEXPATH_REQUIRE_MATPLOTLIB=1, so it cannot skip."""
+    import os
+
+    from conftest import REPO
+
+    if os.environ.get("FLEXPATH_REQUIRE_MATPLOTLIB") == "1":
+        import matplotlib
+    else:
+        matplotlib = pytest.importorskip("matplotlib")
+    matplotlib.use("Agg")
+    text = (REPO / "README.md").read_text()
+    start = text.index("<!-- python-example -->")
+    block = text[start:].split("```python\n", 1)[1].split("```", 1)[0]
+    monkeypatch.chdir(tmp_path)
+    exec(compile(block, "README.md", "exec"), {})
+    assert (tmp_path / "run.png").stat().st_size > 10_000
+    assert flexpath.load_plan(tmp_path / "circle.fxp").d >= 1
