@@ -93,6 +93,7 @@ def plan(
     clearance: float = 0.03,
     self_collision: bool = True,
     tube: float = 0.002,
+    max_memory_mib: int = 64,
     progress: Union[bool, ProgressCallback, None] = None,
 ) -> Plan:
     """Plan ``path`` for ``robot``: ``flexpath plan`` with the same options and defaults.
@@ -116,6 +117,8 @@ def plan(
             collision geometry unless ``self_collision=False``.
         clearance: distance kept from the scene, metres.
         tube: the joint-space tube every certified edge keeps free, rad.
+        max_memory_mib: memory for the backward pass's finished layers (the rest goes to a
+            temporary file; the plan is the same whatever the budget).
         progress: ``True`` for a progress line on stderr, or ``callable(stage, done, total)``.
 
     Raises:
@@ -146,6 +149,7 @@ def plan(
         clearance=clearance,
         self_collision=self_collision,
         tube=tube,
+        max_memory_mib=max_memory_mib,
         progress=callback,
     )
 

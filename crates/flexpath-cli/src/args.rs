@@ -455,6 +455,11 @@ pub(crate) struct PlanArgs {
     /// Start near this configuration (7 comma-separated radians), e.g. the robot's current one.
     #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub(crate) start_q: Option<Vec<f64>>,
+    /// Memory for the backward pass's finished layers, MiB (the rest goes to a temporary
+    /// file and is read back; the plan is the same whatever the budget). The plan itself and
+    /// two layers of IK come on top.
+    #[arg(long, value_name = "MIB", default_value_t = 64)]
+    pub(crate) max_memory: u64,
     /// Where to write the plan file.
     #[arg(long, short, default_value = "plan.fxp")]
     pub(crate) out: PathBuf,

@@ -288,6 +288,7 @@ pub(crate) fn run_plan(a: &PlanArgs, robot: &RobotModel) -> Result<()> {
         },
         start_q,
         collision: collision_setup(&a.collision, robot)?,
+        layer_memory_bytes: Some(a.max_memory.saturating_mul(1 << 20)),
     };
     let mut bar = Bar::default();
     let (plan, stats) = plan::plan(robot, &path, &config, &mut bar)?;

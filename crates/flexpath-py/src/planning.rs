@@ -272,7 +272,7 @@ fn policy_rule(name: &str) -> PyResult<PolicyRule> {
     offset_steps=10, branches="all", branch="A-B+C+", singularity_threshold=0.05,
     braking_margins=true, velocity_scale=1.0, policy="min-motion", start_q=None, tmax=10.0,
     circle_center=None, probe_turns=1.0, scene=None, clearance=0.03, self_collision=true,
-    tube=0.002, progress=None
+    tube=0.002, max_memory_mib=64, progress=None
 ))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn plan(
@@ -298,6 +298,7 @@ pub(crate) fn plan(
     clearance: f64,
     self_collision: bool,
     tube: f64,
+    max_memory_mib: u64,
     progress: Option<Py<PyAny>>,
 ) -> PyResult<Plan> {
     let robot: Robot = if let Ok(r) = robot.cast::<Robot>() {
@@ -374,6 +375,7 @@ pub(crate) fn plan(
         policy: policy_rule(policy)?,
         start_q,
         collision,
+        layer_memory_bytes: Some(max_memory_mib.saturating_mul(1 << 20)),
     };
     let raised = Mutex::new(None);
     let model = robot.model.clone();

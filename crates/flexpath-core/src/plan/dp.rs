@@ -12,55 +12,39 @@ use crate::Joints;
 /// What the backward pass leaves for the forward pass.
 #[derive(Debug)]
 pub(super) struct Backward {
-    /// `L` per grid slot, one vector per layer (`-1` for no node or no guarantee); the
-    /// forward pass frees each layer once it is done with it.
-    pub(super) l: Vec<Vec<i8>>,
-    /// The joint vectors of the live nodes (`L >= 0`), which are the only candidates of
-    /// any policy.
-    pub(super) live: LiveStore,
+    /// Every finished layer: `L` per slot and the live nodes' joints (in memory up to the
+    /// budget, the rest in a temporary file).
+    pub(super) store: LayerStore,
+    /// `L` of offset row 0 of every layer (`m * B` per layer; for the smooth schedule).
+    pub(super) row0: Vec<Vec<i8>>,
     /// `max_s L(0, 0, s)`.
     pub(super) d_max: i8,
 }
 
-/// Joint vectors of the live nodes, compact: per layer, in slot order, with the index of each
-/// cell's first live node.
-#[derive(Debug, Default)]
-pub(super) struct LiveStore {
-    /// Per layer, the live joint vectors in slot order (one allocation per layer, sized
-    /// exactly: no reallocation copies of the whole store).
-    pub(super) q: Vec<Vec<Joints>>,
-    /// Per layer, the live nodes' collision records (`rec_len` each, same order; empty
-    /// without collision checking).
-    pub(super) rec: Vec<Vec<u16>>,
-    rec_len: usize,
-    /// Per layer and cell (`n_points * cells` entries), the index in the layer's `q` of the
-    /// cell's first live node.
+/// One finished layer of the backward pass, as the forward pass needs it: `L` per slot, and
+/// the joint vectors (and collision records) of its live nodes (`L >= 0`, the only
+/// candidates of any policy) in slot order, with the index of each cell's first one.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub(super) struct LayerRecord {
+    /// `L` per grid slot (`-1` for no node or no guarantee).
+    pub(super) l: Vec<i8>,
+    /// The live joint vectors in slot order.
+    pub(super) q: Vec<Joints>,
+    /// The live nodes' collision records (`rec_len` each, same order; empty without
+    /// collision checking).
+    pub(super) rec: Vec<u16>,
+    /// Per cell, the index in `q` of its first live node.
     cell_start: Vec<u32>,
-    cells: usize,
 }
 
-impl LiveStore {
-    fn new(ctx: &GridContext) -> Self {
-        let cells = ctx.n_offsets * ctx.m;
-        Self {
-            q: vec![Vec::new(); ctx.n_points],
-            rec: vec![Vec::new(); ctx.n_points],
-            rec_len: ctx.rec_len,
-            cell_start: vec![0; ctx.n_points * cells],
-            cells,
-        }
-    }
-
-    /// Appends the live nodes of layer `i` (layers are added from the last to the first, so
-    /// the store keeps its own per-layer base offsets).
-    fn push_layer(&mut self, i: usize, layer: &Layer, l: &[i8]) {
-        let base = i * self.cells;
+impl LayerRecord {
+    fn new(layer: &Layer, l: Vec<i8>, cells: usize, rec_len: usize) -> Self {
         let live = l.iter().filter(|&&v| v >= 0).count();
-        let rl = self.rec_len;
         let mut q = Vec::with_capacity(live);
-        let mut rec = Vec::with_capacity(live * rl);
-        for cell in 0..self.cells {
-            self.cell_start[base + cell] = q.len() as u32;
+        let mut rec = Vec::with_capacity(live * rec_len);
+        let mut cell_start = Vec::with_capacity(cells);
+        for cell in 0..cells {
+            cell_start.push(q.len() as u32);
             let mut mask = layer.mask[cell];
             while mask != 0 {
                 let b = mask.trailing_zeros() as usize;
@@ -68,42 +52,198 @@ impl LiveStore {
                 let slot = cell * B + b;
                 if l[slot] >= 0 {
                     q.push(layer.q[slot]);
-                    rec.extend_from_slice(&layer.rec[slot * rl..(slot + 1) * rl]);
+                    rec.extend_from_slice(&layer.rec[slot * rec_len..(slot + 1) * rec_len]);
                 }
             }
         }
-        self.q[i] = q;
-        self.rec[i] = rec;
+        Self {
+            l,
+            q,
+            rec,
+            cell_start,
+        }
     }
 
-    /// Index in [`LiveStore::layer_q`] of the first live node of `cell` in layer `i`.
+    /// Heap bytes held.
+    fn bytes(&self) -> usize {
+        self.l.len()
+            + self.q.len() * std::mem::size_of::<Joints>()
+            + 2 * self.rec.len()
+            + 4 * self.cell_start.len()
+    }
+
+    /// Index in [`LayerRecord::q`] of the first live node of `cell`.
     #[inline]
-    pub(super) fn cell_start(&self, i: usize, cell: usize) -> usize {
-        self.cell_start[i * self.cells + cell] as usize
+    pub(super) fn cell_start(&self, cell: usize) -> usize {
+        self.cell_start[cell] as usize
     }
 
-    /// The live joint vectors of layer `i`.
-    pub(super) fn layer_q(&self, i: usize) -> &[Joints] {
-        &self.q[i]
-    }
-
-    /// The index in the layer's store of slot `(cell, b)` of layer `i`, which must be live;
-    /// `l_layer` is the layer's `L` row.
+    /// The index in [`LayerRecord::q`] of slot `(cell, b)`, which must be live.
     #[inline]
-    pub(super) fn index(&self, i: usize, cell: usize, b: usize, l_layer: &[i8]) -> usize {
-        let start = self.cell_start[i * self.cells + cell] as usize;
-        let before = l_layer[cell * B..cell * B + b]
+    pub(super) fn index(&self, cell: usize, b: usize) -> usize {
+        let before = self.l[cell * B..cell * B + b]
             .iter()
             .filter(|&&v| v >= 0)
             .count();
-        start + before
+        self.cell_start(cell) + before
     }
 
-    /// The joint vector of slot `(cell, b)` of layer `i`, which must be live; `l_layer` is
-    /// the layer's `L` row.
+    /// The joint vector of slot `(cell, b)`, which must be live.
     #[inline]
-    pub(super) fn get(&self, i: usize, cell: usize, b: usize, l_layer: &[i8]) -> &Joints {
-        &self.q[i][self.index(i, cell, b, l_layer)]
+    pub(super) fn get(&self, cell: usize, b: usize) -> &Joints {
+        &self.q[self.index(cell, b)]
+    }
+
+    /// The record as bytes (native byte order: read back by the same process).
+    fn write(&self, w: &mut impl std::io::Write) -> std::io::Result<()> {
+        let mut buf = Vec::with_capacity(self.bytes());
+        buf.extend(self.l.iter().map(|&v| v as u8));
+        for q in &self.q {
+            for v in q {
+                buf.extend_from_slice(&v.to_ne_bytes());
+            }
+        }
+        for v in &self.rec {
+            buf.extend_from_slice(&v.to_ne_bytes());
+        }
+        for v in &self.cell_start {
+            buf.extend_from_slice(&v.to_ne_bytes());
+        }
+        w.write_all(&buf)
+    }
+
+    fn read(bytes: &[u8], sizes: [usize; 4]) -> Self {
+        let [nl, nq, nrec, ncells] = sizes;
+        let (l, rest) = bytes.split_at(nl);
+        let (qb, rest) = rest.split_at(nq * 56);
+        let (rb, cb) = rest.split_at(nrec * 2);
+        let f = |c: &[u8]| f64::from_ne_bytes(c.try_into().unwrap_or([0; 8]));
+        Self {
+            l: l.iter().map(|&v| v as i8).collect(),
+            q: qb
+                .chunks_exact(56)
+                .map(|c| std::array::from_fn(|k| f(&c[8 * k..8 * k + 8])))
+                .collect(),
+            rec: rb
+                .chunks_exact(2)
+                .map(|c| u16::from_ne_bytes([c[0], c[1]]))
+                .collect(),
+            cell_start: cb
+                .chunks_exact(4)
+                .map(|c| u32::from_ne_bytes([c[0], c[1], c[2], c[3]]))
+                .take(ncells)
+                .collect(),
+        }
+    }
+
+    fn sizes(&self) -> [usize; 4] {
+        [
+            self.l.len(),
+            self.q.len(),
+            self.rec.len(),
+            self.cell_start.len(),
+        ]
+    }
+}
+
+/// Where a layer is.
+#[derive(Debug)]
+enum Stored {
+    /// Not stored (not yet, or already taken).
+    None,
+    Memory(LayerRecord),
+    /// In the spill file at this offset, with its vectors' lengths.
+    File(u64, [usize; 4]),
+}
+
+/// The finished layers of the backward pass: in memory up to `budget` bytes, the rest in an
+/// anonymous temporary file. The backward pass adds layers from the last to the first and the
+/// forward pass takes them from the first to the last, so the layers written out are those
+/// added first (needed last); what is read back is bit for bit what was written, so the plan
+/// does not depend on the budget.
+#[derive(Debug)]
+pub(super) struct LayerStore {
+    layers: Vec<Stored>,
+    file: Option<std::fs::File>,
+    file_len: u64,
+    in_memory: usize,
+    budget: usize,
+    /// The highest layer that may still be in memory (everything above it is in the file).
+    top: usize,
+    /// Bytes written to the file.
+    pub(super) spilled_bytes: u64,
+}
+
+fn spill_error(e: std::io::Error) -> PlanError {
+    PlanError::Spill(e.to_string())
+}
+
+impl LayerStore {
+    pub(super) fn new(n_layers: usize, budget: usize) -> Self {
+        Self {
+            layers: (0..n_layers).map(|_| Stored::None).collect(),
+            file: None,
+            file_len: 0,
+            in_memory: 0,
+            budget,
+            top: n_layers.saturating_sub(1),
+            spilled_bytes: 0,
+        }
+    }
+
+    /// Stores layer `i`, then writes the highest layers in memory (other than `i`) to the file
+    /// while the memory in use is over the budget.
+    pub(super) fn push(&mut self, i: usize, record: LayerRecord) -> Result<(), PlanError> {
+        self.in_memory += record.bytes();
+        self.layers[i] = Stored::Memory(record);
+        while self.in_memory > self.budget && self.top > i {
+            let t = self.top;
+            self.top -= 1;
+            let Stored::Memory(r) = std::mem::replace(&mut self.layers[t], Stored::None) else {
+                continue;
+            };
+            self.in_memory -= r.bytes();
+            let file = match &mut self.file {
+                Some(f) => f,
+                None => self.file.insert(tempfile::tempfile().map_err(spill_error)?),
+            };
+            let mut w = std::io::BufWriter::new(&mut *file);
+            r.write(&mut w).map_err(spill_error)?;
+            std::io::Write::flush(&mut w).map_err(spill_error)?;
+            drop(w);
+            let len = r.bytes() as u64;
+            self.layers[t] = Stored::File(self.file_len, r.sizes());
+            self.file_len += len;
+            self.spilled_bytes += len;
+        }
+        Ok(())
+    }
+
+    /// Takes layer `i` out of the store (reading it back from the file if it was written
+    /// out).
+    pub(super) fn take(&mut self, i: usize) -> Result<LayerRecord, PlanError> {
+        match std::mem::replace(&mut self.layers[i], Stored::None) {
+            Stored::None => Err(PlanError::Internal(format!(
+                "layer {i} taken twice or never stored"
+            ))),
+            Stored::Memory(r) => {
+                self.in_memory -= r.bytes();
+                Ok(r)
+            }
+            Stored::File(at, sizes) => {
+                use std::io::{Read, Seek, SeekFrom};
+                let [nl, nq, nrec, ncells] = sizes;
+                let len = nl + 56 * nq + 2 * nrec + 4 * ncells;
+                let file = self
+                    .file
+                    .as_mut()
+                    .ok_or_else(|| PlanError::Internal("spill file missing".into()))?;
+                file.seek(SeekFrom::Start(at)).map_err(spill_error)?;
+                let mut bytes = vec![0u8; len];
+                file.read_exact(&mut bytes).map_err(spill_error)?;
+                Ok(LayerRecord::read(&bytes, sizes))
+            }
+        }
     }
 }
 
@@ -307,16 +447,23 @@ fn no_node(ctx: &GridContext, i: usize, classes: &[CellClass]) -> Option<PlanErr
 
 /// The backward pass. With `strict`, a sampling point without nodes at some offset, or
 /// `d_max = -1`, is an error (planning); without, the table is returned anyway (maps).
+/// `budget`: bytes of finished layers kept in memory (the rest goes to a temporary file).
 pub(super) fn backward(
     ctx: &GridContext,
     progress: &mut dyn Progress,
     stats: &mut PlanStats,
     strict: bool,
+    budget: usize,
 ) -> Result<Backward, PlanError> {
     let slots = ctx.layer_slots();
     let n = ctx.n_points - 1;
-    let mut l: Vec<Vec<i8>> = vec![Vec::new(); ctx.n_points];
-    l[n] = vec![-1i8; slots];
+    let cells = ctx.n_offsets * ctx.m;
+    let mut store = LayerStore::new(ctx.n_points, budget);
+    let row_range = |kk: usize| kk * ctx.m * B..(kk + 1) * ctx.m * B;
+    let kk0 = ctx.spec.offset_steps;
+    let mut row0: Vec<Vec<i8>> = vec![Vec::new(); ctx.n_points];
+    let mut nodes_live = 0u64;
+    let mut l_next = vec![-1i8; slots];
     let mut next = Layer::new(ctx);
     let mut cur = Layer::new(ctx);
     let mut ik_time = 0.0;
@@ -335,12 +482,16 @@ pub(super) fn backward(
     for (cell, &mask) in next.mask.iter().enumerate() {
         for b in 0..B {
             if mask & (1 << b) != 0 {
-                l[n][cell * B + b] = ctx.d_sat;
+                l_next[cell * B + b] = ctx.d_sat;
             }
         }
     }
-    let mut live = LiveStore::new(ctx);
-    live.push_layer(n, &next, &l[n]);
+    nodes_live += l_next.iter().filter(|&&v| v >= 0).count() as u64;
+    row0[n] = l_next[row_range(kk0)].to_vec();
+    store.push(
+        n,
+        LayerRecord::new(&next, l_next.clone(), cells, ctx.rec_len),
+    )?;
     progress.advance(1);
 
     for i in (0..n).rev() {
@@ -354,7 +505,7 @@ pub(super) fn backward(
         stats.nodes_built += cur.count();
         let t_dp = Instant::now();
         let mut l_cur = vec![-1i8; slots];
-        let l_next = &l[i + 1];
+        let l_next_ref = &l_next;
         let (cur_ref, next_ref) = (&cur, &next);
         l_cur.par_chunks_mut(B).enumerate().for_each(|(cell, out)| {
             let mut mask = cur_ref.mask[cell];
@@ -364,13 +515,15 @@ pub(super) fn backward(
                 mask &= mask - 1;
                 let slot = cell * B + b;
                 let rq = ctx.rec(&cur_ref.rec, slot);
-                out[b] = node_l(ctx, &cur_ref.q[slot], rq, b, kk, j, next_ref, l_next);
+                out[b] = node_l(ctx, &cur_ref.q[slot], rq, b, kk, j, next_ref, l_next_ref);
             }
         });
         dp_time += t_dp.elapsed().as_secs_f64();
         let t_store = Instant::now();
-        live.push_layer(i, &cur, &l_cur);
-        l[i] = l_cur;
+        nodes_live += l_cur.iter().filter(|&&v| v >= 0).count() as u64;
+        row0[i] = l_cur[row_range(kk0)].to_vec();
+        store.push(i, LayerRecord::new(&cur, l_cur.clone(), cells, ctx.rec_len))?;
+        l_next = l_cur;
         store_time += t_store.elapsed().as_secs_f64();
         std::mem::swap(&mut cur, &mut next);
         progress.advance((n - i + 1) as u64);
@@ -382,18 +535,17 @@ pub(super) fn backward(
     progress.finish();
     // After the last swap, `next` holds layer 0.
     let layer0 = next;
-    let kk0 = ctx.spec.offset_steps;
-    let row = kk0 * ctx.m * B..(kk0 + 1) * ctx.m * B;
-    let d_max = l[0][row].iter().copied().max().unwrap_or(-1);
+    let d_max = row0[0].iter().copied().max().unwrap_or(-1);
     stats.ik_calls = stats.grid_cells;
     stats.ik_s = ik_time;
     stats.dp_s = dp_time;
     stats.store_s = store_time;
-    stats.nodes_live = l.iter().flatten().filter(|&&v| v >= 0).count() as u64;
+    stats.nodes_live = nodes_live;
+    stats.spilled_bytes = store.spilled_bytes;
     if d_max < 0 && strict {
         return Err(diagnose_no_plan(ctx, &layer0));
     }
-    Ok(Backward { l, live, d_max })
+    Ok(Backward { store, row0, d_max })
 }
 
 /// The first failing sampling point: after a failure at `i`, earlier points are checked too

@@ -1,21 +1,28 @@
 //! Plan files: a versioned binary format, and the JSON export for third-party checking.
 //!
-//! Binary layout, version 1 (all integers and floats little-endian):
+//! Binary layout, version 2 (written since session 6; all integers and floats little-endian):
 //!
 //! | bytes | content |
 //! |---|---|
 //! | 8 | magic `FLEXPLAN` |
-//! | 4 | format version, `u32` (1) |
+//! | 4 | format version, `u32` (2) |
 //! | 4 | header length `h`, `u32` |
 //! | h | header, UTF-8 JSON ([`PlanHeader`]: robot, grid, policy, limits, `d`, sizes, parameter samples) |
-//! | 128 per point | `t, R (row-major 3x3), p, normal`: 16 `f64` |
-//! | 72 per node | `i u32, k i32, j u32, branch u8, L i8, 2 bytes padding, q 7 f64` |
-//! | 4 per entry | successor table, `u32` (`0xFFFFFFFF` = none) |
+//! | blocks | the path in blocks of up to 65 536 points, then the nodes in blocks of up to 65 536 nodes |
 //! | 4 | CRC-32 (IEEE) of every byte before it |
 //!
-//! From numpy: read the header length at offset 12, then `np.frombuffer` with the dtypes
-//! `('<f8', 16)`, `[('i','<u4'),('k','<i4'),('j','<u4'),('branch','u1'),('L','i1'),('pad','V2'),('q','<f8',7)]`
-//! and `'<u4'` at the offsets the header's sizes give.
+//! A block is `raw length u32, compressed length u32`, then a zstd frame of that many bytes
+//! (with its content checksum) that decompresses to exactly the raw length. A path block holds 16 `f64` per point
+//! (`t, R (row-major 3x3), p, normal`). A node block of `c` nodes holds the columns
+//! `i u32`, `k i8`, `j u32`, `branch u8`, `L i8` (`c` each), the joint angles byte-shuffled
+//! (for each joint, for each of the 8 bytes of its `f64`, that byte of every node: `56 c`
+//! bytes), and the successor rows (`2d + 1` entries `u32` each) of those of its nodes that are
+//! before the last sampling point, each successor `s` of node `x` stored as `s - x` (0 for
+//! none; successors always come later). Decoding gives back every value bit for bit. The
+//! Python package reads these files (`flexpath.load_plan`, then `Plan.nodes()` as arrays).
+//!
+//! Version 1 files (uncompressed: 128 bytes per point, 72 per node, 4 per successor entry)
+//! are still read.
 
 use nalgebra::{Matrix3, Rotation3, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -27,8 +34,20 @@ use crate::robot::{RobotModel, RobotSpec};
 
 /// First bytes of every plan file.
 pub const MAGIC: &[u8; 8] = b"FLEXPLAN";
-/// The format version this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The format version this build writes (it also reads version 1).
+pub const FORMAT_VERSION: u32 = 2;
+
+/// The oldest version this build reads.
+const OLDEST_VERSION: u32 = 1;
+
+/// Points or nodes per compressed block.
+const BLOCK: usize = 1 << 16;
+
+/// Compression level of the blocks (zstd's default: 0.5 s for H's 1.15 M nodes here).
+const ZSTD_LEVEL: i32 = 3;
+
+/// Bytes per node in a block besides its successor row.
+const NODE_COLUMN_BYTES: usize = 4 + 1 + 4 + 1 + 1 + 56;
 
 const POINT_BYTES: usize = 16 * 8;
 const NODE_BYTES: usize = 72;
@@ -75,7 +94,7 @@ pub enum PlanFileError {
     NotAPlan,
     /// Written by another format version.
     #[error(
-        "plan file format version {found}, but this flexpath reads version {FORMAT_VERSION}: \
+        "plan file format version {found}, but this flexpath reads versions {OLDEST_VERSION} to {FORMAT_VERSION}: \
          plan the path again with this version"
     )]
     Version {
@@ -126,10 +145,11 @@ impl Plan {
     }
 
     fn file_size_hint(&self) -> usize {
-        1024 + self.path.len() * POINT_BYTES + self.nodes.len() * NODE_BYTES + 4 * self.next.len()
+        1024 + (self.path.len() * POINT_BYTES + self.nodes.len() * NODE_BYTES) / 2 + self.next.len()
     }
 
-    /// Streams the plan in the binary format (no copy of the whole file in memory).
+    /// Streams the plan in the binary format (version 2: compressed blocks, so memory beyond
+    /// the plan stays at one block's).
     ///
     /// # Errors
     /// The writer's I/O errors.
@@ -143,35 +163,52 @@ impl Plan {
         w.write_all(&FORMAT_VERSION.to_le_bytes())?;
         w.write_all(&(header.len() as u32).to_le_bytes())?;
         w.write_all(&header)?;
-        let mut buf = Vec::with_capacity(64 * 1024);
-        for p in &self.path {
-            let m = pose_to_row_major(&p.base_from_target);
-            let vals = [
-                p.t_s, m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10], m[3], m[7], m[11],
-                p.normal.x, p.normal.y, p.normal.z,
-            ];
-            for v in vals {
-                buf.extend_from_slice(&v.to_le_bytes());
+        let mut raw = Vec::new();
+        for points in self.path.chunks(BLOCK) {
+            raw.clear();
+            for p in points {
+                let m = pose_to_row_major(&p.base_from_target);
+                let vals = [
+                    p.t_s, m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10], m[3], m[7],
+                    m[11], p.normal.x, p.normal.y, p.normal.z,
+                ];
+                for v in vals {
+                    raw.extend_from_slice(&v.to_le_bytes());
+                }
             }
-            w.flush_buf(&mut buf)?;
+            write_block(&mut w, &raw)?;
         }
-        for nd in &self.nodes {
-            buf.extend_from_slice(&nd.i.to_le_bytes());
-            buf.extend_from_slice(&nd.k.to_le_bytes());
-            buf.extend_from_slice(&nd.j.to_le_bytes());
-            buf.push(nd.branch);
-            buf.push(nd.l as u8);
-            buf.extend_from_slice(&[0, 0]);
-            for v in nd.q {
-                buf.extend_from_slice(&v.to_le_bytes());
+        let n = self.path.len().saturating_sub(1) as u32;
+        let width = (2 * self.d + 1).max(1) as usize;
+        for (c, nodes) in self.nodes.chunks(BLOCK).enumerate() {
+            let first = c * BLOCK;
+            raw.clear();
+            raw.extend(nodes.iter().flat_map(|nd| nd.i.to_le_bytes()));
+            raw.extend(nodes.iter().map(|nd| nd.k as i8 as u8));
+            raw.extend(nodes.iter().flat_map(|nd| nd.j.to_le_bytes()));
+            raw.extend(nodes.iter().map(|nd| nd.branch));
+            raw.extend(nodes.iter().map(|nd| nd.l as u8));
+            for joint in 0..7 {
+                for byte in 0..8 {
+                    raw.extend(nodes.iter().map(|nd| nd.q[joint].to_le_bytes()[byte]));
+                }
             }
-            w.flush_buf(&mut buf)?;
+            for (dx, nd) in nodes.iter().enumerate() {
+                if nd.i >= n {
+                    continue;
+                }
+                let x = first + dx;
+                for &s in self.next.get(x * width..(x + 1) * width).unwrap_or(&[]) {
+                    let v = if s == NO_NODE {
+                        0
+                    } else {
+                        (s as usize).wrapping_sub(x) as u32
+                    };
+                    raw.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+            write_block(&mut w, &raw)?;
         }
-        for s in &self.next {
-            buf.extend_from_slice(&s.to_le_bytes());
-            w.flush_buf(&mut buf)?;
-        }
-        w.write_all(&buf)?;
         let crc = w.crc.clone().finalize();
         w.inner.write_all(&crc.to_le_bytes())?;
         w.inner.flush()
@@ -187,7 +224,7 @@ impl Plan {
         }
         let mut r = Reader { bytes, at: 8 };
         let version = r.u32()?;
-        if version != FORMAT_VERSION {
+        if !(OLDEST_VERSION..=FORMAT_VERSION).contains(&version) {
             return Err(PlanFileError::Version { found: version });
         }
         if bytes.len() < 20 {
@@ -213,52 +250,14 @@ impl Plan {
         let header: PlanHeader =
             serde_json::from_slice(r.take(h_len)?).map_err(|e| corrupt(format!("header: {e}")))?;
         RobotModel::new(header.robot.clone()).map_err(|e| corrupt(format!("header robot: {e}")))?;
-        let sizes = (header.n_points as usize)
-            .checked_mul(POINT_BYTES)
-            .zip((header.n_nodes as usize).checked_mul(NODE_BYTES))
-            .zip((header.n_next as usize).checked_mul(4));
-        let Some(((pb, nb), xb)) = sizes else {
-            return Err(corrupt("sizes overflow"));
+        let (path, nodes, next) = if version == 1 {
+            read_v1(&mut r, &header)?
+        } else {
+            read_v2(&mut r, &header)?
         };
-        if r.at + pb + nb + xb != body.len() {
-            return Err(corrupt("section sizes do not match the file length"));
+        if r.at != body.len() {
+            return Err(corrupt("bytes after the last section"));
         }
-        let mut path = Vec::with_capacity(header.n_points as usize);
-        for _ in 0..header.n_points {
-            let v: Vec<f64> = (0..16).map(|_| r.f64()).collect::<Result<_, _>>()?;
-            let rot = Matrix3::new(v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8], v[9]);
-            path.push(PathPoint {
-                t_s: v[0],
-                base_from_target: Pose::from_parts(
-                    Translation3::new(v[10], v[11], v[12]),
-                    Rotation3::from_matrix_unchecked(rot),
-                ),
-                normal: Vector3::new(v[13], v[14], v[15]),
-            });
-        }
-        let mut nodes = Vec::with_capacity(header.n_nodes as usize);
-        for _ in 0..header.n_nodes {
-            let i = r.u32()?;
-            let k = r.u32()? as i32;
-            let j = r.u32()?;
-            let tail = r.take(4)?;
-            let (branch, l) = (tail[0], tail[1] as i8);
-            let mut q = [0.0; 7];
-            for v in &mut q {
-                *v = r.f64()?;
-            }
-            nodes.push(PlanNode {
-                i,
-                k,
-                j,
-                branch,
-                l,
-                q,
-            });
-        }
-        let next: Vec<u32> = (0..header.n_next)
-            .map(|_| r.u32())
-            .collect::<Result<_, _>>()?;
         let plan = Self {
             robot: header.robot,
             grid: header.grid,
@@ -486,6 +485,219 @@ impl<'a> Reader<'a> {
     }
 }
 
+/// One point from its 16 values (`t, R row-major, p, normal`).
+fn point_from(v: &[f64]) -> PathPoint {
+    let rot = Matrix3::new(v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8], v[9]);
+    PathPoint {
+        t_s: v[0],
+        base_from_target: Pose::from_parts(
+            Translation3::new(v[10], v[11], v[12]),
+            Rotation3::from_matrix_unchecked(rot),
+        ),
+        normal: Vector3::new(v[13], v[14], v[15]),
+    }
+}
+
+type Sections = (Vec<PathPoint>, Vec<PlanNode>, Vec<u32>);
+
+/// The sections of a version 1 file (uncompressed).
+fn read_v1(r: &mut Reader<'_>, header: &PlanHeader) -> Result<Sections, PlanFileError> {
+    let sizes = (header.n_points as usize)
+        .checked_mul(POINT_BYTES)
+        .zip((header.n_nodes as usize).checked_mul(NODE_BYTES))
+        .zip((header.n_next as usize).checked_mul(4));
+    let Some(((pb, nb), xb)) = sizes else {
+        return Err(corrupt("sizes overflow"));
+    };
+    if r.at + pb + nb + xb != r.bytes.len() {
+        return Err(corrupt("section sizes do not match the file length"));
+    }
+    let mut path = Vec::with_capacity(header.n_points as usize);
+    for _ in 0..header.n_points {
+        let v: Vec<f64> = (0..16).map(|_| r.f64()).collect::<Result<_, _>>()?;
+        path.push(point_from(&v));
+    }
+    let mut nodes = Vec::with_capacity(header.n_nodes as usize);
+    for _ in 0..header.n_nodes {
+        let i = r.u32()?;
+        let k = r.u32()? as i32;
+        let j = r.u32()?;
+        let tail = r.take(4)?;
+        let (branch, l) = (tail[0], tail[1] as i8);
+        let mut q = [0.0; 7];
+        for v in &mut q {
+            *v = r.f64()?;
+        }
+        nodes.push(PlanNode {
+            i,
+            k,
+            j,
+            branch,
+            l,
+            q,
+        });
+    }
+    let next: Vec<u32> = (0..header.n_next)
+        .map(|_| r.u32())
+        .collect::<Result<_, _>>()?;
+    Ok((path, nodes, next))
+}
+
+/// Writes one block: raw length, compressed length, the zstd frame.
+fn write_block<W: std::io::Write>(w: &mut CrcWriter<W>, raw: &[u8]) -> std::io::Result<()> {
+    let mut z = zstd::bulk::Compressor::new(ZSTD_LEVEL)?;
+    // Each frame carries its own checksum of the raw data too: a block changed under a
+    // recomputed file checksum is still refused.
+    z.set_parameter(zstd::zstd_safe::CParameter::ChecksumFlag(true))?;
+    let packed = z.compress(raw)?;
+    w.write_all(&(raw.len() as u32).to_le_bytes())?;
+    w.write_all(&(packed.len() as u32).to_le_bytes())?;
+    w.write_all(&packed)
+}
+
+/// Reads one block that must decompress to `raw_len` bytes exactly (the decoder's output is
+/// cut at that length: a block never makes more memory than its own size says).
+fn read_block(r: &mut Reader<'_>, raw_len: usize, what: &str) -> Result<Vec<u8>, PlanFileError> {
+    use std::io::Read;
+    let stored = r.u32()? as usize;
+    let comp_len = r.u32()? as usize;
+    if stored != raw_len {
+        return Err(corrupt(format!(
+            "{what}: block of {stored} bytes where {raw_len} were expected"
+        )));
+    }
+    let packed = r.take(comp_len)?;
+    let mut out = Vec::with_capacity(raw_len.min(64 * comp_len + 1024));
+    zstd::stream::read::Decoder::with_buffer(packed)
+        .map_err(|e| corrupt(format!("{what}: {e}")))?
+        .take(raw_len as u64 + 1)
+        .read_to_end(&mut out)
+        .map_err(|e| corrupt(format!("{what}: {e}")))?;
+    if out.len() != raw_len {
+        return Err(corrupt(format!(
+            "{what}: decompressed to {} bytes, not {raw_len}",
+            out.len()
+        )));
+    }
+    Ok(out)
+}
+
+fn le_u32(b: &[u8]) -> u32 {
+    u32::from_le_bytes([b[0], b[1], b[2], b[3]])
+}
+
+/// The sections of a version 2 file (compressed blocks).
+fn read_v2(r: &mut Reader<'_>, header: &PlanHeader) -> Result<Sections, PlanFileError> {
+    let n_points = usize::try_from(header.n_points).map_err(|_| corrupt("sizes overflow"))?;
+    let n_nodes = usize::try_from(header.n_nodes).map_err(|_| corrupt("sizes overflow"))?;
+    let n_next = usize::try_from(header.n_next).map_err(|_| corrupt("sizes overflow"))?;
+    if header.d < 0 || header.d > 2 * header.grid.offset_steps as i32 {
+        return Err(corrupt(format!("d = {} out of range", header.d)));
+    }
+    let width = (2 * header.d + 1) as usize;
+    // What the header claims must be plausible for a file of this length (zstd packs these
+    // sections 2-3x; a claim of more than 64x is a forged header, not a plan).
+    let claimed = n_points
+        .checked_mul(POINT_BYTES)
+        .zip(n_nodes.checked_mul(NODE_COLUMN_BYTES))
+        .zip(n_next.checked_mul(4))
+        .and_then(|((a, b), c)| a.checked_add(b)?.checked_add(c));
+    match claimed {
+        Some(c) if c <= 64 * r.bytes.len() + (1 << 20) => {}
+        _ => {
+            return Err(corrupt(
+                "the header's sizes are not plausible for a file of this length",
+            ))
+        }
+    }
+    let last = n_points.saturating_sub(1) as u32;
+    let mut path = Vec::with_capacity(n_points);
+    let mut done = 0;
+    while done < n_points {
+        let c = (n_points - done).min(BLOCK);
+        let raw = read_block(r, c * POINT_BYTES, "path block")?;
+        let mut v = [0.0; 16];
+        for p in raw.chunks_exact(POINT_BYTES) {
+            for (k, b) in p.chunks_exact(8).enumerate() {
+                v[k] = f64::from_le_bytes(b.try_into().unwrap_or([0; 8]));
+            }
+            path.push(point_from(&v));
+        }
+        done += c;
+    }
+    let mut nodes = Vec::with_capacity(n_nodes);
+    let mut next = Vec::with_capacity(n_next);
+    while nodes.len() < n_nodes {
+        let first = nodes.len();
+        let c = (n_nodes - first).min(BLOCK);
+        // The block's length depends on how many of its nodes have successor rows, which
+        // its own `i` column says: read the raw length first.
+        let save = r.at;
+        let stored = r.u32()? as usize;
+        r.at = save;
+        let rows_bytes = stored
+            .checked_sub(c * NODE_COLUMN_BYTES)
+            .filter(|b| b % (4 * width) == 0 && b / (4 * width) <= c)
+            .ok_or_else(|| corrupt(format!("node block at node {first}: wrong length")))?;
+        let raw = read_block(r, c * NODE_COLUMN_BYTES + rows_bytes, "node block")?;
+        let (i_col, rest) = raw.split_at(4 * c);
+        let (k_col, rest) = rest.split_at(c);
+        let (j_col, rest) = rest.split_at(4 * c);
+        let (b_col, rest) = rest.split_at(c);
+        let (l_col, rest) = rest.split_at(c);
+        let (q_cols, rows) = rest.split_at(56 * c);
+        let mut with_rows = 0;
+        for x in 0..c {
+            let mut q = [0.0; 7];
+            for (joint, v) in q.iter_mut().enumerate() {
+                let mut b = [0u8; 8];
+                for (byte, out) in b.iter_mut().enumerate() {
+                    *out = q_cols[(joint * 8 + byte) * c + x];
+                }
+                *v = f64::from_le_bytes(b);
+            }
+            let i = le_u32(&i_col[4 * x..]);
+            with_rows += usize::from(i < last);
+            nodes.push(PlanNode {
+                i,
+                k: i32::from(k_col[x] as i8),
+                j: le_u32(&j_col[4 * x..]),
+                branch: b_col[x],
+                l: l_col[x] as i8,
+                q,
+            });
+        }
+        if with_rows * width * 4 != rows.len() {
+            return Err(corrupt(format!(
+                "node block at node {first}: successor rows do not match its nodes"
+            )));
+        }
+        let mut at = 0;
+        for (dx, nd) in nodes[first..].iter().enumerate() {
+            if nd.i >= last {
+                continue;
+            }
+            let x = first + dx;
+            for _ in 0..width {
+                let v = le_u32(&rows[at..]) as usize;
+                at += 4;
+                next.push(if v == 0 {
+                    NO_NODE
+                } else {
+                    x.checked_add(v)
+                        .and_then(|s| u32::try_from(s).ok())
+                        .filter(|&s| s != NO_NODE)
+                        .ok_or_else(|| corrupt(format!("node {x}: successor out of range")))?
+                });
+            }
+        }
+    }
+    if next.len() != n_next {
+        return Err(corrupt("successor table size does not match the header"));
+    }
+    Ok((path, nodes, next))
+}
+
 /// Forwards writes and keeps a running CRC-32 of them.
 struct CrcWriter<W: std::io::Write> {
     inner: W,
@@ -496,14 +708,5 @@ impl<W: std::io::Write> CrcWriter<W> {
     fn write_all(&mut self, b: &[u8]) -> std::io::Result<()> {
         self.crc.update(b);
         self.inner.write_all(b)
-    }
-
-    /// Writes `buf` out once it holds 60 KiB, and empties it.
-    fn flush_buf(&mut self, buf: &mut Vec<u8>) -> std::io::Result<()> {
-        if buf.len() >= 60 * 1024 {
-            self.write_all(buf)?;
-            buf.clear();
-        }
-        Ok(())
     }
 }

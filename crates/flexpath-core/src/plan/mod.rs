@@ -199,6 +199,26 @@ pub struct PlanConfig {
     pub start_q: Option<Joints>,
     /// Collision checking (none: joint limits only, as in the paper).
     pub collision: Option<CollisionSetup>,
+    /// Bytes of the backward pass's finished layers kept in memory (`None`:
+    /// [`DEFAULT_LAYER_MEMORY_BYTES`]); the layers beyond it go to an anonymous temporary file
+    /// and are read back by the forward pass. The plan does not depend on it (bit for bit).
+    pub layer_memory_bytes: Option<u64>,
+}
+
+/// The default memory budget of the backward pass's finished layers: 64 MiB (H, the headline
+/// configuration, has about 400 MiB of them, a 60 s path at the same resolution about
+/// 2.4 GiB; what goes beyond is written once and read once, which costs less than the noise of
+/// H's planning time here).
+pub const DEFAULT_LAYER_MEMORY_BYTES: usize = 64 << 20;
+
+impl PlanConfig {
+    /// The budget of the backward pass's layers in memory, bytes.
+    pub fn layer_budget(&self) -> usize {
+        self.layer_memory_bytes
+            .map_or(DEFAULT_LAYER_MEMORY_BYTES, |b| {
+                usize::try_from(b).unwrap_or(usize::MAX)
+            })
+    }
 }
 
 /// What a plan is checked against besides the joint limits.
@@ -523,6 +543,9 @@ pub enum PlanError {
     /// `start_q` is not a valid configuration.
     #[error("start_q: {0}")]
     StartQ(String),
+    /// The temporary file of the layers beyond the memory budget failed.
+    #[error("cannot use the temporary file for the planner's layers beyond its memory budget (--max-memory): {0}")]
+    Spill(String),
     /// [`Progress::cancelled`] asked planning to stop.
     #[error("planning was interrupted")]
     Cancelled,
@@ -670,6 +693,8 @@ pub struct PlanStats {
     /// at most this many samples away (q7: joint 7's velocity step; psi: a bound from the
     /// shoulder's velocity steps and the motion of the wrist point, per offset change).
     pub param_window: u64,
+    /// Bytes of finished layers written to the temporary file (beyond the memory budget).
+    pub spilled_bytes: u64,
 }
 
 impl PlanStats {
@@ -772,7 +797,7 @@ pub fn plan(
         param_window: ctx.windows.iter().copied().max().unwrap_or(0) as u64,
         ..PlanStats::default()
     };
-    let backward = dp::backward(&ctx, progress, &mut stats, true)?;
+    let backward = dp::backward(&ctx, progress, &mut stats, true, config.layer_budget())?;
     stats.backward_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
     let plan = policy::forward(&ctx, backward, config, progress, &mut stats)?;
@@ -850,10 +875,17 @@ pub fn feasibility_map(
     let mut max_l = None;
     if with_l {
         let mut stats = PlanStats::default();
-        let bw = dp::backward(&ctx, progress, &mut stats, false)?;
+        let mut bw = dp::backward(
+            &ctx,
+            progress,
+            &mut stats,
+            false,
+            DEFAULT_LAYER_MEMORY_BYTES,
+        )?;
         let mut l_cells = Vec::with_capacity(ctx.n_points * cells);
         for i in 0..ctx.n_points {
-            let layer = &bw.l[i];
+            let record = bw.store.take(i)?;
+            let layer = &record.l;
             for c in 0..cells {
                 let l = &layer[c * grid::B..(c + 1) * grid::B];
                 l_cells.push(l.iter().copied().max().unwrap_or(-1));

@@ -3,7 +3,7 @@
 
 use rayon::prelude::*;
 
-use super::dp::Backward;
+use super::dp::{Backward, LayerRecord};
 use super::grid::{GridContext, B};
 use super::{
     Plan, PlanConfig, PlanError, PlanNode, PlanRuleKey, PlanStats, PolicyRule, Progress, NO_NODE,
@@ -14,14 +14,14 @@ use crate::Joints;
 /// joint ranges), or, with `start_q`, the live node nearest `start_q`.
 fn choose_start(
     ctx: &GridContext,
-    bw: &Backward,
+    layer0: &LayerRecord,
     start_q: Option<&Joints>,
     prefer_q7: Option<f64>,
 ) -> Option<(usize, i8)> {
     let kk0 = ctx.spec.offset_steps;
     let lim = &ctx.limits;
     let mid: Joints = std::array::from_fn(|c| 0.5 * (lim.q_min_rad[c] + lim.q_max_rad[c]));
-    let l0 = &bw.l[0];
+    let l0 = &layer0.l;
     let mut best: Option<(usize, i8, f64)> = None;
     for j in 0..ctx.m {
         let cell = kk0 * ctx.m + j;
@@ -31,7 +31,7 @@ fn choose_start(
             if l < 0 {
                 continue;
             }
-            let q = bw.live.get(0, cell, b, l0);
+            let q = layer0.get(cell, b);
             let dist = match prefer_q7 {
                 // Among the best starts, the one nearest the smooth schedule's start.
                 Some(t) if start_q.is_none() => ctx.param.diff(t, ctx.param_values[j]).abs(),
@@ -74,9 +74,9 @@ struct Candidates {
 }
 
 impl Candidates {
-    fn fill(&mut self, ctx: &GridContext, bw: &Backward, i: usize, d: i8) {
-        let l_layer = &bw.l[i];
-        let all_q = bw.live.layer_q(i);
+    fn fill(&mut self, ctx: &GridContext, layer: &LayerRecord, d: i8) {
+        let l_layer = &layer.l;
+        let all_q = &layer.q;
         self.rows.resize_with(ctx.n_offsets, RowCandidates::default);
         self.rows.par_iter_mut().enumerate().for_each(|(kk, row)| {
             row.start.clear();
@@ -87,7 +87,7 @@ impl Candidates {
             for j in 0..ctx.m {
                 let cell = kk * ctx.m + j;
                 row.start.push(row.slot.len() as u32);
-                let mut at = bw.live.cell_start(i, cell);
+                let mut at = layer.cell_start(cell);
                 for (b, &l) in l_layer[cell * B..(cell + 1) * B].iter().enumerate() {
                     if l < 0 {
                         continue;
@@ -148,7 +148,6 @@ pub(super) fn smooth_q7_target(
     d: i8,
     q7_start: Option<f64>,
 ) -> Vec<f64> {
-    let kk0 = ctx.spec.offset_steps;
     let n = ctx.n_points;
     let m = ctx.m;
     // Unpinned: the first point's band is that of the whole first layer's arc nearest the
@@ -167,10 +166,10 @@ pub(super) fn smooth_q7_target(
     let mut prev_mid = pin;
     let mut arc: Option<(f64, f64)> = None;
     for i in usize::from(q7_start.is_some())..n {
-        let layer = &bw.l[i];
+        let row = &bw.row0[i];
         let feasible = |j: usize| {
-            let cell = kk0 * m + j % m;
-            layer[cell * B..(cell + 1) * B].iter().any(|&l| l >= d)
+            let j = j % m;
+            row[j * B..(j + 1) * B].iter().any(|&l| l >= d)
         };
         // On a circle, scan from the start of a gap wider than the window (none: the arcs
         // join into one around the whole circle).
@@ -324,7 +323,8 @@ pub(super) fn forward(
         PolicyRule::SmoothQ7 => smooth_q7_target(ctx, &bw, bw.d_max, None).first().copied(),
         _ => None,
     };
-    let Some((start_slot, start_l)) = choose_start(ctx, &bw, config.start_q.as_ref(), prefer_q7)
+    let mut here = bw.store.take(0)?;
+    let Some((start_slot, start_l)) = choose_start(ctx, &here, config.start_q.as_ref(), prefer_q7)
     else {
         return Err(PlanError::Internal(
             "no live start node although d_max >= 0".into(),
@@ -334,16 +334,18 @@ pub(super) fn forward(
     let start_cell = start_slot / B;
     let rl = ctx.rec_len;
     // Collision records of the plan's nodes (`rl` each), for the edges out of them.
-    let start_at = bw.live.index(0, start_cell, start_slot % B, &bw.l[0]);
-    // Per plan node, its index in the live store's layer (its collision record is there).
+    let start_at = here.index(start_cell, start_slot % B);
+    // Per plan node of the current layer (from `layer_begin`), and of the next one as it is
+    // built: its index in the layer record (its collision record is there).
     let mut node_at: Vec<u32> = vec![start_at as u32];
+    let mut next_at: Vec<u32> = Vec::new();
     let mut nodes = vec![PlanNode {
         i: 0,
         k: 0,
         j: (start_cell % ctx.m) as u32,
         branch: (start_slot % B) as u8,
         l: start_l,
-        q: *bw.live.get(0, start_cell, start_slot % B, &bw.l[0]),
+        q: *here.get(start_cell, start_slot % B),
     }];
     let mut next = Vec::new();
     // Plan node index per slot of the layer being built.
@@ -366,18 +368,19 @@ pub(super) fn forward(
             index[s] = NO_NODE;
         }
         let layer_end = nodes.len();
-        cands.fill(ctx, &bw, i + 1, start_l);
+        let next_layer = bw.store.take(i + 1)?;
+        cands.fill(ctx, &next_layer, start_l);
         let cands = &cands;
         // Choose every successor of this layer in parallel ...
         let node_at_ref = &node_at;
-        let (here, there) = (&bw.live.rec[i], &bw.live.rec[i + 1]);
+        let (here_rec, there) = (&here.rec, &next_layer.rec);
         let choices: Vec<Result<Vec<u32>, PlanError>> = nodes[layer_begin..layer_end]
             .par_iter()
             .enumerate()
             .map(|(xi, node)| {
                 let x = layer_begin + xi;
-                let at = node_at_ref[x] as usize;
-                let node_rec = here.get(at * rl..(at + 1) * rl).unwrap_or(&[]);
+                let at = node_at_ref[x - layer_begin] as usize;
+                let node_rec = here_rec.get(at * rl..(at + 1) * rl).unwrap_or(&[]);
                 (node.k - d..=node.k + d)
                     .map(|kp| {
                         if kp.abs() > o {
@@ -429,16 +432,16 @@ pub(super) fn forward(
                         l: row.l[x],
                         q: row.q[x],
                     });
-                    node_at.push(row.at[x]);
+                    next_at.push(row.at[x]);
                 }
                 next.push(index[slot]);
             }
         }
         layer_begin = layer_end;
-        // Layer i is done: free its share of the backward pass's memory.
-        bw.l[i] = Vec::new();
-        bw.live.q[i] = Vec::new();
-        bw.live.rec[i] = Vec::new();
+        // Layer i is done: its record goes (the next one's is kept for the next step).
+        here = next_layer;
+        std::mem::swap(&mut node_at, &mut next_at);
+        next_at.clear();
         progress.advance((i + 1) as u64);
         if progress.cancelled() {
             progress.finish();

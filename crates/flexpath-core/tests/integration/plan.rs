@@ -324,6 +324,7 @@ fn plan_circle(spec: GridSpec, policy: PolicyRule) -> Plan {
         policy,
         start_q: None,
         collision: None,
+        layer_memory_bytes: None,
     };
     plan(&model, &path, &cfg, &mut NoProgress).unwrap().0
 }
@@ -460,6 +461,54 @@ fn verifier_rejects_corrupted_plans() {
     assert!(verify(&bad).is_err());
 }
 
+/// A plan in the version 1 layout (flexpath's plan files before session 6), written here
+/// from its documentation; `header` is the JSON header (the same in both versions).
+fn write_v1(p: &Plan, header: &[u8]) -> Vec<u8> {
+    let mut b = b"FLEXPLAN".to_vec();
+    b.extend_from_slice(&1u32.to_le_bytes());
+    b.extend_from_slice(&(header.len() as u32).to_le_bytes());
+    b.extend_from_slice(header);
+    for pt in &p.path {
+        let m = pt.base_from_target.to_homogeneous();
+        let vals = [
+            pt.t_s,
+            m[(0, 0)],
+            m[(0, 1)],
+            m[(0, 2)],
+            m[(1, 0)],
+            m[(1, 1)],
+            m[(1, 2)],
+            m[(2, 0)],
+            m[(2, 1)],
+            m[(2, 2)],
+            m[(0, 3)],
+            m[(1, 3)],
+            m[(2, 3)],
+            pt.normal.x,
+            pt.normal.y,
+            pt.normal.z,
+        ];
+        for v in vals {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    for nd in &p.nodes {
+        b.extend_from_slice(&nd.i.to_le_bytes());
+        b.extend_from_slice(&nd.k.to_le_bytes());
+        b.extend_from_slice(&nd.j.to_le_bytes());
+        b.extend_from_slice(&[nd.branch, nd.l as u8, 0, 0]);
+        for v in nd.q {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    for s in &p.next {
+        b.extend_from_slice(&s.to_le_bytes());
+    }
+    let crc = crc32fast::hash(&b);
+    b.extend_from_slice(&crc.to_le_bytes());
+    b
+}
+
 #[test]
 fn plan_files_round_trip_and_reject_corruption() {
     let p = plan_circle(
@@ -484,10 +533,38 @@ fn plan_files_round_trip_and_reject_corruption() {
         Err(PlanFileError::Corrupt(_))
     ));
     let mut version = bytes.clone();
-    version[8] = 2;
+    version[8] = 3;
     assert_eq!(
         Plan::from_bytes(&version),
-        Err(PlanFileError::Version { found: 2 })
+        Err(PlanFileError::Version { found: 3 })
+    );
+    // The compressed format is a fraction of the raw size (nodes 72 bytes, successors 4).
+    let raw = p.nodes.len() * 72 + p.next.len() * 4 + p.path.len() * 128;
+    assert!(bytes.len() * 2 < raw, "{} of {raw} bytes", bytes.len());
+    // Changed bytes under a recomputed file checksum: each block's own checksum, its
+    // lengths and the structure checks refuse them (never a panic).
+    let with_crc = |mut b: Vec<u8>| {
+        let n = b.len() - 4;
+        let crc = crc32fast::hash(&b[..n]);
+        b[n..].copy_from_slice(&crc.to_le_bytes());
+        b
+    };
+    let h_len = u32::from_le_bytes([bytes[12], bytes[13], bytes[14], bytes[15]]) as usize;
+    let body = 16 + h_len;
+    for at in (body..bytes.len() - 4).step_by((bytes.len() - body) / 199 + 1) {
+        for delta in [1u8, 0x80] {
+            let mut b = bytes.clone();
+            b[at] = b[at].wrapping_add(delta);
+            assert!(
+                Plan::from_bytes(&with_crc(b)).is_err(),
+                "byte {at} + {delta}"
+            );
+        }
+    }
+    // A version 1 file (the uncompressed layout of earlier builds) is still read.
+    assert_eq!(
+        Plan::from_bytes(&write_v1(&p, &bytes[16..body])).unwrap(),
+        p
     );
     assert_eq!(
         Plan::from_bytes(b"not a plan at all"),
@@ -629,11 +706,83 @@ fn start_q_picks_the_nearest_start_node() {
         policy: PolicyRule::MinMotion,
         start_q: Some(want),
         collision: None,
+        layer_memory_bytes: None,
     };
     let (p, _) = plan(&model, &path, &cfg, &mut NoProgress).unwrap();
     verify(&p).unwrap();
     assert!((p.nodes[0].q[6] - want[6]).abs() < (free.nodes[0].q[6] - want[6]).abs());
     assert!(p.d <= p.d_max);
+}
+
+/// Planning with the finished layers spilled to the temporary file (a budget of one byte:
+/// every layer but the one being added goes out, and comes back in the forward pass) gives
+/// the same plan, byte for byte, as planning in memory: for every policy, with self-collision
+/// records (which are spilled too), and for the iiwa.
+#[test]
+fn a_small_memory_budget_gives_the_same_plan_byte_for_byte() {
+    let model = RobotModel::panda();
+    let path = Path::paper_circle(10.0, 0.02).unwrap();
+    let collision =
+        flexpath_core::plan::CollisionSetup::for_robot(&model, None, 0.03, true, 0.002).unwrap();
+    for (policy, collision) in [
+        (PolicyRule::MinMotion, None),
+        (PolicyRule::SmoothQ7, None),
+        (PolicyRule::MaxL, collision),
+    ] {
+        let cfg = PlanConfig {
+            grid: GridSpec {
+                dt_s: 0.02,
+                ..paper_spec(360)
+            },
+            policy,
+            collision,
+            layer_memory_bytes: Some(u64::MAX),
+            ..PlanConfig::default()
+        };
+        let (free, free_stats) = plan(&model, &path, &cfg, &mut NoProgress).unwrap();
+        assert_eq!(free_stats.spilled_bytes, 0);
+        let tight = PlanConfig {
+            layer_memory_bytes: Some(1),
+            ..cfg.clone()
+        };
+        let (spilled, stats) = plan(&model, &path, &tight, &mut NoProgress).unwrap();
+        assert!(
+            stats.spilled_bytes > 1 << 20,
+            "{policy:?}: {} bytes",
+            stats.spilled_bytes
+        );
+        assert!(free.d >= 1, "{policy:?}");
+        assert!(
+            free.to_bytes() == spilled.to_bytes(),
+            "{policy:?}: the plans differ"
+        );
+    }
+    let iiwa = RobotModel::iiwa14();
+    let path =
+        Path::paper_circle_with(10.0, 0.01, flexpath_core::path::PAPER_CIRCLE_CENTER_M, 0.75)
+            .unwrap();
+    let cfg = PlanConfig {
+        grid: GridSpec {
+            param_samples: 180,
+            ..GridSpec::default()
+        },
+        ..PlanConfig::default()
+    };
+    let a = plan(&iiwa, &path, &cfg, &mut NoProgress);
+    let b = plan(
+        &iiwa,
+        &path,
+        &PlanConfig {
+            layer_memory_bytes: Some(1),
+            ..cfg.clone()
+        },
+        &mut NoProgress,
+    );
+    match (a, b) {
+        (Ok((a, _)), Ok((b, _))) => assert!(a.to_bytes() == b.to_bytes()),
+        (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string()),
+        _ => panic!("the budget changed whether the iiwa has a plan"),
+    }
 }
 
 /// The paper circle for a KUKA LBR arm: the same circle with 0.75 probe turns (one turn is

@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Long paths in bounded memory (BENCHMARKS.md, "Long paths"): the headline configuration H
+# and the paper circle stretched to 10, 30, 60 and 120 s at H's resolution (dt 10 ms, 720 q7
+# samples, o = 10, joint limits only as in the planner table), each in its own process with
+# the default memory budget of the backward pass's layers (64 MiB): wall time, peak RSS
+# (VmHWM), plan file size, total / IK. Then H's plan file read back and verified.
+# Usage: scripts/bench_scale.sh [lengths in seconds, default "10 30 60 120"]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+lengths=${1:-10 30 60 120}
+cargo build --release -q -p flexpath-cli
+bin=target/release/flexpath
+out=$(mktemp -d)
+trap 'rm -rf "$out"' EXIT
+printf '| path | points | d | nodes kept | total [s] | IK [s] | total / IK | layers spilled [MiB] | peak RSS [MiB] | plan file [MiB] |\n'
+printf '|---|---|---|---|---|---|---|---|---|---|\n'
+for t in $lengths; do
+  $bin plan --dt 0.01 --samples 720 --offset-steps 10 --no-self-collision --tmax "$t" \
+    --out "$out/p$t.fxp" --json > "$out/s.json"
+  python3 - "$t" "$out/s.json" <<'PY'
+import json, sys
+t, f = sys.argv[1], sys.argv[2]
+s = json.load(open(f))
+st = s["stats"]
+print(f"| paper circle, {t} s | {s['path_points']} | {s['d']} | {st['nodes_kept']:,} | {st['total_s']:.2f} | "
+      f"{st['ik_s']:.2f} | {s['ik_ratio']:.2f} | {st['spilled_bytes'] / 2**20:.0f} | {s['peak_rss_mib']:.0f} | "
+      f"{s['plan_file_bytes'] / 2**20:.1f} |")
+PY
+done
+if [ -f "$out/p10.fxp" ]; then
+  /usr/bin/time -f "verify H: %e s, peak RSS %M KB" $bin verify "$out/p10.fxp" | cut -c1-120
+fi
