@@ -2,7 +2,8 @@
 # Long paths in bounded memory (BENCHMARKS.md, "Long paths"): the headline configuration H
 # and the paper circle stretched to 10, 30, 60 and 120 s at H's resolution (dt 10 ms, 720 q7
 # samples, o = 10, joint limits only as in the planner table), each in its own process with
-# the default memory budget of the backward pass's layers (64 MiB): wall time, peak RSS
+# a 64 MiB budget for the backward pass's layers (`--max-memory 64`; the default is 512):
+# wall time, peak RSS
 # (VmHWM), plan file size, total / IK. Then H's plan file read back and verified.
 # Usage: scripts/bench_scale.sh [lengths in seconds, default "10 30 60 120"]
 set -euo pipefail
@@ -15,7 +16,7 @@ trap 'rm -rf "$out"' EXIT
 printf '| path | points | d | nodes kept | total [s] | IK [s] | total / IK | layers spilled [MiB] | peak RSS [MiB] | plan file [MiB] |\n'
 printf '|---|---|---|---|---|---|---|---|---|---|\n'
 for t in $lengths; do
-  $bin plan --dt 0.01 --samples 720 --offset-steps 10 --no-self-collision --tmax "$t" \
+  $bin plan --dt 0.01 --samples 720 --offset-steps 10 --no-self-collision --tmax "$t" --max-memory 64 \
     --out "$out/p$t.fxp" --json > "$out/s.json"
   python3 - "$t" "$out/s.json" <<'PY'
 import json, sys

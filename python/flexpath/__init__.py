@@ -93,7 +93,7 @@ def plan(
     clearance: float = 0.03,
     self_collision: bool = True,
     tube: float = 0.002,
-    max_memory_mib: int = 64,
+    max_memory_mib: int = 512,
     progress: Union[bool, ProgressCallback, None] = None,
 ) -> Plan:
     """Plan ``path`` for ``robot``: ``flexpath plan`` with the same options and defaults.

@@ -458,7 +458,7 @@ pub(crate) struct PlanArgs {
     /// Memory for the backward pass's finished layers, MiB (the rest goes to a temporary
     /// file and is read back; the plan is the same whatever the budget). The plan itself and
     /// two layers of IK come on top.
-    #[arg(long, value_name = "MIB", default_value_t = 64)]
+    #[arg(long, value_name = "MIB", default_value_t = 512)]
     pub(crate) max_memory: u64,
     /// Where to write the plan file.
     #[arg(long, short, default_value = "plan.fxp")]

@@ -3,7 +3,6 @@
 mod args;
 mod batch;
 mod demo;
-mod kin;
 mod patient;
 mod planning;
 mod robot_run;
@@ -21,6 +20,7 @@ use flexpath_core::ik::ArmIk;
 use flexpath_core::RobotModel;
 
 use crate::args::{BatchInput, Cli, Command, SpecFormat};
+use flexpath_cli::protocol as kin;
 
 /// Reads a text file; also says whether its name ends in `.json` (the other format otherwise).
 pub(crate) fn read_text_file(path: &Path, what: &str) -> Result<(String, bool)> {

@@ -96,6 +96,13 @@ fn trig(c: &mut Criterion) {
             black_box(s)
         })
     });
+    // What FK uses since session 6: the seven pairs at once.
+    c.bench_function("sin_cos_7 (flexpath_core::trig)", |b| {
+        b.iter(|| {
+            i = (i + 1) & 1023;
+            black_box(flexpath_core::trig::sin_cos_7(black_box(&qs[i])))
+        })
+    });
 }
 
 criterion_group!(benches, kinematics, srs, trig);

@@ -22,9 +22,15 @@ pub struct Frames {
     pub base_from_flange: Pose,
 }
 
+/// `(sin, cos)` of every joint's DH angle `q_i + theta_offset_i`, all seven at once.
 #[inline(always)]
-fn step(r: &mut Matrix3<f64>, p: &mut Vector3<f64>, l: &Link, q: f64) {
-    let (sq, cq) = (q + l.theta_offset_rad).sin_cos();
+fn joint_sin_cos(model: &RobotModel, q: &Joints) -> ([f64; DOF], [f64; DOF]) {
+    let theta: Joints = std::array::from_fn(|i| q[i] + model.links[i].theta_offset_rad);
+    crate::trig::sin_cos_7(&theta)
+}
+
+#[inline(always)]
+fn step(r: &mut Matrix3<f64>, p: &mut Vector3<f64>, l: &Link, sq: f64, cq: f64) {
     let c0 = r.column(0).into_owned();
     let c1 = r.column(1).into_owned();
     let c2 = r.column(2).into_owned();
@@ -50,10 +56,11 @@ fn to_pose(r: Matrix3<f64>, p: Vector3<f64>) -> Pose {
 /// assert!((p.translation.vector - nalgebra::Vector3::new(0.088, 0.0, 0.926)).norm() < 1e-12);
 /// ```
 pub fn fk(model: &RobotModel, q: &Joints) -> Pose {
+    let (s, c) = joint_sin_cos(model, q);
     let mut r = Matrix3::identity();
     let mut p = Vector3::zeros();
-    for (l, &qi) in model.links.iter().zip(q) {
-        step(&mut r, &mut p, l, qi);
+    for (i, l) in model.links.iter().enumerate() {
+        step(&mut r, &mut p, l, s[i], c[i]);
     }
     p += r.column(2) * model.flange_d_m();
     to_pose(r, p)
@@ -86,8 +93,9 @@ pub fn fk_frames(model: &RobotModel, q: &Joints) -> Frames {
     let mut r = Matrix3::identity();
     let mut p = Vector3::zeros();
     let mut base_from_link = [Pose::identity(); DOF];
-    for (i, (l, &qi)) in model.links.iter().zip(q).enumerate() {
-        step(&mut r, &mut p, l, qi);
+    let (s, c) = joint_sin_cos(model, q);
+    for (i, l) in model.links.iter().enumerate() {
+        step(&mut r, &mut p, l, s[i], c[i]);
         base_from_link[i] = to_pose(r, p);
     }
     let pf = p + r.column(2) * model.flange_d_m();
@@ -103,8 +111,9 @@ pub fn jacobian(model: &RobotModel, q: &Joints) -> (Pose, Jacobian) {
     let mut p = Vector3::zeros();
     let mut axes = [Vector3::zeros(); DOF];
     let mut origins = [Vector3::zeros(); DOF];
-    for (i, (l, &qi)) in model.links.iter().zip(q).enumerate() {
-        step(&mut r, &mut p, l, qi);
+    let (s, c) = joint_sin_cos(model, q);
+    for (i, l) in model.links.iter().enumerate() {
+        step(&mut r, &mut p, l, s[i], c[i]);
         axes[i] = r.column(2).into_owned();
         origins[i] = p;
     }

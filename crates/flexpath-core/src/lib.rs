@@ -26,6 +26,7 @@ pub mod path;
 pub mod plan;
 pub mod pose;
 pub mod robot;
+pub mod trig;
 pub mod verify;
 
 pub use error::{Error, Result};

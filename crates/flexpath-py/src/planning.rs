@@ -272,7 +272,7 @@ fn policy_rule(name: &str) -> PyResult<PolicyRule> {
     offset_steps=10, branches="all", branch="A-B+C+", singularity_threshold=0.05,
     braking_margins=true, velocity_scale=1.0, policy="min-motion", start_q=None, tmax=10.0,
     circle_center=None, probe_turns=1.0, scene=None, clearance=0.03, self_collision=true,
-    tube=0.002, max_memory_mib=64, progress=None
+    tube=0.002, max_memory_mib=512, progress=None
 ))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn plan(

@@ -205,11 +205,11 @@ pub struct PlanConfig {
     pub layer_memory_bytes: Option<u64>,
 }
 
-/// The default memory budget of the backward pass's finished layers: 64 MiB (H, the headline
-/// configuration, has about 400 MiB of them, a 60 s path at the same resolution about
-/// 2.4 GiB; what goes beyond is written once and read once, which costs less than the noise of
-/// H's planning time here).
-pub const DEFAULT_LAYER_MEMORY_BYTES: usize = 64 << 20;
+/// The default memory budget of the backward pass's finished layers: 512 MiB (H, the headline
+/// configuration, has about 400 MiB of them and stays in memory; a 60 s path at the same
+/// resolution has about 2.4 GiB). What goes beyond is written once and read once: 0.2-0.4 s
+/// for H's 312 MiB with a 64 MiB budget here.
+pub const DEFAULT_LAYER_MEMORY_BYTES: usize = 512 << 20;
 
 impl PlanConfig {
     /// The budget of the backward pass's layers in memory, bytes.
