@@ -494,10 +494,32 @@ pub(super) fn backward(
     )?;
     progress.advance(1);
 
+    // `L` of the layer in `next` whose record is still to be built: it is built while the
+    // IK of the following layer runs (the record only reads `next`, the IK only writes `cur`).
+    let mut pending: Option<Vec<i8>> = None;
     for i in (0..n).rev() {
-        let t = Instant::now();
-        let classes = cur.eval(ctx, i);
-        ik_time += t.elapsed().as_secs_f64();
+        let next_ref = &next;
+        let pending_l = pending.take();
+        let ((classes, ik_s), built) = rayon::join(
+            || {
+                let t = Instant::now();
+                let classes = cur.eval(ctx, i);
+                (classes, t.elapsed().as_secs_f64())
+            },
+            || {
+                pending_l.map(|l| {
+                    let t = Instant::now();
+                    let r = LayerRecord::new(next_ref, l, cells, ctx.rec_len);
+                    (r, t.elapsed().as_secs_f64())
+                })
+            },
+        );
+        ik_time += ik_s;
+        if let Some((record, s)) = built {
+            let t = Instant::now();
+            store.push(i + 1, record)?;
+            store_time += s + t.elapsed().as_secs_f64();
+        }
         if let Some(e) = no_node(ctx, i, &classes).filter(|_| strict) {
             progress.finish();
             return Err(first_failure(ctx, i, e));
@@ -519,12 +541,10 @@ pub(super) fn backward(
             }
         });
         dp_time += t_dp.elapsed().as_secs_f64();
-        let t_store = Instant::now();
         nodes_live += l_cur.iter().filter(|&&v| v >= 0).count() as u64;
         row0[i] = l_cur[row_range(kk0)].to_vec();
-        store.push(i, LayerRecord::new(&cur, l_cur.clone(), cells, ctx.rec_len))?;
+        pending = Some(l_cur.clone());
         l_next = l_cur;
-        store_time += t_store.elapsed().as_secs_f64();
         std::mem::swap(&mut cur, &mut next);
         progress.advance((n - i + 1) as u64);
         if progress.cancelled() {
@@ -534,6 +554,11 @@ pub(super) fn backward(
     }
     progress.finish();
     // After the last swap, `next` holds layer 0.
+    if let Some(l) = pending.take() {
+        let t = Instant::now();
+        store.push(0, LayerRecord::new(&next, l, cells, ctx.rec_len))?;
+        store_time += t.elapsed().as_secs_f64();
+    }
     let layer0 = next;
     let d_max = row0[0].iter().copied().max().unwrap_or(-1);
     stats.ik_calls = stats.grid_cells;

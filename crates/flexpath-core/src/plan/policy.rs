@@ -353,6 +353,8 @@ pub(super) fn forward(
     let mut indexed: Vec<usize> = Vec::new();
     let mut layer_begin = 0usize;
     let mut cands = Candidates::default();
+    // The layer's successor choices, `2d + 1` per node (reused from layer to layer).
+    let mut choices: Vec<u32> = Vec::new();
     let target = match config.policy {
         PolicyRule::SmoothQ7 => smooth_q7_target(
             ctx,
@@ -374,45 +376,58 @@ pub(super) fn forward(
         // Choose every successor of this layer in parallel ...
         let node_at_ref = &node_at;
         let (here_rec, there) = (&here.rec, &next_layer.rec);
-        let choices: Vec<Result<Vec<u32>, PlanError>> = nodes[layer_begin..layer_end]
-            .par_iter()
+        // One flat table of choices for the layer (no allocation per node); a node without a
+        // successor where it needs one is a bug, reported after the parallel part.
+        let width = (2 * d + 1) as usize;
+        choices.clear();
+        choices.resize((layer_end - layer_begin) * width, NO_NODE);
+        let missing = std::sync::atomic::AtomicUsize::new(usize::MAX);
+        let t = target.get(i + 1).copied().unwrap_or(0.0);
+        choices
+            .par_chunks_mut(width)
+            .zip(nodes[layer_begin..layer_end].par_iter())
             .enumerate()
-            .map(|(xi, node)| {
-                let x = layer_begin + xi;
-                let at = node_at_ref[x - layer_begin] as usize;
+            .for_each(|(xi, (out, node))| {
+                let at = node_at_ref[xi] as usize;
                 let node_rec = here_rec.get(at * rl..(at + 1) * rl).unwrap_or(&[]);
-                (node.k - d..=node.k + d)
-                    .map(|kp| {
-                        if kp.abs() > o {
-                            return Ok(NO_NODE);
+                for (slot, kp) in out.iter_mut().zip(node.k - d..=node.k + d) {
+                    if kp.abs() > o {
+                        continue;
+                    }
+                    let kk = (kp + o) as usize;
+                    match successor(
+                        ctx,
+                        kk,
+                        &cands.rows[kk],
+                        config.policy,
+                        node,
+                        node_rec,
+                        there,
+                        t,
+                    ) {
+                        Some(x) => *slot = ((kk as u32) << 24) | x as u32,
+                        None => {
+                            missing.fetch_min(
+                                xi * width + (kp - node.k + d) as usize,
+                                std::sync::atomic::Ordering::Relaxed,
+                            );
                         }
-                        let kk = (kp + o) as usize;
-                        let t = target.get(i + 1).copied().unwrap_or(0.0);
-                        successor(
-                            ctx,
-                            kk,
-                            &cands.rows[kk],
-                            config.policy,
-                            node,
-                            node_rec,
-                            there,
-                            t,
-                        )
-                        .map(|x| ((kk as u32) << 24) | x as u32)
-                        .ok_or_else(|| {
-                            PlanError::Internal(format!(
-                                "node at point {i}, offset {}, {} sample {} has L = {} >= d = {d} \
-                                     but no successor at offset {kp}",
-                                node.k, ctx.param.name, node.j, node.l
-                            ))
-                        })
-                    })
-                    .collect()
-            })
-            .collect();
+                    }
+                }
+            });
+        let first_missing = missing.into_inner();
+        if first_missing != usize::MAX {
+            let node = &nodes[layer_begin + first_missing / width];
+            let kp = node.k - d + (first_missing % width) as i32;
+            return Err(PlanError::Internal(format!(
+                "node at point {i}, offset {}, {} sample {} has L = {} >= d = {d} \
+                     but no successor at offset {kp}",
+                node.k, ctx.param.name, node.j, node.l
+            )));
+        }
         // ... then number the new nodes in a fixed order (deterministic plan files).
-        for row in choices {
-            for x in row? {
+        for &x in &choices {
+            {
                 if x == NO_NODE {
                     next.push(NO_NODE);
                     continue;
