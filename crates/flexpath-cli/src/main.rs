@@ -14,7 +14,7 @@ use std::io::{self, BufRead, BufReader, Write};
 use std::path::Path;
 use std::process::ExitCode;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::Parser;
 use flexpath_core::ik::ArmIk;
 use flexpath_core::RobotModel;
@@ -40,23 +40,7 @@ pub(crate) fn write_summary(dir: &Path, value: &impl serde::Serialize) -> Result
 }
 
 pub(crate) fn load_robot(name: &str) -> Result<RobotModel> {
-    if let Some(m) = RobotModel::builtin_by_name(name) {
-        return Ok(m);
-    }
-    let path = Path::new(name);
-    if !path.exists() {
-        bail!(
-            "unknown robot `{name}`: use one of {} or the path of a robot file (.toml or .json)",
-            RobotModel::BUILTIN_NAMES.join(", ")
-        );
-    }
-    let (text, is_json) = read_text_file(path, "robot file")?;
-    let model = if is_json {
-        RobotModel::from_json_str(&text)
-    } else {
-        RobotModel::from_toml_str(&text)
-    };
-    model.with_context(|| format!("robot file {}", path.display()))
+    Ok(RobotModel::load(name)?)
 }
 
 fn open_input(batch: &BatchInput) -> Result<Box<dyn BufRead>> {

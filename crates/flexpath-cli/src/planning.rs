@@ -136,13 +136,10 @@ pub(crate) fn load_path(sel: &PathSelect, dt_s: f64) -> Result<Path> {
         let center = match &sel.circle_center {
             None => flexpath_core::path::PAPER_CIRCLE_CENTER_M,
             Some(c) => match c[..] {
-                [x, y, z] if c.iter().all(|v| v.is_finite()) => [x, y, z],
-                _ => anyhow::bail!("--circle-center needs three finite numbers x,y,z in metres"),
+                [x, y, z] => [x, y, z],
+                _ => anyhow::bail!("--circle-center needs three numbers x,y,z in metres"),
             },
         };
-        if !sel.probe_turns.is_finite() {
-            anyhow::bail!("--probe-turns must be a finite number");
-        }
         return Path::paper_circle_with(sel.tmax, dt_s, center, sel.probe_turns)
             .context("built-in path paper-circle");
     }

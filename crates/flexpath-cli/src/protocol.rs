@@ -177,11 +177,9 @@ pub fn ik(solver: &ArmIk, req: IkRequest) -> Result<IkResponse, String> {
         (Some(_), Some(_)) => return Err("give either \"param\" or \"q7\", not both".into()),
         (None, None) => return Err(format!("missing \"param\" (this robot's {name}, rad)")),
     };
-    let sols = match solver {
-        ArmIk::Franka(f) => f.solve_near(&pose, value, req.q1_ref),
-        ArmIk::Srs(s) => s.solve_near(&pose, value, req.q1_ref),
-    }
-    .map_err(|e| e.to_string())?;
+    let sols = solver
+        .solve_near(&pose, value, req.q1_ref)
+        .map_err(|e| e.to_string())?;
     Ok(IkResponse {
         solutions: sols.iter().map(IkSolutionOut::from).collect(),
     })

@@ -59,6 +59,32 @@ pub enum Error {
         /// The parser's message (it names the line and field).
         message: String,
     },
+    /// `--robot NAME|FILE` names neither a built-in robot nor an existing file.
+    #[error(
+        "unknown robot `{name}`: use one of {builtin} or the path of a robot file (.toml or .json)"
+    )]
+    UnknownRobot {
+        /// The name given.
+        name: String,
+        /// The built-in names, comma-separated.
+        builtin: String,
+    },
+    /// A robot file could not be read (I/O).
+    #[error("cannot read robot file {file}: {message}")]
+    ReadRobotFile {
+        /// The file.
+        file: String,
+        /// The I/O error.
+        message: String,
+    },
+    /// A robot file could not be parsed or validated.
+    #[error("robot file {file}: {reason}")]
+    RobotFile {
+        /// The file.
+        file: String,
+        /// What is wrong with it (the message carries it all: no separate cause).
+        reason: Box<Error>,
+    },
     /// A path is invalid (names the row).
     #[error(transparent)]
     Path(#[from] crate::path::PathError),

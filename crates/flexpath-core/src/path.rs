@@ -180,6 +180,9 @@ pub enum PathError {
     /// The resampling interval does not fit the path.
     #[error("sampling interval: {0}")]
     Interval(String),
+    /// A built-in path's shape parameter is unusable (names it).
+    #[error("{0}")]
+    Shape(String),
 }
 
 /// A validated path.
@@ -455,6 +458,16 @@ impl Path {
         center_m: [f64; 3],
         probe_turns: f64,
     ) -> Result<Self, PathError> {
+        if !center_m.iter().all(|v| v.is_finite()) {
+            return Err(PathError::Shape(
+                "the circle's centre needs three finite numbers x, y, z in metres".into(),
+            ));
+        }
+        if !probe_turns.is_finite() {
+            return Err(PathError::Shape(
+                "the probe's turns must be a finite number".into(),
+            ));
+        }
         let n = sample_count(t_max_s, dt_s)?;
         let [cx, cy, cz] = center_m;
         let points = (0..=n)

@@ -537,6 +537,41 @@ impl RobotModel {
         }
     }
 
+    /// A built-in model by name, or else the robot file of that path (`.toml`, or JSON by the
+    /// `.json` extension): what `--robot NAME|FILE` and the Python package's `Robot(...)` take.
+    ///
+    /// # Errors
+    /// [`Error::UnknownRobot`] (neither a name nor an existing file),
+    /// [`Error::ReadRobotFile`], or [`Error::RobotFile`] wrapping the parse or validation error.
+    pub fn load(name_or_file: &str) -> Result<Self> {
+        if let Some(m) = Self::builtin_by_name(name_or_file) {
+            return Ok(m);
+        }
+        let path = std::path::Path::new(name_or_file);
+        if !path.exists() {
+            return Err(Error::UnknownRobot {
+                name: name_or_file.into(),
+                builtin: Self::BUILTIN_NAMES.join(", "),
+            });
+        }
+        let text = std::fs::read_to_string(path).map_err(|e| Error::ReadRobotFile {
+            file: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        let is_json = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+        let model = if is_json {
+            Self::from_json_str(&text)
+        } else {
+            Self::from_toml_str(&text)
+        };
+        model.map_err(|e| Error::RobotFile {
+            file: path.display().to_string(),
+            reason: Box::new(e),
+        })
+    }
+
     fn builtin(spec: RobotSpec) -> Self {
         match Self::new(spec) {
             Ok(m) => m,

@@ -10,7 +10,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::arrays::{joints, out, values, vector, ArrayIn};
-use crate::{error, os_error};
+use crate::error;
 
 /// A robot: a built-in name (`panda`, `fr3`, `iiwa7`, `iiwa14`, `med7`, `med14`) or the path
 /// of a robot file (`.toml` or `.json`).
@@ -42,26 +42,12 @@ impl Robot {
 
 /// Loads a built-in robot or a robot file, as the command-line tool's `--robot`.
 pub(crate) fn load_robot(name: &str) -> PyResult<RobotModel> {
-    if let Some(m) = RobotModel::builtin_by_name(name) {
-        return Ok(m);
-    }
-    let path = std::path::Path::new(name);
-    if !path.exists() {
-        return Err(error(format!(
-            "unknown robot `{name}`: use one of {} or the path of a robot file (.toml or .json)",
-            RobotModel::BUILTIN_NAMES.join(", ")
-        )));
-    }
-    let text = std::fs::read_to_string(path).map_err(|e| os_error("read robot file", name, &e))?;
-    let is_json = path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("json"));
-    let model = if is_json {
-        RobotModel::from_json_str(&text)
-    } else {
-        RobotModel::from_toml_str(&text)
-    };
-    model.map_err(|e| error(format!("robot file {name}: {e}")))
+    RobotModel::load(name).map_err(|e| match e {
+        flexpath_core::Error::ReadRobotFile { .. } => {
+            pyo3::exceptions::PyOSError::new_err(e.to_string())
+        }
+        e => error(e),
+    })
 }
 
 #[pymethods]
@@ -179,11 +165,7 @@ impl Robot {
                 )))
             }
         };
-        let sols = match solver {
-            ArmIk::Franka(f) => f.solve_near(&pose, value, q1_ref),
-            ArmIk::Srs(s) => s.solve_near(&pose, value, q1_ref),
-        }
-        .map_err(error)?;
+        let sols = solver.solve_near(&pose, value, q1_ref).map_err(error)?;
         Ok(sols.iter().map(IkSolution::from).collect())
     }
 

@@ -52,14 +52,6 @@ fn paper_circle(
     probe_turns: f64,
 ) -> PyResult<CorePath> {
     let center = center.unwrap_or(PAPER_CIRCLE_CENTER_M);
-    if !center.iter().all(|v| v.is_finite()) {
-        return Err(error(
-            "circle_center needs three finite numbers x, y, z in metres",
-        ));
-    }
-    if !probe_turns.is_finite() {
-        return Err(error("probe_turns must be a finite number"));
-    }
     CorePath::paper_circle_with(tmax, dt, center, probe_turns)
         .map_err(|e| error(format!("built-in path paper-circle: {e}")))
 }

@@ -353,6 +353,24 @@ impl ArmIk {
         }
     }
 
+    /// Every solution of `target` at the parameter `param_rad` (q7 or psi), with the
+    /// caller's reference for q1 at the shoulder singularity (see [`FrankaIk::solve_near`],
+    /// [`SrsIk::solve_near`]).
+    ///
+    /// # Errors
+    /// As the solver's `solve_near`.
+    pub fn solve_near(
+        &self,
+        target: &Pose,
+        param_rad: f64,
+        q1_ref_rad: f64,
+    ) -> Result<IkSolutions> {
+        match self {
+            Self::Franka(ik) => ik.solve_near(target, param_rad, q1_ref_rad),
+            Self::Srs(ik) => ik.solve_near(target, param_rad, q1_ref_rad),
+        }
+    }
+
     /// Sets the threshold of the `near_*` flags (default 0.05).
     #[must_use]
     pub fn with_near_singular_threshold(self, threshold: f64) -> Self {
