@@ -204,7 +204,7 @@ class Run:
         """The header of ``sim.csv``."""
     @property
     def table(self) -> F64:
-        """Every column of ``sim.csv``, unrounded, ``(N, 61)``."""
+        """Every column of ``sim.csv``, unrounded, ``(N, 66)``."""
     @property
     def finished(self) -> bool: ...
     @property

@@ -79,7 +79,7 @@ def test_simulation_equals_the_cli_sim_csv(cli_plan, work) -> None:
     table = np.loadtxt(work / "sim" / "sim.csv", delimiter=",", skiprows=1)
     header = (work / "sim" / "sim.csv").read_text().split("\n", 1)[0].split(",")
     assert run.columns == header
-    assert run.table.shape == table.shape == (len(run), 61)
+    assert run.table.shape == table.shape == (len(run), 66)
     np.testing.assert_allclose(run.table, table, rtol=1e-6, atol=1e-12)
     col = {name: i for i, name in enumerate(header)}
     np.testing.assert_allclose(run.t, table[:, col["t"]], atol=5e-4)

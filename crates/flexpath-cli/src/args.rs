@@ -194,7 +194,10 @@ pub(crate) struct OffsetArgs {
     /// in metres, steps up to --step-mm), `sine` (breathing, in metres), `bang`
     /// (+-d between the range ends), `zigzag` (+d, -d alternating), or a CSV file with a header
     /// `t,y` (metres) or `t,k` (offset index); for `run` also `udp://127.0.0.1:PORT`, live
-    /// offsets from a sensor (see `send-offsets`).
+    /// offsets from a sensor (see `send-offsets`); `force`: force following, the offset from
+    /// the probe's contact force (see --force-*; `simulate` presses on a simulated tissue,
+    /// --tissue and --surface); `preload` (`simulate`): the position-only baseline, a fixed
+    /// offset that gives the target force on the still tissue.
     #[arg(long, default_value = "zero")]
     pub(crate) offsets: String,
     /// Seed of `random`.
@@ -232,6 +235,107 @@ pub(crate) enum InterpolationArg {
 
 /// The default time constant of each q7 filter stage, seconds of path time.
 pub(crate) const Q7_FILTER_S: f64 = flexpath_rt::setup::Q7_FILTER_S;
+
+/// Force following (`--offsets force`, `simulate` and `run`).
+#[derive(Debug, Args)]
+pub(crate) struct ForceArgs {
+    /// Force following: the contact force to hold, N [default: 5].
+    #[arg(long, value_name = "N")]
+    pub(crate) force_target: Option<f64>,
+    /// Force following: the hard ceiling, N: above it the offset retracts at the full rate the
+    /// plan allows, and above it for more than 50 ms the arm stops along the path [default: 15].
+    #[arg(long, value_name = "N")]
+    pub(crate) force_max: Option<f64>,
+    /// Force following: above this force the probe is in contact, N [default: 1].
+    #[arg(long, value_name = "N")]
+    pub(crate) force_contact: Option<f64>,
+    /// Force following: 1 if the robot's wrench is the force acting on the robot
+    /// (libfranka's documentation of O_F_ext_hat_K), -1 if it is the force the robot exerts;
+    /// check once by pressing on the probe by hand [default: 1].
+    #[arg(long, value_name = "1|-1", allow_hyphen_values = true)]
+    pub(crate) force_sign: Option<f64>,
+    /// Force following: the loop gain k/B, rad/s (the damping B is scheduled on the measured
+    /// stiffness) [default: 25].
+    #[arg(long, value_name = "RAD_S")]
+    pub(crate) force_bandwidth: Option<f64>,
+    /// Force following: the integral term's corner frequency, rad/s (0: a pure admittance)
+    /// [default: 8].
+    #[arg(long, value_name = "RAD_S")]
+    pub(crate) force_integral: Option<f64>,
+    /// Force following: the stiffness assumed before it is measured, N/m [default: 2000].
+    #[arg(long, value_name = "N_PER_M")]
+    pub(crate) force_stiffness_init: Option<f64>,
+    /// Force following: the approach speed along the normal without contact, m/s
+    /// [default: 0.03].
+    #[arg(long, value_name = "M_S")]
+    pub(crate) force_approach: Option<f64>,
+    /// Force following: the stiffness probe's force ripple, N (0: off) [default: 0.1].
+    #[arg(long, value_name = "N")]
+    pub(crate) force_probe: Option<f64>,
+    /// Force following: stop along the path when no valid force sample arrived for this
+    /// long, ms [default: 100].
+    #[arg(long, value_name = "MS")]
+    pub(crate) force_timeout_ms: Option<f64>,
+}
+
+impl ForceArgs {
+    /// The force loop's settings: the flags given over the defaults.
+    pub(crate) fn config(&self) -> flexpath_rt::force::ForceConfig {
+        let d = flexpath_rt::force::ForceConfig::default();
+        flexpath_rt::force::ForceConfig {
+            target_n: self.force_target.unwrap_or(d.target_n),
+            max_n: self.force_max.unwrap_or(d.max_n),
+            contact_n: self.force_contact.unwrap_or(d.contact_n),
+            sign: self.force_sign.unwrap_or(d.sign),
+            omega_rad_s: self.force_bandwidth.unwrap_or(d.omega_rad_s),
+            integral_rad_s: self.force_integral.unwrap_or(d.integral_rad_s),
+            stiffness_init_n_m: self.force_stiffness_init.unwrap_or(d.stiffness_init_n_m),
+            approach_m_s: self.force_approach.unwrap_or(d.approach_m_s),
+            probe_n: self.force_probe.unwrap_or(d.probe_n),
+            stale_timeout_s: self
+                .force_timeout_ms
+                .map_or(d.stale_timeout_s, |v| v * 1e-3),
+            ..d
+        }
+    }
+}
+
+/// The simulated tissue (`simulate --offsets force|preload`).
+#[derive(Debug, Args)]
+pub(crate) struct TissueArgs {
+    /// The simulated tissue: `k=N_PER_M[,b=NS_PER_M][,model=linear|kv|hc]` (with `b`, model
+    /// `kv` unless named; `hc`: k in N/m^1.5, b in N s/m^2.5).
+    #[arg(long, default_value = "k=1000,b=10", value_name = "SPEC")]
+    pub(crate) tissue: String,
+    /// Where the undeformed skin lies along the normal over time, relative to the path (which
+    /// lies on the still skin), metres: `still`, `sine:AMPLITUDE_M,PERIOD_S`,
+    /// `retract:DEPTH_M,SPEED_M_S,AT_S` (away from the probe), `advance:DEPTH_M,SPEED_M_S,AT_S`.
+    #[arg(long, default_value = "still", value_name = "SPEC")]
+    pub(crate) surface: String,
+    /// The simulated force sensor's noise, N (standard deviation per 1 ms sample and axis);
+    /// seeded by --seed.
+    #[arg(long, default_value_t = 0.0, value_name = "SIGMA_N")]
+    pub(crate) force_noise: f64,
+    /// The simulated force sensor's bias in the base frame, N (what taring removes; the FCI
+    /// estimate's at rest in free air, franka_ros #404).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        default_value = "1.40,-0.37,1.72",
+        value_name = "FX,FY,FZ"
+    )]
+    pub(crate) force_bias: Vec<f64>,
+    /// The simulated joint servo's lag behind the commands, seconds (a first-order time
+    /// constant per joint).
+    #[arg(long, default_value_t = 0.003, value_name = "S")]
+    pub(crate) servo_lag: f64,
+    /// The simulated arm's stiffness at the probe along the normal, N/m (in series with the
+    /// tissue: the commanded offset is not the depth reached; franka-sim's servo gives about
+    /// 7300).
+    #[arg(long, default_value_t = 7300.0, value_name = "N_PER_M")]
+    pub(crate) arm_stiffness: f64,
+}
 
 /// How a plan is executed (`simulate` and `run`).
 #[derive(Debug, Args)]
@@ -289,6 +393,10 @@ pub(crate) struct SimulateArgs {
     pub(crate) robot: Option<String>,
     #[command(flatten)]
     pub(crate) offsets: OffsetArgs,
+    #[command(flatten)]
+    pub(crate) force: ForceArgs,
+    #[command(flatten)]
+    pub(crate) tissue: TissueArgs,
     #[command(flatten)]
     pub(crate) exec: ExecArgs,
     #[command(flatten)]

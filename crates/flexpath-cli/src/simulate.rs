@@ -87,7 +87,12 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
     };
     plan.check_robot(model)?;
     let checker = crate::planning::run_checker(&plan, model, &a.scene)?.map(std::sync::Arc::new);
-    let (seq, label) = offsets_for(&a.offsets, &plan)?;
+    let contact = matches!(a.offsets.offsets.as_str(), "force" | "preload");
+    let (seq, label) = if contact {
+        (Vec::new(), String::new())
+    } else {
+        offsets_for(&a.offsets, &plan)?
+    };
     let q0 = plan.nodes[plan.start as usize].q;
     let (mut comp, interpolation) = compensator_for(&a.exec, model, q0, 1.0)?;
     if let Some(t) = a.stop_at {
@@ -100,16 +105,24 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
         guard: checker.clone(),
         ..flexpath_rt::control::RunOptions::default()
     };
-    let run = sim::simulate_opts(
-        &plan,
-        model.limits(),
-        comp.as_mut(),
-        &mut sim::sequence(&seq),
-        interpolation,
-        &timing_for(&a.exec)?,
-        &options,
-    )?;
-    let (errors, summary) = analysed(model, &plan, &run, comp.name(), &label, checker.as_deref());
+    let (run, label, force, baseline) = if contact {
+        let c = on_tissue(a, &plan, model, &options, interpolation)?;
+        (c.run, c.label, c.force, c.baseline)
+    } else {
+        let run = sim::simulate_opts(
+            &plan,
+            model.limits(),
+            comp.as_mut(),
+            &mut sim::sequence(&seq),
+            interpolation,
+            &timing_for(&a.exec)?,
+            &options,
+        )?;
+        (run, label, None, None)
+    };
+    let (errors, mut summary) =
+        analysed(model, &plan, &run, comp.name(), &label, checker.as_deref());
+    summary.force = force;
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     write_csv(&a.out.join("sim.csv"), &run, &errors)?;
@@ -135,8 +148,187 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
             &errors,
             &format!("{}, {label}", comp.name()),
         )?;
+        if let Some(f) = &summary.force {
+            let mut runs = vec![flexpath_report::force::ForceRun {
+                label: if a.offsets.offsets == "force" {
+                    "force following"
+                } else {
+                    "position only (preload)"
+                },
+                run: &run,
+            }];
+            if let Some((b, _)) = &baseline {
+                runs.push(flexpath_report::force::ForceRun {
+                    label: "position only (preload), same tissue",
+                    run: b,
+                });
+            }
+            flexpath_report::force::draw_force_figure(
+                &a.out,
+                "fig_force",
+                &runs,
+                f.target_used_n,
+                f.ceiling_n,
+                &format!("Contact force: {label}"),
+            )?;
+        }
+    }
+    if let Some((_, b)) = baseline {
+        // The baseline's force statistics beside the run's, in summary.json.
+        let mut v = serde_json::to_value(&summary)?;
+        if let Some(force) = v.get_mut("force").and_then(|f| f.as_object_mut()) {
+            force.insert("baseline".into(), serde_json::to_value(b)?);
+        }
+        crate::write_summary(&a.out, &v)?;
     }
     Ok(summary)
+}
+
+/// A run on simulated tissue and, for force following, the position-only baseline beside it.
+struct TissueRun {
+    run: sim::RunResult,
+    label: String,
+    force: Option<flexpath_report::run::ForceSummary>,
+    baseline: Option<(sim::RunResult, flexpath_report::run::ForceSummary)>,
+}
+
+/// The simulated contact the flags ask for, checked against the plan's offset band.
+fn contact_sim(a: &SimulateArgs, plan: &Plan) -> Result<flexpath_rt::contact::ContactSim> {
+    use flexpath_rt::force::{Surface, Tissue};
+    let t = &a.tissue;
+    let tissue = Tissue::parse(&t.tissue)?;
+    let surface = Surface::parse(&t.surface)?;
+    let (lo, hi) = surface.range();
+    let g = &plan.grid;
+    if lo < g.offset_min_m - 1e-12 || hi > g.offset_max_m + 1e-12 {
+        bail!(
+            "--surface {}: the skin moves over {:.1}..{:.1} mm, outside the plan's offset band              {:.1}..{:.1} mm (plan with a wider --offset-range)",
+            t.surface,
+            lo * 1e3,
+            hi * 1e3,
+            g.offset_min_m * 1e3,
+            g.offset_max_m * 1e3
+        );
+    }
+    if !(t.force_noise.is_finite() && t.force_noise >= 0.0) {
+        bail!("--force-noise must be 0 or more N, got {}", t.force_noise);
+    }
+    let [bx, by, bz] = t.force_bias[..] else {
+        bail!("--force-bias takes three numbers FX,FY,FZ (N)");
+    };
+    if ![bx, by, bz].iter().all(|v| v.is_finite()) {
+        bail!("--force-bias must be finite");
+    }
+    if !(t.servo_lag.is_finite() && t.servo_lag >= 0.0) {
+        bail!("--servo-lag must be 0 or more seconds, got {}", t.servo_lag);
+    }
+    if t.arm_stiffness.is_nan() || t.arm_stiffness <= 0.0 {
+        bail!(
+            "--arm-stiffness must be a positive stiffness in N/m (inf: rigid), got {}",
+            t.arm_stiffness
+        );
+    }
+    Ok(flexpath_rt::contact::ContactSim {
+        tissue,
+        surface,
+        noise_n: t.force_noise,
+        bias_n: [bx, by, bz],
+        servo_lag_s: t.servo_lag,
+        arm_stiffness_n_m: t.arm_stiffness,
+        seed: a.offsets.seed,
+    })
+}
+
+/// The tare: half a second of the simulated sensor in free air.
+const TARE_CYCLES: u32 = 500;
+
+fn on_tissue(
+    a: &SimulateArgs,
+    plan: &Plan,
+    model: &RobotModel,
+    options: &flexpath_rt::control::RunOptions,
+    interpolation: Interpolation,
+) -> Result<TissueRun> {
+    use flexpath_rt::contact::ContactRobot;
+    use flexpath_rt::force::ForceFollower;
+    let csim = contact_sim(a, plan)?;
+    let cfg = a.force.config();
+    cfg.check(plan)?;
+    let q0 = plan.nodes[plan.start as usize].q;
+    let timing = timing_for(&a.exec)?;
+    let never = std::sync::atomic::AtomicBool::new(false);
+    let describe = |s: &mut flexpath_report::run::ForceSummary| {
+        s.tissue = Some(csim.tissue.label());
+        s.surface = Some(csim.surface.label());
+    };
+    // The position-only baseline: the offset that gives the target force on the still skin
+    // (the tissue's depth plus the arm's own give), held.
+    let preload = csim.tissue.depth_for(cfg.target_n)
+        + if csim.arm_stiffness_n_m.is_finite() {
+            cfg.target_n / csim.arm_stiffness_n_m
+        } else {
+            0.0
+        };
+    let preload = preload.clamp(plan.grid.offset_min_m, plan.grid.offset_max_m);
+    let position_only = |options: &flexpath_rt::control::RunOptions| -> Result<_> {
+        let (mut comp, _) = compensator_for(&a.exec, model, q0, 1.0)?;
+        let mut robot = ContactRobot::new(model, &plan.path, q0, csim);
+        let run = sim::simulate_contact(
+            plan,
+            model,
+            comp.as_mut(),
+            &mut sim::FixedOffset(preload),
+            &mut robot,
+            interpolation,
+            &timing,
+            options,
+            &never,
+        )?;
+        let mut s = flexpath_report::run::force_summary(&run, f64::NAN, cfg.contact_n, cfg.max_n)
+            .context("the simulated tissue gave no force")?;
+        describe(&mut s);
+        Ok((run, s))
+    };
+    let what = format!("{}, skin {}", csim.tissue.label(), csim.surface.label());
+    if a.offsets.offsets == "preload" {
+        let (run, s) = position_only(options)?;
+        return Ok(TissueRun {
+            run,
+            label: format!("position only, preload {:.1} mm, {what}", preload * 1e3),
+            force: Some(s),
+            baseline: None,
+        });
+    }
+    let (mut comp, _) = compensator_for(&a.exec, model, q0, 1.0)?;
+    let mut robot = ContactRobot::new(model, &plan.path, q0, csim);
+    let tare = robot.free_air_mean(TARE_CYCLES);
+    let mut follower = ForceFollower::new(plan, cfg, tare)?;
+    let run = sim::simulate_contact(
+        plan,
+        model,
+        comp.as_mut(),
+        &mut follower,
+        &mut robot,
+        interpolation,
+        &timing,
+        options,
+        &never,
+    )?;
+    let mut s = flexpath_report::run::force_summary(&run, cfg.target_n, cfg.contact_n, cfg.max_n)
+        .context("the simulated tissue gave no force")?;
+    s.follower = Some(follower.counts());
+    describe(&mut s);
+    // The baseline beside it, without the clearance guard's stop (it is for the force only).
+    let baseline = position_only(&flexpath_rt::control::RunOptions {
+        guard: None,
+        ..options.clone()
+    })?;
+    Ok(TissueRun {
+        run,
+        label: format!("force following {} N, {what}", cfg.target_n),
+        force: Some(s),
+        baseline: Some(baseline),
+    })
 }
 
 pub(crate) fn print_summary(s: &RunSummary, out: &Path) {

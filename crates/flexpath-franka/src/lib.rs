@@ -266,6 +266,9 @@ impl RobotIo for FciIo<'_> {
             q_commanded: state.q_d,
             // Zero on the first read; more than one after lost packets.
             period_cycles: (period.as_secs_f64() * 1e3).round().max(1.0) as u32,
+            // The estimated external wrench at the stiffness frame K, base frame.
+            wrench: Some(state.O_F_ext_hat_K),
+            tissue: None,
         })
     }
 

@@ -408,7 +408,7 @@ impl Run {
     fn columns(&self) -> Vec<String> {
         csv_columns().into_iter().map(|(n, _)| n).collect()
     }
-    /// Every column of `sim.csv`, unrounded, `(N, 61)`.
+    /// Every column of `sim.csv`, unrounded, `(N, 66)`.
     #[getter]
     fn table<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let mut v = Vec::with_capacity(self.run.log.len() * CSV_COLUMNS);
@@ -529,7 +529,7 @@ impl Executor {
             self.compensator.as_mut(),
             &mut |_: u32, _: u64| offset,
             &self.stop,
-            q_measured,
+            &flexpath_rt::control::RobotState::joints(q_measured, self.q_prev),
         );
         self.q_prev = out.log.q;
         self.done |= out.done;

@@ -3,6 +3,7 @@
 //! Figures for flexpath, as PNG and SVG, drawn with plotters and an embedded DejaVu Sans
 //! font (no system fonts needed): the feasibility maps of the paper's Figs. 3 and 4.
 
+pub mod force;
 pub mod html;
 pub mod map;
 pub mod overview;

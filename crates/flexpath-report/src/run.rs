@@ -327,6 +327,123 @@ pub struct RunSummary {
     /// command checked with exact distances).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub clearance: Option<flexpath_core::collision::Sweep>,
+    /// Force following (or a run on simulated tissue): the contact force's statistics.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub force: Option<ForceSummary>,
+}
+
+/// A run's contact force, from the tissue model's force in simulation (`force_true_n`) or the
+/// measured one on a robot (`force_n`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ForceSummary {
+    /// `"tissue model"` (simulation: the law's force, without the sensor's noise) or
+    /// `"measured"`.
+    pub source: String,
+    /// The target, N (NaN for the position-only baseline, which has none: then 5 N is used
+    /// for the error, see `target_used_n`).
+    pub target_n: f64,
+    /// The target the errors are taken against, N.
+    pub target_used_n: f64,
+    /// When the force first reached the target, seconds (None: never).
+    pub first_contact_s: Option<f64>,
+    /// RMS of the force minus the target after that, N.
+    pub rms_error_n: f64,
+    /// The largest force after that, N.
+    pub max_n: f64,
+    /// The smallest force while in contact after that, N.
+    pub min_n: f64,
+    /// Time without contact (the force below the contact threshold) after that, seconds.
+    pub contact_lost_s: f64,
+    /// The contact threshold used, N.
+    pub contact_n: f64,
+    /// Time the force was outside the target +-1 N after that, seconds.
+    pub outside_1n_s: f64,
+    /// Times the force rose above the ceiling.
+    pub ceiling_events: u64,
+    /// The ceiling, N.
+    pub ceiling_n: f64,
+    /// The force loop's counters and last stiffness estimate (force following only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub follower: Option<flexpath_rt::force::ForceCounts>,
+    /// The tissue and surface (simulation).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tissue: Option<String>,
+    /// The surface's motion (simulation).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub surface: Option<String>,
+}
+
+/// The contact force's statistics of `run` against `target_n`, counting time below
+/// `contact_n` as contact lost and rises above `ceiling_n` as ceiling events; `None` when the
+/// run has no force at all.
+pub fn force_summary(
+    run: &RunResult,
+    target_n: f64,
+    contact_n: f64,
+    ceiling_n: f64,
+) -> Option<ForceSummary> {
+    let simulated = run.log.iter().any(|c| c.force_true_n.is_finite());
+    let measured = run.log.iter().any(|c| c.force_n.is_finite());
+    if !simulated && !measured {
+        return None;
+    }
+    let force = |c: &CycleLog| {
+        if simulated {
+            c.force_true_n
+        } else {
+            c.force_n
+        }
+    };
+    let target = if target_n.is_finite() { target_n } else { 5.0 };
+    let first = run.log.iter().position(|c| force(c) >= target);
+    let (mut se, mut n, mut max, mut min) = (0.0, 0usize, f64::NEG_INFINITY, f64::INFINITY);
+    let (mut lost, mut outside, mut events, mut above) = (0usize, 0usize, 0u64, false);
+    for c in &run.log[first.unwrap_or(run.log.len())..] {
+        let f = force(c);
+        if !f.is_finite() {
+            continue;
+        }
+        se += (f - target).powi(2);
+        n += 1;
+        max = max.max(f);
+        if f < contact_n {
+            lost += 1;
+        } else {
+            min = min.min(f);
+        }
+        outside += usize::from((f - target).abs() > 1.0);
+        if f > ceiling_n && !above {
+            events += 1;
+        }
+        above = f > ceiling_n;
+    }
+    let ms = |k: usize| k as f64 * flexpath_rt::CYCLE_S;
+    Some(ForceSummary {
+        source: if simulated {
+            "tissue model"
+        } else {
+            "measured"
+        }
+        .into(),
+        target_n,
+        target_used_n: target,
+        first_contact_s: first.map(|i| run.log[i].t_s),
+        rms_error_n: if n > 0 {
+            (se / n as f64).sqrt()
+        } else {
+            f64::NAN
+        },
+        max_n: if n > 0 { max } else { f64::NAN },
+        min_n: if min.is_finite() { min } else { f64::NAN },
+        contact_lost_s: ms(lost),
+        contact_n,
+        outside_1n_s: ms(outside),
+        ceiling_events: events,
+        ceiling_n,
+        follower: None,
+        tissue: None,
+        surface: None,
+    })
 }
 
 /// An estimate of the position error that no controller which follows the offsets as they
@@ -532,10 +649,11 @@ pub fn summarize(
         fault: run.fault.map(|f| f.to_string()),
         offset_bound: offset_bound(plan, model, run),
         clearance: None,
+        force: None,
     }
 }
 
-fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
+pub(crate) fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
     move |source| Error::Io {
         path: path.to_path_buf(),
         source,
@@ -550,7 +668,9 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
 /// commands), `ex,ey,ez` (expected), `error`, `error_interp`, `error_comp` (m),
 /// `path_distance` (m, from the offset path wherever it is closest), `s` (path time, s),
 /// `rate` (`ds/dt`), `point`, `offset_index`, `offset_m` (requested offset), `clamped`,
-/// `held`, `violation`.
+/// `held`, `violation`; force following: `force_n` (measured normal force, tared), `force_true_n`
+/// (simulation: the tissue law's force), `force_target_n`, `surface_m` (simulation: where the
+/// undeformed skin is along the normal), `contact` (NaN and 0 without force following).
 ///
 /// # Errors
 /// [`Error::Io`].
@@ -575,6 +695,7 @@ pub fn write_csv(path: &Path, run: &RunResult, errors: &[CycleError]) -> Result<
             use std::fmt::Write as _;
             let _ = match kind {
                 ColumnKind::Time => write!(line, "{v:.3}"),
+                ColumnKind::Value if v.is_nan() => write!(line, "nan"),
                 ColumnKind::Value => write!(line, "{v:.9e}"),
                 ColumnKind::Error => write!(line, "{v:.6e}"),
                 ColumnKind::Integer => write!(line, "{}", *v as i64),
@@ -600,7 +721,7 @@ pub enum ColumnKind {
 }
 
 /// Columns of `sim.csv` (and of the Python package's `Run.table`).
-pub const CSV_COLUMNS: usize = 61;
+pub const CSV_COLUMNS: usize = 66;
 
 /// The names and kinds of the columns of `sim.csv`, in order.
 pub fn csv_columns() -> Vec<(String, ColumnKind)> {
@@ -626,6 +747,10 @@ pub fn csv_columns() -> Vec<(String, ColumnKind)> {
     for name in ["clamped", "held", "violation"] {
         out.push((name.into(), ColumnKind::Integer));
     }
+    for name in ["force_n", "force_true_n", "force_target_n", "surface_m"] {
+        out.push((name.into(), ColumnKind::Value));
+    }
+    out.push(("contact".into(), ColumnKind::Integer));
     out
 }
 
@@ -649,6 +774,11 @@ pub fn csv_row(c: &CycleLog, e: &CycleError, out: &mut Vec<f64>) {
         f64::from(u8::from(c.clamped)),
         f64::from(u8::from(c.held)),
         f64::from(u8::from(c.violation)),
+        c.force_n,
+        c.force_true_n,
+        c.force_target_n,
+        c.surface_m,
+        f64::from(u8::from(c.contact)),
     ]);
 }
 

@@ -282,6 +282,11 @@ pub fn run_baseline(
             held: false,
             violation: false,
             compute_ns: 0,
+            force_n: f64::NAN,
+            force_target_n: f64::NAN,
+            contact: false,
+            force_true_n: f64::NAN,
+            surface_m: f64::NAN,
         });
     }
     BaselineResult {

@@ -21,6 +21,7 @@ use flexpath_core::Joints;
 
 use crate::compensation::{brake, Command, Compensator, PaperCompensator, TRACKING_HORIZON_S};
 use crate::executor::{Executor, Offset};
+use crate::force::{ForceStatus, ForceStop, Observation};
 use crate::monitor::CommandMonitor;
 use crate::sim::{CycleLog, MAX_SETTLE_S};
 use crate::{Error, CYCLE_S};
@@ -35,6 +36,35 @@ pub struct RobotState {
     pub q_commanded: Joints,
     /// 1 ms cycles since the previous state: 1 normally, more after lost packets.
     pub period_cycles: u32,
+    /// The estimated external wrench (force N, torque Nm; base frame, acting on the robot at
+    /// the stiffness frame: libfranka's `O_F_ext_hat_K`), `None` when the robot gives none.
+    pub wrench: Option<[f64; 6]>,
+    /// Simulation only: the simulated tissue's own values.
+    pub tissue: Option<TissueTruth>,
+}
+
+impl RobotState {
+    /// A state with joints only (no wrench, no tissue), one cycle after the last.
+    pub fn joints(q_measured: Joints, q_commanded: Joints) -> Self {
+        Self {
+            q_measured,
+            q_commanded,
+            period_cycles: 1,
+            wrench: None,
+            tissue: None,
+        }
+    }
+}
+
+/// What a simulated tissue did in a cycle (simulation only).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TissueTruth {
+    /// The tissue law's force, N (without the sensor's noise and bias).
+    pub force_n: f64,
+    /// Where the undeformed skin lies along the normal, metres (the offsets' axis).
+    pub surface_m: f64,
+    /// The probe's depth below it, metres.
+    pub depth_m: f64,
 }
 
 /// A robot driven by joint position commands at 1 kHz.
@@ -73,11 +103,7 @@ impl RobotIo for FollowingRobot {
     type Error = std::convert::Infallible;
 
     fn read(&mut self) -> Result<RobotState, Self::Error> {
-        Ok(RobotState {
-            q_measured: self.q,
-            q_commanded: self.q,
-            period_cycles: 1,
-        })
+        Ok(RobotState::joints(self.q, self.q))
     }
 
     fn write(&mut self, q: &Joints, _finished: bool) -> Result<(), Self::Error> {
@@ -95,6 +121,21 @@ pub trait OffsetSource {
     /// For live sources: cycles since a valid offset last arrived (`None` for precomputed
     /// sources, which never go silent). Called after [`OffsetSource::poll`].
     fn silent_cycles(&self, _cycle: u64) -> Option<u64> {
+        None
+    }
+
+    /// Shows the source this cycle's measurement (called before [`OffsetSource::poll`]); a
+    /// force-following source reads the wrench here.
+    fn observe(&mut self, _observation: &Observation) {}
+
+    /// A stop the source asks for (a force loop's ceiling, the surface out of range), checked
+    /// after [`OffsetSource::poll`].
+    fn stop_request(&self) -> Option<StopReason> {
+        None
+    }
+
+    /// A force loop's state for the log.
+    fn force_status(&self) -> Option<ForceStatus> {
         None
     }
 }
@@ -181,6 +222,9 @@ pub enum StopReason {
     Compensator(Error),
     /// The robot reported an error (in words); it stops by itself.
     Robot(String),
+    /// The force loop asked for a stop (the ceiling, the surface out of range, force samples
+    /// lost); the motion came to rest along the path.
+    Force(ForceStop),
     /// A command, or the motion to it from the last one, could not be certified to keep the
     /// clearance (or the self-collision margin); the motion came to rest along the path.
     Clearance {
@@ -204,6 +248,7 @@ impl std::fmt::Display for StopReason {
             ),
             Self::Compensator(e) => write!(f, "compensator fault ({e}): came to rest"),
             Self::Robot(e) => write!(f, "robot error: {e}"),
+            Self::Force(e) => write!(f, "{e}: came to rest along the path"),
             Self::Clearance { at_s, margin_m } => write!(
                 f,
                 "the motion to the command at {at_s:.3} s could not be certified to keep the clearance (short by {:.1} mm, or a self-collision): came to rest along the path",
@@ -286,6 +331,8 @@ pub struct Cycler {
     /// The clearance guard, its last command and that command's margin.
     guard: Option<std::sync::Arc<flexpath_core::collision::Checker>>,
     guard_prev: Option<(Joints, f64)>,
+    /// The offset commanded in the last cycle, metres (shown to the offset source).
+    last_offset_m: f64,
 }
 
 /// What one cycle of a [`Cycler`] commanded.
@@ -323,6 +370,7 @@ impl Cycler {
             fallback_active: false,
             guard: options.guard.clone(),
             guard_prev: None,
+            last_offset_m: f64::NAN,
         }
     }
 
@@ -356,19 +404,28 @@ impl Cycler {
 
     /// One 1 ms cycle: takes the newest offset from `offsets`, steps the executor and the
     /// compensator (or the fallback, or the brake), checks the clearance and the command stream
-    /// and returns the command. `stop` raised requests a stop along the path; `q_measured` is
-    /// only logged. Never allocates.
+    /// and returns the command. `stop` raised requests a stop along the path; the robot's
+    /// `state` is shown to the offset source (its wrench) and logged. Never allocates.
     pub fn cycle<P: std::ops::Deref<Target = Plan>>(
         &mut self,
         exec: &mut Executor<P>,
         compensator: &mut dyn Compensator,
         offsets: &mut dyn OffsetSource,
         stop: &AtomicBool,
-        q_measured: Joints,
+        state: &RobotState,
     ) -> CycleOutput {
         let limits = &self.limits;
         let t = Instant::now();
         let cycle = self.cycle;
+        if self.last_offset_m.is_nan() {
+            self.last_offset_m = exec.plan().grid.offset_m(0);
+        }
+        offsets.observe(&Observation {
+            cycle,
+            normal: exec.normal(),
+            offset_m: self.last_offset_m,
+            wrench: state.wrench,
+        });
         let offset = offsets.poll(exec.point(), cycle);
         if self.stopping.is_none() {
             let asked = stop.load(Ordering::Relaxed) || self.stop_at_cycle == Some(cycle);
@@ -380,6 +437,9 @@ impl Cycler {
                         silent_s: s as f64 * CYCLE_S,
                     });
                 }
+            }
+            if self.stopping.is_none() {
+                self.stopping = offsets.stop_request();
             }
             if self.stopping.is_some() {
                 // Along the path: the path rate decelerates to rest (or the end ramp, already
@@ -460,10 +520,17 @@ impl Cycler {
         let compute_ns = t.elapsed().as_nanos().min(u128::from(u32::MAX)) as u32;
         self.cycle += 1;
         self.violation_cycles += u64::from(d.any_violation());
+        self.last_offset_m = tick.offset_m;
+        let force = offsets.force_status();
         let log = CycleLog {
             t_s: self.cycle as f64 * CYCLE_S,
             q: cmd.q,
-            q_measured,
+            q_measured: state.q_measured,
+            force_n: force.map_or(f64::NAN, |f| f.force_n),
+            force_target_n: force.map_or(f64::NAN, |f| f.target_n),
+            contact: force.is_some_and(|f| f.contact),
+            force_true_n: state.tissue.map_or(f64::NAN, |t| t.force_n),
+            surface_m: state.tissue.map_or(f64::NAN, |t| t.surface_m),
             qd: d.qd,
             qdd: d.qdd,
             qddd: d.qddd,
@@ -586,7 +653,7 @@ pub fn run<R: RobotIo>(
         lost_cycles += u64::from(state.period_cycles.max(1) - 1);
         let mut last_q = cycler.last_q();
         for _ in 0..state.period_cycles.max(1) {
-            let out = cycler.cycle(exec, compensator, offsets, stop, state.q_measured);
+            let out = cycler.cycle(exec, compensator, offsets, stop, &state);
             if log.len() < log.capacity() {
                 log.push(out.log);
             }

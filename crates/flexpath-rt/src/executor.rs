@@ -220,6 +220,8 @@ pub struct Executor<P> {
     stop_requested: bool,
     clamps: u64,
     holds: u64,
+    /// The fraction of the current segment the last step reached.
+    last_u: f64,
 }
 
 /// Raises `v` to the joint speeds of the edge from `a` to `b` at the path's own rate, rad/s.
@@ -388,6 +390,7 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
             stop_requested: false,
             clamps: 0,
             holds: 0,
+            last_u: 0.0,
         };
         if let Interpolation::Manifold { q7_time_constant_s } = interpolation {
             let ik = ArmIk::new(&model).map_err(|_| Error::Robot)?;
@@ -423,6 +426,22 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
     /// from the plan's nodes the smoothing took the arm.
     pub fn node_deviation_max_rad(&self) -> f64 {
         self.manifold.as_ref().map_or(0.0, |m| m.node_deviation_max)
+    }
+
+    /// The plan it executes.
+    pub fn plan(&self) -> &Plan {
+        &self.plan
+    }
+
+    /// The path normal where the reference is (between the sampling points of the current
+    /// segment, linear and renormalized), base frame.
+    pub fn normal(&self) -> nalgebra::Vector3<f64> {
+        let path = &self.plan.path;
+        let i = (self.plan.nodes[self.from as usize].i as usize).min(path.len() - 1);
+        match path.get(i + 1) {
+            Some(next) => path[i].lerp_position_normal(next, self.last_u).1,
+            None => path[i].normal,
+        }
     }
 
     /// The joint configuration the robot must be at before the first step (the plan's start).
@@ -745,6 +764,7 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
         } else {
             (s_steps - seg as f64).clamp(0.0, 1.0)
         };
+        self.last_u = u;
         let rate = self.timing.rate();
         let offset_m = if self.finished {
             self.y_to

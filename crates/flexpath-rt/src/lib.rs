@@ -16,6 +16,10 @@
 //!   with clean, limit-respecting stops on Ctrl-C, lost offsets or faults.
 //! - [`udp`]: live offsets over UDP (a documented 32-byte datagram), received without
 //!   blocking or allocating.
+//! - [`force`]: force following, the offset from the probe's contact force (an admittance
+//!   law scheduled on an online stiffness estimate), and the simulated tissue's laws and
+//!   surface motions; [`contact`]: a simulated robot pressing on that tissue (servo lag, the
+//!   arm's compliance, a noisy, biased force sensor).
 //! - [`sim`]: the loop against a simulated robot that follows the commanded positions.
 //! - [`setup`]: a run's compensator, ramps and offsets from plain values (shared by the
 //!   command-line tool and the Python package).
@@ -26,8 +30,10 @@
 
 pub mod baseline;
 pub mod compensation;
+pub mod contact;
 pub mod control;
 pub mod executor;
+pub mod force;
 pub mod monitor;
 pub mod offsets;
 pub mod setup;

@@ -51,6 +51,17 @@ pub struct CycleLog {
     pub violation: bool,
     /// Time spent in executor, compensator and monitor this cycle, nanoseconds.
     pub compute_ns: u32,
+    /// Force following: the measured normal force (tared, signed), N; NaN otherwise.
+    pub force_n: f64,
+    /// Force following: the target, N; NaN otherwise.
+    pub force_target_n: f64,
+    /// Force following: the probe is in contact (the loop's view).
+    pub contact: bool,
+    /// Simulated tissue: the tissue law's force (no noise, no bias), N; NaN otherwise.
+    pub force_true_n: f64,
+    /// Simulated tissue: where the undeformed skin lies along the normal, metres; NaN
+    /// otherwise.
+    pub surface_m: f64,
 }
 
 /// What a run did.
@@ -206,5 +217,46 @@ pub fn sequence(offsets: &[Offset]) -> impl FnMut(u32, u64) -> Offset + '_ {
             .get(point as usize)
             .copied()
             .unwrap_or(Offset::Missing)
+    }
+}
+
+/// Runs `plan` against a simulated probe on simulated tissue ([`crate::contact`]): the offsets
+/// come from `offsets` (a [`crate::force::ForceFollower`], or any other source: a fixed preload
+/// is the position-only baseline). `model` is the plan's robot (its tool is the probe tip).
+///
+/// # Errors
+/// As [`simulate`].
+#[allow(clippy::too_many_arguments)]
+pub fn simulate_contact(
+    plan: &Plan,
+    model: &flexpath_core::RobotModel,
+    compensator: &mut dyn Compensator,
+    offsets: &mut dyn control::OffsetSource,
+    robot: &mut crate::contact::ContactRobot<'_>,
+    interpolation: Interpolation,
+    timing: &TimingOptions,
+    options: &RunOptions,
+    stop: &AtomicBool,
+) -> Result<RunResult, Error> {
+    let mut exec = Executor::with_options(plan, interpolation, timing)?;
+    let out = control::run(
+        &mut exec,
+        model.limits(),
+        compensator,
+        robot,
+        offsets,
+        stop,
+        options,
+    );
+    Ok(RunResult::from(out))
+}
+
+/// A fixed offset, metres (the position-only baseline: a preload, no feedback).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FixedOffset(pub f64);
+
+impl control::OffsetSource for FixedOffset {
+    fn poll(&mut self, _point: u32, _cycle: u64) -> Offset {
+        Offset::Metres(self.0)
     }
 }

@@ -158,6 +158,8 @@ impl RobotIo for CountingRobot {
             q_measured: self.q,
             q_commanded: self.q,
             period_cycles: if self.cycles % 97 == 0 { 2 } else { 1 },
+            wrench: None,
+            tissue: None,
         };
         self.mark = Some(count());
         Ok(state)
@@ -247,6 +249,76 @@ fn the_control_loop_with_live_udp_offsets_does_not_allocate() {
         st.accepted > 100 && st.malformed > 100 && st.out_of_order > 100,
         "{st:?}"
     );
+}
+
+/// A simulated probe on tissue that counts the allocations between two of its reads.
+struct CountingContact<'a> {
+    inner: flexpath_rt::contact::ContactRobot<'a>,
+    mark: Option<usize>,
+    allocated_in_loop: usize,
+    cycles: usize,
+}
+
+impl RobotIo for CountingContact<'_> {
+    type Error = std::convert::Infallible;
+    fn read(&mut self) -> Result<RobotState, Self::Error> {
+        let now = count();
+        if let Some(m) = self.mark {
+            self.allocated_in_loop += now - m;
+        }
+        self.cycles += 1;
+        let state = self.inner.read();
+        self.mark = Some(count());
+        state
+    }
+    fn write(&mut self, q: &flexpath_core::Joints, finished: bool) -> Result<(), Self::Error> {
+        self.inner.write(q, finished)
+    }
+}
+
+#[test]
+fn the_control_loop_with_force_following_does_not_allocate() {
+    use flexpath_rt::contact::{ContactRobot, ContactSim};
+    use flexpath_rt::force::{ForceConfig, ForceFollower, Surface};
+    let model = RobotModel::panda();
+    let p = small_plan(&model, 4.0);
+    let q0 = p.nodes[p.start as usize].q;
+    let sim = ContactSim {
+        surface: Surface::Sine {
+            amplitude_m: 0.005,
+            period_s: 2.0,
+        },
+        noise_n: 0.5,
+        ..ContactSim::default()
+    };
+    let mut inner = ContactRobot::new(&model, &p.path, q0, sim);
+    let tare = inner.free_air_mean(100);
+    let mut follower = ForceFollower::new(&p, ForceConfig::default(), tare).unwrap();
+    let mut robot = CountingContact {
+        inner,
+        mark: None,
+        allocated_in_loop: 0,
+        cycles: 0,
+    };
+    let mut exec = Executor::new(&p).unwrap();
+    let mut paper = PaperCompensator::new(model.limits(), q0);
+    let stop = AtomicBool::new(false);
+    let out = control::run(
+        &mut exec,
+        model.limits(),
+        &mut paper,
+        &mut robot,
+        &mut follower,
+        &stop,
+        &RunOptions::default(),
+    );
+    assert!(robot.cycles > 3000, "{}", robot.cycles);
+    assert_eq!(
+        robot.allocated_in_loop, 0,
+        "the force-following loop allocated"
+    );
+    assert_eq!(out.stop, StopReason::Finished, "{}", out.stop);
+    assert!(out.log.iter().any(|c| c.contact && c.force_n > 4.0));
 }
 
 struct Paced<'a>(&'a mut UdpOffsets);

@@ -1,0 +1,218 @@
+//! The force figure: the contact force over time with the target band, for force following
+//! and the position-only baseline side by side, and the offset against the skin's motion.
+
+use std::path::{Path, PathBuf};
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use flexpath_rt::sim::RunResult;
+
+use crate::run::io_err;
+use crate::{ensure_font, Error, Result};
+
+/// One run drawn in the force figure.
+#[derive(Debug, Clone, Copy)]
+pub struct ForceRun<'a> {
+    /// The legend's words.
+    pub label: &'a str,
+    /// The run.
+    pub run: &'a RunResult,
+}
+
+fn series(run: &RunResult, pick: impl Fn(&flexpath_rt::sim::CycleLog) -> f64) -> Vec<(f64, f64)> {
+    let step = run.log.len().div_ceil(3000).max(1);
+    run.log
+        .iter()
+        .step_by(step)
+        .map(|c| (c.t_s, pick(c)))
+        .filter(|(_, v)| v.is_finite())
+        .collect()
+}
+
+/// The force the figure shows: the tissue law's in simulation, else the measured one.
+fn force_of(c: &flexpath_rt::sim::CycleLog) -> f64 {
+    if c.force_true_n.is_finite() {
+        c.force_true_n
+    } else {
+        c.force_n
+    }
+}
+
+const COLORS: [RGBColor; 3] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+];
+
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    runs: &[ForceRun<'_>],
+    target_n: f64,
+    ceiling_n: f64,
+    title: &str,
+) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    root.fill(&WHITE)?;
+    let root = root.titled(title, ("sans-serif", 18))?;
+    let (top, bottom) = root.split_vertically(430);
+    let t_end = runs
+        .iter()
+        .filter_map(|r| r.run.log.last().map(|c| c.t_s))
+        .fold(0.1, f64::max);
+    let f_max = runs
+        .iter()
+        .flat_map(|r| r.run.log.iter().map(force_of))
+        .filter(|v| v.is_finite())
+        .fold(ceiling_n, f64::max)
+        * 1.08;
+    let mut chart = ChartBuilder::on(&top)
+        .margin(8)
+        .x_label_area_size(30)
+        .y_label_area_size(50)
+        .caption(
+            "contact force (simulation: the tissue's; on a robot: measured)",
+            ("sans-serif", 14),
+        )
+        .build_cartesian_2d(0.0..t_end, -0.5..f_max)?;
+    chart
+        .configure_mesh()
+        .x_desc("t [s]")
+        .y_desc("force [N]")
+        .draw()?;
+    // The target band (+-1 N) and the ceiling.
+    chart.draw_series(std::iter::once(Rectangle::new(
+        [(0.0, target_n - 1.0), (t_end, target_n + 1.0)],
+        RGBColor(44, 160, 44).mix(0.15).filled(),
+    )))?;
+    chart
+        .draw_series(LineSeries::new(
+            [(0.0, target_n), (t_end, target_n)],
+            RGBColor(44, 160, 44).stroke_width(1),
+        ))?
+        .label(format!("target {target_n} N (band +-1 N)"))
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 18, y)], RGBColor(44, 160, 44)));
+    chart
+        .draw_series(LineSeries::new(
+            [(0.0, ceiling_n), (t_end, ceiling_n)],
+            BLACK.stroke_width(1),
+        ))?
+        .label(format!("ceiling {ceiling_n} N"))
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 18, y)], BLACK));
+    for (i, r) in runs.iter().enumerate() {
+        let color = COLORS[i % COLORS.len()];
+        chart
+            .draw_series(LineSeries::new(
+                series(r.run, force_of),
+                color.stroke_width(2),
+            ))?
+            .label(r.label)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], color.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()?;
+    // The offsets and the skin.
+    let all: Vec<f64> = runs
+        .iter()
+        .flat_map(|r| {
+            r.run
+                .log
+                .iter()
+                .flat_map(|c| [c.offset_m * 1e3, c.surface_m * 1e3])
+        })
+        .filter(|v| v.is_finite())
+        .collect();
+    let lo = all.iter().copied().fold(f64::INFINITY, f64::min).min(-1.0);
+    let hi = all
+        .iter()
+        .copied()
+        .fold(f64::NEG_INFINITY, f64::max)
+        .max(1.0);
+    let pad = 0.08 * (hi - lo);
+    let mut chart = ChartBuilder::on(&bottom)
+        .margin(8)
+        .x_label_area_size(30)
+        .y_label_area_size(50)
+        .caption(
+            "offset along the probe axis (deeper is up) and the undeformed skin",
+            ("sans-serif", 14),
+        )
+        .build_cartesian_2d(0.0..t_end, (lo - pad)..(hi + pad))?;
+    chart
+        .configure_mesh()
+        .x_desc("t [s]")
+        .y_desc("along the normal [mm]")
+        .draw()?;
+    if let Some(r) = runs.first() {
+        chart
+            .draw_series(LineSeries::new(
+                series(r.run, |c| c.surface_m * 1e3),
+                RGBColor(120, 120, 120).stroke_width(2),
+            ))?
+            .label("skin (undeformed)")
+            .legend(|(x, y)| PathElement::new([(x, y), (x + 18, y)], RGBColor(120, 120, 120)));
+    }
+    for (i, r) in runs.iter().enumerate() {
+        let color = COLORS[i % COLORS.len()];
+        chart
+            .draw_series(LineSeries::new(
+                series(r.run, |c| c.offset_m * 1e3),
+                color.stroke_width(1),
+            ))?
+            .label(format!("offset: {}", r.label))
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], color));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()?;
+    root.present()
+}
+
+/// Writes `NAME.png` and `NAME.svg` in `dir`: the contact force of `runs` over time, with the
+/// target band and the ceiling, and their offsets against the skin's motion.
+///
+/// # Errors
+/// [`Error::Io`] or [`Error::Draw`].
+pub fn draw_force_figure(
+    dir: &Path,
+    name: &str,
+    runs: &[ForceRun<'_>],
+    target_n: f64,
+    ceiling_n: f64,
+    title: &str,
+) -> Result<Vec<PathBuf>> {
+    ensure_font();
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let png = dir.join(format!("{name}.png"));
+    let svg = dir.join(format!("{name}.svg"));
+    let size = (1100, 760);
+    draw(
+        BitMapBackend::new(&png, size).into_drawing_area(),
+        runs,
+        target_n,
+        ceiling_n,
+        title,
+    )
+    .map_err(|e| Error::Draw {
+        path: png.clone(),
+        message: format!("{e:?}"),
+    })?;
+    draw(
+        SVGBackend::new(&svg, size).into_drawing_area(),
+        runs,
+        target_n,
+        ceiling_n,
+        title,
+    )
+    .map_err(|e| Error::Draw {
+        path: svg.clone(),
+        message: format!("{e:?}"),
+    })?;
+    Ok(vec![png, svg])
+}
