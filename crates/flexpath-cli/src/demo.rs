@@ -130,6 +130,29 @@ fn stop_text(b: &BaselineResult) -> String {
 }
 
 /// What a person reads first about a run: how far from the path, how smooth, how it ended.
+/// `flexpath simulate PLAN --offsets force --surface SURFACE --out DIR` (the tissue and force
+/// settings at their defaults, the plan's own robot).
+fn force_case(plan: &FsPath, out: &FsPath, surface: &str) -> Result<RunSummary> {
+    use clap::Parser;
+    #[derive(Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        sim: crate::args::SimulateArgs,
+    }
+    let w = Wrap::try_parse_from([
+        std::ffi::OsStr::new("simulate"),
+        plan.as_os_str(),
+        "--offsets".as_ref(),
+        "force".as_ref(),
+        "--surface".as_ref(),
+        surface.as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ])?;
+    // The plan's own robot (the patient scan's has the probe as its tool).
+    crate::simulate::run_simulate(&w.sim, None)
+}
+
 pub(crate) fn motion_line(s: &RunSummary) -> String {
     let m = &s.smoothness;
     let stop = match (
@@ -481,6 +504,60 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
             ),
         });
     }
+    // Force following: the offset from the probe's contact force on breathing tissue (a
+    // Kelvin-Voigt tissue of 1000 N/m), the position-only baseline beside it.
+    let mut force_lines = Vec::new();
+    let mut force_cases = vec![(
+        "force-circle",
+        plan_file.clone(),
+        "sine:0.01,4",
+        "paper circle, skin breathing +-10 mm at 0.25 Hz",
+    )];
+    if patient.is_some() {
+        force_cases.push((
+            "force-patient",
+            out.join("patient").join("plan.fxp"),
+            "sine:0.005,4",
+            "patient scan, skin breathing +-5 mm at 0.25 Hz",
+        ));
+    }
+    let mut force_figs = Vec::new();
+    for (dir, plan, surface, what) in &force_cases {
+        let s = force_case(plan, &out.join(dir), surface)?;
+        if let Some(f) = &s.force {
+            let line = format!(
+                "{what}: force RMS error {:.2} N, {:.2}..{:.2} N, contact lost {:.2} s",
+                f.rms_error_n, f.min_n, f.max_n, f.contact_lost_s
+            );
+            rows.push(Row {
+                label: format!("force following, {what}"),
+                value: format!(
+                    "RMS {:.2} N from the 5 N target, {:.2}..{:.2} N, contact lost {:.2} s, {}",
+                    f.rms_error_n,
+                    f.min_n,
+                    f.max_n,
+                    f.contact_lost_s,
+                    if s.finished {
+                        "finished"
+                    } else {
+                        "DID NOT FINISH"
+                    }
+                ),
+            });
+            force_lines.push(line);
+        }
+        force_figs.push(figure(
+            &format!("{dir}/"),
+            "fig_force",
+            &format!(
+                "force following 5 N on Kelvin-Voigt tissue (1000 N/m, 10 N s/m), {what}, with the position-only preload on the same tissue"
+            ),
+        ));
+    }
+    sections.push((
+        "Force following on breathing tissue".to_string(),
+        force_figs,
+    ));
     let intro = "flexpath planned the paper's test path offline, verified the plan independently, ran it at 1 kHz \
                  against a simulated robot from rest to rest under three offset sequences with both motion \
                  compensators (and once with a stop requested mid-path), and ran an online Cartesian follower (the \
@@ -571,6 +648,9 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     println!("  baseline, offsets stepping by d: {}", stop_text(&b_sine));
     for l in patient.iter().flat_map(|p| &p.lines) {
         println!("  {l}");
+    }
+    for l in &force_lines {
+        println!("  force following, {l}");
     }
     println!("  report: {}", out.join("report.html").display());
     Ok(())

@@ -198,8 +198,10 @@ fn simulate_writes_csv_summary_and_figures() {
         let mut lines = csv.lines();
         let header: Vec<&str> = lines.next().unwrap().split(',').collect();
         // t, q/qd/qdd/qddd/qref/qmeas x 7, x y z ex ey ez, three errors, the path distance,
-        // path time and rate, point, offset index, offset in metres, three flags.
-        assert_eq!(header.len(), 1 + 42 + 6 + 3 + 3 + 6);
+        // path time and rate, point, offset index, offset in metres, three flags, and the
+        // force columns (force_n, force_true_n, force_target_n, surface_m, contact).
+        assert_eq!(header.len(), 1 + 42 + 6 + 3 + 3 + 6 + 5);
+        assert!(header.contains(&"force_true_n") && header.contains(&"contact"));
         assert!(header.contains(&"qddd7") && header.contains(&"error_comp"));
         assert!(header.contains(&"path_distance") && header.contains(&"s"));
         assert!(header.contains(&"qmeas7") && header.contains(&"offset_m"));
@@ -239,6 +241,94 @@ fn simulate_writes_csv_summary_and_figures() {
     ]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("made for robot"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn simulate_force_following_on_tissue_and_its_bad_input() {
+    let dir = temp_dir("force");
+    let plan = dir.join("p.fxp");
+    let out = flexpath(&[
+        "plan",
+        "--dt",
+        "0.02",
+        "--q7-samples",
+        "240",
+        "--out",
+        plan.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    let sim = dir.join("force");
+    let out = flexpath(&[
+        "simulate",
+        plan.to_str().unwrap(),
+        "--offsets",
+        "force",
+        "--tissue",
+        "k=1000,b=10",
+        "--surface",
+        "sine:0.005,4",
+        "--force-noise",
+        "0.2",
+        "--out",
+        sim.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(sim.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["finished"], true, "{s:#}");
+    assert_eq!(s["cycles_over_limit"], 0);
+    let f = &s["force"];
+    assert_eq!(f["source"], "tissue model");
+    assert!(f["rms_error_n"].as_f64().unwrap() < 0.5, "{f:#}");
+    assert_eq!(f["contact_lost_s"].as_f64().unwrap(), 0.0, "{f:#}");
+    // The position-only baseline beside it loses contact on the same tissue.
+    assert!(
+        f["baseline"]["contact_lost_s"].as_f64().unwrap() > 0.5,
+        "{f:#}"
+    );
+    for name in ["fig_force.png", "fig_force.svg", "sim.csv", "view.html"] {
+        assert!(sim.join(name).exists(), "{name}");
+    }
+    // The CSV's force columns: the tissue's force, the target, contact.
+    let csv = std::fs::read_to_string(sim.join("sim.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    let last: Vec<&str> = lines.nth(5000).unwrap().split(',').collect();
+    let fts: f64 = last[col("force_true_n")].parse().unwrap();
+    assert!((fts - 5.0).abs() < 1.0, "{fts}");
+    assert_eq!(last[col("contact")], "1");
+    assert_eq!(last[col("force_target_n")].parse::<f64>().unwrap(), 5.0);
+    // Bad input: each refused by name, nothing written.
+    for (extra, words) in [
+        (&["--tissue", "k=-3"][..], "--tissue"),
+        (&["--tissue", "k=0"][..], "stiffness k must be positive"),
+        (&["--force-target", "20"][..], "--force-max"),
+        (
+            &["--surface", "sine:0.05,4"][..],
+            "outside the plan's offset band",
+        ),
+        (&["--surface", "wobble"][..], "--surface"),
+        (&["--force-sign", "2"][..], "--force-sign"),
+        (&["--force-bias", "1,2"][..], "--force-bias"),
+    ] {
+        let bad = dir.join("bad");
+        let mut args = vec!["simulate", plan.to_str().unwrap(), "--offsets", "force"];
+        args.extend_from_slice(extra);
+        args.extend_from_slice(&["--out", bad.to_str().unwrap()]);
+        let out = flexpath(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(words),
+            "{extra:?}: {err}"
+        );
+        assert!(!bad.join("sim.csv").exists());
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
