@@ -32,6 +32,11 @@ pub(crate) fn offsets_for(a: &OffsetArgs, plan: &Plan) -> Result<(Vec<Offset>, S
     {
         return Ok(kind.sequence(plan)?);
     }
+    if name == "force" || name == "preload" {
+        bail!(
+            "--offsets {name} is for `flexpath simulate` (on simulated tissue): force following on a robot (`flexpath run --offsets force`, from FCI's O_F_ext_hat_K or an external sensor) is not built yet"
+        )
+    }
     if name.starts_with("udp://") {
         bail!("live offsets ({name}) are for `flexpath run`; give a precomputed kind or a file")
     }

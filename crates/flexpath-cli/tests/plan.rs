@@ -329,6 +329,20 @@ fn simulate_force_following_on_tissue_and_its_bad_input() {
         );
         assert!(!bad.join("sim.csv").exists());
     }
+    // On a robot force following is not built yet: `run` says so before it connects.
+    let out = flexpath(&[
+        "run",
+        plan.to_str().unwrap(),
+        "--robot-ip",
+        "127.0.0.1",
+        "--offsets",
+        "force",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("not built yet"),
+        "{err}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
