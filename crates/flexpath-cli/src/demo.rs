@@ -547,19 +547,19 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
             force_lines.push(line);
         }
         let d = format!("{dir}/");
-        force_figs.push(figure(&d, "fig7_joints", &format!("joints, {what}")));
-        force_figs.push(figure(&d, "fig12_path", &format!("path, {what}")));
-        force_figs.push(figure(
-            &d,
-            "fig13_14_errors",
-            &format!("Cartesian error, {what}"),
-        ));
         force_figs.push(figure(
             &d,
             "fig_force",
             &format!(
                 "force following 5 N on Kelvin-Voigt tissue (1000 N/m, 10 N s/m), {what}, with the position-only preload on the same tissue"
             ),
+        ));
+        force_figs.push(figure(&d, "fig7_joints", &format!("joints, {what}")));
+        force_figs.push(figure(&d, "fig12_path", &format!("path, {what}")));
+        force_figs.push(figure(
+            &d,
+            "fig13_14_errors",
+            &format!("Cartesian error, {what}"),
         ));
     }
     sections.push((

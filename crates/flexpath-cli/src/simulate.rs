@@ -111,7 +111,7 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
         ..flexpath_rt::control::RunOptions::default()
     };
     let (run, label, force, baseline) = if contact {
-        let c = on_tissue(a, &plan, model, &options, interpolation)?;
+        let c = on_tissue(a, &plan, model, &options)?;
         (c.run, c.label, c.force, c.baseline)
     } else {
         let run = sim::simulate_opts(
@@ -244,95 +244,72 @@ fn contact_sim(a: &SimulateArgs, plan: &Plan) -> Result<flexpath_rt::contact::Co
     })
 }
 
-/// The tare: half a second of the simulated sensor in free air.
-const TARE_CYCLES: u32 = 500;
-
 fn on_tissue(
     a: &SimulateArgs,
     plan: &Plan,
     model: &RobotModel,
     options: &flexpath_rt::control::RunOptions,
-    interpolation: Interpolation,
 ) -> Result<TissueRun> {
-    use flexpath_rt::contact::ContactRobot;
-    use flexpath_rt::force::ForceFollower;
+    use flexpath_rt::setup::{tissue_run, TissueSource};
     let csim = contact_sim(a, plan)?;
     let cfg = a.force.config();
     cfg.check(plan)?;
-    let q0 = plan.nodes[plan.start as usize].q;
-    let timing = timing_for(&a.exec)?;
-    let never = std::sync::atomic::AtomicBool::new(false);
-    let describe = |s: &mut flexpath_report::run::ForceSummary| {
+    let exec = exec_options(&a.exec, 1.0);
+    let summary = |run: &sim::RunResult, target_n: f64| -> Result<_> {
+        let mut s = flexpath_report::run::force_summary(run, target_n, cfg.contact_n, cfg.max_n)
+            .context("the simulated tissue gave no force")?;
         s.tissue = Some(csim.tissue.label());
         s.surface = Some(csim.surface.label());
+        Ok(s)
     };
-    // The position-only baseline: the offset that gives the target force on the still skin
-    // (the tissue's depth plus the arm's own give), held.
-    let preload = csim.tissue.depth_for(cfg.target_n)
-        + if csim.arm_stiffness_n_m.is_finite() {
-            cfg.target_n / csim.arm_stiffness_n_m
-        } else {
-            0.0
-        };
-    let preload = preload.clamp(plan.grid.offset_min_m, plan.grid.offset_max_m);
-    let position_only = |options: &flexpath_rt::control::RunOptions| -> Result<_> {
-        let (mut comp, _) = compensator_for(&a.exec, model, q0, 1.0)?;
-        let mut robot = ContactRobot::new(model, &plan.path, q0, csim);
-        let run = sim::simulate_contact(
-            plan,
-            model,
-            comp.as_mut(),
-            &mut sim::FixedOffset(preload),
-            &mut robot,
-            interpolation,
-            &timing,
-            options,
-            &never,
-        )?;
-        let mut s = flexpath_report::run::force_summary(&run, f64::NAN, cfg.contact_n, cfg.max_n)
-            .context("the simulated tissue gave no force")?;
-        describe(&mut s);
-        Ok((run, s))
+    let preload = TissueSource::Preload {
+        force_n: cfg.target_n,
     };
     let what = format!("{}, skin {}", csim.tissue.label(), csim.surface.label());
     if a.offsets.offsets == "preload" {
-        let (run, s) = position_only(options)?;
+        let (run, _) = tissue_run(plan, model.limits(), model, &exec, &csim, preload, options)?;
+        let s = summary(&run, f64::NAN)?;
         return Ok(TissueRun {
             run,
-            label: format!("position only, preload {:.1} mm, {what}", preload * 1e3),
+            label: format!(
+                "position only, preload {:.1} mm, {what}",
+                csim.preload_m(cfg.target_n) * 1e3
+            ),
             force: Some(s),
             baseline: None,
         });
     }
-    let (mut comp, _) = compensator_for(&a.exec, model, q0, 1.0)?;
-    let mut robot = ContactRobot::new(model, &plan.path, q0, csim);
-    let tare = robot.free_air_mean(TARE_CYCLES);
-    let mut follower = ForceFollower::new(plan, cfg, tare)?;
-    let run = sim::simulate_contact(
+    let (run, counts) = tissue_run(
         plan,
+        model.limits(),
         model,
-        comp.as_mut(),
-        &mut follower,
-        &mut robot,
-        interpolation,
-        &timing,
+        &exec,
+        &csim,
+        TissueSource::Force(cfg),
         options,
-        &never,
     )?;
-    let mut s = flexpath_report::run::force_summary(&run, cfg.target_n, cfg.contact_n, cfg.max_n)
-        .context("the simulated tissue gave no force")?;
-    s.follower = Some(follower.counts());
-    describe(&mut s);
+    let mut s = summary(&run, cfg.target_n)?;
+    s.follower = counts;
     // The baseline beside it, without the clearance guard's stop (it is for the force only).
-    let baseline = position_only(&flexpath_rt::control::RunOptions {
+    let no_guard = flexpath_rt::control::RunOptions {
         guard: None,
         ..options.clone()
-    })?;
+    };
+    let (b, _) = tissue_run(
+        plan,
+        model.limits(),
+        model,
+        &exec,
+        &csim,
+        preload,
+        &no_guard,
+    )?;
+    let bs = summary(&b, f64::NAN)?;
     Ok(TissueRun {
         run,
         label: format!("force following {} N, {what}", cfg.target_n),
         force: Some(s),
-        baseline: Some(baseline),
+        baseline: Some((b, bs)),
     })
 }
 

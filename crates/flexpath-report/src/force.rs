@@ -9,7 +9,7 @@ use plotters::prelude::*;
 use flexpath_rt::sim::RunResult;
 
 use crate::run::io_err;
-use crate::{ensure_font, Error, Result};
+use crate::{ensure_font, Result};
 
 /// One run drawn in the force figure.
 #[derive(Debug, Clone, Copy)]
@@ -189,30 +189,9 @@ pub fn draw_force_figure(
 ) -> Result<Vec<PathBuf>> {
     ensure_font();
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
-    let png = dir.join(format!("{name}.png"));
-    let svg = dir.join(format!("{name}.svg"));
-    let size = (1100, 760);
-    draw(
-        BitMapBackend::new(&png, size).into_drawing_area(),
-        runs,
-        target_n,
-        ceiling_n,
-        title,
-    )
-    .map_err(|e| Error::Draw {
-        path: png.clone(),
-        message: format!("{e:?}"),
-    })?;
-    draw(
-        SVGBackend::new(&svg, size).into_drawing_area(),
-        runs,
-        target_n,
-        ceiling_n,
-        title,
-    )
-    .map_err(|e| Error::Draw {
-        path: svg.clone(),
-        message: format!("{e:?}"),
-    })?;
-    Ok(vec![png, svg])
+    let mut files = Vec::new();
+    png_and_svg!(files, dir, name, (1100, 760), |a| draw(
+        a, runs, target_n, ceiling_n, title
+    ));
+    Ok(files)
 }

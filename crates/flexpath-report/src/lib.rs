@@ -3,6 +3,31 @@
 //! Figures for flexpath, as PNG and SVG, drawn with plotters and an embedded DejaVu Sans
 //! font (no system fonts needed): the feasibility maps of the paper's Figs. 3 and 4.
 
+/// Draws one figure twice, as `DIR/NAME.png` and `DIR/NAME.svg` (`$draw` takes the drawing
+/// area of either backend), and pushes both paths to `$files`; returns from the enclosing
+/// function with [`Error::Draw`] on failure.
+macro_rules! png_and_svg {
+    ($files:expr, $dir:expr, $name:expr, $size:expr, $draw:expr) => {{
+        use plotters::prelude::{BitMapBackend, IntoDrawingArea, SVGBackend};
+        let png = $dir.join(format!("{}.png", $name));
+        $draw(BitMapBackend::new(&png, $size).into_drawing_area()).map_err(|e| {
+            $crate::Error::Draw {
+                path: png.clone(),
+                message: format!("{e:?}"),
+            }
+        })?;
+        let svg = $dir.join(format!("{}.svg", $name));
+        $draw(SVGBackend::new(&svg, $size).into_drawing_area()).map_err(|e| {
+            $crate::Error::Draw {
+                path: svg.clone(),
+                message: format!("{e:?}"),
+            }
+        })?;
+        $files.push(png);
+        $files.push(svg);
+    }};
+}
+
 pub mod force;
 pub mod html;
 pub mod map;

@@ -1115,37 +1115,19 @@ pub fn draw_run(
     ensure_font();
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let mut files = Vec::new();
-    macro_rules! both {
-        ($name:expr, $size:expr, $draw:expr) => {{
-            let png = dir.join(format!("{}.png", $name));
-            $draw(BitMapBackend::new(&png, $size).into_drawing_area()).map_err(|e| {
-                Error::Draw {
-                    path: png.clone(),
-                    message: format!("{e:?}"),
-                }
-            })?;
-            let svg = dir.join(format!("{}.svg", $name));
-            $draw(SVGBackend::new(&svg, $size).into_drawing_area()).map_err(|e| Error::Draw {
-                path: svg.clone(),
-                message: format!("{e:?}"),
-            })?;
-            files.push(png);
-            files.push(svg);
-        }};
-    }
-    both!("fig7_joints", (1100, 1000), |a| draw_joints(
+    png_and_svg!(files, dir, "fig7_joints", (1100, 1000), |a| draw_joints(
         a,
         model,
         run,
         &format!("Joint motion normalized by the limits ({label})")
     ));
-    both!("fig12_path", (1100, 520), |a| draw_path(
+    png_and_svg!(files, dir, "fig12_path", (1100, 520), |a| draw_path(
         a,
         run,
         errors,
         &format!("Target path: commanded vs expected ({label})")
     ));
-    both!("fig13_14_errors", (1100, 700), |a| draw_errors(
+    png_and_svg!(files, dir, "fig13_14_errors", (1100, 700), |a| draw_errors(
         a,
         run,
         errors,

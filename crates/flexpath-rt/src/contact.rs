@@ -53,6 +53,19 @@ impl Default for ContactSim {
     }
 }
 
+impl ContactSim {
+    /// The offset that presses the still skin with `force_n` (the tissue's static depth plus
+    /// the arm's own give in series), metres: the position-only baseline's preload.
+    pub fn preload_m(&self, force_n: f64) -> f64 {
+        let arm = if self.arm_stiffness_n_m.is_finite() && self.arm_stiffness_n_m > 0.0 {
+            force_n / self.arm_stiffness_n_m
+        } else {
+            0.0
+        };
+        self.tissue.depth_for(force_n) + arm
+    }
+}
+
 /// Draws a standard normal number (Box-Muller).
 fn gaussian(rng: &mut StdRng) -> f64 {
     let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);

@@ -24,6 +24,9 @@ pub enum SetupError {
     /// An offsets file is malformed; the message names the row.
     #[error("offsets file {0}")]
     OffsetsFile(String),
+    /// The plan cannot be executed (see [`crate::executor::Executor::new`]).
+    #[error("{0}")]
+    Run(crate::Error),
 }
 
 fn option_error(message: String) -> SetupError {
@@ -374,5 +377,76 @@ mod tests {
             "ruckig".parse::<CompensatorKind>(),
             Ok(CompensatorKind::Ruckig)
         );
+    }
+}
+
+/// What drives the offset in a run on simulated tissue ([`tissue_run`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TissueSource {
+    /// Force following with these settings (tared over [`TARE_CYCLES`] in free air first).
+    Force(crate::force::ForceConfig),
+    /// The position-only baseline: the offset that gives this force on the still skin
+    /// ([`crate::contact::ContactSim::preload_m`]), held; no feedback.
+    Preload {
+        /// The force the preload is sized for, N.
+        force_n: f64,
+    },
+}
+
+/// The tare before a simulated scan: this many 1 ms samples of the sensor in free air.
+pub const TARE_CYCLES: u32 = 500;
+
+/// A run of `plan` with `exec`'s compensator and interpolation against a simulated probe on
+/// simulated tissue: the shared setup of `flexpath simulate --offsets force|preload` and the
+/// Python package. Returns the run and, for force following, the loop's counters.
+///
+/// # Errors
+/// [`SetupError`] for bad options or settings (named), or a plan that cannot be executed.
+pub fn tissue_run(
+    plan: &Plan,
+    limits: &JointLimits,
+    model: &flexpath_core::RobotModel,
+    exec: &ExecOptions,
+    contact: &crate::contact::ContactSim,
+    source: TissueSource,
+    options: &crate::control::RunOptions,
+) -> Result<(crate::sim::RunResult, Option<crate::force::ForceCounts>), SetupError> {
+    use crate::contact::ContactRobot;
+    let q0 = plan
+        .nodes
+        .get(plan.start as usize)
+        .ok_or(SetupError::Run(crate::Error::EmptyPlan))?
+        .q;
+    let (mut comp, interpolation) = exec.compensator(limits, q0)?;
+    let timing = exec.timing()?;
+    let mut robot = ContactRobot::new(model, &plan.path, q0, *contact);
+    let never = std::sync::atomic::AtomicBool::new(false);
+    let mut run = |src: &mut dyn crate::control::OffsetSource, robot: &mut ContactRobot<'_>| {
+        crate::sim::simulate_on(
+            plan,
+            limits,
+            comp.as_mut(),
+            src,
+            robot,
+            interpolation,
+            &timing,
+            options,
+            &never,
+        )
+        .map_err(SetupError::Run)
+    };
+    match source {
+        TissueSource::Force(cfg) => {
+            let tare = robot.free_air_mean(TARE_CYCLES);
+            let mut follower = crate::force::ForceFollower::new(plan, cfg, tare)?;
+            let r = run(&mut follower, &mut robot)?;
+            Ok((r, Some(follower.counts())))
+        }
+        TissueSource::Preload { force_n } => {
+            let y = contact
+                .preload_m(force_n)
+                .clamp(plan.grid.offset_min_m, plan.grid.offset_max_m);
+            Ok((run(&mut crate::sim::FixedOffset(y), &mut robot)?, None))
+        }
     }
 }

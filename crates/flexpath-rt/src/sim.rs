@@ -174,18 +174,22 @@ pub fn simulate_until(
     options: &RunOptions,
     stop: &AtomicBool,
 ) -> Result<RunResult, Error> {
-    let mut exec = Executor::with_options(plan, interpolation, timing)?;
-    let mut robot = FollowingRobot::new(exec.start_q());
-    let out = control::run(
-        &mut exec,
+    let q0 = plan
+        .nodes
+        .get(plan.start as usize)
+        .map_or([0.0; 7], |n| n.q);
+    let mut robot = FollowingRobot::new(q0);
+    simulate_on(
+        plan,
         limits,
         compensator,
-        &mut robot,
         &mut |point, cycle| offsets(point, cycle),
-        stop,
+        &mut robot,
+        interpolation,
+        timing,
         options,
-    );
-    Ok(RunResult::from(out))
+        stop,
+    )
 }
 
 impl From<RunOutcome> for RunResult {
@@ -220,19 +224,20 @@ pub fn sequence(offsets: &[Offset]) -> impl FnMut(u32, u64) -> Offset + '_ {
     }
 }
 
-/// Runs `plan` against a simulated probe on simulated tissue ([`crate::contact`]): the offsets
-/// come from `offsets` (a [`crate::force::ForceFollower`], or any other source: a fixed preload
-/// is the position-only baseline). `model` is the plan's robot (its tool is the probe tip).
+/// Runs `plan` to the end (or to a stop) on `robot` with offsets from `offsets`: the loop of
+/// [`simulate_until`] against any simulated robot, for example a probe on simulated tissue
+/// ([`crate::contact::ContactRobot`]) with a [`crate::force::ForceFollower`], or a fixed
+/// preload (the position-only baseline).
 ///
 /// # Errors
 /// As [`simulate`].
 #[allow(clippy::too_many_arguments)]
-pub fn simulate_contact(
+pub fn simulate_on<R: control::RobotIo>(
     plan: &Plan,
-    model: &flexpath_core::RobotModel,
+    limits: &JointLimits,
     compensator: &mut dyn Compensator,
     offsets: &mut dyn control::OffsetSource,
-    robot: &mut crate::contact::ContactRobot<'_>,
+    robot: &mut R,
     interpolation: Interpolation,
     timing: &TimingOptions,
     options: &RunOptions,
@@ -241,7 +246,7 @@ pub fn simulate_contact(
     let mut exec = Executor::with_options(plan, interpolation, timing)?;
     let out = control::run(
         &mut exec,
-        model.limits(),
+        limits,
         compensator,
         robot,
         offsets,

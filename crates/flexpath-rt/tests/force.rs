@@ -13,9 +13,9 @@ use flexpath_core::RobotModel;
 use flexpath_rt::contact::{ContactRobot, ContactSim};
 use flexpath_rt::control::OffsetSource;
 use flexpath_rt::force::{
-    ForceConfig, ForceFollower, ForceStop, Observation, Surface, Tissue, TissueLaw,
+    ForceConfig, ForceCounts, ForceFollower, ForceStop, Observation, Surface, Tissue, TissueLaw,
 };
-use flexpath_rt::setup::ExecOptions;
+use flexpath_rt::setup::{tissue_run, ExecOptions, TissueSource};
 use flexpath_rt::sim::{self, CycleLog, FixedOffset, RunResult};
 
 /// The paper circle with offsets of -40..40 mm (deep enough for 300 N/m under +-10 mm of
@@ -52,20 +52,17 @@ const BREATHING: Surface = Surface::Sine {
     period_s: 4.0,
 };
 
-/// Runs the plan on `tissue` under `surface` with `source` (None: force following with
-/// `cfg`), returning the run and the follower.
+/// Runs the plan on `tissue` under `surface` with force following (`cfg`), or with a fixed
+/// offset (`preload`, metres): the run and, for force following, the loop's counters.
 fn run_on(
     tissue: Tissue,
     surface: Surface,
     noise_n: f64,
     cfg: ForceConfig,
     preload: Option<f64>,
-) -> (RunResult, Option<ForceFollower>) {
+) -> (RunResult, Option<ForceCounts>) {
     let p = circle();
     let model = RobotModel::panda();
-    let q0 = p.nodes[p.start as usize].q;
-    let o = ExecOptions::default();
-    let (mut comp, interp) = o.compensator(model.limits(), q0).unwrap();
     let csim = ContactSim {
         tissue,
         surface,
@@ -73,29 +70,40 @@ fn run_on(
         seed: 3,
         ..ContactSim::default()
     };
-    let mut robot = ContactRobot::new(&model, &p.path, q0, csim);
-    let tare = robot.free_air_mean(500);
-    let never = AtomicBool::new(false);
-    let mut follower = ForceFollower::new(p, cfg, tare).unwrap();
-    let mut fixed = FixedOffset(preload.unwrap_or(0.0));
-    let source: &mut dyn OffsetSource = if preload.is_some() {
-        &mut fixed
-    } else {
-        &mut follower
-    };
-    let r = sim::simulate_contact(
-        p,
-        &model,
-        comp.as_mut(),
-        source,
-        &mut robot,
-        interp,
-        &o.timing().unwrap(),
-        &Default::default(),
-        &never,
-    )
-    .unwrap();
-    (r, preload.is_none().then_some(follower))
+    let exec = ExecOptions::default();
+    let options = Default::default();
+    match preload {
+        None => tissue_run(
+            p,
+            model.limits(),
+            &model,
+            &exec,
+            &csim,
+            TissueSource::Force(cfg),
+            &options,
+        )
+        .unwrap(),
+        Some(y) => {
+            // A fixed offset of exactly y (not the preload the setup would size).
+            let q0 = p.nodes[p.start as usize].q;
+            let (mut comp, interp) = exec.compensator(model.limits(), q0).unwrap();
+            let mut robot = ContactRobot::new(&model, &p.path, q0, csim);
+            let never = AtomicBool::new(false);
+            let r = sim::simulate_on(
+                p,
+                model.limits(),
+                comp.as_mut(),
+                &mut FixedOffset(y),
+                &mut robot,
+                interp,
+                &exec.timing().unwrap(),
+                &options,
+                &never,
+            )
+            .unwrap();
+            (r, None)
+        }
+    }
 }
 
 struct Stats {
@@ -157,11 +165,16 @@ fn breathing_on_central_tissue_holds_the_target_and_the_baseline_does_not() {
     assert_eq!(s.lost_ms, 0);
     // The estimate is the tissue's dynamic stiffness at the probe frequency (|k + j w b|)
     // in series with the arm's 7300 N/m: about 930 N/m.
-    let k = f.unwrap().counts().stiffness_n_m;
+    let k = f.unwrap().stiffness_n_m;
     assert!((k - 930.0).abs() < 100.0, "k_hat {k}");
     // The position-only baseline on the same tissue: preloaded to 5 N on the still skin, it
     // loses contact in every breath and peaks near 14 N.
-    let preload = 5.0 / 1000.0 + 5.0 / 7300.0;
+    let preload = ContactSim {
+        tissue: kv(1000.0),
+        ..ContactSim::default()
+    }
+    .preload_m(5.0);
+    assert!((preload - (0.005 + 5.0 / 7300.0)).abs() < 1e-15);
     let (b, _) = run_on(
         kv(1000.0),
         BREATHING,
@@ -288,7 +301,7 @@ fn the_ceiling_stops_along_the_path() {
         r.stop_reason
     );
     assert_eq!(r.stop_mode, flexpath_rt::control::StopMode::Path);
-    assert!(f.unwrap().counts().ceiling_events >= 1);
+    assert!(f.unwrap().ceiling_events >= 1);
 }
 
 #[test]
