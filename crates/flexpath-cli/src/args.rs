@@ -70,6 +70,17 @@ pub(crate) struct RunArgs {
     /// `send-offsets`; the receiver binds loopback unless another address is named).
     #[command(flatten)]
     pub(crate) offsets: OffsetArgs,
+    #[command(flatten)]
+    pub(crate) force: ForceArgs,
+    /// Force following (`--offsets force`): where the force comes from: `fci`, the robot's
+    /// estimate O_F_ext_hat_K, or `udp://127.0.0.1:PORT`, an external force sensor sending
+    /// force datagrams (see `send-offsets --force`).
+    #[arg(long, default_value = "fci", value_name = "fci|udp://HOST:PORT")]
+    pub(crate) force_source: String,
+    /// Force following: the tare's length, seconds: the force is averaged where the arm
+    /// stands when `run` starts (the probe in free air), before it moves to the plan's start.
+    #[arg(long, default_value_t = 0.5, value_name = "S")]
+    pub(crate) force_tare_s: f64,
     /// Stop (braking within the limits) when live offsets stop arriving for this long, ms.
     #[arg(long, default_value_t = 100.0)]
     pub(crate) offset_timeout_ms: f64,
@@ -126,6 +137,11 @@ pub(crate) struct SendOffsetsArgs {
     /// Wait this long before the first datagram, seconds.
     #[arg(long, default_value_t = 0.0)]
     pub(crate) delay_s: f64,
+    /// Send force datagrams (an external force sensor for `run --offsets force
+    /// --force-source udp://...`): the values are normal forces in newtons (`--sine` in N, a
+    /// CSV with header `t,f`, one force a line on stdin).
+    #[arg(long)]
+    pub(crate) force: bool,
 }
 
 #[derive(Debug, Args)]

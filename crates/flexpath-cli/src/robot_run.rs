@@ -14,7 +14,9 @@ use flexpath_report::run::{analyse, draw_run, summarize, write_csv, ErrorStats, 
 use flexpath_rt::control::{OffsetSource, RunOptions, StopReason};
 use flexpath_rt::executor::{Executor, Offset};
 use flexpath_rt::sim::{self, RunResult};
-use flexpath_rt::udp::{parse_udp_url, unix_now_ns, Datagram, UdpOffsets, UdpStats};
+use flexpath_rt::udp::{
+    parse_udp_url, unix_now_ns, Datagram, ForceDatagram, UdpForce, UdpOffsets, UdpStats,
+};
 use serde::Serialize;
 
 use crate::args::{RunArgs, SendOffsetsArgs};
@@ -95,6 +97,34 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
             .context("cannot install the Ctrl-C handler")?;
     }
 
+    // Force following: the settings, and an external sensor if one is named.
+    let force = a.offsets.offsets == "force";
+    let force_cfg = a.force.config();
+    let mut sensor = None;
+    if force {
+        force_cfg.check(&plan)?;
+        if !(a.force_tare_s.is_finite() && a.force_tare_s > 0.0) {
+            bail!(
+                "--force-tare-s must be a positive number of seconds, got {}",
+                a.force_tare_s
+            );
+        }
+        if a.force_source.starts_with("udp://") {
+            let addr = parse_udp_url(&a.force_source).map_err(anyhow::Error::msg)?;
+            let max_age = (a.offset_max_age_ms > 0.0)
+                .then(|| Duration::from_secs_f64(a.offset_max_age_ms * 1e-3));
+            sensor = Some(
+                UdpForce::bind(addr, max_age)
+                    .with_context(|| format!("cannot listen for forces on {addr}"))?,
+            );
+        } else if a.force_source != "fci" {
+            bail!(
+                "--force-source must be `fci` or udp://HOST:PORT, got `{}`",
+                a.force_source
+            );
+        }
+    }
+
     // Offsets: live over UDP, or one of the precomputed kinds.
     let live = a.offsets.offsets.starts_with("udp://");
     let mut udp = None;
@@ -111,6 +141,16 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
             eprintln!("flexpath run: listening for offsets on {addr} (not loopback: any host that reaches it can move the arm)");
         }
         label = format!("live {}", a.offsets.offsets);
+    } else if force {
+        label = format!(
+            "force following {} N ({})",
+            force_cfg.target_n,
+            if sensor.is_some() {
+                a.force_source.as_str()
+            } else {
+                "FCI's O_F_ext_hat_K"
+            }
+        );
     } else {
         let (s, l) = crate::simulate::offsets_for(&a.offsets, &plan)?;
         seq = s;
@@ -147,6 +187,31 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         }
     }
 
+    // Force following: the robot's reflex above the loop's ceiling, and the tare where the
+    // arm stands (the probe in free air), before anything moves.
+    let mut tare = ([0.0; 3], 0.0);
+    if force {
+        let (lower, upper) = arm.set_force_reflex(force_cfg.max_n)?;
+        eprintln!(
+            "flexpath run: collision reflex set to {lower:.0} N (contact) / {upper:.0} N (stop), above the force ceiling of {:.0} N",
+            force_cfg.max_n
+        );
+        let cycles = (a.force_tare_s * 1e3).round().max(1.0) as u32;
+        match sensor.as_mut() {
+            None => tare.0 = arm.mean_external_force(cycles, &stop)?,
+            Some(rx) => tare.1 = sensor_tare(rx, a, &stop)?,
+        }
+        eprintln!(
+            "flexpath run: tared the force over {} s in free air: {}",
+            a.force_tare_s,
+            if sensor.is_some() {
+                format!("{:.2} N", tare.1)
+            } else {
+                format!("[{:.2}, {:.2}, {:.2}] N", tare.0[0], tare.0[1], tare.0[2])
+            }
+        );
+    }
+
     let (mut move_s, mut move_rad) = (0.0, 0.0);
     if far > 1e-3 {
         if !a.yes {
@@ -176,25 +241,63 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         plan.path[plan.n()].t_s,
         plan.d
     );
-    let outcome = match udp.as_mut() {
-        Some(rx) => arm.run(
-            &mut exec,
-            model.limits(),
-            comp.as_mut(),
-            rx as &mut dyn OffsetSource,
-            &stop,
-            &options,
-        )?,
-        None => {
-            let mut src = sim::sequence(&seq);
-            arm.run(
+    let mut counts = None;
+    let outcome = if force {
+        let follower = flexpath_rt::force::ForceFollower::new(&plan, force_cfg, tare.0)?
+            .with_normal_tare(tare.1);
+        match sensor.take() {
+            Some(rx) => {
+                let mut src = flexpath_rt::force::ExternalForce {
+                    follower,
+                    sensor: rx,
+                };
+                let out = arm.run(
+                    &mut exec,
+                    model.limits(),
+                    comp.as_mut(),
+                    &mut src,
+                    &stop,
+                    &options,
+                )?;
+                counts = Some(src.follower.counts());
+                sensor = Some(src.sensor);
+                out
+            }
+            None => {
+                let mut src = follower;
+                let out = arm.run(
+                    &mut exec,
+                    model.limits(),
+                    comp.as_mut(),
+                    &mut src,
+                    &stop,
+                    &options,
+                )?;
+                counts = Some(src.counts());
+                out
+            }
+        }
+    } else {
+        match udp.as_mut() {
+            Some(rx) => arm.run(
                 &mut exec,
                 model.limits(),
                 comp.as_mut(),
-                &mut src,
+                rx as &mut dyn OffsetSource,
                 &stop,
                 &options,
-            )?
+            )?,
+            None => {
+                let mut src = sim::sequence(&seq);
+                arm.run(
+                    &mut exec,
+                    model.limits(),
+                    comp.as_mut(),
+                    &mut src,
+                    &stop,
+                    &options,
+                )?
+            }
         }
     };
 
@@ -241,6 +344,18 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         let q: Vec<[f64; 7]> = result.log.iter().map(|c| c.q).collect();
         run_summary.clearance = Some(c.sweep_named(&q));
     }
+    if force {
+        run_summary.force = flexpath_report::run::force_summary(
+            &result,
+            force_cfg.target_n,
+            force_cfg.contact_n,
+            force_cfg.max_n,
+        )
+        .map(|mut f| {
+            f.follower = counts;
+            f
+        });
+    }
     let summary = RobotRunSummary {
         summary: run_summary,
         robot_error: match &stop_reason {
@@ -253,7 +368,10 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         measured_error: ErrorStats::of(measured.into_iter()),
         measured_error_stopping: (!measured_stopping.is_empty())
             .then(|| ErrorStats::of(measured_stopping.into_iter())),
-        udp: udp.as_ref().map(UdpOffsets::stats),
+        udp: udp
+            .as_ref()
+            .map(UdpOffsets::stats)
+            .or_else(|| sensor.as_ref().map(UdpForce::stats)),
         lost_cycles,
         move_to_start_s: move_s,
         move_to_start_rad: move_rad,
@@ -267,6 +385,19 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
             &errors,
             &format!("{} on {}, {label}", comp.name(), arm.model_name()),
         )?;
+        if let Some(f) = &summary.summary.force {
+            flexpath_report::force::draw_force_figure(
+                &a.out,
+                "fig_force",
+                &[flexpath_report::force::ForceRun {
+                    label: "force following (measured)",
+                    run: &result,
+                }],
+                f.target_used_n,
+                f.ceiling_n,
+                &format!("Contact force on {}: {label}", arm.model_name()),
+            )?;
+        }
     }
     let s = &summary.summary;
     println!(
@@ -302,6 +433,12 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         s.holds,
         summary.lost_cycles
     );
+    if let Some(f) = &summary.summary.force {
+        println!(
+            "  force (measured, tared): RMS {:.3} N from the {} N target after it was first reached, {:.2}..{:.2} N, contact lost {:.3} s, {} ceiling events",
+            f.rms_error_n, force_cfg.target_n, f.min_n, f.max_n, f.contact_lost_s, f.ceiling_events
+        );
+    }
     if let Some(st) = &summary.udp {
         println!(
             "  udp: {} received, {} accepted, {} malformed, {} non-finite, {} out of order, {} stale",
@@ -313,6 +450,38 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         a.out.display()
     );
     Ok(stop_reason == StopReason::Finished && s.cycles_over_limit == 0)
+}
+
+/// Waits for the external sensor's first sample, then averages its samples over the tare's
+/// length (one a millisecond), N.
+fn sensor_tare(rx: &mut UdpForce, a: &RunArgs, stop: &AtomicBool) -> Result<f64> {
+    let deadline = Instant::now() + Duration::from_secs_f64(a.wait_offsets_s.max(0.0));
+    while rx.newest().is_none() {
+        if Instant::now() > deadline || stop.load(Ordering::Relaxed) {
+            bail!(
+                "no valid force sample arrived on {} within {} s (received {:?}); nothing moved",
+                a.force_source,
+                a.wait_offsets_s,
+                rx.stats()
+            );
+        }
+        rx.drain(0);
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let (mut sum, mut n) = (0.0, 0u32);
+    let t0 = Instant::now();
+    while t0.elapsed().as_secs_f64() < a.force_tare_s {
+        if stop.load(Ordering::Relaxed) {
+            bail!("interrupted while taring the force; nothing moved");
+        }
+        rx.drain(0);
+        if let Some(f) = rx.newest() {
+            sum += f;
+            n += 1;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    Ok(sum / f64::from(n.max(1)))
 }
 
 /// Asks on the terminal; anything but `yes` (or `y`) aborts.
@@ -331,6 +500,28 @@ fn confirm(question: &str) -> Result<()> {
     }
 }
 
+/// A force file for `send-offsets --force`: a CSV with header `t,f` (newtons), checked as an
+/// offsets file is (rows named).
+fn read_force_series(path: &std::path::Path) -> Result<Vec<(f64, Offset)>> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read force file {}", path.display()))?;
+    let mut lines = text.lines();
+    let header = lines
+        .by_ref()
+        .map(str::trim)
+        .find(|l| !l.is_empty() && !l.starts_with('#'))
+        .unwrap_or("");
+    if header.replace(' ', "") != "t,f" {
+        bail!(
+            "{}: the header must be `t,f` (time s, force N), got `{header}`",
+            path.display()
+        );
+    }
+    let rest: Vec<&str> = lines.collect();
+    flexpath_rt::setup::parse_offsets_csv(&format!("t,y\n{}", rest.join("\n")))
+        .with_context(|| path.display().to_string())
+}
+
 pub(crate) fn send_offsets(a: &SendOffsetsArgs) -> Result<()> {
     let to = parse_udp_url(&a.to).map_err(anyhow::Error::msg)?;
     let bind = if to.ip().is_loopback() {
@@ -341,15 +532,27 @@ pub(crate) fn send_offsets(a: &SendOffsetsArgs) -> Result<()> {
     let socket = UdpSocket::bind(bind).context("cannot open a UDP socket")?;
     std::thread::sleep(Duration::from_secs_f64(a.delay_s.max(0.0)));
     let mut seq = 0u64;
+    // With --force the values are forces in newtons, sent as force datagrams (an offset in
+    // metres carries them through the readers below).
     let mut send = |offset: Offset| -> Result<()> {
         seq += 1;
-        let d = Datagram {
-            seq,
-            sent_unix_ns: unix_now_ns(),
-            offset,
+        let bytes = match (a.force, offset) {
+            (true, Offset::Metres(force_n)) => ForceDatagram {
+                seq,
+                sent_unix_ns: unix_now_ns(),
+                force_n,
+            }
+            .encode(),
+            (true, _) => bail!("--force sends forces: the CSV's header must be `t,f`"),
+            (false, offset) => Datagram {
+                seq,
+                sent_unix_ns: unix_now_ns(),
+                offset,
+            }
+            .encode(),
         };
         socket
-            .send_to(&d.encode(), to)
+            .send_to(&bytes, to)
             .with_context(|| format!("cannot send to {to}"))?;
         Ok(())
     };
@@ -383,7 +586,11 @@ pub(crate) fn send_offsets(a: &SendOffsetsArgs) -> Result<()> {
             k += 1;
         }
     } else if let Some(path) = &a.csv {
-        let samples = crate::simulate::read_offset_series(path)?;
+        let samples = if a.force {
+            read_force_series(path)?
+        } else {
+            crate::simulate::read_offset_series(path)?
+        };
         for (t, off) in samples {
             if over(t) {
                 break;
@@ -413,7 +620,8 @@ pub(crate) fn send_offsets(a: &SendOffsetsArgs) -> Result<()> {
         bail!("say what to send: --sine AMPLITUDE_M,PERIOD_S, --csv FILE or --stdin");
     }
     eprintln!(
-        "flexpath send-offsets: sent {seq} datagrams to {to} in {:.1} s",
+        "flexpath send-offsets: sent {seq} {}datagrams to {to} in {:.1} s",
+        if a.force { "force " } else { "" },
         t0.elapsed().as_secs_f64()
     );
     Ok(())

@@ -34,7 +34,9 @@ pub(crate) fn offsets_for(a: &OffsetArgs, plan: &Plan) -> Result<(Vec<Offset>, S
     }
     if name == "force" || name == "preload" {
         bail!(
-            "--offsets {name} is for `flexpath simulate` (on simulated tissue): force following on a robot (`flexpath run --offsets force`, from FCI's O_F_ext_hat_K or an external sensor) is not built yet"
+            "--offsets {name} is not for this command: force following runs on simulated tissue \
+             (`flexpath simulate --offsets force|preload`) or on a robot (`flexpath run --offsets \
+             force`; `preload` is a simulation baseline only)"
         )
     }
     if name.starts_with("udp://") {

@@ -36,8 +36,14 @@ impl Drop for Sim {
 }
 
 fn start_sim(dir: &Path) -> Sim {
+    start_sim_with(dir, &[])
+}
+
+/// franka-sim with `args` for `serve.py` (for example a virtual tissue).
+fn start_sim_with(dir: &Path, args: &[&str]) -> Sim {
     let mut child = Command::new(dir.join("venv/bin/python"))
         .arg(repo_root().join("scripts/franka_sim/serve.py"))
+        .args(args)
         .env("FR3_MJCF", dir.join("fr3.xml"))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -427,6 +433,170 @@ fn flexpath_run_drives_franka_sim_with_live_offsets() {
     );
     assert!(!tmp.join("run4").exists(), "nothing should have run");
 
+    let _ = std::fs::remove_dir_all(&tmp);
+}
+
+/// Force following on franka-sim: a virtual tissue (Kelvin-Voigt, 1000 N/m, 10 N s/m) under the
+/// paper circle, its skin breathing +-10 mm at 0.25 Hz, pushes on the probe tip inside the
+/// simulator's physics (`scripts/franka_sim/tissue.py`) and is published as O_F_ext_hat_K with
+/// a bias; `flexpath run --offsets force` tares it in free air, moves to the start and holds
+/// 5 N over the whole path.
+#[test]
+fn flexpath_run_holds_a_contact_force_on_franka_sim_tissue() {
+    let Some(dir) = std::env::var_os("FLEXPATH_FRANKA_SIM").map(PathBuf::from) else {
+        assert!(
+            std::env::var_os("FLEXPATH_REQUIRE_FRANKA_SIM").is_none(),
+            "FLEXPATH_REQUIRE_FRANKA_SIM is set but FLEXPATH_FRANKA_SIM is not"
+        );
+        eprintln!(
+            "\n*** SKIPPED: the franka-sim force test needs FLEXPATH_FRANKA_SIM=DIR \
+             (scripts/franka_sim/setup.sh DIR) ***\n"
+        );
+        return;
+    };
+    let tmp = std::env::temp_dir().join(format!("flexpath-franka-force-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp).unwrap();
+    let plan = tmp.join("fr3.fxp");
+    let out = flexpath()
+        .args(["plan", "--robot", "fr3", "--out"])
+        .arg(&plan)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The still skin is the plane of the circle (z = 0.1 m, the probe pointing down, -z);
+    // the flange is the probe tip, 0.107 m beyond the link7 frame.
+    let sim = start_sim_with(
+        &dir,
+        &[
+            "--tissue",
+            "k=1000,b=10",
+            "--surface",
+            "sine:0.01,4",
+            "--plane",
+            "0.6,0,0.1,0,0,-1",
+            "--tip-z",
+            "0.107",
+        ],
+    );
+    let run_dir = tmp.join("force");
+    let (mut run, _started) = spawn_run(&plan, &["--offsets", "force"], &run_dir);
+    let status = wait_bounded(
+        &mut run,
+        Duration::from_secs(150),
+        "flexpath run --offsets force",
+    );
+    let s = summary(&run_dir);
+    let mut seen = 0;
+    check_sim_reports(&sim, &mut seen, &s, "the force run");
+    assert!(status.success(), "flexpath run failed: {status}: {s:#}");
+    assert_eq!(s["finished"], true, "{s:#}");
+    assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
+    let f = &s["force"];
+    eprintln!("force on franka-sim: {f:#}");
+    assert_eq!(f["source"], "measured");
+    // The force published by the simulator's tissue, tared. Over the steady part (path rate
+    // 1): within +-1 N of the target and RMS at most 0.5 N. Over the whole run after the
+    // force first reached the target (the start, where the probe arrives on a breathing skin
+    // while the path rate ramps up, and the end ramp included): never out of contact, never
+    // near the ceiling; its RMS is reported, not bounded by the goal (see BENCHMARKS.md).
+    let st = &f["steady"];
+    let num = |v: &serde_json::Value| v.as_f64().unwrap();
+    let (rms, lo, hi) = (
+        num(&st["rms_error_n"]),
+        num(&st["min_n"]),
+        num(&st["max_n"]),
+    );
+    eprintln!(
+        "franka-sim force: steady RMS {rms:.3} N, {lo:.2}..{hi:.2} N; whole run RMS {:.3} N, \
+         {:.2}..{:.2} N",
+        num(&f["rms_error_n"]),
+        num(&f["min_n"]),
+        num(&f["max_n"])
+    );
+    assert!(num(&st["duration_s"]) > 8.0, "{st:#}");
+    assert!(rms <= 0.5, "steady RMS {rms} N");
+    assert!(lo >= 4.0 && hi <= 6.0, "steady {lo}..{hi} N");
+    assert_eq!(num(&f["contact_lost_s"]), 0.0, "{f:#}");
+    assert!(num(&f["max_n"]) < 15.0, "{f:#}");
+    // The tare, taken in free air before the move to the start, is the simulator's bias.
+    let tare: Vec<f64> = f["follower"]["tare_n"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(num)
+        .collect();
+    for (t, b) in tare.iter().zip([1.40, -0.37, 1.72]) {
+        assert!((t - b).abs() < 0.05, "tare {tare:?}");
+    }
+    assert!(run_dir.join("fig_force.png").exists());
+    drop(sim);
+
+    // The same with an external force sensor: the simulator's tissue also sends its normal
+    // force (plus a 0.8 N sensor offset) as force datagrams, and `run --force-source udp://`
+    // follows those instead of FCI's estimate. (A new simulator: the tare needs the probe in
+    // free air, where the arm starts.)
+    let port = 46_000 + (std::process::id() % 1000) as u16;
+    let port_s = port.to_string();
+    let sim = start_sim_with(
+        &dir,
+        &[
+            "--tissue",
+            "k=1000,b=10",
+            "--surface",
+            "sine:0.01,4",
+            "--plane",
+            "0.6,0,0.1,0,0,-1",
+            "--tip-z",
+            "0.107",
+            "--udp-force",
+            &port_s,
+        ],
+    );
+    let run_dir = tmp.join("force-udp");
+    let url = format!("udp://127.0.0.1:{port}");
+    let (mut run, _started) = spawn_run(
+        &plan,
+        &["--offsets", "force", "--force-source", &url],
+        &run_dir,
+    );
+    let status = wait_bounded(
+        &mut run,
+        Duration::from_secs(150),
+        "flexpath run (UDP force)",
+    );
+    let s = summary(&run_dir);
+    check_sim_reports(&sim, &mut seen, &s, "the UDP force run");
+    assert!(status.success(), "flexpath run failed: {status}: {s:#}");
+    assert_eq!(s["finished"], true, "{s:#}");
+    assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
+    let f = &s["force"];
+    let st = &f["steady"];
+    eprintln!(
+        "franka-sim force over UDP: steady RMS {:.3} N, {:.2}..{:.2} N; tare {:.2} N; udp {}",
+        num(&st["rms_error_n"]),
+        num(&st["min_n"]),
+        num(&st["max_n"]),
+        num(&f["follower"]["tare_normal_n"]),
+        s["udp"]
+    );
+    assert!(num(&st["rms_error_n"]) <= 0.5, "{st:#}");
+    assert!(
+        num(&st["min_n"]) >= 4.0 && num(&st["max_n"]) <= 6.0,
+        "{st:#}"
+    );
+    assert!(
+        (num(&f["follower"]["tare_normal_n"]) - 0.8).abs() < 0.05,
+        "{f:#}"
+    );
+    assert!(
+        s["udp"]["accepted"].as_u64().unwrap() > 5000,
+        "{:#}",
+        s["udp"]
+    );
     let _ = std::fs::remove_dir_all(&tmp);
 }
 

@@ -329,20 +329,32 @@ fn simulate_force_following_on_tissue_and_its_bad_input() {
         );
         assert!(!bad.join("sim.csv").exists());
     }
-    // On a robot force following is not built yet: `run` says so before it connects.
-    let out = flexpath(&[
-        "run",
-        plan.to_str().unwrap(),
-        "--robot-ip",
-        "127.0.0.1",
-        "--offsets",
-        "force",
-    ]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success() && err.contains("not built yet"),
-        "{err}"
-    );
+    // `run`: bad force settings and sources are refused before anything connects, and the
+    // simulation's baseline is not for a robot.
+    for (extra, words) in [
+        (&["--offsets", "preload"][..], "not for this command"),
+        (
+            &["--offsets", "force", "--force-source", "tcp://1.2.3.4:5"][..],
+            "--force-source must be",
+        ),
+        (
+            &["--offsets", "force", "--force-target", "20"][..],
+            "--force-max",
+        ),
+        (
+            &["--offsets", "force", "--force-tare-s", "0"][..],
+            "--force-tare-s",
+        ),
+    ] {
+        let mut args = vec!["run", plan.to_str().unwrap(), "--robot-ip", "127.0.0.1"];
+        args.extend_from_slice(extra);
+        let out = flexpath(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(words),
+            "{extra:?}: {err}"
+        );
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -131,6 +131,46 @@ impl Arm {
         Ok(ArmState { q: s.q, q_d: s.q_d })
     }
 
+    /// The mean of `samples` readings of the estimated external force (`O_F_ext_hat_K`, base
+    /// frame, N), read outside a motion: the tare of force following, taken with the probe in
+    /// free air.
+    ///
+    /// # Errors
+    /// [`Error::Franka`]; [`Error::Interrupted`] if `stop` is raised.
+    pub fn mean_external_force(&self, samples: u32, stop: &AtomicBool) -> Result<[f64; 3], Error> {
+        let mut sum = [0.0; 3];
+        let n = samples.max(1);
+        for _ in 0..n {
+            if stop.load(Ordering::Relaxed) {
+                return Err(Error::Interrupted);
+            }
+            let s = self.robot.read_once()?;
+            for c in 0..3 {
+                sum[c] += s.O_F_ext_hat_K[c];
+            }
+        }
+        Ok(sum.map(|v| v / f64::from(n)))
+    }
+
+    /// Sets the robot's collision reflex above force following's ceiling `max_n`, so that the
+    /// loop's own ceiling acts first and the reflex is the outer layer: Cartesian forces shown
+    /// as contact above `max_n + 5` N and stopping the robot above `max(2 max_n, max_n + 25)`
+    /// N; joint torques likewise above `max_n + 20` / `2 max_n + 40` Nm (a probe force acts on
+    /// the joints with a lever below 1 m). Returns the two force thresholds.
+    ///
+    /// # Errors
+    /// [`Error::Franka`] if the robot refuses the command.
+    pub fn set_force_reflex(&self, max_n: f64) -> Result<(f64, f64), Error> {
+        let (lower, upper) = (max_n + 5.0, (2.0 * max_n).max(max_n + 25.0));
+        self.robot.set_collision_behavior_simple(
+            [max_n + 20.0; 7],
+            [2.0 * max_n + 40.0; 7],
+            [lower; 6],
+            [upper; 6],
+        )?;
+        Ok((lower, upper))
+    }
+
     /// Moves to `goal` slowly: jerk-limited, with the velocity, acceleration and jerk limits
     /// of `limits` scaled by `speed_fraction` (the paper compensator's law, allocation-free),
     /// starting from the last commanded position. Brakes to rest and returns

@@ -346,7 +346,8 @@ pub struct ForceSummary {
     pub target_used_n: f64,
     /// When the force first reached the target, seconds (None: never).
     pub first_contact_s: Option<f64>,
-    /// RMS of the force minus the target after that, N.
+    /// RMS of the force minus the target after that, to the end of the run (start, end ramp
+    /// and any stop included), N.
     pub rms_error_n: f64,
     /// The largest force after that, N.
     pub max_n: f64,
@@ -362,6 +363,10 @@ pub struct ForceSummary {
     pub ceiling_events: u64,
     /// The ceiling, N.
     pub ceiling_n: f64,
+    /// The same figures over the steady part only (path rate 1, between the start and end
+    /// ramps, and before any stop): the run's start and end, where the path time runs slower
+    /// and the loop updates less often, are left out of these (and only of these).
+    pub steady: Option<ForceStats>,
     /// The force loop's counters and last stiffness estimate (force following only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub follower: Option<flexpath_rt::force::ForceCounts>,
@@ -371,6 +376,46 @@ pub struct ForceSummary {
     /// The surface's motion (simulation).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub surface: Option<String>,
+}
+
+/// A stretch of a run's contact force against the target.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ForceStats {
+    /// RMS of the force minus the target, N.
+    pub rms_error_n: f64,
+    /// The smallest force while in contact, N.
+    pub min_n: f64,
+    /// The largest force, N.
+    pub max_n: f64,
+    /// Time without contact, seconds.
+    pub contact_lost_s: f64,
+    /// How long the stretch is, seconds.
+    pub duration_s: f64,
+}
+
+impl ForceStats {
+    /// Over the forces `f` (NaN skipped), against `target`, contact below `contact_n`.
+    fn of(f: impl Iterator<Item = f64>, target: f64, contact_n: f64) -> Option<Self> {
+        let (mut se, mut n, mut max, mut min, mut lost) =
+            (0.0, 0usize, f64::NEG_INFINITY, f64::INFINITY, 0usize);
+        for f in f.filter(|f| f.is_finite()) {
+            se += (f - target).powi(2);
+            n += 1;
+            max = max.max(f);
+            if f < contact_n {
+                lost += 1;
+            } else {
+                min = min.min(f);
+            }
+        }
+        (n > 0).then(|| Self {
+            rms_error_n: (se / n as f64).sqrt(),
+            min_n: if min.is_finite() { min } else { f64::NAN },
+            max_n: max,
+            contact_lost_s: lost as f64 * flexpath_rt::CYCLE_S,
+            duration_s: n as f64 * flexpath_rt::CYCLE_S,
+        })
+    }
 }
 
 /// The contact force's statistics of `run` against `target_n`, counting time below
@@ -396,21 +441,15 @@ pub fn force_summary(
     };
     let target = if target_n.is_finite() { target_n } else { 5.0 };
     let first = run.log.iter().position(|c| force(c) >= target);
-    let (mut se, mut n, mut max, mut min) = (0.0, 0usize, f64::NEG_INFINITY, f64::INFINITY);
-    let (mut lost, mut outside, mut events, mut above) = (0usize, 0usize, 0u64, false);
-    for c in &run.log[first.unwrap_or(run.log.len())..] {
-        let f = force(c);
-        if !f.is_finite() {
-            continue;
-        }
-        se += (f - target).powi(2);
-        n += 1;
-        max = max.max(f);
-        if f < contact_n {
-            lost += 1;
-        } else {
-            min = min.min(f);
-        }
+    let after = &run.log[first.unwrap_or(run.log.len())..];
+    let whole = ForceStats::of(after.iter().map(force), target, contact_n);
+    let steady = ForceStats::of(
+        run.log.iter().filter(|c| is_steady(c)).map(force),
+        target,
+        contact_n,
+    );
+    let (mut outside, mut events, mut above) = (0usize, 0u64, false);
+    for f in after.iter().map(force).filter(|f| f.is_finite()) {
         outside += usize::from((f - target).abs() > 1.0);
         if f > ceiling_n && !above {
             events += 1;
@@ -428,18 +467,15 @@ pub fn force_summary(
         target_n,
         target_used_n: target,
         first_contact_s: first.map(|i| run.log[i].t_s),
-        rms_error_n: if n > 0 {
-            (se / n as f64).sqrt()
-        } else {
-            f64::NAN
-        },
-        max_n: if n > 0 { max } else { f64::NAN },
-        min_n: if min.is_finite() { min } else { f64::NAN },
-        contact_lost_s: ms(lost),
+        rms_error_n: whole.map_or(f64::NAN, |w| w.rms_error_n),
+        max_n: whole.map_or(f64::NAN, |w| w.max_n),
+        min_n: whole.map_or(f64::NAN, |w| w.min_n),
+        contact_lost_s: whole.map_or(0.0, |w| w.contact_lost_s),
         contact_n,
         outside_1n_s: ms(outside),
         ceiling_events: events,
         ceiling_n,
+        steady,
         follower: None,
         tissue: None,
         surface: None,

@@ -425,6 +425,7 @@ impl Cycler {
             normal: exec.normal(),
             offset_m: self.last_offset_m,
             wrench: state.wrench,
+            normal_force_n: None,
         });
         let offset = offsets.poll(exec.point(), cycle);
         if self.stopping.is_none() {

@@ -209,6 +209,10 @@ pub struct Observation {
     /// The measured external wrench (force, torque; base frame, libfranka's `O_F_ext_hat_K`),
     /// `None` when the robot gives none this cycle.
     pub wrench: Option<[f64; 6]>,
+    /// A normal force measured directly along the probe axis by an external sensor, N
+    /// (positive when pressing, before the tare and the sign setting); when given, the wrench
+    /// is not used.
+    pub normal_force_n: Option<f64>,
 }
 
 /// The force loop's mode.
@@ -292,6 +296,10 @@ pub struct ForceCounts {
     pub stiffness_n_m: f64,
     /// The damping it schedules, N s/m.
     pub damping_n_s_m: f64,
+    /// The tare subtracted from the wrench's force (base frame), N.
+    pub tare_n: [f64; 3],
+    /// The tare subtracted from a directly measured normal force, N.
+    pub tare_normal_n: f64,
 }
 
 /// The force-following offset source; see the module documentation.
@@ -304,6 +312,8 @@ pub struct ForceFollower {
     max_step_m: f64,
     dt_s: f64,
     tare: [f64; 3],
+    /// The tare of a directly measured normal force, N.
+    tare_normal_n: f64,
     /// The offset handed over last (for the coming point), the loop's part of it, metres.
     y_cmd: f64,
     y_loop: f64,
@@ -362,6 +372,7 @@ impl ForceFollower {
             max_step_m,
             dt_s: g.dt_s,
             tare,
+            tare_normal_n: 0.0,
             y_cmd: y0,
             y_loop: y0,
             integral_m: 0.0,
@@ -392,10 +403,20 @@ impl ForceFollower {
             counts: ForceCounts {
                 stiffness_n_m: cfg.stiffness_init_n_m,
                 damping_n_s_m: cfg.stiffness_init_n_m / cfg.omega_rad_s,
+                tare_n: tare,
                 ..ForceCounts::default()
             },
             sample_valid: false,
         })
+    }
+
+    /// The tare of a directly measured normal force ([`Observation::normal_force_n`]), N:
+    /// the sensor's mean reading in free air.
+    #[must_use]
+    pub fn with_normal_tare(mut self, tare_n: f64) -> Self {
+        self.tare_normal_n = tare_n;
+        self.counts.tare_normal_n = tare_n;
+        self
     }
 
     /// The settings.
@@ -427,7 +448,11 @@ impl ForceFollower {
     /// Shows the loop this cycle's measurement. Allocation-free.
     pub fn observe_one(&mut self, obs: &Observation) {
         self.cycle = obs.cycle;
-        let f = obs.wrench.map(|w| self.normal_force(&w, &obs.normal));
+        let f = match (obs.normal_force_n, obs.wrench) {
+            (Some(f), _) => Some(self.cfg.sign * (f - self.tare_normal_n)),
+            (None, Some(w)) => Some(self.normal_force(&w, &obs.normal)),
+            (None, None) => None,
+        };
         self.sample_valid = false;
         match f {
             Some(f) if f.is_finite() => {
@@ -670,6 +695,46 @@ impl OffsetSource for ForceFollower {
 
     fn force_status(&self) -> Option<ForceStatus> {
         Some(self.status())
+    }
+}
+
+/// Force following from an external force sensor over UDP ([`crate::udp::UdpForce`]): each
+/// cycle the sensor's newest sample (if it is at most [`ExternalForce::HOLD_CYCLES`] old) is
+/// the force the follower sees, instead of the robot's wrench.
+#[derive(Debug)]
+pub struct ExternalForce {
+    /// The force loop.
+    pub follower: ForceFollower,
+    /// The sensor's receiver.
+    pub sensor: crate::udp::UdpForce,
+}
+
+impl ExternalForce {
+    /// A sample older than this many cycles is not used (a sensor sending at 500 Hz gives a
+    /// new one every other cycle; nothing for longer counts as a missing sample).
+    pub const HOLD_CYCLES: u64 = 5;
+}
+
+impl OffsetSource for ExternalForce {
+    fn poll(&mut self, point: u32, cycle: u64) -> Offset {
+        self.follower.poll(point, cycle)
+    }
+
+    fn observe(&mut self, obs: &Observation) {
+        self.sensor.drain(obs.cycle);
+        let f = self.sensor.current(obs.cycle, Self::HOLD_CYCLES);
+        self.follower.observe_one(&Observation {
+            normal_force_n: Some(f.unwrap_or(f64::NAN)),
+            ..*obs
+        });
+    }
+
+    fn stop_request(&self) -> Option<StopReason> {
+        self.follower.stop_request().map(StopReason::Force)
+    }
+
+    fn force_status(&self) -> Option<ForceStatus> {
+        Some(self.follower.status())
     }
 }
 

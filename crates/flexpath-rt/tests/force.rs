@@ -334,6 +334,7 @@ fn obs(cycle: u64, force_n: Option<f64>) -> Observation {
         offset_m: 0.0,
         // The force acting on the robot: along +z when the probe presses down (-z).
         wrench: force_n.map(|f| [0.0, 0.0, f, 0.0, 0.0, 0.0]),
+        normal_force_n: None,
     }
 }
 
@@ -503,4 +504,86 @@ fn the_simulated_arm_gives_way_in_series_with_the_tissue() {
         mid.force_n.is_nan(),
         "no force loop, no measured force in the log"
     );
+}
+
+/// The simulated probe on tissue whose force reaches the loop only over UDP, as an external
+/// force/torque sensor's would: the robot reports no wrench, and each cycle the tissue's force
+/// (plus a sensor offset that the tare removes) goes out as a force datagram.
+struct SensorOverUdp<'a> {
+    inner: ContactRobot<'a>,
+    tx: std::net::UdpSocket,
+    to: std::net::SocketAddr,
+    seq: u64,
+}
+
+impl flexpath_rt::control::RobotIo for SensorOverUdp<'_> {
+    type Error = std::convert::Infallible;
+    fn read(&mut self) -> Result<flexpath_rt::control::RobotState, Self::Error> {
+        let mut s = self.inner.read()?;
+        self.seq += 1;
+        let f = s.tissue.unwrap().force_n + 0.8;
+        let d = flexpath_rt::udp::ForceDatagram {
+            seq: self.seq,
+            sent_unix_ns: flexpath_rt::udp::unix_now_ns(),
+            force_n: f,
+        };
+        self.tx.send_to(&d.encode(), self.to).unwrap();
+        s.wrench = None;
+        Ok(s)
+    }
+    fn write(&mut self, q: &flexpath_core::Joints, finished: bool) -> Result<(), Self::Error> {
+        self.inner.write(q, finished)
+    }
+}
+
+#[test]
+fn an_external_sensor_over_udp_drives_the_loop() {
+    use flexpath_rt::force::ExternalForce;
+    use flexpath_rt::udp::UdpForce;
+    let p = circle();
+    let model = RobotModel::panda();
+    let q0 = p.nodes[p.start as usize].q;
+    let sensor = UdpForce::bind("127.0.0.1:0".parse().unwrap(), None).unwrap();
+    let to = sensor.local_addr().unwrap();
+    let csim = ContactSim {
+        tissue: kv(1000.0),
+        surface: BREATHING,
+        ..ContactSim::default()
+    };
+    let mut robot = SensorOverUdp {
+        inner: ContactRobot::new(&model, &p.path, q0, csim),
+        tx: std::net::UdpSocket::bind("127.0.0.1:0").unwrap(),
+        to,
+        seq: 0,
+    };
+    // The sensor's own offset in free air: 0.8 N, tared.
+    let follower = ForceFollower::new(p, ForceConfig::default(), [0.0; 3])
+        .unwrap()
+        .with_normal_tare(0.8);
+    let mut source = ExternalForce { follower, sensor };
+    let exec = ExecOptions::default();
+    let (mut comp, interp) = exec.compensator(model.limits(), q0).unwrap();
+    let never = AtomicBool::new(false);
+    let r = sim::simulate_on(
+        p,
+        model.limits(),
+        comp.as_mut(),
+        &mut source,
+        &mut robot,
+        interp,
+        &exec.timing().unwrap(),
+        &Default::default(),
+        &never,
+    )
+    .unwrap();
+    assert!(r.finished, "{}", r.stop_reason);
+    check_guarantee(&r);
+    let s = stats(&r.log, first_contact(&r.log));
+    let st = source.sensor.stats();
+    eprintln!(
+        "over UDP: rms {:.3} N, {:.2}..{:.2} N, {st:?}",
+        s.rms, s.min, s.max
+    );
+    assert!(s.rms <= 0.25 && s.lost_ms == 0, "rms {}", s.rms);
+    assert!(st.accepted as usize + 100 >= r.log.len(), "{st:?}");
 }
