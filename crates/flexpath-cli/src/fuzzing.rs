@@ -80,7 +80,12 @@ pub fn run(target: &str, data: &[u8]) -> bool {
         "scene" => text.is_some_and(|t| {
             flexpath_core::collision::scene::Scene::parse(t, "fuzz input").is_ok()
         }),
-        "udp_datagram" => flexpath_rt::udp::Datagram::decode(data).is_ok(),
+        // Offset and force datagrams: the same bytes through both parsers.
+        "udp_datagram" => {
+            let offset = flexpath_rt::udp::Datagram::decode(data).is_ok();
+            let force = flexpath_rt::udp::ForceDatagram::decode(data).is_ok();
+            offset || force
+        }
         "fk_request" => text.is_some_and(|t| {
             let (m, ik) = &*PANDA;
             crate::protocol::fk_line(m, ik.as_ref(), t).is_ok()

@@ -523,6 +523,55 @@ fn send_offsets_sends_csv_and_stdin_as_datagrams() {
     let out = child.wait_with_output().unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("line 2"));
+    // (The line before the bad one went out.)
+    let n = rx.recv(&mut buf).unwrap();
+    assert_eq!(
+        Datagram::decode(&buf[..n]).unwrap().offset,
+        Offset::Metres(0.001)
+    );
+    // --force: force datagrams (an external sensor's), from a `t,f` CSV; a wrong header or
+    // row is named.
+    let forces = dir.join("f.csv");
+    std::fs::write(&forces, "# newtons\nt,f\n0.0,4.5\n0.01,5.25\n").unwrap();
+    let out = flexpath(&[
+        "send-offsets",
+        &url,
+        "--force",
+        "--csv",
+        forces.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for want in [4.5, 5.25] {
+        let n = rx.recv(&mut buf).unwrap();
+        let d = flexpath_rt::udp::ForceDatagram::decode(&buf[..n]).unwrap();
+        assert_eq!(d.force_n, want);
+        assert!(
+            Datagram::decode(&buf[..n]).is_err(),
+            "a force datagram is no offset"
+        );
+    }
+    for (text, words) in [
+        ("t,y\n0,1\n", "header must be `t,f`"),
+        ("t,f\n0,1\nx,2\n", "row 2"),
+    ] {
+        std::fs::write(&forces, text).unwrap();
+        let out = flexpath(&[
+            "send-offsets",
+            &url,
+            "--force",
+            "--csv",
+            forces.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(words),
+            "{text:?}: {err}"
+        );
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
