@@ -180,6 +180,22 @@ def simulate(
     ramp_limit_use: float = 0.04,
     ramp_max_s: float = 0.95,
     stop_at: Optional[float] = None,
+    tissue: str = "k=1000,b=10",
+    surface: str = "still",
+    force_noise: float = 0.0,
+    force_bias: Sequence[float] = (1.40, -0.37, 1.72),
+    servo_lag: float = 0.003,
+    arm_stiffness: float = 7300.0,
+    force_target: Optional[float] = None,
+    force_max: Optional[float] = None,
+    force_contact: Optional[float] = None,
+    force_sign: Optional[float] = None,
+    force_bandwidth: Optional[float] = None,
+    force_integral: Optional[float] = None,
+    force_stiffness_init: Optional[float] = None,
+    force_approach: Optional[float] = None,
+    force_probe: Optional[float] = None,
+    force_timeout_ms: Optional[float] = None,
 ) -> Run:
     """Simulate ``plan`` at 1 kHz against a robot that follows the commands exactly
     (``flexpath simulate`` with the same options and defaults).
@@ -189,15 +205,42 @@ def simulate(
             ``seed``), ``"sine"`` (``amplitude`` metres, ``period`` seconds), ``"bang"``,
             ``"zigzag"``, an offsets file (CSV ``t,y`` or ``t,k``), or an array with one entry
             per sampling point after the first (floats: metres, NaN holds; integers: offset
-            indices; :meth:`Plan.offsets` makes them).
+            indices; :meth:`Plan.offsets` makes them); ``"force"``: force following on
+            simulated tissue (``tissue``, ``surface``, ``force_noise`` seeded by ``seed``,
+            ``force_bias``, ``servo_lag``, ``arm_stiffness``; the loop's ``force_*`` settings,
+            None for the defaults of ``--force-*``), with the position-only baseline's force in
+            ``summary["force"]["baseline"]``; ``"preload"``: that baseline alone.
         compensator: ``"paper"`` (Algorithm 2) or ``"ruckig"``.
         interpolation: ``"manifold"`` or ``"joint"``.
         stop_at: request a stop along the path at this time, seconds.
 
     Raises:
-        FlexpathError: bad options or offsets.
+        FlexpathError: bad options or offsets (named as the command-line flags).
         KeyboardInterrupt: Ctrl-C (the simulated arm stops along the path first).
     """
+    contact = None
+    force = None
+    if isinstance(offsets, str) and offsets in ("force", "preload"):
+        contact = dict(
+            tissue=tissue,
+            surface=surface,
+            force_noise=force_noise,
+            force_bias=list(force_bias),
+            servo_lag=servo_lag,
+            arm_stiffness=arm_stiffness,
+        )
+        force = dict(
+            force_target=force_target,
+            force_max=force_max,
+            force_contact=force_contact,
+            force_sign=force_sign,
+            force_bandwidth=force_bandwidth,
+            force_integral=force_integral,
+            force_stiffness_init=force_stiffness_init,
+            force_approach=force_approach,
+            force_probe=force_probe,
+            force_timeout_ms=force_timeout_ms,
+        )
     if isinstance(offsets, os.PathLike):
         offsets = os.fspath(offsets)
     elif not isinstance(offsets, str):
@@ -217,4 +260,6 @@ def simulate(
         ramp_limit_use=ramp_limit_use,
         ramp_max_s=ramp_max_s,
         stop_at=stop_at,
+        tissue=contact,
+        force=force,
     )

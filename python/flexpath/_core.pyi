@@ -143,7 +143,11 @@ class Plan:
         ramp_limit_use: float = 0.04,
         ramp_max_s: float = 0.95,
         guard: bool = True,
-    ) -> "Executor": ...
+        force: Union[bool, Dict[str, float], None] = None,
+    ) -> "Executor":
+        """A step-by-step executor. ``force``: True, or a dict of ``force_*`` settings (the
+        keywords of :func:`flexpath.simulate`), makes it follow a contact force given to each
+        :meth:`Executor.step` instead of offsets."""
     def offsets(
         self,
         kind: str = "zero",
@@ -190,6 +194,19 @@ class Run:
     @property
     def offset_m(self) -> F64: ...
     @property
+    def force_n(self) -> F64:
+        """Force following: the measured normal force (tared), N (NaN otherwise)."""
+    @property
+    def force_true_n(self) -> F64:
+        """Simulated tissue: the tissue law's force, N (NaN otherwise)."""
+    @property
+    def force_target_n(self) -> F64: ...
+    @property
+    def surface_m(self) -> F64:
+        """Simulated tissue: where the undeformed skin lies along the normal, m."""
+    @property
+    def contact(self) -> npt.NDArray[np.bool_]: ...
+    @property
     def point(self) -> I64: ...
     @property
     def offset_index(self) -> I64: ...
@@ -223,8 +240,15 @@ class Executor:
         offset_m: Optional[float] = None,
         offset_index: Optional[int] = None,
         q_measured: Optional[ArrayLike] = None,
+        force_n: Optional[float] = None,
+        wrench: Optional[Sequence[float]] = None,
     ) -> "Command":
-        """One 1 ms cycle with the offset for the next sampling point (neither: hold)."""
+        """One 1 ms cycle with the offset for the next sampling point (neither: hold); with
+        force following (``Plan.executor(force=...)``) this cycle's normal force ``force_n``
+        (N, pressing positive, tared) or the robot's ``wrench`` (``O_F_ext_hat_K``) instead."""
+    @property
+    def force_stop(self) -> Optional[str]:
+        """Force following: why the loop asks for a stop, or None."""
     def request_stop(self) -> None:
         """A stop along the path: keep stepping until ``done``."""
     @property
@@ -265,6 +289,10 @@ class Command:
     def offset_index(self) -> int: ...
     @property
     def offset_m(self) -> float: ...
+    @property
+    def force_n(self) -> float: ...
+    @property
+    def contact(self) -> bool: ...
     @property
     def clamped(self) -> bool: ...
     @property

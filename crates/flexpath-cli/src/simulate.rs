@@ -113,8 +113,17 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
         ..flexpath_rt::control::RunOptions::default()
     };
     let (run, label, force, baseline) = if contact {
-        let c = on_tissue(a, &plan, model, &options)?;
-        (c.run, c.label, c.force, c.baseline)
+        let t = flexpath_report::run::simulate_on_tissue(
+            &plan,
+            model,
+            &exec_options(&a.exec, 1.0),
+            &contact_sim(a, &plan)?,
+            &a.force.config(),
+            a.offsets.offsets == "preload",
+            &options,
+            &std::sync::atomic::AtomicBool::new(false),
+        )?;
+        (t.run, t.label, Some(t.force), t.baseline)
     } else {
         let run = sim::simulate_opts(
             &plan,
@@ -180,139 +189,28 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
             )?;
         }
     }
-    if let Some((_, b)) = baseline {
-        // The baseline's force statistics beside the run's, in summary.json.
-        let mut v = serde_json::to_value(&summary)?;
-        if let Some(force) = v.get_mut("force").and_then(|f| f.as_object_mut()) {
-            force.insert("baseline".into(), serde_json::to_value(b)?);
-        }
-        crate::write_summary(&a.out, &v)?;
+    if let Some((_, b)) = &baseline {
+        crate::write_summary(
+            &a.out,
+            &flexpath_report::run::summary_with_baseline(&summary, Some(b)),
+        )?;
     }
     Ok(summary)
 }
 
-/// A run on simulated tissue and, for force following, the position-only baseline beside it.
-struct TissueRun {
-    run: sim::RunResult,
-    label: String,
-    force: Option<flexpath_report::run::ForceSummary>,
-    baseline: Option<(sim::RunResult, flexpath_report::run::ForceSummary)>,
-}
-
 /// The simulated contact the flags ask for, checked against the plan's offset band.
 fn contact_sim(a: &SimulateArgs, plan: &Plan) -> Result<flexpath_rt::contact::ContactSim> {
-    use flexpath_rt::force::{Surface, Tissue};
     let t = &a.tissue;
-    let tissue = Tissue::parse(&t.tissue)?;
-    let surface = Surface::parse(&t.surface)?;
-    let (lo, hi) = surface.range();
-    let g = &plan.grid;
-    if lo < g.offset_min_m - 1e-12 || hi > g.offset_max_m + 1e-12 {
-        bail!(
-            "--surface {}: the skin moves over {:.1}..{:.1} mm, outside the plan's offset band              {:.1}..{:.1} mm (plan with a wider --offset-range)",
-            t.surface,
-            lo * 1e3,
-            hi * 1e3,
-            g.offset_min_m * 1e3,
-            g.offset_max_m * 1e3
-        );
-    }
-    if !(t.force_noise.is_finite() && t.force_noise >= 0.0) {
-        bail!("--force-noise must be 0 or more N, got {}", t.force_noise);
-    }
-    let [bx, by, bz] = t.force_bias[..] else {
-        bail!("--force-bias takes three numbers FX,FY,FZ (N)");
-    };
-    if ![bx, by, bz].iter().all(|v| v.is_finite()) {
-        bail!("--force-bias must be finite");
-    }
-    if !(t.servo_lag.is_finite() && t.servo_lag >= 0.0) {
-        bail!("--servo-lag must be 0 or more seconds, got {}", t.servo_lag);
-    }
-    if t.arm_stiffness.is_nan() || t.arm_stiffness <= 0.0 {
-        bail!(
-            "--arm-stiffness must be a positive stiffness in N/m (inf: rigid), got {}",
-            t.arm_stiffness
-        );
-    }
-    Ok(flexpath_rt::contact::ContactSim {
-        tissue,
-        surface,
-        noise_n: t.force_noise,
-        bias_n: [bx, by, bz],
-        servo_lag_s: t.servo_lag,
-        arm_stiffness_n_m: t.arm_stiffness,
-        seed: a.offsets.seed,
-    })
-}
-
-fn on_tissue(
-    a: &SimulateArgs,
-    plan: &Plan,
-    model: &RobotModel,
-    options: &flexpath_rt::control::RunOptions,
-) -> Result<TissueRun> {
-    use flexpath_rt::setup::{tissue_run, TissueSource};
-    let csim = contact_sim(a, plan)?;
-    let cfg = a.force.config();
-    cfg.check(plan)?;
-    let exec = exec_options(&a.exec, 1.0);
-    let summary = |run: &sim::RunResult, target_n: f64| -> Result<_> {
-        let mut s = flexpath_report::run::force_summary(run, target_n, cfg.contact_n, cfg.max_n)
-            .context("the simulated tissue gave no force")?;
-        s.tissue = Some(csim.tissue.label());
-        s.surface = Some(csim.surface.label());
-        Ok(s)
-    };
-    let preload = TissueSource::Preload {
-        force_n: cfg.target_n,
-    };
-    let what = format!("{}, skin {}", csim.tissue.label(), csim.surface.label());
-    if a.offsets.offsets == "preload" {
-        let (run, _) = tissue_run(plan, model.limits(), model, &exec, &csim, preload, options)?;
-        let s = summary(&run, f64::NAN)?;
-        return Ok(TissueRun {
-            run,
-            label: format!(
-                "position only, preload {:.1} mm, {what}",
-                csim.preload_m(cfg.target_n) * 1e3
-            ),
-            force: Some(s),
-            baseline: None,
-        });
-    }
-    let (run, counts) = tissue_run(
+    Ok(flexpath_rt::contact::ContactSim::from_settings(
         plan,
-        model.limits(),
-        model,
-        &exec,
-        &csim,
-        TissueSource::Force(cfg),
-        options,
-    )?;
-    let mut s = summary(&run, cfg.target_n)?;
-    s.follower = counts;
-    // The baseline beside it, without the clearance guard's stop (it is for the force only).
-    let no_guard = flexpath_rt::control::RunOptions {
-        guard: None,
-        ..options.clone()
-    };
-    let (b, _) = tissue_run(
-        plan,
-        model.limits(),
-        model,
-        &exec,
-        &csim,
-        preload,
-        &no_guard,
-    )?;
-    let bs = summary(&b, f64::NAN)?;
-    Ok(TissueRun {
-        run,
-        label: format!("force following {} N, {what}", cfg.target_n),
-        force: Some(s),
-        baseline: Some((b, bs)),
-    })
+        &t.tissue,
+        &t.surface,
+        t.force_noise,
+        &t.force_bias,
+        t.servo_lag,
+        t.arm_stiffness,
+        a.offsets.seed,
+    )?)
 }
 
 pub(crate) fn print_summary(s: &RunSummary, out: &Path) {

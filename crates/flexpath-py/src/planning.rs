@@ -546,7 +546,7 @@ impl Plan {
     /// `simulate`.
     #[pyo3(signature = (
         compensator="paper", interpolation="manifold", q7_filter=flexpath_rt::setup::Q7_FILTER_S,
-        limit_use=1.0, ramp_limit_use=0.04, ramp_max_s=0.95, guard=true
+        limit_use=1.0, ramp_limit_use=0.04, ramp_max_s=0.95, guard=true, force=None
     ))]
     #[allow(clippy::too_many_arguments)]
     fn executor(
@@ -558,7 +558,17 @@ impl Plan {
         ramp_limit_use: f64,
         ramp_max_s: f64,
         guard: bool,
+        force: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<crate::run::Executor> {
+        // force: True (the defaults) or a dict of `force_*` settings; None or False: offsets.
+        let force = match force {
+            None => None,
+            Some(f) => match f.extract::<bool>() {
+                Ok(false) => None,
+                Ok(true) => Some(crate::run::force_config(None)?),
+                Err(_) => Some(crate::run::force_config(Some(f.cast()?))?),
+            },
+        };
         let options = crate::run::exec_options(
             compensator,
             interpolation,
@@ -567,7 +577,7 @@ impl Plan {
             ramp_limit_use,
             ramp_max_s,
         )?;
-        crate::run::Executor::new(self, &options, guard)
+        crate::run::Executor::new(self, &options, guard, force)
     }
 
     /// A precomputed offset sequence for this plan, one entry per sampling point after the

@@ -162,6 +162,81 @@ pub(crate) struct Run {
     run: RunResult,
     errors: Vec<CycleError>,
     summary: RunSummary,
+    /// On simulated tissue with force following: the position-only baseline's force.
+    baseline: Option<flexpath_report::run::ForceSummary>,
+}
+
+/// The force loop's settings from a dict of `simulate`'s / `Plan.executor`'s `force_*`
+/// keywords (missing or None: the defaults of `--force-*`).
+pub(crate) fn force_config(
+    d: Option<&Bound<'_, pyo3::types::PyDict>>,
+) -> PyResult<flexpath_rt::force::ForceConfig> {
+    let mut c = flexpath_rt::force::ForceConfig::default();
+    let Some(d) = d else {
+        return Ok(c);
+    };
+    for (k, v) in d.iter() {
+        let key: String = k.extract()?;
+        if v.is_none() {
+            continue;
+        }
+        let x: f64 = v
+            .extract()
+            .map_err(|_| error(format!("{key} must be a number")))?;
+        match key.as_str() {
+            "force_target" => c.target_n = x,
+            "force_max" => c.max_n = x,
+            "force_contact" => c.contact_n = x,
+            "force_sign" => c.sign = x,
+            "force_bandwidth" => c.omega_rad_s = x,
+            "force_integral" => c.integral_rad_s = x,
+            "force_stiffness_init" => c.stiffness_init_n_m = x,
+            "force_approach" => c.approach_m_s = x,
+            "force_probe" => c.probe_n = x,
+            "force_timeout_ms" => c.stale_timeout_s = x * 1e-3,
+            other => return Err(error(format!("unknown force setting `{other}`"))),
+        }
+    }
+    Ok(c)
+}
+
+/// The simulated tissue from a dict of `simulate`'s tissue keywords.
+fn contact_sim(
+    plan: &CorePlan,
+    d: &Bound<'_, pyo3::types::PyDict>,
+    seed: u64,
+) -> PyResult<flexpath_rt::contact::ContactSim> {
+    let get = |k: &str| d.get_item(k).ok().flatten().filter(|v| !v.is_none());
+    let text = |k: &str, default: &str| -> PyResult<String> {
+        get(k).map_or(Ok(default.to_string()), |v| {
+            v.extract()
+                .map_err(|_| error(format!("{k} must be a string")))
+        })
+    };
+    let num = |k: &str, default: f64| -> PyResult<f64> {
+        get(k).map_or(Ok(default), |v| {
+            v.extract()
+                .map_err(|_| error(format!("{k} must be a number")))
+        })
+    };
+    let d0 = flexpath_rt::contact::ContactSim::default();
+    let bias: Vec<f64> = match get("force_bias") {
+        Some(v) => v
+            .extract()
+            .map_err(|_| error("force_bias must be three numbers (N)"))?,
+        None => d0.bias_n.to_vec(),
+    };
+    flexpath_rt::contact::ContactSim::from_settings(
+        plan,
+        &text("tissue", "k=1000,b=10")?,
+        &text("surface", "still")?,
+        num("force_noise", 0.0)?,
+        &bias,
+        num("servo_lag", d0.servo_lag_s)?,
+        num("arm_stiffness", d0.arm_stiffness_n_m)?,
+        seed,
+    )
+    .map_err(error)
 }
 
 /// Simulates `plan` against a robot that follows the commands exactly (`flexpath simulate`,
@@ -172,7 +247,7 @@ pub(crate) struct Run {
 #[pyo3(signature = (
     plan, offsets=None, *, amplitude=0.01, period=4.0, step=None, step_mm=0.5, seed=1,
     compensator="paper", interpolation="manifold", q7_filter=flexpath_rt::setup::Q7_FILTER_S,
-    limit_use=1.0, ramp_limit_use=0.04, ramp_max_s=0.95, stop_at=None
+    limit_use=1.0, ramp_limit_use=0.04, ramp_max_s=0.95, stop_at=None, tissue=None, force=None
 ))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn simulate(
@@ -191,9 +266,62 @@ pub(crate) fn simulate(
     ramp_limit_use: f64,
     ramp_max_s: f64,
     stop_at: Option<f64>,
+    tissue: Option<&Bound<'_, pyo3::types::PyDict>>,
+    force: Option<&Bound<'_, pyo3::types::PyDict>>,
 ) -> PyResult<Run> {
     let core = plan.plan.clone();
     let model = plan.robot.model.clone();
+    let kind = offsets.and_then(|o| o.extract::<String>().ok());
+    if let Some(k @ ("force" | "preload")) = kind.as_deref() {
+        let options = exec_options(
+            compensator,
+            interpolation,
+            q7_filter,
+            limit_use,
+            ramp_limit_use,
+            ramp_max_s,
+        )?;
+        let empty = pyo3::types::PyDict::new(py);
+        let contact = contact_sim(&core, tissue.unwrap_or(&empty), seed)?;
+        let cfg = force_config(force)?;
+        cfg.check(&core).map_err(error)?;
+        let checker = plan_checker(&core, &model)?;
+        let preload_only = k == "preload";
+        let result = interruptible(py, |stop| -> Result<Run, String> {
+            let run_options = RunOptions {
+                stop_at_s: stop_at,
+                guard: checker.clone(),
+                ..RunOptions::default()
+            };
+            let t = flexpath_report::run::simulate_on_tissue(
+                &core,
+                &model,
+                &options,
+                &contact,
+                &cfg,
+                preload_only,
+                &run_options,
+                stop,
+            )
+            .map_err(|e| e.to_string())?;
+            let name = options.compensator.name();
+            let (errors, mut summary) =
+                analysed(&model, &core, &t.run, name, &t.label, checker.as_deref());
+            summary.force = Some(t.force);
+            Ok(Run {
+                run: t.run,
+                errors,
+                summary,
+                baseline: t.baseline.map(|b| b.1),
+            })
+        })?;
+        return result.map_err(error);
+    }
+    if tissue.is_some() || force.is_some() {
+        return Err(error(
+            "tissue and force_* settings are for offsets=\"force\" or \"preload\"",
+        ));
+    }
     let (seq, label) = match offsets {
         None => offset_sequence(&core, "zero", amplitude, period, step, step_mm, seed)?,
         Some(o) => match o.extract::<String>() {
@@ -245,6 +373,7 @@ pub(crate) fn simulate(
             run,
             errors,
             summary,
+            baseline: None,
         })
     })?;
     result.map_err(error)
@@ -378,6 +507,31 @@ impl Run {
     fn offset_m<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         self.scalars(py, |c, _| c.offset_m)
     }
+    /// Force following: the measured normal force (tared), N, `(N,)` (NaN otherwise).
+    #[getter]
+    fn force_n<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.scalars(py, |c, _| c.force_n)
+    }
+    /// Simulated tissue: the tissue law's force (no noise), N, `(N,)` (NaN otherwise).
+    #[getter]
+    fn force_true_n<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.scalars(py, |c, _| c.force_true_n)
+    }
+    /// Force following: the target, N, `(N,)` (NaN otherwise).
+    #[getter]
+    fn force_target_n<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.scalars(py, |c, _| c.force_target_n)
+    }
+    /// Simulated tissue: where the undeformed skin lies along the normal, m, `(N,)`.
+    #[getter]
+    fn surface_m<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.scalars(py, |c, _| c.surface_m)
+    }
+    /// Force following: the probe is in contact, `(N,)`.
+    #[getter]
+    fn contact<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        self.flags(py, |c| c.contact)
+    }
     /// Sampling point of each cycle's segment, `(N,)`.
     #[getter]
     fn point<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<i64>> {
@@ -430,7 +584,10 @@ impl Run {
     /// `summary.json` of `flexpath simulate` as a dict.
     #[getter]
     fn summary<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        to_python(py, &self.summary)
+        to_python(
+            py,
+            &flexpath_report::run::summary_with_baseline(&self.summary, self.baseline.as_ref()),
+        )
     }
     /// Writes `sim.csv` (byte for byte what `flexpath simulate` writes).
     fn to_csv(&self, file: std::path::PathBuf) -> PyResult<()> {
@@ -458,6 +615,35 @@ pub(crate) struct Executor {
     stop: AtomicBool,
     q_prev: Joints,
     done: bool,
+    /// Force following: the loop, fed by `step(force_n=...)` or `step(wrench=...)`.
+    follower: Option<flexpath_rt::force::ForceFollower>,
+}
+
+/// The force loop fed with the force given to one `step` (a normal force, when given, instead
+/// of the wrench).
+struct Given<'a> {
+    follower: &'a mut flexpath_rt::force::ForceFollower,
+    force_n: Option<f64>,
+}
+
+impl flexpath_rt::control::OffsetSource for Given<'_> {
+    fn poll(&mut self, point: u32, cycle: u64) -> Offset {
+        self.follower.poll(point, cycle)
+    }
+    fn observe(&mut self, obs: &flexpath_rt::force::Observation) {
+        self.follower.observe_one(&flexpath_rt::force::Observation {
+            normal_force_n: self.force_n.or(obs.normal_force_n),
+            ..*obs
+        });
+    }
+    fn stop_request(&self) -> Option<flexpath_rt::control::StopReason> {
+        self.follower
+            .stop_request()
+            .map(flexpath_rt::control::StopReason::Force)
+    }
+    fn force_status(&self) -> Option<flexpath_rt::force::ForceStatus> {
+        Some(self.follower.status())
+    }
 }
 
 impl std::fmt::Debug for Executor {
@@ -470,8 +656,19 @@ impl std::fmt::Debug for Executor {
 }
 
 impl Executor {
-    pub(crate) fn new(plan: &Plan, options: &ExecOptions, guard: bool) -> PyResult<Self> {
+    pub(crate) fn new(
+        plan: &Plan,
+        options: &ExecOptions,
+        guard: bool,
+        force: Option<flexpath_rt::force::ForceConfig>,
+    ) -> PyResult<Self> {
         let core = plan.plan.clone();
+        let follower = match force {
+            Some(cfg) => {
+                Some(flexpath_rt::force::ForceFollower::new(&core, cfg, [0.0; 3]).map_err(error)?)
+            }
+            None => None,
+        };
         let model = &plan.robot.model;
         let q0 = core.nodes[core.start as usize].q;
         let (mut compensator, interpolation) =
@@ -496,6 +693,7 @@ impl Executor {
             stop: AtomicBool::new(false),
             q_prev: start,
             done: false,
+            follower,
         })
     }
 }
@@ -503,14 +701,20 @@ impl Executor {
 #[pymethods]
 impl Executor {
     /// One 1 ms cycle. The offset for the next sampling point is `offset_m` (metres) or
-    /// `offset_index`; neither holds the previous one. `q_measured` (rad) is only logged
-    /// (default: the previous command, as a robot that follows exactly). Returns the command.
-    #[pyo3(signature = (offset_m=None, offset_index=None, q_measured=None))]
+    /// `offset_index`; neither holds the previous one. With force following (`Plan.executor(
+    /// force=...)`) the offset comes from the force loop instead: give this cycle's measured
+    /// normal force `force_n` (N, positive when pressing, tared) or the robot's external
+    /// `wrench` (6 numbers, libfranka's `O_F_ext_hat_K`); neither counts as a missing sample.
+    /// `q_measured` (rad) is only logged (default: the previous command, as a robot that
+    /// follows exactly). Returns the command.
+    #[pyo3(signature = (offset_m=None, offset_index=None, q_measured=None, force_n=None, wrench=None))]
     fn step(
         &mut self,
         offset_m: Option<f64>,
         offset_index: Option<i32>,
         q_measured: Option<ArrayIn<'_>>,
+        force_n: Option<f64>,
+        wrench: Option<Vec<f64>>,
     ) -> PyResult<Command> {
         let offset = match (offset_m, offset_index) {
             (Some(y), None) => Offset::Metres(y),
@@ -520,23 +724,64 @@ impl Executor {
                 return Err(error("give either offset_m= or offset_index=, not both"))
             }
         };
+        let forced = force_n.is_some() || wrench.is_some();
+        if self.follower.is_some() && offset != Offset::Missing {
+            return Err(error(
+                "this executor follows the force: give force_n= or wrench=, not an offset",
+            ));
+        }
+        if self.follower.is_none() && forced {
+            return Err(error(
+                "force_n= and wrench= are for an executor made with Plan.executor(force=...)",
+            ));
+        }
+        let wrench = match wrench {
+            Some(w) => Some(
+                <[f64; 6]>::try_from(w.as_slice())
+                    .map_err(|_| error(format!("wrench must have 6 numbers, got {}", w.len())))?,
+            ),
+            None => None,
+        };
         let q_measured = match q_measured {
             Some(q) => joints(&q, "q_measured")?,
             None => self.q_prev,
         };
-        let out = self.cycler.cycle(
-            &mut self.exec,
-            self.compensator.as_mut(),
-            &mut |_: u32, _: u64| offset,
-            &self.stop,
-            &flexpath_rt::control::RobotState::joints(q_measured, self.q_prev),
-        );
+        let state = flexpath_rt::control::RobotState {
+            wrench,
+            ..flexpath_rt::control::RobotState::joints(q_measured, self.q_prev)
+        };
+        let out = match self.follower.as_mut() {
+            Some(follower) => self.cycler.cycle(
+                &mut self.exec,
+                self.compensator.as_mut(),
+                &mut Given { follower, force_n },
+                &self.stop,
+                &state,
+            ),
+            None => self.cycler.cycle(
+                &mut self.exec,
+                self.compensator.as_mut(),
+                &mut |_: u32, _: u64| offset,
+                &self.stop,
+                &state,
+            ),
+        };
         self.q_prev = out.log.q;
         self.done |= out.done;
         Ok(Command {
             log: out.log,
             done: out.done,
         })
+    }
+
+    /// Force following: why the loop wants to stop (the ceiling, the surface out of range,
+    /// lost samples), or None.
+    #[getter]
+    fn force_stop(&self) -> Option<String> {
+        self.follower
+            .as_ref()
+            .and_then(|f| f.stop_request())
+            .map(|s| s.to_string())
     }
 
     /// Asks for a stop along the path (as Ctrl-C in `flexpath run`): the path rate comes to
@@ -649,6 +894,16 @@ impl Command {
     #[getter]
     fn offset_m(&self) -> f64 {
         self.log.offset_m
+    }
+    /// Force following: the normal force the loop saw this cycle (tared), N (NaN otherwise).
+    #[getter]
+    fn force_n(&self) -> f64 {
+        self.log.force_n
+    }
+    /// Force following: the probe is in contact.
+    #[getter]
+    fn contact(&self) -> bool {
+        self.log.contact
     }
     /// The offset read was clamped.
     #[getter]

@@ -50,6 +50,9 @@ pub enum Error {
         /// The cause.
         source: std::io::Error,
     },
+    /// A run could not be set up (the message names the option).
+    #[error(transparent)]
+    Setup(#[from] flexpath_rt::setup::SetupError),
     /// The plotting library failed.
     #[error("cannot draw {path}: {message}")]
     Draw {

@@ -1264,3 +1264,102 @@ fn draw_compare<DB: DrawingBackend>(
     }
     root.present()
 }
+
+/// A run on simulated tissue ([`simulate_on_tissue`]) and, for force following, the
+/// position-only baseline on the same tissue beside it.
+#[derive(Debug, Clone)]
+pub struct TissueRun {
+    /// The run.
+    pub run: RunResult,
+    /// What it is, in words (the summary's `offsets`).
+    pub label: String,
+    /// Its contact force (the baseline's inside, as `baseline` in `summary.json`).
+    pub force: ForceSummary,
+    /// The position-only baseline and its force (force following only).
+    pub baseline: Option<(RunResult, ForceSummary)>,
+}
+
+/// `flexpath simulate --offsets force|preload` (and the Python `simulate(plan, "force")`):
+/// `plan` on simulated tissue `contact` with force following `force` (or, with `preload_only`,
+/// the position-only baseline alone), and the baseline beside force following. `stop`
+/// raised stops the run along the path.
+///
+/// # Errors
+/// [`Error::Setup`] for bad settings or a plan that cannot be executed.
+#[allow(clippy::too_many_arguments)]
+pub fn simulate_on_tissue(
+    plan: &Plan,
+    model: &RobotModel,
+    exec: &flexpath_rt::setup::ExecOptions,
+    contact: &flexpath_rt::contact::ContactSim,
+    force: &flexpath_rt::force::ForceConfig,
+    preload_only: bool,
+    options: &flexpath_rt::control::RunOptions,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<TissueRun> {
+    use flexpath_rt::setup::{tissue_run, TissueSource};
+    force.check(plan)?;
+    let summary = |run: &RunResult, target_n: f64| -> Result<ForceSummary> {
+        let mut s =
+            force_summary(run, target_n, force.contact_n, force.max_n).ok_or_else(|| {
+                flexpath_rt::setup::SetupError::Option("the simulated tissue gave no force".into())
+            })?;
+        s.tissue = Some(contact.tissue.label());
+        s.surface = Some(contact.surface.label());
+        Ok(s)
+    };
+    let preload = TissueSource::Preload {
+        force_n: force.target_n,
+    };
+    let what = format!(
+        "{}, skin {}",
+        contact.tissue.label(),
+        contact.surface.label()
+    );
+    if preload_only {
+        let (run, _) = tissue_run(plan, model, exec, contact, preload, options, stop)?;
+        let force = summary(&run, f64::NAN)?;
+        return Ok(TissueRun {
+            run,
+            label: format!(
+                "position only, preload {:.1} mm, {what}",
+                contact.preload_m(force.target_used_n) * 1e3
+            ),
+            force,
+            baseline: None,
+        });
+    }
+    let source = TissueSource::Force(*force);
+    let (run, counts) = tissue_run(plan, model, exec, contact, source, options, stop)?;
+    let mut s = summary(&run, force.target_n)?;
+    s.follower = counts;
+    // The baseline beside it, without the clearance guard's stop (it is for the force only).
+    let no_guard = flexpath_rt::control::RunOptions {
+        guard: None,
+        ..options.clone()
+    };
+    let (b, _) = tissue_run(plan, model, exec, contact, preload, &no_guard, stop)?;
+    let bs = summary(&b, f64::NAN)?;
+    Ok(TissueRun {
+        run,
+        label: format!("force following {} N, {what}", force.target_n),
+        force: s,
+        baseline: Some((b, bs)),
+    })
+}
+
+/// `summary` as JSON with the baseline's force statistics inside its `force` (as
+/// `force.baseline`), the form of `summary.json` for a run on simulated tissue.
+pub fn summary_with_baseline(
+    summary: &RunSummary,
+    baseline: Option<&ForceSummary>,
+) -> serde_json::Value {
+    let mut v = serde_json::to_value(summary).unwrap_or(serde_json::Value::Null);
+    if let (Some(b), Some(force)) = (baseline, v.get_mut("force").and_then(|f| f.as_object_mut())) {
+        force.insert(
+            "baseline".into(),
+            serde_json::to_value(b).unwrap_or(serde_json::Value::Null),
+        );
+    }
+    v
+}

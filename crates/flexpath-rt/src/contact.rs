@@ -11,6 +11,7 @@ use rand::{rngs::StdRng, Rng, SeedableRng};
 
 use crate::control::{RobotIo, RobotState, TissueTruth};
 use crate::force::{Surface, Tissue};
+use crate::setup::SetupError;
 use crate::CYCLE_S;
 
 /// The simulated contact's settings.
@@ -54,6 +55,73 @@ impl Default for ContactSim {
 }
 
 impl ContactSim {
+    /// The simulated contact from its settings as given (the command-line flags `--tissue`,
+    /// `--surface`, `--force-noise`, `--force-bias`, `--servo-lag`, `--arm-stiffness` and
+    /// `--seed`; the Python keywords of the same names), checked against `plan`'s offset band.
+    ///
+    /// # Errors
+    /// [`SetupError::Option`] naming the flag: a tissue or surface that does not parse, a skin
+    /// that moves outside the band, negative noise or lag, a non-finite bias, a non-positive
+    /// arm stiffness.
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_settings(
+        plan: &flexpath_core::plan::Plan,
+        tissue: &str,
+        surface: &str,
+        noise_n: f64,
+        bias_n: &[f64],
+        servo_lag_s: f64,
+        arm_stiffness_n_m: f64,
+        seed: u64,
+    ) -> Result<Self, SetupError> {
+        let bad = |m: String| SetupError::Option(m);
+        let tissue_law = Tissue::parse(tissue)?;
+        let skin = Surface::parse(surface)?;
+        let (lo, hi) = skin.range();
+        let g = &plan.grid;
+        if lo < g.offset_min_m - 1e-12 || hi > g.offset_max_m + 1e-12 {
+            return Err(bad(format!(
+                "--surface {surface}: the skin moves over {:.1}..{:.1} mm, outside the plan's \
+                 offset band {:.1}..{:.1} mm (plan with a wider --offset-range)",
+                lo * 1e3,
+                hi * 1e3,
+                g.offset_min_m * 1e3,
+                g.offset_max_m * 1e3
+            )));
+        }
+        if !(noise_n.is_finite() && noise_n >= 0.0) {
+            return Err(bad(format!(
+                "--force-noise must be 0 or more N, got {noise_n}"
+            )));
+        }
+        let &[bx, by, bz] = bias_n else {
+            return Err(bad("--force-bias takes three numbers FX,FY,FZ (N)".into()));
+        };
+        if ![bx, by, bz].iter().all(|v| v.is_finite()) {
+            return Err(bad("--force-bias must be finite".into()));
+        }
+        if !(servo_lag_s.is_finite() && servo_lag_s >= 0.0) {
+            return Err(bad(format!(
+                "--servo-lag must be 0 or more seconds, got {servo_lag_s}"
+            )));
+        }
+        if arm_stiffness_n_m.is_nan() || arm_stiffness_n_m <= 0.0 {
+            return Err(bad(format!(
+                "--arm-stiffness must be a positive stiffness in N/m (inf: rigid), got \
+                 {arm_stiffness_n_m}"
+            )));
+        }
+        Ok(Self {
+            tissue: tissue_law,
+            surface: skin,
+            noise_n,
+            bias_n: [bx, by, bz],
+            servo_lag_s,
+            arm_stiffness_n_m,
+            seed,
+        })
+    }
+
     /// The offset that presses the still skin with `force_n` (the tissue's static depth plus
     /// the arm's own give in series), metres: the position-only baseline's preload.
     pub fn preload_m(&self, force_n: f64) -> f64 {

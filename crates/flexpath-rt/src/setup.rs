@@ -43,6 +43,16 @@ pub enum CompensatorKind {
     Ruckig,
 }
 
+impl CompensatorKind {
+    /// `"paper"` or `"ruckig"` (the compensator's own name).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Ruckig => "ruckig",
+        }
+    }
+}
+
 impl FromStr for CompensatorKind {
     type Err = SetupError;
     fn from_str(s: &str) -> Result<Self, SetupError> {
@@ -398,20 +408,22 @@ pub const TARE_CYCLES: u32 = 500;
 
 /// A run of `plan` with `exec`'s compensator and interpolation against a simulated probe on
 /// simulated tissue: the shared setup of `flexpath simulate --offsets force|preload` and the
-/// Python package. Returns the run and, for force following, the loop's counters.
+/// Python package. Returns the run and, for force following, the loop's counters. `stop`
+/// raised (by another thread) stops the run along the path.
 ///
 /// # Errors
 /// [`SetupError`] for bad options or settings (named), or a plan that cannot be executed.
 pub fn tissue_run(
     plan: &Plan,
-    limits: &JointLimits,
     model: &flexpath_core::RobotModel,
     exec: &ExecOptions,
     contact: &crate::contact::ContactSim,
     source: TissueSource,
     options: &crate::control::RunOptions,
+    stop: &std::sync::atomic::AtomicBool,
 ) -> Result<(crate::sim::RunResult, Option<crate::force::ForceCounts>), SetupError> {
     use crate::contact::ContactRobot;
+    let limits = model.limits();
     let q0 = plan
         .nodes
         .get(plan.start as usize)
@@ -420,7 +432,6 @@ pub fn tissue_run(
     let (mut comp, interpolation) = exec.compensator(limits, q0)?;
     let timing = exec.timing()?;
     let mut robot = ContactRobot::new(model, &plan.path, q0, *contact);
-    let never = std::sync::atomic::AtomicBool::new(false);
     let mut run = |src: &mut dyn crate::control::OffsetSource, robot: &mut ContactRobot<'_>| {
         crate::sim::simulate_on(
             plan,
@@ -431,7 +442,7 @@ pub fn tissue_run(
             interpolation,
             &timing,
             options,
-            &never,
+            stop,
         )
         .map_err(SetupError::Run)
     };

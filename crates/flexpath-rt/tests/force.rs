@@ -75,12 +75,12 @@ fn run_on(
     match preload {
         None => tissue_run(
             p,
-            model.limits(),
             &model,
             &exec,
             &csim,
             TissueSource::Force(cfg),
             &options,
+            &AtomicBool::new(false),
         )
         .unwrap(),
         Some(y) => {
