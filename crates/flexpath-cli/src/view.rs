@@ -43,7 +43,8 @@ fn plan_of_run(dir: &Path, given: Option<&Path>) -> Result<PathBuf> {
 }
 
 /// The moments of a run's CSV log (`sim.csv` of `simulate`, `run.csv` of `run`): the
-/// columns `t`, `q1..q7`, `s` and `offset_m`, subsampled for the page.
+/// columns `t`, `q1..q7`, `s` and `offset_m` (and, where present, the force and the skin),
+/// subsampled for the page.
 fn csv_moments(file: &Path) -> Result<Vec<ViewMoment>> {
     let text = std::fs::read_to_string(file)
         .with_context(|| format!("cannot read the run log {}", file.display()))?;
@@ -60,6 +61,12 @@ fn csv_moments(file: &Path) -> Result<Vec<ViewMoment>> {
         .map(|j| col(&format!("q{j}")))
         .collect::<Result<_>>()?;
     let (s, y) = (col("s")?, col("offset_m")?);
+    // The force columns (logs of this version; older logs have none): NaN where absent.
+    let (fm, ft, sk) = (
+        header.iter().position(|h| *h == "force_n"),
+        header.iter().position(|h| *h == "force_true_n"),
+        header.iter().position(|h| *h == "surface_m"),
+    );
     let mut rows = Vec::new();
     for (n, line) in lines.enumerate() {
         let v: Vec<&str> = line.split(',').collect();
@@ -77,11 +84,19 @@ fn csv_moments(file: &Path) -> Result<Vec<ViewMoment>> {
         for (j, &c) in q.iter().enumerate() {
             joints[j] = num(c)?;
         }
+        let opt = |c: Option<usize>| {
+            c.and_then(|c| v.get(c))
+                .and_then(|x| x.parse::<f64>().ok())
+                .unwrap_or(f64::NAN)
+        };
+        let truth = opt(ft);
         rows.push(ViewMoment {
             t_s: num(t)?,
             q: joints,
             s_s: num(s)?,
             offset_m: num(y)?,
+            force_n: if truth.is_finite() { truth } else { opt(fm) },
+            surface_m: opt(sk),
         });
     }
     if rows.is_empty() {

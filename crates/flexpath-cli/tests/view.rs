@@ -174,6 +174,35 @@ fn views_of_plans_and_runs_draw_for_franka_and_kuka_arms_and_scenes() {
         &d("run-view.html"),
     ]);
     check_page(&dir.join("run-view.html"), &dir, 10.0, 0);
+    // Force following on simulated tissue: the page shows the force and moves the skin.
+    flexpath(&[
+        "simulate",
+        &d("p.fxp"),
+        "--offsets",
+        "force",
+        "--surface",
+        "sine:0.005,4",
+        "--out",
+        &d("force"),
+    ]);
+    let force_page = dir.join("force/view.html");
+    check_page(&force_page, &dir, 10.0, 0);
+    if let Some(browser) = common::chromium("the 3D view") {
+        let profile = dir.join("chromium-profile");
+        let (a, _) = dump(&browser, &force_page, 3.0, &profile);
+        let (b, _) = dump(&browser, &force_page, 5.0, &profile);
+        let force: f64 = attr(&a, "data-force").parse().unwrap();
+        assert!((force - 5.0).abs() < 1.0, "force {force} N at 3 s");
+        assert_ne!(attr(&a, "data-skin"), "", "no skin drawn");
+        assert_ne!(
+            attr(&a, "data-skin"),
+            attr(&b, "data-skin"),
+            "the skin did not breathe"
+        );
+        // A run without force shows none.
+        let (c, _) = dump(&browser, &dir.join("sim/view.html"), 3.0, &profile);
+        assert_eq!(attr(&c, "data-force"), "");
+    }
     // A KUKA arm (plain links: it has no capsules).
     flexpath(&[
         "plan",

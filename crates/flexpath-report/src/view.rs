@@ -44,6 +44,12 @@ pub struct ViewMoment {
     pub s_s: f64,
     /// The offset along the normal, metres.
     pub offset_m: f64,
+    /// Force following: the contact force (the tissue's in simulation, else the measured
+    /// one), N; NaN otherwise.
+    pub force_n: f64,
+    /// Simulated tissue: where the undeformed skin lies along the normal, metres; NaN
+    /// otherwise.
+    pub surface_m: f64,
 }
 
 #[derive(Serialize)]
@@ -113,6 +119,10 @@ struct PathView {
 #[derive(Serialize)]
 struct Readout {
     offset_m: Vec<f32>,
+    /// The contact force, N (null without force following).
+    force_n: Vec<Option<f32>>,
+    /// Where the skin is along the normal, m (null without simulated tissue).
+    surface_m: Vec<Option<f32>>,
     distance_m: Vec<f32>,
     limit_joint: Vec<u8>,
     limit_use: Vec<f32>,
@@ -135,6 +145,10 @@ struct ViewData {
     transforms: Vec<f32>,
     expected: Vec<[f32; 3]>,
     commanded: Vec<[f32; 3]>,
+    /// Simulated tissue: the undeformed skin's point on the normal through the path point of
+    /// each moment, and the normal (empty without tissue).
+    skin: Vec<[f32; 3]>,
+    skin_normal: Vec<[f32; 3]>,
     readout: Readout,
     path: PathView,
     scene: Vec<SceneObject>,
@@ -374,8 +388,12 @@ pub fn write_view(
         transforms: Vec::with_capacity(moments.len() * 96),
         expected: Vec::with_capacity(moments.len()),
         commanded: Vec::with_capacity(moments.len()),
+        skin: Vec::new(),
+        skin_normal: Vec::new(),
         readout: Readout {
             offset_m: Vec::new(),
+            force_n: Vec::new(),
+            surface_m: Vec::new(),
             distance_m: Vec::new(),
             limit_joint: Vec::new(),
             limit_use: Vec::new(),
@@ -417,6 +435,13 @@ pub fn write_view(
         data.expected.push(f3(&expected));
         data.commanded.push(f3(&tool));
         data.readout.offset_m.push(m.offset_m as f32);
+        let finite = |v: f64| v.is_finite().then_some(v as f32);
+        data.readout.force_n.push(finite(m.force_n));
+        data.readout.surface_m.push(finite(m.surface_m));
+        if m.surface_m.is_finite() {
+            data.skin.push(f3(&(p + nrm * m.surface_m)));
+            data.skin_normal.push(f3(&nrm));
+        }
         data.readout
             .distance_m
             .push((tool - expected).norm() as f32);
@@ -494,6 +519,8 @@ pub fn plan_moments(plan: &Plan) -> Vec<ViewMoment> {
                 q: nd.q,
                 s_s: f64::from(nd.i) * dt,
                 offset_m: plan.grid.offset_m(nd.k),
+                force_n: f64::NAN,
+                surface_m: f64::NAN,
             }
         })
         .collect()
@@ -512,6 +539,12 @@ pub fn run_moments(run: &flexpath_rt::sim::RunResult) -> Vec<ViewMoment> {
                 q: c.q,
                 s_s: c.s_s,
                 offset_m: c.offset_m,
+                force_n: if c.force_true_n.is_finite() {
+                    c.force_true_n
+                } else {
+                    c.force_n
+                },
+                surface_m: c.surface_m,
             }
         })
         .collect()
