@@ -114,5 +114,43 @@ fn udp(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, cycle, udp);
+/// Force following's share of a cycle: the follower shown one wrench (a spring's force on a
+/// breathing skin) and polled, with an update of the law at every tenth cycle (a sampling
+/// point every 10 ms), as in the loop.
+fn force(c: &mut Criterion) {
+    use flexpath_rt::control::OffsetSource;
+    use flexpath_rt::force::{ForceConfig, ForceFollower, Observation};
+    let model = RobotModel::panda();
+    let path = Path::paper_circle(10.0, 0.01).unwrap();
+    let p = plan(&model, &path, &PlanConfig::default(), &mut NoProgress)
+        .unwrap()
+        .0;
+    let mut f = ForceFollower::new(&p, ForceConfig::default(), [0.0; 3]).unwrap();
+    let normal = nalgebra::Vector3::new(0.0, 0.0, -1.0);
+    let mut cycle = 0u64;
+    let mut y = 0.0f64;
+    c.bench_function(
+        "force follower, observe + poll (law every 10th cycle)",
+        |b| {
+            b.iter(|| {
+                cycle += 1;
+                let skin = 0.01 * (cycle as f64 * 0.001 * std::f64::consts::FRAC_PI_2).sin();
+                let force = 1000.0 * (y - skin).max(0.0);
+                f.observe(&Observation {
+                    cycle,
+                    normal,
+                    offset_m: y,
+                    wrench: Some([0.0, 0.0, force, 0.0, 0.0, 0.0]),
+                    normal_force_n: None,
+                });
+                if let Offset::Metres(v) = f.poll((cycle / 10) as u32, cycle) {
+                    y = v;
+                }
+                black_box(y)
+            })
+        },
+    );
+}
+
+criterion_group!(benches, cycle, udp, force);
 criterion_main!(benches);
