@@ -638,7 +638,7 @@ impl flexpath_rt::control::OffsetSource for Given<'_> {
     }
     fn stop_request(&self) -> Option<flexpath_rt::control::StopReason> {
         self.follower
-            .stop_request()
+            .force_stop()
             .map(flexpath_rt::control::StopReason::Force)
     }
     fn force_status(&self) -> Option<flexpath_rt::force::ForceStatus> {
@@ -780,7 +780,7 @@ impl Executor {
     fn force_stop(&self) -> Option<String> {
         self.follower
             .as_ref()
-            .and_then(|f| f.stop_request())
+            .and_then(|f| f.force_stop())
             .map(|s| s.to_string())
     }
 

@@ -330,7 +330,6 @@ pub struct ForceFollower {
     /// The newest valid normal force, N, and cycles since it arrived.
     force_n: f64,
     last_valid_cycle: Option<u64>,
-    cycle: u64,
     above_ms: u64,
     below_ms: u64,
     peak_n: f64,
@@ -386,7 +385,6 @@ impl ForceFollower {
             y_count: 0,
             force_n: f64::NAN,
             last_valid_cycle: None,
-            cycle: 0,
             above_ms: 0,
             below_ms: 0,
             peak_n: 0.0,
@@ -447,7 +445,6 @@ impl ForceFollower {
 
     /// Shows the loop this cycle's measurement. Allocation-free.
     pub fn observe_one(&mut self, obs: &Observation) {
-        self.cycle = obs.cycle;
         let f = match (obs.normal_force_n, obs.wrench) {
             (Some(f), _) => Some(self.cfg.sign * (f - self.tare_normal_n)),
             (None, Some(w)) => Some(self.normal_force(&w, &obs.normal)),
@@ -654,8 +651,9 @@ impl ForceFollower {
         self.y_loop = y - probe;
     }
 
-    /// Why the loop wants the run to stop, if it does.
-    pub fn stop_request(&self) -> Option<ForceStop> {
+    /// Why the loop wants the run to stop, if it does (the loop's
+    /// [`OffsetSource::stop_request`] says it as a [`StopReason::Force`]).
+    pub fn force_stop(&self) -> Option<ForceStop> {
         self.stop
     }
 
@@ -690,7 +688,7 @@ impl OffsetSource for ForceFollower {
     }
 
     fn stop_request(&self) -> Option<StopReason> {
-        self.stop.map(StopReason::Force)
+        self.force_stop().map(StopReason::Force)
     }
 
     fn force_status(&self) -> Option<ForceStatus> {
@@ -730,7 +728,7 @@ impl OffsetSource for ExternalForce {
     }
 
     fn stop_request(&self) -> Option<StopReason> {
-        self.follower.stop_request().map(StopReason::Force)
+        self.follower.force_stop().map(StopReason::Force)
     }
 
     fn force_status(&self) -> Option<ForceStatus> {

@@ -345,13 +345,13 @@ fn stale_and_non_finite_force_samples_are_counted_and_stop() {
         f.observe(&obs(c, Some(5.0)));
         f.poll((c / 10) as u32, c);
     }
-    assert!(f.stop_request().is_none());
+    assert!(f.force_stop().is_none());
     for c in 50..200 {
         f.observe(&obs(c, if c % 2 == 0 { None } else { Some(f64::NAN) }));
         f.poll((c / 10) as u32, c);
     }
     assert_eq!(f.counts().invalid_samples, 150);
-    match f.stop_request() {
+    match f.force_stop() {
         Some(ForceStop::Stale { silent_s }) => assert!(silent_s > 0.1),
         other => panic!("{other:?}"),
     }
