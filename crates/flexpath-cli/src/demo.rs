@@ -130,6 +130,18 @@ fn stop_text(b: &BaselineResult) -> String {
 }
 
 /// What a person reads first about a run: how far from the path, how smooth, how it ended.
+/// The position-only baseline's force from a force run's `summary.json`, in words.
+fn baseline_of(dir: &FsPath) -> Option<String> {
+    let text = std::fs::read_to_string(dir.join("summary.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    let b = &v["force"]["baseline"];
+    Some(format!(
+        "; the position-only preload on the same tissue: up to {:.1} N, contact lost {:.2} s",
+        b["max_n"].as_f64()?,
+        b["contact_lost_s"].as_f64()?
+    ))
+}
+
 /// `flexpath simulate PLAN --offsets force --surface SURFACE --out DIR` (the tissue and force
 /// settings at their defaults, the plan's own robot).
 fn force_case(plan: &FsPath, out: &FsPath, surface: &str) -> Result<RunSummary> {
@@ -522,21 +534,34 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         ));
     }
     let mut force_figs = Vec::new();
+    let mut force_runs = Vec::new();
     for (dir, plan, surface, what) in &force_cases {
         let s = force_case(plan, &out.join(dir), surface)?;
+        force_runs.push((
+            format!("force following, {what}"),
+            s.clone(),
+            format!("{dir}/view.html"),
+        ));
         if let Some(f) = &s.force {
-            let line = format!(
-                "{what}: force RMS error {:.2} N, {:.2}..{:.2} N, contact lost {:.2} s",
+            // The whole run after the first contact (start and end ramps included), and the
+            // steady part (path rate 1) beside it.
+            let steady = f.steady.map_or(String::new(), |st| {
+                format!(
+                    " (at path rate 1: RMS {:.2} N, {:.2}..{:.2} N)",
+                    st.rms_error_n, st.min_n, st.max_n
+                )
+            });
+            let baseline = baseline_of(&out.join(dir)).unwrap_or_default();
+            let whole = format!(
+                "RMS {:.2} N from the 5 N target over the whole run after the first contact, \
+                 {:.2}..{:.2} N, contact lost {:.2} s{steady}{baseline}",
                 f.rms_error_n, f.min_n, f.max_n, f.contact_lost_s
             );
+            let line = format!("{what}: {whole}");
             rows.push(Row {
                 label: format!("force following, {what}"),
                 value: format!(
-                    "RMS {:.2} N from the 5 N target, {:.2}..{:.2} N, contact lost {:.2} s, {}",
-                    f.rms_error_n,
-                    f.min_n,
-                    f.max_n,
-                    f.contact_lost_s,
+                    "{whole}, {}",
                     if s.finished {
                         "finished"
                     } else {
@@ -568,8 +593,9 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     ));
     let intro = "flexpath planned the paper's test path offline, verified the plan independently, ran it at 1 kHz \
                  against a simulated robot from rest to rest under three offset sequences with both motion \
-                 compensators (and once with a stop requested mid-path), and ran an online Cartesian follower (the \
-                 stand-in for Franka's built-in generator) on the same path. Each run's line reads: the largest \
+                 compensators (and once with a stop requested mid-path), ran an online Cartesian follower (the \
+                 stand-in for Franka's built-in generator) on the same path, and followed a 5 N contact force on \
+                 simulated breathing tissue with the offset (force following), the position-only preload beside it. Each run's line reads: the largest \
                  distance of the flange from the offset path over the whole run, start, end and stop included; how \
                  smooth the commands are (99th percentile of the largest joint acceleration and jerk over their \
                  limits); and how the run ended.";
@@ -602,6 +628,10 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         plans.extend(pt.plans.iter().cloned());
         runs.extend(pt.runs.iter().cloned());
         views.extend(pt.views.iter().cloned());
+    }
+    for (label, summary, view) in force_runs {
+        runs.push((label.clone(), summary));
+        views.push((label, view));
     }
     let run_refs: Vec<(String, &flexpath_report::run::RunSummary)> =
         runs.iter().map(|(l, s)| (l.clone(), s)).collect();

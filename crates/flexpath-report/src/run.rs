@@ -363,9 +363,10 @@ pub struct ForceSummary {
     pub ceiling_events: u64,
     /// The ceiling, N.
     pub ceiling_n: f64,
-    /// The same figures over the steady part only (path rate 1, between the start and end
-    /// ramps, and before any stop): the run's start and end, where the path time runs slower
-    /// and the loop updates less often, are left out of these (and only of these).
+    /// The same figures over the steady part only (after the first contact, at path rate 1:
+    /// between the start and end ramps, and before any stop): the run's start and end, where
+    /// the path time runs slower and the loop updates less often, are left out of these (and
+    /// only of these).
     pub steady: Option<ForceStats>,
     /// The force loop's counters and last stiffness estimate (force following only).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -444,7 +445,7 @@ pub fn force_summary(
     let after = &run.log[first.unwrap_or(run.log.len())..];
     let whole = ForceStats::of(after.iter().map(force), target, contact_n);
     let steady = ForceStats::of(
-        run.log.iter().filter(|c| is_steady(c)).map(force),
+        after.iter().filter(|c| is_steady(c)).map(force),
         target,
         contact_n,
     );
