@@ -178,7 +178,7 @@ fn draw<DB: DrawingBackend>(
 /// target band and the ceiling, and their offsets against the skin's motion.
 ///
 /// # Errors
-/// [`Error::Io`] or [`Error::Draw`].
+/// [`crate::Error::Io`] or [`crate::Error::Draw`].
 pub fn draw_force_figure(
     dir: &Path,
     name: &str,
