@@ -100,7 +100,8 @@ fn demo_writes_every_output_and_the_report_references_every_figure() {
         .map(|c| &c[..c.find('"').unwrap()])
         .filter(|h| h.ends_with("view.html"))
         .collect();
-    assert_eq!(views.len(), 8 + 2, "{views:?}");
+    // Eight runs of the circle, two patient scans, two force-following runs.
+    assert_eq!(views.len(), 8 + 2 + 2, "{views:?}");
     for v in &views {
         let page = std::fs::read_to_string(dir.join(v)).unwrap();
         assert!(!page.contains("__DATA__") && page.len() > 500_000, "{v}");
