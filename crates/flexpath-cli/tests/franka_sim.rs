@@ -10,7 +10,7 @@
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::{mpsc, Arc, Mutex};
+use std::sync::{mpsc, Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 fn flexpath() -> Command {
@@ -21,11 +21,16 @@ fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
-/// The simulator process (killed by its process id when dropped) and the motion-limit
-/// violations its own checker reported on stderr.
+/// One simulator at a time: every one listens on FCI's port 1337 of loopback, and the tests of
+/// this file run on parallel threads.
+static FCI_PORT: Mutex<()> = Mutex::new(());
+
+/// The simulator process (killed by its process id when dropped), the motion-limit violations
+/// its own checker reported on stderr, and the hold on the port (released after the kill).
 struct Sim {
     child: Child,
     violations: Arc<Mutex<Vec<String>>>,
+    _port: MutexGuard<'static, ()>,
 }
 
 impl Drop for Sim {
@@ -41,6 +46,8 @@ fn start_sim(dir: &Path) -> Sim {
 
 /// franka-sim with `args` for `serve.py` (for example a virtual tissue).
 fn start_sim_with(dir: &Path, args: &[&str]) -> Sim {
+    // A test that failed while holding the port has killed its simulator all the same.
+    let port = FCI_PORT.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     let mut child = Command::new(dir.join("venv/bin/python"))
         .arg(repo_root().join("scripts/franka_sim/serve.py"))
         .args(args)
@@ -69,7 +76,11 @@ fn start_sim_with(dir: &Path, args: &[&str]) -> Sim {
             }
         }
     });
-    let sim = Sim { child, violations };
+    let sim = Sim {
+        child,
+        violations,
+        _port: port,
+    };
     rx.recv_timeout(Duration::from_secs(60))
         .expect("franka-sim did not start within 60 s");
     sim
