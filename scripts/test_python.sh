@@ -11,7 +11,9 @@ venv="${1:-${CARGO_TARGET_DIR:-$PWD/target}/py-venv}"
 export PIP_DISABLE_PIP_VERSION_CHECK=1
 rm -rf "$venv"
 python3 -m venv "$venv"
-"$venv/bin/pip" install --quiet . pytest matplotlib
+# The MCAP readers of the independent read-back (python/tests/test_mcap.py), pinned as in
+# shared/MCAP.md.
+"$venv/bin/pip" install --quiet . pytest matplotlib mcap==1.6.0 mcap-ros2-support==0.6.0 rosbags==0.11.9
 if [ ! -x "${CARGO_TARGET_DIR:-$PWD/target}/release/flexpath" ]; then
   cargo build --release -p flexpath-cli
 fi

@@ -129,6 +129,9 @@ class Plan:
         ``l`` ``(K,)``, ``next`` ``(K, 2d + 1)`` (-1: none), ``start``."""
     def save(self, file: str) -> None:
         """Writes the plan file (``flexpath verify`` reads it)."""
+    def to_mcap(self, file: str) -> None:
+        """Writes the MCAP file of ``flexpath mcap PLAN`` (ROS 2 messages: the zero-offset
+        policy as a JointTrajectory and replayed as joint states and /tf, the path, markers)."""
     def export(self) -> Dict[str, Any]:
         """The JSON export of ``flexpath plan --export-json``."""
     def verify(self) -> Dict[str, Any]:
@@ -231,6 +234,9 @@ class Run:
         """``summary.json`` of ``flexpath simulate``."""
     def to_csv(self, file: str) -> None:
         """Writes ``sim.csv`` byte for byte as ``flexpath simulate``."""
+    def to_mcap(self, file: str) -> None:
+        """Writes ``run.mcap`` as ``flexpath simulate --mcap`` (ROS 2 messages for Foxglove,
+        rerun and ``ros2 bag play``)."""
 
 class Executor:
     """The 1 kHz loop of ``simulate`` and ``flexpath run``, one cycle per :meth:`step`."""

@@ -203,16 +203,23 @@ def test_progress_callback_and_its_exception_stops_planning() -> None:
 
 
 def test_ctrl_c_interrupts_planning_and_simulation() -> None:
+    # Python's own Ctrl-C handler, also where pytest runs as a background job: a shell ignores
+    # SIGINT in its asynchronous jobs, and Python then keeps it ignored.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+
     def interrupt_soon() -> None:
         time.sleep(0.3)
         signal.raise_signal(signal.SIGINT)
 
-    t0 = time.monotonic()
-    threading.Thread(target=interrupt_soon).start()
-    with pytest.raises(KeyboardInterrupt):
-        flexpath.plan("panda", tmax=60.0)
-    # A 60 s plan takes well over 10 s here; interrupted, it returns within a layer or two.
-    assert time.monotonic() - t0 < 5.0
+    try:
+        t0 = time.monotonic()
+        threading.Thread(target=interrupt_soon).start()
+        with pytest.raises(KeyboardInterrupt):
+            flexpath.plan("panda", tmax=60.0)
+        # A 60 s plan takes several seconds here; interrupted, it returns within a layer or two.
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def test_the_gil_is_released_while_planning() -> None:

@@ -40,6 +40,10 @@ pub(crate) enum Command {
     /// with the arm, the path and its offset band, the commanded and expected flange, the
     /// scene; play, pause, a time slider, an orbiting camera and a readout.
     View(ViewArgs),
+    /// A plan or a run as an MCAP file with ROS 2 messages (joint states, /tf from flexpath's
+    /// own kinematics, poses, the path and its band, the offset, the force, events, the arm's
+    /// capsules and the scene as markers), for Foxglove, rerun, `ros2 bag play` and rosbags.
+    Mcap(McapArgs),
     /// Plan the paper circle, verify it, simulate it, run the baseline, and write every figure
     /// and report.html into flexpath-demo/.
     Demo(DemoArgs),
@@ -113,6 +117,10 @@ pub(crate) struct RunArgs {
     /// Skip the figures (CSV and summary only).
     #[arg(long)]
     pub(crate) no_plots: bool,
+    /// Also write run.mcap (ROS 2 messages: commanded and measured joints, /tf, poses, the
+    /// force, events; see `flexpath mcap`).
+    #[arg(long)]
+    pub(crate) mcap: bool,
 }
 
 #[derive(Debug, Args)]
@@ -393,8 +401,27 @@ pub(crate) struct ViewArgs {
     /// Draw this scene (default: the plan's own scene, if it was planned with one).
     #[arg(long, value_name = "FILE")]
     pub(crate) scene: Option<PathBuf>,
-    /// The plan of a run directory (default: plan.fxp in it or in its parent, as `flexpath
-    /// demo` leaves them, or the plan named in its summary.json).
+    /// The plan of a run directory (default: the plan named in its summary.json, refused if
+    /// the file has changed since the run; for older runs plan.fxp in it or in its parent, as
+    /// `flexpath demo` leaves them).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) plan: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct McapArgs {
+    /// A plan file (its zero-offset policy, replayed at the plan's sampling rate, and the
+    /// policy as a JointTrajectory) or a run directory of `flexpath simulate` or `flexpath
+    /// run` (its sim.csv or run.csv at 1 kHz, the events of its summary.json).
+    pub(crate) input: PathBuf,
+    /// The file to write (default: run.mcap in the run directory, or the plan file's name
+    /// with .mcap).
+    #[arg(long, short, value_name = "FILE.mcap")]
+    pub(crate) out: Option<PathBuf>,
+    /// Draw this scene (default: the plan's own scene, if it was planned with one).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) scene: Option<PathBuf>,
+    /// The plan of a run directory (default: as for `flexpath view`).
     #[arg(long, value_name = "FILE")]
     pub(crate) plan: Option<PathBuf>,
 }
@@ -427,6 +454,10 @@ pub(crate) struct SimulateArgs {
     /// Skip the figures and the 3D view (CSV and summary only).
     #[arg(long)]
     pub(crate) no_plots: bool,
+    /// Also write run.mcap (ROS 2 messages for Foxglove, rerun and `ros2 bag play`; see
+    /// `flexpath mcap`).
+    #[arg(long)]
+    pub(crate) mcap: bool,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]

@@ -91,6 +91,18 @@ pub(crate) fn simulate_case(
         scene,
         &flexpath_report::view::run_moments(&run),
     )?;
+    crate::mcap_export::write_run_mcap(
+        &path,
+        &flexpath_report::mcap::McapSource {
+            model,
+            plan: p,
+            scene,
+        },
+        &run,
+        &errors,
+        &summary,
+        false,
+    )?;
     Ok(SimCase { dir, summary, run })
 }
 
@@ -160,6 +172,7 @@ fn force_case(plan: &FsPath, out: &FsPath, surface: &str) -> Result<RunSummary> 
         surface.as_ref(),
         "--out".as_ref(),
         out.as_os_str(),
+        "--mcap".as_ref(),
     ])?;
     // The plan's own robot (the patient scan's has the probe as its tool).
     crate::simulate::run_simulate(&w.sim, None)

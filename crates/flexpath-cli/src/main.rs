@@ -3,6 +3,7 @@
 mod args;
 mod batch;
 mod demo;
+mod mcap_export;
 mod patient;
 mod planning;
 mod robot_run;
@@ -121,6 +122,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 path.display(),
                 bytes as f64 / 1048576.0
             );
+            batch::BatchStats { ok: 1, failed: 0 }
+        }
+        Command::Mcap(a) => {
+            let stats = mcap_export::run_mcap(&a)?;
+            println!("{}", mcap_export::describe(&stats));
             batch::BatchStats { ok: 1, failed: 0 }
         }
         Command::Simulate(a) => {

@@ -340,6 +340,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         &flexpath_report::view::run_moments(&result),
     )?;
     let mut run_summary = summarize(&model, &plan, &result, &errors, comp.name(), &label);
+    run_summary.plan = Some(flexpath_report::run::PlanFile::of(&a.plan)?);
     if let Some(c) = &checker {
         let q: Vec<[f64; 7]> = result.log.iter().map(|c| c.q).collect();
         run_summary.clearance = Some(c.sweep_named(&q));
@@ -377,6 +378,21 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         move_to_start_rad: move_rad,
     };
     crate::write_summary(&a.out, &summary)?;
+    if a.mcap {
+        let stats = crate::mcap_export::write_run_mcap(
+            &a.out,
+            &flexpath_report::mcap::McapSource {
+                model: &model,
+                plan: &plan,
+                scene: scene.as_ref(),
+            },
+            &result,
+            &errors,
+            &summary,
+            true,
+        )?;
+        println!("  {}", crate::mcap_export::describe(&stats));
+    }
     if !a.no_plots {
         draw_run(
             &a.out,

@@ -139,6 +139,7 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
     let (errors, mut summary) =
         analysed(model, &plan, &run, comp.name(), &label, checker.as_deref());
     summary.force = force;
+    summary.plan = Some(flexpath_report::run::PlanFile::of(&a.plan)?);
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     write_csv(&a.out.join("sim.csv"), &run, &errors)?;
@@ -194,6 +195,22 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
             &a.out,
             &flexpath_report::run::summary_with_baseline(&summary, Some(b)),
         )?;
+    }
+    if a.mcap {
+        let scene = crate::planning::scene_spec_for_run(&plan, &a.scene)?;
+        let stats = crate::mcap_export::write_run_mcap(
+            &a.out,
+            &flexpath_report::mcap::McapSource {
+                model,
+                plan: &plan,
+                scene: scene.as_ref(),
+            },
+            &run,
+            &errors,
+            &summary,
+            false,
+        )?;
+        println!("  {}", crate::mcap_export::describe(&stats));
     }
     Ok(summary)
 }

@@ -11,29 +11,50 @@ use flexpath_report::view::{plan_moments, subsample, write_view, ViewMoment};
 use crate::args::ViewArgs;
 
 /// The scene to draw: the given file, else the plan's own.
-fn scene_for(file: Option<&Path>, plan: &Plan) -> Result<Option<SceneSpec>> {
+pub(crate) fn scene_for(file: Option<&Path>, plan: &Plan) -> Result<Option<SceneSpec>> {
     match file {
         Some(f) => Ok(Some(crate::planning::load_scene(f)?.spec().clone())),
         None => Ok(plan.collision.as_ref().and_then(|c| c.scene.clone())),
     }
 }
 
-/// The plan of a run directory: `--plan`, else `plan.fxp` in it or its parent, else the plan
-/// its summary.json names.
-fn plan_of_run(dir: &Path, given: Option<&Path>) -> Result<PathBuf> {
+/// The plan of a run directory: `--plan`, else the plan its summary.json names (refused if the
+/// file has changed since the run), else `plan.fxp` in it or its parent.
+pub(crate) fn plan_of_run(dir: &Path, given: Option<&Path>) -> Result<PathBuf> {
     if let Some(p) = given {
         return Ok(p.to_path_buf());
     }
+    if let Ok(text) = std::fs::read_to_string(dir.join("summary.json")) {
+        if let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) {
+            if let Some(p) = v["plan"]["file"].as_str() {
+                let file = PathBuf::from(p);
+                let bytes = std::fs::read(&file).with_context(|| {
+                    format!(
+                        "the run in {} was made with the plan {p}, which cannot be read: give \
+                         the plan with --plan FILE",
+                        dir.display()
+                    )
+                })?;
+                let sum = flexpath_report::run::PlanFile::checksum(&bytes);
+                if let Some(want) = v["plan"]["sha256"].as_str() {
+                    if want != sum {
+                        bail!(
+                            "the plan {p} has changed since the run in {} was made (SHA-256 \
+                             {}..., the run's {}...): give the plan it ran with --plan FILE",
+                            dir.display(),
+                            &sum[..12],
+                            want.get(..12).unwrap_or(want)
+                        );
+                    }
+                }
+                return Ok(file);
+            }
+        }
+    }
+    // Runs whose summary names no plan (older versions): the demo's layout.
     for cand in [dir.join("plan.fxp"), dir.join("..").join("plan.fxp")] {
         if cand.is_file() {
             return Ok(cand);
-        }
-    }
-    if let Ok(text) = std::fs::read_to_string(dir.join("summary.json")) {
-        if let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) {
-            if let Some(p) = v["plan_file"].as_str() {
-                return Ok(PathBuf::from(p));
-            }
         }
     }
     bail!(

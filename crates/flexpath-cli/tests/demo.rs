@@ -106,6 +106,22 @@ fn demo_writes_every_output_and_the_report_references_every_figure() {
         let page = std::fs::read_to_string(dir.join(v)).unwrap();
         assert!(!page.contains("__DATA__") && page.len() > 500_000, "{v}");
     }
+    // Every run's MCAP file beside its view, linked (python/tests/test_mcap.py reads such
+    // files with independent readers).
+    let mcaps: Vec<&str> = html
+        .split("href=\"")
+        .skip(1)
+        .map(|c| &c[..c.find('"').unwrap()])
+        .filter(|h| h.ends_with("run.mcap"))
+        .collect();
+    assert_eq!(mcaps.len(), views.len(), "{mcaps:?}");
+    for m in &mcaps {
+        let bytes = std::fs::read(dir.join(m)).unwrap();
+        assert!(
+            bytes.starts_with(b"\x89MCAP0\r\n") && bytes.len() > 100_000,
+            "{m}"
+        );
+    }
     // Every image the report shows exists.
     for chunk in html.split("src=\"").skip(1) {
         let rel = &chunk[..chunk.find('"').unwrap()];

@@ -526,6 +526,21 @@ impl Plan {
             .map_err(|e| os_error("write", &name, &e))
     }
 
+    /// Writes the plan as an MCAP file with ROS 2 messages (what `flexpath mcap PLAN`
+    /// writes: the zero-offset policy as a JointTrajectory and replayed at the sampling rate
+    /// as joint states and /tf, the path and its band, markers of the arm and the scene).
+    fn to_mcap(&self, file: std::path::PathBuf) -> PyResult<()> {
+        let scene = self.plan.collision.as_ref().and_then(|c| c.scene.as_ref());
+        let src = flexpath_report::mcap::McapSource {
+            model: &self.robot.model,
+            plan: &self.plan,
+            scene,
+        };
+        flexpath_report::mcap::write_plan(&file, &src)
+            .map(|_| ())
+            .map_err(error)
+    }
+
     /// The plan as the JSON export of `flexpath plan --export-json` (a dict).
     fn export<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         to_python(py, &self.plan.export())

@@ -164,6 +164,9 @@ pub(crate) struct Run {
     summary: RunSummary,
     /// On simulated tissue with force following: the position-only baseline's force.
     baseline: Option<flexpath_report::run::ForceSummary>,
+    /// The plan and the robot it ran (for `to_mcap`).
+    plan: Arc<CorePlan>,
+    model: Arc<RobotModel>,
 }
 
 /// The force loop's settings from a dict of `simulate`'s / `Plan.executor`'s `force_*`
@@ -313,6 +316,8 @@ pub(crate) fn simulate(
                 errors,
                 summary,
                 baseline: t.baseline.map(|b| b.1),
+                plan: core.clone(),
+                model: model.clone(),
             })
         })?;
         return result.map_err(error);
@@ -374,6 +379,8 @@ pub(crate) fn simulate(
             errors,
             summary,
             baseline: None,
+            plan: core.clone(),
+            model: model.clone(),
         })
     })?;
     result.map_err(error)
@@ -592,6 +599,24 @@ impl Run {
     /// Writes `sim.csv` (byte for byte what `flexpath simulate` writes).
     fn to_csv(&self, file: std::path::PathBuf) -> PyResult<()> {
         write_csv(&file, &self.run, &self.errors).map_err(error)
+    }
+
+    /// Writes the run as an MCAP file with ROS 2 messages (what `flexpath simulate --mcap`
+    /// writes: joint states, /tf, poses, the path, the offset, the force, events, markers of
+    /// the arm and of the plan's scene), for Foxglove, rerun and `ros2 bag play`.
+    fn to_mcap(&self, file: std::path::PathBuf) -> PyResult<()> {
+        let scene = self.plan.collision.as_ref().and_then(|c| c.scene.as_ref());
+        let src = flexpath_report::mcap::McapSource {
+            model: &self.model,
+            plan: &self.plan,
+            scene,
+        };
+        let summary = serde_json::to_value(&self.summary).map_err(error)?;
+        let events = flexpath_report::mcap::events_of_summary(&summary);
+        let table = flexpath_report::mcap::RunTable::from_run(&self.run, &self.errors);
+        flexpath_report::mcap::write_run(&file, &src, &table, &events, false)
+            .map(|_| ())
+            .map_err(error)
     }
 
     fn __repr__(&self) -> String {

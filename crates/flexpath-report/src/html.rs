@@ -90,10 +90,23 @@ pub fn write_report(
     }
     if !lead.views.is_empty() {
         h.push_str("<p>See the arm move (3D, opens from the file system, nothing loaded from the network):</p>\n<ul id=\"views\">\n");
+        let dir = path.parent().unwrap_or(Path::new("."));
         for (label, href) in &lead.views {
+            // The run's MCAP file beside its view, where one was written.
+            let mcap = href
+                .strip_suffix("view.html")
+                .map(|d| format!("{d}run.mcap"))
+                .filter(|m| dir.join(m).is_file())
+                .map(|m| {
+                    format!(
+                        " (<a href=\"{}\">run.mcap</a> for Foxglove, rerun, ros2 bag)",
+                        escape(&m)
+                    )
+                })
+                .unwrap_or_default();
             let _ = writeln!(
                 h,
-                "<li><a href=\"{}\">{}</a></li>",
+                "<li><a href=\"{}\">{}</a>{mcap}</li>",
                 escape(href),
                 escape(label)
             );

@@ -31,6 +31,7 @@ macro_rules! png_and_svg {
 pub mod force;
 pub mod html;
 pub mod map;
+pub mod mcap;
 pub mod overview;
 pub mod run;
 pub mod view;
@@ -59,6 +60,22 @@ pub enum Error {
         /// The file.
         path: PathBuf,
         /// The plotting library's message.
+        message: String,
+    },
+    /// The MCAP writer failed.
+    #[error("cannot write the MCAP file {path}: {message}")]
+    Mcap {
+        /// The file.
+        path: PathBuf,
+        /// The writer's message.
+        message: String,
+    },
+    /// An input (a run's log) cannot be read: the message names the line and the column.
+    #[error("{path}: {message}")]
+    Input {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
         message: String,
     },
 }

@@ -330,6 +330,46 @@ pub struct RunSummary {
     /// Force following (or a run on simulated tissue): the contact force's statistics.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub force: Option<ForceSummary>,
+    /// The plan file that was run (`flexpath view` and `flexpath mcap` of the run directory
+    /// use it); `None` for a plan that came from no file (the Python package's).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plan: Option<PlanFile>,
+}
+
+/// Which plan file a run ran: its absolute path and a checksum of its bytes, so that a reader
+/// of the run directory finds the plan and notices when the file has since changed.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct PlanFile {
+    /// The file's absolute path.
+    pub file: String,
+    /// SHA-256 of its bytes, 64 hex digits.
+    pub sha256: String,
+}
+
+impl PlanFile {
+    /// The reference of the plan file at `path`.
+    ///
+    /// # Errors
+    /// [`Error::Io`] if it cannot be read.
+    pub fn of(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(io_err(path))?;
+        let abs = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+        Ok(Self {
+            file: abs.display().to_string(),
+            sha256: Self::checksum(&bytes),
+        })
+    }
+
+    /// The checksum of a plan file's bytes as [`PlanFile::sha256`] holds it. (Not a CRC-32:
+    /// plan files end with their own, so the CRC-32 of every whole plan file is the same
+    /// constant.)
+    pub fn checksum(bytes: &[u8]) -> String {
+        use sha2::Digest as _;
+        sha2::Sha256::digest(bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    }
 }
 
 /// A run's contact force, from the tissue model's force in simulation (`force_true_n`) or the
@@ -687,6 +727,7 @@ pub fn summarize(
         offset_bound: offset_bound(plan, model, run),
         clearance: None,
         force: None,
+        plan: None,
     }
 }
 

@@ -53,35 +53,35 @@ pub struct ViewMoment {
 }
 
 #[derive(Serialize)]
-struct Capsule {
-    link: u8,
-    a: [f32; 3],
-    b: [f32; 3],
-    r: f32,
+pub(crate) struct Capsule {
+    pub(crate) link: u8,
+    pub(crate) a: [f32; 3],
+    pub(crate) b: [f32; 3],
+    pub(crate) r: f32,
 }
 
 #[derive(Serialize)]
-struct ToolPart {
-    a: [f32; 3],
-    b: [f32; 3],
-    r: f32,
-    contact: bool,
+pub(crate) struct ToolPart {
+    pub(crate) a: [f32; 3],
+    pub(crate) b: [f32; 3],
+    pub(crate) r: f32,
+    pub(crate) contact: bool,
 }
 
 #[derive(Serialize)]
-struct RobotView {
+pub(crate) struct RobotView {
     name: String,
     /// Plain links (no collision capsules): one colour.
     plain: bool,
     color: u32,
     joint_color: u32,
-    capsules: Vec<Capsule>,
-    tool: Vec<ToolPart>,
+    pub(crate) capsules: Vec<Capsule>,
+    pub(crate) tool: Vec<ToolPart>,
 }
 
 #[derive(Serialize)]
 #[serde(tag = "shape", rename_all = "snake_case")]
-enum SceneObject {
+pub(crate) enum SceneObject {
     Sphere {
         name: String,
         touch: bool,
@@ -165,7 +165,7 @@ fn a3(v: &[f64; 3]) -> [f32; 3] {
 
 /// What the page draws of the robot: its collision capsules, or (without any) a plain
 /// capsule from each DH frame's origin to the next.
-fn robot_view(model: &RobotModel) -> RobotView {
+pub(crate) fn robot_view(model: &RobotModel) -> RobotView {
     let spec = model.spec();
     let capsules = match &spec.geometry {
         Some(g) => g
@@ -237,7 +237,7 @@ fn triangles_of(p: &Polytope) -> Vec<f32> {
         .collect()
 }
 
-fn scene_objects(spec: &SceneSpec) -> Vec<SceneObject> {
+pub(crate) fn scene_objects(spec: &SceneSpec) -> Vec<SceneObject> {
     let mut out = Vec::new();
     for o in &spec.object {
         let (name, touch) = (o.name.clone(), o.touch);
