@@ -10,10 +10,12 @@
 # rerun-sdk (about 830 MB) is installed into target/rerun-venv on first use (RERUN_VENV to
 # choose another place); it is kept out of CI for its size.
 set -euo pipefail
-cd "$(dirname "$0")/.."
 shot=""
-if [ "${1:-}" = "--screenshot" ]; then shot=$2; shift 2; fi
+if [ "${1:-}" = "--screenshot" ]; then shot=$(realpath -m "$2"); shift 2; fi
 [ $# -ge 1 ] || { echo "usage: $0 [--screenshot PNG] FILE.mcap..." >&2; exit 2; }
+files=()
+for f in "$@"; do files+=("$(realpath "$f")"); done
+cd "$(dirname "$0")/.."
 venv=${RERUN_VENV:-${CARGO_TARGET_DIR:-$PWD/target}/rerun-venv}
 if [ ! -x "$venv/bin/rerun" ]; then
   python3 -m venv "$venv"
@@ -29,7 +31,7 @@ export HOME=$work
 status=0
 first=""
 n=0
-for f in "$@"; do
+for f in "${files[@]}"; do
   n=$((n + 1))
   rrd=$work/$n.rrd
   [ -n "$first" ] || first=$rrd
