@@ -55,6 +55,9 @@ pub(crate) enum Command {
     /// Send offsets over UDP to `flexpath run` (for tests and for wiring a sensor): a sine,
     /// a CSV file, or numbers read from stdin.
     SendOffsets(SendOffsetsArgs),
+    /// Make a shared key for authenticated live inputs (`run --key`, `send-offsets --key`):
+    /// 32 random bytes as 64 hexadecimal digits, in a file only its owner can read.
+    Keygen(KeygenArgs),
     /// The baseline: an online Cartesian follower (damped least squares, no look-ahead) along
     /// the plan's path from the plan's start, stopped at the first limit it would break.
     Baseline(BaselineArgs),
@@ -95,6 +98,12 @@ pub(crate) struct RunArgs {
     /// the last two to the moment it is read (at most one sending interval, 20 ms).
     #[arg(long)]
     pub(crate) offset_hold: bool,
+    /// A shared key (made by `flexpath keygen`, or any 32 random bytes) for live inputs over
+    /// UDP (offsets, and the force sensor's samples): only datagrams with its HMAC-SHA256
+    /// tag, a new sequence number and a send time within --offset-max-age-ms of this
+    /// machine's clock are used. Needed to listen on an address other than loopback.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) key: Option<PathBuf>,
     /// Wait at most this long for the first live offset before moving, seconds.
     #[arg(long, default_value_t = 10.0)]
     pub(crate) wait_offsets_s: f64,
@@ -148,6 +157,18 @@ pub(crate) struct SendOffsetsArgs {
     /// Send force datagrams (an external force sensor for `run --offsets force
     /// --force-source udp://...`): the values are normal forces in newtons (`--sine` in N, a
     /// CSV with header `t,f`, one force a line on stdin).
+    #[arg(long)]
+    pub(crate) force: bool,
+    /// Authenticate every datagram with this shared key (the receiver's `--key`).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) key: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct KeygenArgs {
+    /// The key file to write.
+    pub(crate) out: PathBuf,
+    /// Replace an existing key file (every sender with the old key is then locked out).
     #[arg(long)]
     pub(crate) force: bool,
 }

@@ -80,11 +80,16 @@ pub fn run(target: &str, data: &[u8]) -> bool {
         "scene" => text.is_some_and(|t| {
             flexpath_core::collision::scene::Scene::parse(t, "fuzz input").is_ok()
         }),
-        // Offset and force datagrams: the same bytes through both parsers.
+        // Offset and force datagrams: the same bytes through both parsers, and through a
+        // key's tag check (then the parsers of what it lets through).
         "udp_datagram" => {
-            let offset = flexpath_rt::udp::Datagram::decode(data).is_ok();
-            let force = flexpath_rt::udp::ForceDatagram::decode(data).is_ok();
-            offset || force
+            use flexpath_rt::udp::{Datagram, ForceDatagram, Key};
+            let offset = Datagram::decode(data).is_ok();
+            let force = ForceDatagram::decode(data).is_ok();
+            let sealed = Key::from_bytes(&[0x5a; 32]).open(data).is_ok_and(|body| {
+                Datagram::decode(body).is_ok() || ForceDatagram::decode(body).is_ok()
+            });
+            offset || force || sealed
         }
         "fk_request" => text.is_some_and(|t| {
             let (m, ik) = &*PANDA;

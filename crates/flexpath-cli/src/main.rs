@@ -3,6 +3,7 @@
 mod args;
 mod batch;
 mod demo;
+mod keys;
 mod mcap_export;
 mod patient;
 mod planning;
@@ -151,6 +152,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::SendOffsets(a) => {
             robot_run::send_offsets(&a)?;
+            batch::BatchStats { ok: 1, failed: 0 }
+        }
+        Command::Keygen(a) => {
+            keys::keygen(&a)?;
             batch::BatchStats { ok: 1, failed: 0 }
         }
         Command::Demo(a) => {

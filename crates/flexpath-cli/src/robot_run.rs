@@ -97,6 +97,34 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
             .context("cannot install the Ctrl-C handler")?;
     }
 
+    // Live inputs: a shared key, and the window their send times must fall in.
+    let key = a.key.as_deref().map(crate::keys::load_key).transpose()?;
+    let max_age =
+        (a.offset_max_age_ms > 0.0).then(|| Duration::from_secs_f64(a.offset_max_age_ms * 1e-3));
+    let udp_force = a.offsets.offsets == "force" && a.force_source.starts_with("udp://");
+    if key.is_some() {
+        if !(a.offsets.offsets.starts_with("udp://") || udp_force) {
+            bail!(
+                "--key authenticates live inputs over UDP: give --offsets udp://HOST:PORT, or \
+                 --offsets force --force-source udp://HOST:PORT"
+            );
+        }
+        if max_age.is_none() {
+            bail!(
+                "--key needs a time window: --offset-max-age-ms above 0 (a recorded datagram \
+                 could otherwise be replayed later)"
+            );
+        }
+    }
+    let bind_force = |addr| match (&key, max_age) {
+        (Some(k), Some(w)) => UdpForce::bind_authenticated(addr, k.clone(), w),
+        _ => UdpForce::bind(addr, max_age),
+    };
+    let bind_offsets = |addr| match (&key, max_age) {
+        (Some(k), Some(w)) => UdpOffsets::bind_authenticated(addr, k.clone(), w),
+        _ => UdpOffsets::bind(addr, max_age),
+    };
+
     // Force following: the settings, and an external sensor if one is named.
     let force = a.offsets.offsets == "force";
     let force_cfg = a.force.config();
@@ -111,11 +139,8 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         }
         if a.force_source.starts_with("udp://") {
             let addr = parse_udp_url(&a.force_source).map_err(anyhow::Error::msg)?;
-            let max_age = (a.offset_max_age_ms > 0.0)
-                .then(|| Duration::from_secs_f64(a.offset_max_age_ms * 1e-3));
             sensor = Some(
-                UdpForce::bind(addr, max_age)
-                    .with_context(|| format!("cannot listen for forces on {addr}"))?,
+                bind_force(addr).with_context(|| format!("cannot listen for forces on {addr}"))?,
             );
         } else if a.force_source != "fci" {
             bail!(
@@ -132,14 +157,9 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     let label;
     if live {
         let addr = parse_udp_url(&a.offsets.offsets).map_err(anyhow::Error::msg)?;
-        let max_age = (a.offset_max_age_ms > 0.0)
-            .then(|| Duration::from_secs_f64(a.offset_max_age_ms * 1e-3));
-        let rx = UdpOffsets::bind(addr, max_age)
-            .with_context(|| format!("cannot listen for offsets on {addr}"))?;
+        let rx =
+            bind_offsets(addr).with_context(|| format!("cannot listen for offsets on {addr}"))?;
         udp = Some(if a.offset_hold { rx.hold_newest() } else { rx });
-        if !addr.ip().is_loopback() {
-            eprintln!("flexpath run: listening for offsets on {addr} (not loopback: any host that reaches it can move the arm)");
-        }
         label = format!("live {}", a.offsets.offsets);
     } else if force {
         label = format!(
@@ -456,10 +476,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         );
     }
     if let Some(st) = &summary.udp {
-        println!(
-            "  udp: {} received, {} accepted, {} malformed, {} non-finite, {} out of order, {} stale",
-            st.received, st.accepted, st.malformed, st.non_finite, st.out_of_order, st.stale
-        );
+        println!("  {}", describe_udp(st));
     }
     println!(
         "  wrote {}/run.csv, summary.json, figures and view.html (3D)",
@@ -516,6 +533,27 @@ fn confirm(question: &str) -> Result<()> {
     }
 }
 
+/// One line of a receiver's counters.
+pub(crate) fn describe_udp(st: &UdpStats) -> String {
+    format!(
+        "udp ({}): {} received, {} accepted; dropped: {} malformed, {} bad tag, {} non-finite, \
+         {} out of order (replayed or old), {} stale, {} from the future",
+        if st.authenticated {
+            "authenticated"
+        } else {
+            "no key"
+        },
+        st.received,
+        st.accepted,
+        st.malformed,
+        st.bad_tag,
+        st.non_finite,
+        st.out_of_order,
+        st.stale,
+        st.future
+    )
+}
+
 /// A force file for `send-offsets --force`: a CSV with header `t,f` (newtons), checked as an
 /// offsets file is (rows named).
 fn read_force_series(path: &std::path::Path) -> Result<Vec<(f64, Offset)>> {
@@ -545,13 +583,18 @@ pub(crate) fn send_offsets(a: &SendOffsetsArgs) -> Result<()> {
     } else {
         "0.0.0.0:0"
     };
+    let key = a.key.as_deref().map(crate::keys::load_key).transpose()?;
     let socket = UdpSocket::bind(bind).context("cannot open a UDP socket")?;
     std::thread::sleep(Duration::from_secs_f64(a.delay_s.max(0.0)));
-    let mut seq = 0u64;
+    // Sequence numbers from the clock in microseconds: a restarted sender continues above
+    // the numbers its predecessor used, which the receiver would drop as replays.
+    let mut seq = unix_now_ns() / 1000;
+    let mut sent = 0u64;
     // With --force the values are forces in newtons, sent as force datagrams (an offset in
     // metres carries them through the readers below).
     let mut send = |offset: Offset| -> Result<()> {
         seq += 1;
+        sent += 1;
         let bytes = match (a.force, offset) {
             (true, Offset::Metres(force_n)) => ForceDatagram {
                 seq,
@@ -567,8 +610,16 @@ pub(crate) fn send_offsets(a: &SendOffsetsArgs) -> Result<()> {
             }
             .encode(),
         };
+        let sealed;
+        let bytes: &[u8] = match &key {
+            Some(k) => {
+                sealed = k.seal(&bytes);
+                &sealed
+            }
+            None => &bytes,
+        };
         socket
-            .send_to(&bytes, to)
+            .send_to(bytes, to)
             .with_context(|| format!("cannot send to {to}"))?;
         Ok(())
     };
@@ -636,7 +687,8 @@ pub(crate) fn send_offsets(a: &SendOffsetsArgs) -> Result<()> {
         bail!("say what to send: --sine AMPLITUDE_M,PERIOD_S, --csv FILE or --stdin");
     }
     eprintln!(
-        "flexpath send-offsets: sent {seq} {}datagrams to {to} in {:.1} s",
+        "flexpath send-offsets: sent {sent} {}{}datagrams to {to} in {:.1} s",
+        if key.is_some() { "authenticated " } else { "" },
         if a.force { "force " } else { "" },
         t0.elapsed().as_secs_f64()
     );

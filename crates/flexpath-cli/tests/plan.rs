@@ -575,6 +575,165 @@ fn send_offsets_sends_csv_and_stdin_as_datagrams() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+#[test]
+fn keys_authenticate_live_inputs_and_an_open_port_needs_one() {
+    use flexpath_rt::executor::Offset;
+    use flexpath_rt::udp::{Datagram, ForceDatagram, Key, SEALED_LEN};
+    let dir = temp_dir("keys");
+    let key = dir.join("probe.key");
+    let out = flexpath(&["keygen", key.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&key).unwrap();
+    assert_eq!(text.len(), 65, "64 hex digits and a newline: {text:?}");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(&key).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600, "{mode:o}");
+    }
+    // Two keys from two runs differ; an existing key is not replaced without --force.
+    let out = flexpath(&["keygen", key.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--force"));
+    let out = flexpath(&["keygen", key.to_str().unwrap(), "--force"]);
+    assert!(out.status.success());
+    assert_ne!(std::fs::read_to_string(&key).unwrap(), text);
+    let k = Key::read_file(&key).unwrap();
+
+    // send-offsets --key: 64-byte datagrams whose tags check with the key, with sequence
+    // numbers from the clock (above those of an earlier sender).
+    let rx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    rx.set_read_timeout(Some(std::time::Duration::from_secs(10)))
+        .unwrap();
+    let url = format!("udp://{}", rx.local_addr().unwrap());
+    let csv = dir.join("y.csv");
+    std::fs::write(&csv, "t,y\n0.0,0.001\n0.01,-0.002\n").unwrap();
+    let k_arg = key.to_str().unwrap();
+    let out = flexpath(&[
+        "send-offsets",
+        &url,
+        "--csv",
+        csv.to_str().unwrap(),
+        "--key",
+        k_arg,
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("sent 2 authenticated datagrams"), "{err}");
+    assert!(!err.contains("warning"), "{err}");
+    let mut buf = [0u8; 128];
+    let mut seqs = Vec::new();
+    for want in [0.001, -0.002] {
+        let n = rx.recv(&mut buf).unwrap();
+        assert_eq!(n, SEALED_LEN);
+        let d = Datagram::decode(k.open(&buf[..n]).unwrap()).unwrap();
+        assert_eq!(d.offset, Offset::Metres(want));
+        seqs.push(d.seq);
+        assert!(Key::from_bytes(&[0; 32]).open(&buf[..n]).is_err());
+    }
+    assert!(seqs[0] > 1_600_000_000_000_000, "{seqs:?}");
+    // A key others can read: a warning; forces too.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
+    }
+    let forces = dir.join("f.csv");
+    std::fs::write(&forces, "t,f\n0.0,4.5\n").unwrap();
+    let out = flexpath(&[
+        "send-offsets",
+        &url,
+        "--force",
+        "--csv",
+        forces.to_str().unwrap(),
+        "--key",
+        k_arg,
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    #[cfg(unix)]
+    assert!(
+        err.contains("accessible to other users") && err.contains("chmod 600"),
+        "{err}"
+    );
+    let n = rx.recv(&mut buf).unwrap();
+    let f = ForceDatagram::decode(k.open(&buf[..n]).unwrap()).unwrap();
+    assert_eq!(f.force_n, 4.5);
+    let junk = dir.join("junk.key");
+    std::fs::write(&junk, "not a key\n").unwrap();
+    let out = flexpath(&[
+        "send-offsets",
+        &url,
+        "--stdin",
+        "--key",
+        junk.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("64 hexadecimal digits") && err.contains("junk.key"),
+        "{err}"
+    );
+
+    // `run`: listening beyond loopback without a key is refused, and so are a key without a
+    // live input and a key without a time window (all before anything connects).
+    let plan = dir.join("p.fxp");
+    let out = flexpath(&[
+        "plan",
+        "--dt",
+        "0.02",
+        "--q7-samples",
+        "240",
+        "--out",
+        plan.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    for (extra, words) in [
+        (&["--offsets", "udp://0.0.0.0:39817"][..], "without a key"),
+        (
+            &[
+                "--offsets",
+                "force",
+                "--force-source",
+                "udp://0.0.0.0:39818",
+            ][..],
+            "without a key",
+        ),
+        (
+            &["--offsets", "sine", "--key", k_arg][..],
+            "--key authenticates live inputs",
+        ),
+        (
+            &[
+                "--offsets",
+                "udp://0.0.0.0:39819",
+                "--key",
+                k_arg,
+                "--offset-max-age-ms",
+                "0",
+            ][..],
+            "time window",
+        ),
+        (
+            &["--offsets", "udp://:39820", "--key", "/nonexistent/k"][..],
+            "cannot read key file /nonexistent/k",
+        ),
+    ] {
+        let mut args = vec!["run", plan.to_str().unwrap(), "--robot-ip", "127.0.0.1"];
+        args.extend_from_slice(extra);
+        let out = flexpath(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(words),
+            "{extra:?}: {err}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// A bed under the circle and a lamp head where the elbow of some IK solutions goes.
 const SCENE: &str = r#"
 [[object]]

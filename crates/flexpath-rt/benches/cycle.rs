@@ -114,6 +114,55 @@ fn udp(c: &mut Criterion) {
     });
 }
 
+/// One datagram through the receiver's checks (no socket): open, and authenticated with a
+/// valid or a forged tag. The difference is what `--key` costs per datagram.
+fn udp_auth(c: &mut Criterion) {
+    use flexpath_rt::udp::{unix_now_ns, Datagram, Key, UdpOffsets};
+    let addr = "127.0.0.1:0".parse().unwrap();
+    let key = Key::from_bytes(&[0x5a; 32]);
+    let mut open = UdpOffsets::bind(addr, Some(std::time::Duration::from_secs(3600)))
+        .unwrap()
+        .hold_newest();
+    let mut authed =
+        UdpOffsets::bind_authenticated(addr, key.clone(), std::time::Duration::from_secs(3600))
+            .unwrap()
+            .hold_newest();
+    let now = unix_now_ns();
+    let body = |seq: u64| {
+        Datagram {
+            seq,
+            sent_unix_ns: now,
+            offset: Offset::Metres(0.001),
+        }
+        .encode()
+    };
+    let mut seq = 0u64;
+    c.bench_function("udp datagram checked, no key", |b| {
+        b.iter(|| {
+            seq += 1;
+            open.take(black_box(&body(seq)), seq);
+        })
+    });
+    // Sealed outside the timed loop (the sender's cost is not the receiver's); past the
+    // 100 000th the sequence numbers repeat, dropped after the same tag check.
+    let sealed: Vec<_> = (1..=100_000u64).map(|s| key.seal(&body(s))).collect();
+    let mut i = 0usize;
+    c.bench_function("udp datagram checked, key (valid tag)", |b| {
+        b.iter(|| {
+            authed.take(black_box(&sealed[i % sealed.len()]), i as u64);
+            i += 1;
+        })
+    });
+    let mut forged = key.seal(&body(u64::MAX));
+    forged[40] ^= 1;
+    c.bench_function("udp datagram checked, key (forged tag)", |b| {
+        b.iter(|| authed.take(black_box(&forged), 0))
+    });
+    c.bench_function("udp datagram sealed (sender)", |b| {
+        b.iter(|| black_box(key.seal(black_box(&body(7)))))
+    });
+}
+
 /// Force following's share of a cycle: the follower shown one wrench (a spring's force on a
 /// breathing skin) and polled, with an update of the law at every tenth cycle (a sampling
 /// point every 10 ms), as in the loop.
@@ -152,5 +201,5 @@ fn force(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, cycle, udp, force);
+criterion_group!(benches, cycle, udp, udp_auth, force);
 criterion_main!(benches);

@@ -1,5 +1,5 @@
-//! Live offsets over UDP, for a sensor process on the same machine (or, named explicitly,
-//! another interface).
+//! Live offsets (and force samples) over UDP: from a sensor process on the same machine over
+//! loopback, or, with a shared key that authenticates every datagram, from another machine.
 //!
 //! # The datagram
 //! 32 bytes, little-endian, one offset per datagram, sent once per sampling point or faster:
@@ -20,11 +20,34 @@
 //! datagram ([`ForceDatagram`], received by [`UdpForce`]). From Python:
 //! `struct.pack("<4sIQQd", b"FPF1", 0, seq, time.time_ns(), force_n)`.
 //!
+//! # Authenticated datagrams (`--key FILE`)
+//! With a shared key ([`Key`]: 32 bytes, `flexpath keygen`), every datagram is the 32 bytes
+//! above followed by their HMAC-SHA256 tag (RFC 2104, the key as it is), 64 bytes in all:
+//!
+//! | bytes | field |
+//! |---|---|
+//! | 0..32 | the datagram above (magic, kind, sequence number, send time, value) |
+//! | 32..64 | `HMAC-SHA256(key, bytes 0..32)` |
+//!
+//! From Python: `body = struct.pack("<4sIQQd", b"FPO1", 0, seq, time.time_ns(), y_m)` and
+//! `body + hmac.new(key, body, hashlib.sha256).digest()`. An authenticated receiver
+//! ([`UdpOffsets::bind_authenticated`]) checks the tag first (in constant time), before it
+//! reads anything else, and then needs a send time within its window of its own clock (in
+//! both directions; 0, "unknown", is refused), so a recorded datagram can be replayed neither
+//! later (its time) nor sooner (its sequence number). The sequence number is the sender's to
+//! keep strictly increasing across its restarts: `flexpath send-offsets` starts at its clock
+//! in microseconds. A receiver without a key listens on loopback only ([`UdpOffsets::bind`]
+//! refuses any other address: any host that reaches it could move the probe).
+//!
 //! # What is dropped (and counted)
-//! Datagrams of another length, magic or kind (*malformed*); a non-finite value or an index
-//! that is not a whole number (*non-finite*); a sequence number not above the last accepted
-//! one (*out of order*, duplicates included); a send time older than the receiver's clock by
-//! more than the maximum age (*stale*; both clocks must agree, as they do on one machine).
+//! Datagrams of another length, magic or kind (*malformed*); without a valid tag where a key
+//! is set, unauthenticated 32-byte datagrams included (*bad tag*); a non-finite value or an
+//! index that is not a whole number (*non-finite*); a sequence number not above the last
+//! accepted one (*out of order*: replays and duplicates); a send time older than the
+//! receiver's clock by more than the maximum age, or none where a key is set (*stale*); a
+//! send time ahead of the receiver's clock by more than the maximum age (*future*). Both
+//! clocks must agree: on one machine they do; across machines they need a common time source
+//! (PTP or NTP) well within the window.
 //!
 //! # What the executor reads
 //! At each sampling point, the offset at that moment: the newest accepted offset in metres,
@@ -43,6 +66,10 @@
 
 use std::net::{IpAddr, Ipv4Addr, SocketAddr, UdpSocket};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use hmac::digest::KeyInit;
+use hmac::{Hmac, Mac};
+use sha2::Sha256;
 
 use crate::control::OffsetSource;
 use crate::executor::Offset;
@@ -70,6 +97,10 @@ pub struct Datagram {
 pub enum Drop {
     /// Wrong length, magic or kind.
     Malformed,
+    /// No valid tag for the receiver's key (an unauthenticated datagram included).
+    BadTag,
+    /// The send time is ahead of the receiver's clock by more than the maximum age.
+    Future,
     /// NaN, infinite, or a fractional index.
     NonFinite,
     /// Sequence number not above the last accepted one.
@@ -155,6 +186,125 @@ fn decode_words(bytes: &[u8], magic: &[u8; 4]) -> Result<(u32, u64, u64, f64), D
     ))
 }
 
+/// An authenticated datagram's tag length, bytes (HMAC-SHA256).
+pub const TAG_LEN: usize = 32;
+/// An authenticated datagram's length, bytes: the datagram and its tag.
+pub const SEALED_LEN: usize = DATAGRAM_LEN + TAG_LEN;
+/// A key's length, bytes.
+pub const KEY_LEN: usize = 32;
+
+/// A shared secret for authenticated datagrams (module documentation): 32 bytes, kept as the
+/// keyed HMAC-SHA256 state, so that each datagram costs two SHA-256 blocks and no
+/// allocation. Its `Debug` output does not show the key.
+#[derive(Clone)]
+pub struct Key {
+    mac: Hmac<Sha256>,
+}
+
+impl std::fmt::Debug for Key {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Key(..)")
+    }
+}
+
+impl Key {
+    /// The key of these 32 bytes.
+    pub fn from_bytes(bytes: &[u8; KEY_LEN]) -> Self {
+        // HMAC pads a key shorter than SHA-256's 64-byte block with zeros (RFC 2104): the
+        // padded key gives the same tags, and the fixed size cannot fail.
+        let mut block = [0u8; 64];
+        block[..KEY_LEN].copy_from_slice(bytes);
+        Self {
+            mac: <Hmac<Sha256> as KeyInit>::new(&block.into()),
+        }
+    }
+
+    /// A key file's contents: 64 hexadecimal digits (what `flexpath keygen` writes; white
+    /// space around them is ignored), or exactly 32 bytes of any value.
+    ///
+    /// # Errors
+    /// A message saying what the contents are instead.
+    pub fn parse(contents: &[u8]) -> Result<Self, String> {
+        if let Ok(raw) = <&[u8; KEY_LEN]>::try_from(contents) {
+            return Ok(Self::from_bytes(raw));
+        }
+        let text = contents.trim_ascii();
+        let digit = |c: u8| (c as char).to_digit(16);
+        if text.len() == 2 * KEY_LEN && text.iter().all(|&c| digit(c).is_some()) {
+            let mut key = [0u8; KEY_LEN];
+            for (k, pair) in key.iter_mut().zip(text.chunks_exact(2)) {
+                let (hi, lo) = (digit(pair[0]).unwrap_or(0), digit(pair[1]).unwrap_or(0));
+                *k = (hi * 16 + lo) as u8;
+            }
+            return Ok(Self::from_bytes(&key));
+        }
+        Err(format!(
+            "a key is 64 hexadecimal digits (`flexpath keygen` writes one) or exactly 32 bytes; \
+             this is {} bytes{}",
+            contents.len(),
+            if text.len() == 2 * KEY_LEN {
+                " that are not all hexadecimal digits"
+            } else {
+                ""
+            }
+        ))
+    }
+
+    /// Reads a key file ([`Key::parse`]).
+    ///
+    /// # Errors
+    /// The file cannot be read, or holds no key (the message names the file).
+    pub fn read_file(path: &std::path::Path) -> std::io::Result<Self> {
+        let contents = std::fs::read(path).map_err(|e| {
+            std::io::Error::new(
+                e.kind(),
+                format!("cannot read key file {}: {e}", path.display()),
+            )
+        })?;
+        Self::parse(&contents).map_err(|e| {
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("key file {}: {e}", path.display()),
+            )
+        })
+    }
+
+    /// The tag of a datagram's 32 bytes.
+    pub fn tag(&self, body: &[u8; DATAGRAM_LEN]) -> [u8; TAG_LEN] {
+        let mut mac = self.mac.clone();
+        mac.update(body);
+        mac.finalize().into_bytes().into()
+    }
+
+    /// A datagram's 32 bytes followed by their tag.
+    pub fn seal(&self, body: &[u8; DATAGRAM_LEN]) -> [u8; SEALED_LEN] {
+        let mut b = [0u8; SEALED_LEN];
+        b[..DATAGRAM_LEN].copy_from_slice(body);
+        b[DATAGRAM_LEN..].copy_from_slice(&self.tag(body));
+        b
+    }
+
+    /// The datagram inside an authenticated one whose tag is valid (compared in constant
+    /// time). Allocation-free.
+    ///
+    /// # Errors
+    /// [`Drop::BadTag`] for a wrong tag or an unauthenticated (32-byte) datagram,
+    /// [`Drop::Malformed`] for any other length.
+    pub fn open<'a>(&self, bytes: &'a [u8]) -> Result<&'a [u8], Drop> {
+        if bytes.len() == DATAGRAM_LEN {
+            return Err(Drop::BadTag);
+        }
+        if bytes.len() != SEALED_LEN {
+            return Err(Drop::Malformed);
+        }
+        let (body, tag) = bytes.split_at(DATAGRAM_LEN);
+        let mut mac = self.mac.clone();
+        mac.update(body);
+        mac.verify_slice(tag).map_err(|_| Drop::BadTag)?;
+        Ok(body)
+    }
+}
+
 /// The force datagram's first four bytes.
 pub const FORCE_MAGIC: [u8; 4] = *b"FPF1";
 
@@ -195,18 +345,31 @@ impl ForceDatagram {
 /// Counters of a receiver.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 pub struct UdpStats {
+    /// Whether datagrams had to carry a valid tag (a key was set).
+    pub authenticated: bool,
     /// Datagrams read from the socket.
     pub received: u64,
     /// Accepted.
     pub accepted: u64,
     /// Dropped: wrong length, magic or kind.
     pub malformed: u64,
+    /// Dropped: no valid tag for the key (unauthenticated datagrams included).
+    pub bad_tag: u64,
     /// Dropped: non-finite value or fractional index.
     pub non_finite: u64,
     /// Dropped: sequence number not above the last accepted one.
     pub out_of_order: u64,
-    /// Dropped: older than the maximum age.
+    /// Dropped: older than the maximum age (or, with a key, no send time).
     pub stale: u64,
+    /// Dropped: a send time ahead of the receiver's clock by more than the maximum age.
+    pub future: u64,
+}
+
+impl UdpStats {
+    /// Datagrams dropped, for any reason.
+    pub fn dropped(&self) -> u64 {
+        self.received - self.accepted
+    }
 }
 
 /// The longest extrapolation of a live offset, seconds (see the module documentation).
@@ -233,52 +396,111 @@ pub struct UdpOffsets {
 #[derive(Debug)]
 struct Link {
     socket: UdpSocket,
+    checks: Checks,
+}
+
+/// What every datagram passes, in this order: its tag (with a key), its parse, its sequence
+/// number and its send time; and the counters. No socket: [`UdpOffsets::take`] feeds it
+/// directly.
+#[derive(Debug)]
+struct Checks {
+    key: Option<Key>,
     max_age_ns: Option<u64>,
     last_seq: Option<u64>,
     stats: UdpStats,
 }
 
 impl Link {
-    fn bind(addr: SocketAddr, max_age: Option<Duration>) -> std::io::Result<Self> {
+    /// Binds `addr` without waiting. Without a key only a loopback address is allowed; with
+    /// one, a maximum age is needed (it is the replay window).
+    fn bind(
+        addr: SocketAddr,
+        max_age: Option<Duration>,
+        key: Option<Key>,
+    ) -> std::io::Result<Self> {
+        if key.is_none() && !addr.ip().is_loopback() {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::PermissionDenied,
+                format!(
+                    "refusing to listen on {addr} without a key: any host that reaches it could \
+                     move the probe; give a shared key (--key FILE, made by `flexpath keygen`) \
+                     or listen on loopback (127.0.0.1)"
+                ),
+            ));
+        }
+        let max_age_ns = max_age.map(|d| d.as_nanos().min(u128::from(u64::MAX)) as u64);
+        if key.is_some() && max_age_ns.is_none_or(|a| a == 0) {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                "an authenticated receiver needs a time window (a maximum age above 0): \
+                 without one, a recorded datagram could be replayed to a restarted receiver",
+            ));
+        }
         let socket = UdpSocket::bind(addr)?;
         socket.set_nonblocking(true)?;
         Ok(Self {
             socket,
-            max_age_ns: max_age.map(|d| d.as_nanos().min(u128::from(u64::MAX)) as u64),
-            last_seq: None,
-            stats: UdpStats::default(),
+            checks: Checks {
+                stats: UdpStats {
+                    authenticated: key.is_some(),
+                    ..UdpStats::default()
+                },
+                key,
+                max_age_ns,
+                last_seq: None,
+            },
         })
     }
 
-    /// Reads what has arrived (at most [`MAX_DATAGRAMS_PER_POLL`]) without waiting: each
-    /// datagram is parsed by `parse` into `(value, seq, sent_unix_ns)`, checked for order and
-    /// age, counted, and handed to `on` if accepted. Allocation-free.
+    /// Reads what has arrived (at most [`MAX_DATAGRAMS_PER_POLL`]) without waiting, each
+    /// through [`Checks::take`]. Allocation-free.
     fn drain<T>(
         &mut self,
         parse: impl Fn(&[u8]) -> Result<(T, u64, u64), Drop>,
         mut on: impl FnMut(T, u64),
     ) {
         // Larger than a datagram, so that a longer one shows as such.
-        let mut buf = [0u8; 2 * DATAGRAM_LEN];
+        let mut buf = [0u8; 2 * SEALED_LEN];
         for _ in 0..MAX_DATAGRAMS_PER_POLL {
             let n = match self.socket.recv(&mut buf) {
                 Ok(n) => n,
                 // WouldBlock: nothing more; any other error: try again next cycle.
                 Err(_) => break,
             };
-            self.stats.received += 1;
-            match parse(&buf[..n])
-                .and_then(|(v, seq, sent)| self.check(seq, sent).map(|()| (v, sent)))
-            {
-                Ok((v, sent)) => {
-                    self.stats.accepted += 1;
-                    on(v, sent);
-                }
-                Err(Drop::Malformed) => self.stats.malformed += 1,
-                Err(Drop::NonFinite) => self.stats.non_finite += 1,
-                Err(Drop::OutOfOrder) => self.stats.out_of_order += 1,
-                Err(Drop::Stale) => self.stats.stale += 1,
+            self.checks.take(&buf[..n], &parse, &mut on);
+        }
+    }
+}
+
+impl Checks {
+    /// One datagram: its tag checked (with a key), parsed by `parse` into `(value, seq,
+    /// sent_unix_ns)`, checked for order and time, counted, and handed to `on` if accepted.
+    /// Allocation-free.
+    fn take<T>(
+        &mut self,
+        bytes: &[u8],
+        parse: &impl Fn(&[u8]) -> Result<(T, u64, u64), Drop>,
+        on: &mut impl FnMut(T, u64),
+    ) {
+        self.stats.received += 1;
+        let body = match &self.key {
+            Some(key) => key.open(bytes),
+            None => Ok(bytes),
+        };
+        match body
+            .and_then(parse)
+            .and_then(|(v, seq, sent)| self.check(seq, sent).map(|()| (v, sent)))
+        {
+            Ok((v, sent)) => {
+                self.stats.accepted += 1;
+                on(v, sent);
             }
+            Err(Drop::Malformed) => self.stats.malformed += 1,
+            Err(Drop::BadTag) => self.stats.bad_tag += 1,
+            Err(Drop::NonFinite) => self.stats.non_finite += 1,
+            Err(Drop::OutOfOrder) => self.stats.out_of_order += 1,
+            Err(Drop::Stale) => self.stats.stale += 1,
+            Err(Drop::Future) => self.stats.future += 1,
         }
     }
 
@@ -286,9 +508,16 @@ impl Link {
         if self.last_seq.is_some_and(|last| seq <= last) {
             return Err(Drop::OutOfOrder);
         }
+        if sent_unix_ns == 0 && self.key.is_some() {
+            return Err(Drop::Stale);
+        }
         if let (Some(max_age), true) = (self.max_age_ns, sent_unix_ns != 0) {
-            if unix_now_ns().saturating_sub(sent_unix_ns) > max_age {
+            let now = unix_now_ns();
+            if now.saturating_sub(sent_unix_ns) > max_age {
                 return Err(Drop::Stale);
+            }
+            if sent_unix_ns.saturating_sub(now) > max_age {
+                return Err(Drop::Future);
             }
         }
         self.last_seq = Some(seq);
@@ -313,14 +542,35 @@ pub fn parse_udp_url(url: &str) -> Result<SocketAddr, String> {
 }
 
 impl UdpOffsets {
-    /// Binds a non-blocking receiver at `addr`. `max_age`: drop datagrams whose send time is
-    /// older than this (None: no age check).
+    /// Binds a non-blocking receiver of unauthenticated datagrams at `addr`, a loopback
+    /// address. `max_age`: drop datagrams whose send time is older than this (None: no age
+    /// check).
     ///
     /// # Errors
-    /// The socket could not be bound or made non-blocking.
+    /// `addr` is not a loopback address (`PermissionDenied`: use
+    /// [`UdpOffsets::bind_authenticated`]), or the socket could not be bound or made
+    /// non-blocking.
     pub fn bind(addr: SocketAddr, max_age: Option<Duration>) -> std::io::Result<Self> {
+        Self::with_link(Link::bind(addr, max_age, None)?)
+    }
+
+    /// Binds a non-blocking receiver of authenticated datagrams (module documentation) at
+    /// `addr`, any address: only datagrams with a valid tag for `key` and a send time within
+    /// `window` of this machine's clock are accepted.
+    ///
+    /// # Errors
+    /// A zero window, or the socket could not be bound or made non-blocking.
+    pub fn bind_authenticated(
+        addr: SocketAddr,
+        key: Key,
+        window: Duration,
+    ) -> std::io::Result<Self> {
+        Self::with_link(Link::bind(addr, Some(window), Some(key))?)
+    }
+
+    fn with_link(link: Link) -> std::io::Result<Self> {
         Ok(Self {
-            link: Link::bind(addr, max_age)?,
+            link,
             newest: Offset::Missing,
             samples: [None, None],
             sent_clock: false,
@@ -370,7 +620,7 @@ impl UdpOffsets {
 
     /// The counters so far.
     pub fn stats(&self) -> UdpStats {
-        self.link.stats
+        self.link.checks.stats
     }
 
     /// The newest accepted offset ([`Offset::Missing`] before the first).
@@ -380,12 +630,24 @@ impl UdpOffsets {
 
     /// Whether any datagram has been accepted yet.
     pub fn has_offset(&self) -> bool {
-        self.link.stats.accepted > 0
+        self.link.checks.stats.accepted > 0
     }
 
     /// Reads what has arrived (at most [`MAX_DATAGRAMS_PER_POLL`]) without waiting; `cycle`
     /// dates accepted ones for [`OffsetSource::silent_cycles`].
     pub fn drain(&mut self, cycle: u64) {
+        self.receive(cycle, None);
+    }
+
+    /// Handles `bytes` as a datagram that arrived in `cycle`, through the same checks as
+    /// those read from the socket (for tests, and for replaying recorded traffic).
+    /// Allocation-free.
+    pub fn take(&mut self, bytes: &[u8], cycle: u64) {
+        self.receive(cycle, Some(bytes));
+    }
+
+    /// What [`UdpOffsets::drain`] (`bytes` None) and [`UdpOffsets::take`] share.
+    fn receive(&mut self, cycle: u64, bytes: Option<&[u8]>) {
         self.last_cycle = cycle;
         let Self {
             link,
@@ -397,7 +659,7 @@ impl UdpOffsets {
             ..
         } = self;
         let parse = |b: &[u8]| Datagram::decode(b).map(|d| (d.offset, d.seq, d.sent_unix_ns));
-        link.drain(parse, |offset, sent_ns| {
+        let mut on = |offset: Offset, sent_ns: u64| {
             *newest = offset;
             *last_accept_cycle = Some(cycle);
             let sent_clock = sent_ns != 0;
@@ -415,7 +677,11 @@ impl UdpOffsets {
                 _ => [None, None],
             };
             *clock = sent_clock;
-        });
+        };
+        match bytes {
+            Some(b) => link.checks.take(b, &parse, &mut on),
+            None => link.drain(parse, on),
+        }
     }
 }
 
@@ -440,14 +706,31 @@ pub struct UdpForce {
 }
 
 impl UdpForce {
-    /// Binds a non-blocking receiver at `addr`. `max_age`: drop datagrams whose send time is
-    /// older than this (None: no age check).
+    /// Binds a non-blocking receiver of unauthenticated force datagrams at `addr`, a loopback
+    /// address. `max_age`: drop datagrams whose send time is older than this (None: no age
+    /// check).
     ///
     /// # Errors
-    /// The socket could not be bound or made non-blocking.
+    /// As [`UdpOffsets::bind`].
     pub fn bind(addr: SocketAddr, max_age: Option<Duration>) -> std::io::Result<Self> {
         Ok(Self {
-            link: Link::bind(addr, max_age)?,
+            link: Link::bind(addr, max_age, None)?,
+            newest: None,
+        })
+    }
+
+    /// Binds a non-blocking receiver of authenticated force datagrams at `addr` (as
+    /// [`UdpOffsets::bind_authenticated`]).
+    ///
+    /// # Errors
+    /// As [`UdpOffsets::bind_authenticated`].
+    pub fn bind_authenticated(
+        addr: SocketAddr,
+        key: Key,
+        window: Duration,
+    ) -> std::io::Result<Self> {
+        Ok(Self {
+            link: Link::bind(addr, Some(window), Some(key))?,
             newest: None,
         })
     }
@@ -462,7 +745,7 @@ impl UdpForce {
 
     /// The counters so far.
     pub fn stats(&self) -> UdpStats {
-        self.link.stats
+        self.link.checks.stats
     }
 
     /// Reads what has arrived without waiting; `cycle` dates accepted samples.
@@ -580,6 +863,166 @@ mod tests {
         assert_eq!(rx.current(10, 0), Some(3.0));
         assert_eq!(rx.current(30, 20), Some(3.0));
         assert_eq!(rx.current(31, 20), None);
+    }
+
+    fn hex(bytes: &[u8]) -> String {
+        bytes.iter().map(|b| format!("{b:02x}")).collect()
+    }
+
+    #[test]
+    fn tags_agree_with_pythons_hmac() {
+        // Python's own hmac module (an implementation nobody here wrote):
+        // hmac.new(bytes(range(32)), struct.pack("<4sIQQd", b"FPO1", 0, 42,
+        // 1700000000000000000, 0.0125), hashlib.sha256).hexdigest(), and the same for a force
+        // datagram `b"FPF1", 0, 7, 1700000000000000001, 5.5`.
+        let raw: [u8; KEY_LEN] = std::array::from_fn(|i| i as u8);
+        let key = Key::from_bytes(&raw);
+        let d = Datagram {
+            seq: 42,
+            sent_unix_ns: 1_700_000_000_000_000_000,
+            offset: Offset::Metres(0.0125),
+        };
+        assert_eq!(
+            hex(&key.tag(&d.encode())),
+            "b12cb4978b8fb039b679a78f35b4350d95b5717a3e0315d29845f9fb96407f5b"
+        );
+        let f = ForceDatagram {
+            seq: 7,
+            sent_unix_ns: 1_700_000_000_000_000_001,
+            force_n: 5.5,
+        };
+        assert_eq!(
+            hex(&key.tag(&f.encode())),
+            "34998650def9ac43a6a20df7edf255821095c12299f02a0eec65826acd8e2619"
+        );
+        let sealed = key.seal(&d.encode());
+        assert_eq!(key.open(&sealed), Ok(&d.encode()[..]));
+        // The same key from its file forms.
+        let text = format!("{}\n", hex(&raw));
+        for contents in [text.as_bytes(), &raw[..], text.to_uppercase().as_bytes()] {
+            let k = Key::parse(contents).unwrap();
+            assert_eq!(k.tag(&d.encode()), key.tag(&d.encode()));
+        }
+        for bad in [&b"abc"[..], &[0u8; 33][..], "g".repeat(64).as_bytes()] {
+            let e = Key::parse(bad).unwrap_err();
+            assert!(e.contains("64 hexadecimal digits"), "{e}");
+        }
+        assert_eq!(format!("{key:?}"), "Key(..)");
+    }
+
+    #[test]
+    fn an_authenticated_receiver_drops_forged_replayed_and_untimely_datagrams() {
+        let raw = [7u8; KEY_LEN];
+        let key = Key::from_bytes(&raw);
+        let mut rx = UdpOffsets::bind_authenticated(
+            "127.0.0.1:0".parse().unwrap(),
+            key.clone(),
+            Duration::from_millis(100),
+        )
+        .unwrap()
+        .hold_newest();
+        let now = unix_now_ns();
+        let body = |seq: u64, t: u64, y: f64| {
+            Datagram {
+                seq,
+                sent_unix_ns: t,
+                offset: Offset::Metres(y),
+            }
+            .encode()
+        };
+        let good = key.seal(&body(10, now, 0.001));
+        rx.take(&good, 1);
+        assert_eq!(rx.newest(), Offset::Metres(0.001));
+        // A tag of another key; an unauthenticated datagram; a changed bit in the body or
+        // the tag; cut short; too long; the tag alone (32 bytes: an unauthenticated one).
+        let other = Key::from_bytes(&[8u8; KEY_LEN]).seal(&body(11, now, 0.03));
+        let mut flipped = key.seal(&body(12, now, 0.03));
+        flipped[26] ^= 0x10;
+        let mut bad_tag = key.seal(&body(13, now, 0.03));
+        bad_tag[63] ^= 1;
+        for bytes in [
+            &other[..],
+            &body(14, now, 0.03)[..],
+            &flipped[..],
+            &bad_tag[..],
+            &good[..63],
+            &[good.as_slice(), &[0]].concat()[..],
+            &good[32..],
+        ] {
+            rx.take(bytes, 2);
+        }
+        // Replayed, and an older sequence number with a valid tag.
+        rx.take(&good, 3);
+        rx.take(&key.seal(&body(9, now, 0.03)), 3);
+        // Valid tags, but no time, 2 s old, 2 s ahead.
+        rx.take(&key.seal(&body(20, 0, 0.03)), 4);
+        rx.take(&key.seal(&body(21, now - 2_000_000_000, 0.03)), 4);
+        rx.take(&key.seal(&body(22, now + 2_000_000_000, 0.03)), 4);
+        assert_eq!(rx.newest(), Offset::Metres(0.001), "nothing moved it");
+        let st = rx.stats();
+        assert_eq!(
+            (st.received, st.accepted, st.bad_tag, st.malformed),
+            (13, 1, 5, 2),
+            "{st:?}"
+        );
+        assert_eq!(
+            (st.out_of_order, st.stale, st.future, st.non_finite),
+            (2, 2, 1, 0),
+            "{st:?}"
+        );
+        assert!(st.authenticated);
+        assert_eq!(st.dropped(), 12);
+        // A forged datagram did not advance the sequence number: the next valid one, just
+        // above the first, is accepted.
+        rx.take(&key.seal(&body(11, unix_now_ns(), -0.002)), 5);
+        assert_eq!(rx.newest(), Offset::Metres(-0.002));
+        // The force receiver shares the checks.
+        let mut f = UdpForce::bind_authenticated(
+            "127.0.0.1:0".parse().unwrap(),
+            key.clone(),
+            Duration::from_millis(100),
+        )
+        .unwrap();
+        let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let addr = f.local_addr().unwrap();
+        let fd = |seq: u64, force_n: f64| ForceDatagram {
+            seq,
+            sent_unix_ns: unix_now_ns(),
+            force_n,
+        };
+        tx.send_to(&fd(1, 3.0).encode(), addr).unwrap();
+        tx.send_to(
+            &Key::from_bytes(&[1; KEY_LEN]).seal(&fd(2, 9.0).encode()),
+            addr,
+        )
+        .unwrap();
+        tx.send_to(&key.seal(&fd(3, 4.5).encode()), addr).unwrap();
+        let t = Instant::now();
+        while f.stats().received < 3 && t.elapsed() < Duration::from_secs(5) {
+            f.drain(1);
+        }
+        assert_eq!((f.stats().accepted, f.stats().bad_tag), (1, 2));
+        assert_eq!(f.newest(), Some(4.5));
+    }
+
+    #[test]
+    fn listening_beyond_loopback_needs_a_key() {
+        let any: SocketAddr = "0.0.0.0:0".parse().unwrap();
+        let e = UdpOffsets::bind(any, None).unwrap_err();
+        assert_eq!(e.kind(), std::io::ErrorKind::PermissionDenied);
+        let msg = e.to_string();
+        assert!(
+            msg.contains("without a key") && msg.contains("--key"),
+            "{msg}"
+        );
+        assert!(UdpForce::bind(any, None).is_err());
+        let key = Key::from_bytes(&[3; KEY_LEN]);
+        assert!(
+            UdpOffsets::bind_authenticated(any, key.clone(), Duration::from_millis(50)).is_ok()
+        );
+        let e = UdpOffsets::bind_authenticated(any, key, Duration::ZERO).unwrap_err();
+        assert!(e.to_string().contains("time window"), "{e}");
+        assert!(UdpOffsets::bind("[::1]:0".parse().unwrap(), None).is_ok() || cfg!(not(unix)));
     }
 
     #[test]

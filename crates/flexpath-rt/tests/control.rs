@@ -19,7 +19,7 @@ use flexpath_rt::control::{
     StopReason,
 };
 use flexpath_rt::executor::{Executor, Interpolation, Offset};
-use flexpath_rt::udp::{unix_now_ns, Datagram, UdpOffsets};
+use flexpath_rt::udp::{unix_now_ns, Datagram, Key, UdpOffsets, UdpStats, SEALED_LEN};
 
 fn circle_plan() -> &'static Plan {
     static PLAN: OnceLock<Plan> = OnceLock::new();
@@ -514,4 +514,164 @@ fn the_clearance_guard_stops_along_the_path_before_an_object_that_the_plan_did_n
     let all: Vec<Joints> = out.log.iter().map(|c| c.q).collect();
     let closest = guard.sweep(&all).min_scene_m.unwrap();
     assert!(closest > 0.0, "touched the ball: {closest}");
+}
+
+/// A live source fed directly (no socket, so that no datagram is lost to a full buffer): the
+/// sensor's authenticated datagrams at 200 Hz of a breathing offset, and, with `attacks`, an
+/// attacker's datagrams between them: forged tags, replays of the sensor's earlier datagrams,
+/// truncated and overlong ones, unauthenticated ones, random bytes.
+struct Attacked {
+    rx: UdpOffsets,
+    key: Key,
+    attacks_per_cycle: usize,
+    attacks_sent: u64,
+    max_attacks: u64,
+    captured: Vec<[u8; SEALED_LEN]>,
+    rng: rand::rngs::StdRng,
+}
+
+impl Attacked {
+    fn new(attacks_per_cycle: usize, max_attacks: u64) -> Self {
+        use rand::SeedableRng;
+        let key = Key::from_bytes(&[0x5a; 32]);
+        let rx = UdpOffsets::bind_authenticated(
+            "127.0.0.1:0".parse().unwrap(),
+            key.clone(),
+            Duration::from_millis(100),
+        )
+        .unwrap()
+        .hold_newest();
+        Self {
+            rx,
+            key,
+            attacks_per_cycle,
+            attacks_sent: 0,
+            max_attacks,
+            captured: Vec::new(),
+            rng: rand::rngs::StdRng::seed_from_u64(26),
+        }
+    }
+
+    fn attack(&mut self, cycle: u64) {
+        use rand::Rng;
+        let now = unix_now_ns();
+        let mut bytes = [0u8; 2 * SEALED_LEN];
+        let n = match self.rng.random_range(0..6u32) {
+            // A well-formed offset far into the band under a made-up tag.
+            0 => {
+                let d = Datagram {
+                    seq: u64::MAX - self.rng.random_range(0..1000u64),
+                    sent_unix_ns: now,
+                    offset: Offset::Metres(0.03),
+                };
+                bytes[..32].copy_from_slice(&d.encode());
+                self.rng.fill(&mut bytes[32..64]);
+                SEALED_LEN
+            }
+            // A replay of one of the sensor's datagrams (the newest, or an older one).
+            1 if !self.captured.is_empty() => {
+                let i = self.rng.random_range(0..self.captured.len());
+                bytes[..SEALED_LEN].copy_from_slice(&self.captured[i]);
+                SEALED_LEN
+            }
+            // A genuine datagram cut short, or with bytes added.
+            2 if !self.captured.is_empty() => {
+                let last = self.captured[self.captured.len() - 1];
+                bytes[..SEALED_LEN].copy_from_slice(&last);
+                let mut n = self.rng.random_range(0..2 * SEALED_LEN);
+                if n == SEALED_LEN {
+                    n -= 1;
+                }
+                n
+            }
+            // Unauthenticated: the 32-byte datagram of the open format.
+            3 => {
+                let d = Datagram {
+                    seq: cycle + 1_000_000,
+                    sent_unix_ns: now,
+                    offset: Offset::Index(-3),
+                };
+                bytes[..32].copy_from_slice(&d.encode());
+                32
+            }
+            // A genuine body with one bit of its value changed.
+            4 if !self.captured.is_empty() => {
+                bytes[..SEALED_LEN].copy_from_slice(&self.captured[self.captured.len() - 1]);
+                let bit = self.rng.random_range(0..64u32);
+                bytes[24 + (bit / 8) as usize] ^= 1 << (bit % 8);
+                SEALED_LEN
+            }
+            // Random bytes of a random length.
+            _ => {
+                let n = self.rng.random_range(0..=2 * SEALED_LEN);
+                self.rng.fill(&mut bytes[..n]);
+                n
+            }
+        };
+        self.rx.take(&bytes[..n], cycle);
+        self.attacks_sent += 1;
+    }
+}
+
+impl OffsetSource for Attacked {
+    fn poll(&mut self, point: u32, cycle: u64) -> Offset {
+        for _ in 0..self.attacks_per_cycle {
+            if self.attacks_sent < self.max_attacks {
+                self.attack(cycle);
+            }
+        }
+        if cycle % 5 == 0 {
+            let d = Datagram {
+                seq: cycle + 1,
+                sent_unix_ns: unix_now_ns(),
+                offset: Offset::Metres(0.006 * (cycle as f64 * 1e-3 * 1.6).sin()),
+            };
+            let sealed = self.key.seal(&d.encode());
+            self.rx.take(&sealed, cycle);
+            self.captured.push(sealed);
+        }
+        // More attacks after the genuine datagram: its replays come now.
+        for _ in 0..self.attacks_per_cycle {
+            if self.attacks_sent < self.max_attacks {
+                self.attack(cycle);
+            }
+        }
+        self.rx.poll(point, cycle)
+    }
+
+    fn silent_cycles(&self, cycle: u64) -> Option<u64> {
+        self.rx.silent_cycles(cycle)
+    }
+}
+
+#[test]
+fn forged_replayed_and_random_datagrams_change_nothing_in_a_run() {
+    let never = AtomicBool::new(false);
+    let q0 = circle_plan().nodes[circle_plan().start as usize].q;
+    let mut clean = Attacked::new(0, 0);
+    let a = run_on(&mut FollowingRobot::new(q0), "paper", &mut clean, &never);
+    // 100 000 attacks over the run's cycles (about 8 before and 8 after each sensor read).
+    let mut attacked = Attacked::new(8, 100_000);
+    let b = run_on(&mut FollowingRobot::new(q0), "paper", &mut attacked, &never);
+    assert_eq!(a.stop, StopReason::Finished);
+    assert_eq!(b.stop, StopReason::Finished);
+    assert_eq!(attacked.attacks_sent, 100_000, "the run was too short");
+    let (sa, sb): (UdpStats, UdpStats) = (clean.rx.stats(), attacked.rx.stats());
+    eprintln!("clean {sa:?}\nattacked {sb:?}");
+    assert_eq!(sa.dropped(), 0, "{sa:?}");
+    assert_eq!(sb.accepted, sa.accepted, "{sb:?}");
+    assert_eq!(sb.dropped(), 100_000, "every attack dropped: {sb:?}");
+    assert!(
+        sb.bad_tag > 30_000 && sb.out_of_order > 10_000 && sb.malformed > 10_000,
+        "{sb:?}"
+    );
+    // The same commands, cycle for cycle, bit for bit.
+    assert_eq!(a.log.len(), b.log.len());
+    for (x, y) in a.log.iter().zip(&b.log) {
+        assert_eq!((x.q, x.offset_m), (y.q, y.offset_m), "at {} s", x.t_s);
+    }
+    assert!(
+        a.log.iter().any(|c| c.offset_m.abs() > 0.004),
+        "the offsets moved"
+    );
 }
