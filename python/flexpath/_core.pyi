@@ -136,7 +136,7 @@ class Plan:
         """The JSON export of ``flexpath plan --export-json``."""
     def verify(self) -> Dict[str, Any]:
         """Checks the plan independently of the planner; raises ``FlexpathError`` naming the
-        first violation."""
+        first violation. Ctrl-C stops it (``KeyboardInterrupt``)."""
     def executor(
         self,
         compensator: str = "paper",

@@ -222,6 +222,27 @@ def test_ctrl_c_interrupts_planning_and_simulation() -> None:
         signal.signal(signal.SIGINT, previous)
 
 
+def test_ctrl_c_interrupts_verify(py_plan) -> None:
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        t0 = time.monotonic()
+        py_plan.verify()
+        whole = time.monotonic() - t0
+
+        def interrupt_soon() -> None:
+            time.sleep(whole / 5)
+            signal.raise_signal(signal.SIGINT)
+
+        t0 = time.monotonic()
+        threading.Thread(target=interrupt_soon).start()
+        with pytest.raises(KeyboardInterrupt):
+            py_plan.verify()
+        # Raised within the signal poll (50 ms) and a layer of the check, not at its end.
+        assert time.monotonic() - t0 < whole / 5 + max(0.15, whole / 4), whole
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def test_the_gil_is_released_while_planning() -> None:
     ticks = 0
     done = threading.Event()

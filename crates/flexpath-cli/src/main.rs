@@ -133,7 +133,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Simulate(a) => {
             let model = a.robot.as_deref().map(load_robot).transpose()?;
             let s = simulate::run_simulate(&a, model.as_ref())?;
-            simulate::print_summary(&s, &a.out);
+            simulate::print_summary(&s, &a.out, !a.no_plots);
             // A stop asked for with --stop-at that came to rest along the path is a success.
             let stopped_as_asked = a.stop_at.is_some() && s.stop.mode == "path";
             let ok =

@@ -346,19 +346,6 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     write_csv(&a.out.join("run.csv"), &result, &errors)?;
     let scene = crate::planning::scene_spec_for_run(&plan, &a.scene)?;
-    flexpath_report::view::write_view(
-        &a.out.join("view.html"),
-        &format!(
-            "flexpath view: {} over FCI at {}, {} compensator, {label}",
-            model.name(),
-            a.robot_ip,
-            comp.name()
-        ),
-        &model,
-        &plan,
-        scene.as_ref(),
-        &flexpath_report::view::run_moments(&result),
-    )?;
     let mut run_summary = summarize(&model, &plan, &result, &errors, comp.name(), &label);
     run_summary.plan = Some(flexpath_report::run::PlanFile::of(&a.plan)?);
     if let Some(c) = &checker {
@@ -414,6 +401,19 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         println!("  {}", crate::mcap_export::describe(&stats));
     }
     if !a.no_plots {
+        flexpath_report::view::write_view(
+            &a.out.join("view.html"),
+            &format!(
+                "flexpath view: {} over FCI at {}, {} compensator, {label}",
+                model.name(),
+                a.robot_ip,
+                comp.name()
+            ),
+            &model,
+            &plan,
+            scene.as_ref(),
+            &flexpath_report::view::run_moments(&result),
+        )?;
         draw_run(
             &a.out,
             &model,
@@ -479,8 +479,16 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         println!("  {}", describe_udp(st));
     }
     println!(
-        "  wrote {}/run.csv, summary.json, figures and view.html (3D)",
-        a.out.display()
+        "  {}",
+        crate::simulate::wrote(
+            &a.out,
+            "run.csv",
+            if a.no_plots {
+                ""
+            } else {
+                "figures and view.html (3D)"
+            }
+        )
     );
     Ok(stop_reason == StopReason::Finished && s.cycles_over_limit == 0)
 }

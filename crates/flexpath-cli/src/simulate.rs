@@ -230,7 +230,7 @@ fn contact_sim(a: &SimulateArgs, plan: &Plan) -> Result<flexpath_rt::contact::Co
     )?)
 }
 
-pub(crate) fn print_summary(s: &RunSummary, out: &Path) {
+pub(crate) fn print_summary(s: &RunSummary, out: &Path, plots: bool) {
     println!(
         "simulate ({}, offsets {}): {} after {} cycles; {} cycles over a limit",
         s.compensator,
@@ -325,9 +325,30 @@ pub(crate) fn print_summary(s: &RunSummary, out: &Path) {
         println!("  fault: {f}");
     }
     println!(
-        "  wrote {}/sim.csv, summary.json, figures and view.html (3D)",
-        out.display()
+        "  {}",
+        wrote(
+            out,
+            "sim.csv",
+            if plots {
+                "figures and view.html (3D)"
+            } else {
+                ""
+            }
+        )
     );
+}
+
+/// What a run wrote into `out`: the log `csv`, summary.json, and `plots` (empty: none, as
+/// with --no-plots).
+pub(crate) fn wrote(out: &Path, csv: &str, plots: &str) -> String {
+    if plots.is_empty() {
+        format!(
+            "wrote {}/{csv} and summary.json (no figures: --no-plots)",
+            out.display()
+        )
+    } else {
+        format!("wrote {}/{csv}, summary.json, {plots}", out.display())
+    }
 }
 
 pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) -> Result<bool> {

@@ -426,6 +426,14 @@ fn a_plan_runs_on_its_own_robot_and_is_refused_for_another() {
     let s: serde_json::Value =
         serde_json::from_slice(&std::fs::read(sim.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s["cycles_over_limit"], 0);
+    // --no-plots says what it wrote, and wrote no figure or view.
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        said.contains("sim.csv and summary.json (no figures: --no-plots)")
+            && !said.contains("view.html"),
+        "{said}"
+    );
+    assert!(!sim.join("view.html").exists() && !sim.join("fig_tracking.png").exists());
     // A limit fraction outside (0, 1] is refused.
     let out = flexpath(&[
         "simulate",

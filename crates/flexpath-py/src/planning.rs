@@ -547,12 +547,17 @@ impl Plan {
     }
 
     /// Checks the plan independently of the planner (`flexpath verify`): returns the report
-    /// as a dict, raises `FlexpathError` naming the first violation.
+    /// as a dict, raises `FlexpathError` naming the first violation; Ctrl-C stops it
+    /// (`KeyboardInterrupt`).
     fn verify<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let plan = self.plan.clone();
-        let report = py.detach(move || flexpath_core::verify::verify(&plan));
+        // Ctrl-C stops the check (KeyboardInterrupt), as it stops planning.
+        let report = interruptible(py, move |stop| {
+            flexpath_core::verify::verify_until(&plan, stop)
+        })?;
         match report {
-            Ok(r) => to_python(py, &r),
+            Ok(Some(r)) => to_python(py, &r),
+            Ok(None) => Err(error("verification stopped")),
             Err(v) => Err(error(format!("verification failed: {v}"))),
         }
     }

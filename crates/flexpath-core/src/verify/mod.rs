@@ -14,6 +14,8 @@
 
 mod clearance;
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use nalgebra::{Matrix4, Vector3};
 
 use crate::plan::{Plan, NO_NODE};
@@ -95,6 +97,24 @@ fn dh_fk(robot: &RobotSpec, q: &Joints) -> Matrix4<f64> {
 /// # Errors
 /// The first [`Violation`], naming the node, its point and offset.
 pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
+    match verify_until(plan, &AtomicBool::new(false))? {
+        Some(report) => Ok(report),
+        // Not reached: nothing raises the flag.
+        None => Err(Violation {
+            node: plan.start as usize,
+            i: 0,
+            k: 0,
+            what: "the check was stopped".into(),
+        }),
+    }
+}
+
+/// [`verify`] that ends early, with `Ok(None)`, once `stop` is raised (a Ctrl-C handler's
+/// flag): it looks every 4096 nodes and every layer of the collision check.
+///
+/// # Errors
+/// As [`verify`].
+pub fn verify_until(plan: &Plan, stop: &AtomicBool) -> Result<Option<VerifyReport>, Violation> {
     let n = plan.path.len() - 1;
     let o = plan.grid.offset_steps as i32;
     let d = plan.d;
@@ -141,6 +161,9 @@ pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
     let mut stack = vec![start];
     seen[start] = true;
     while let Some(x) = stack.pop() {
+        if report.nodes_checked % 4096 == 0 && stop.load(Ordering::Relaxed) {
+            return Ok(None);
+        }
         let nd = &plan.nodes[x];
         report.nodes_checked += 1;
         let i = nd.i as usize;
@@ -285,18 +308,21 @@ pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
     }
     report.nodes_unreached = seen.iter().filter(|s| !**s).count();
     if let Some(c) = &plan.collision {
-        verify_clearance(plan, c, &mut report)?;
+        if !verify_clearance(plan, c, &mut report, stop)? {
+            return Ok(None);
+        }
     }
-    Ok(report)
+    Ok(Some(report))
 }
 
 /// The collision part: layer by layer, the distances of every node (in parallel), then every
-/// edge into the layer.
+/// edge into the layer. `Ok(false)`: stopped by `stop` before the end.
 fn verify_clearance(
     plan: &Plan,
     c: &crate::plan::PlanCollision,
     report: &mut VerifyReport,
-) -> Result<(), Violation> {
+    stop: &AtomicBool,
+) -> Result<bool, Violation> {
     use rayon::prelude::*;
     let fail = |x: usize, what: String| {
         let nd = &plan.nodes[x];
@@ -323,6 +349,9 @@ fn verify_clearance(
     let mut min_env_at = String::new();
     let mut min_self = f64::INFINITY;
     while begin < plan.nodes.len() {
+        if stop.load(Ordering::Relaxed) {
+            return Ok(false);
+        }
         let i = plan.nodes[begin].i;
         let end = begin + plan.nodes[begin..].iter().take_while(|n| n.i == i).count();
         let dist: Vec<Vec<f64>> = plan.nodes[begin..end]
@@ -394,7 +423,7 @@ fn verify_clearance(
     if check.len() > ne {
         report.min_self_distance_m = Some(min_self);
     }
-    Ok(())
+    Ok(true)
 }
 
 /// The arm angle of a configuration of an SRS arm from the verifier's own DH frames: the

@@ -412,6 +412,16 @@ fn verifier_rejects_corrupted_plans() {
     let w = (2 * good.d + 1) as usize;
     let mid = good.nodes.iter().position(|n| n.i == 500).unwrap();
 
+    // A raised stop flag ends the check early, without a verdict; a lowered one changes
+    // nothing.
+    let stop = std::sync::atomic::AtomicBool::new(true);
+    assert_eq!(flexpath_core::verify::verify_until(&good, &stop), Ok(None));
+    stop.store(false, std::sync::atomic::Ordering::Relaxed);
+    assert_eq!(
+        flexpath_core::verify::verify_until(&good, &stop).unwrap(),
+        Some(verify(&good).unwrap())
+    );
+
     // A node moved: its joints no longer reproduce the adjusted pose.
     let mut bad = good.clone();
     bad.nodes[mid].q[1] += 1e-3;
