@@ -14,7 +14,7 @@ use flexpath_core::{Joints, RobotModel};
 
 use crate::executor::Offset;
 use crate::monitor::CommandMonitor;
-use crate::sim::CycleLog;
+use crate::control::CycleLog;
 use crate::CYCLE_S;
 
 /// The null-space term of the follower.

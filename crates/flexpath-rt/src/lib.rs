@@ -34,6 +34,7 @@ pub mod contact;
 pub mod control;
 pub mod executor;
 pub mod force;
+mod jerk;
 pub mod monitor;
 pub mod offsets;
 pub mod setup;

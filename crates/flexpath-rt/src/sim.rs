@@ -5,64 +5,15 @@ use std::sync::atomic::AtomicBool;
 
 use flexpath_core::plan::Plan;
 use flexpath_core::robot::JointLimits;
-use flexpath_core::Joints;
 
 use crate::compensation::Compensator;
 use crate::control::{self, FollowingRobot, RunOptions, RunOutcome, StopMode, StopReason};
 use crate::executor::{Executor, Interpolation, Offset, TimingOptions};
 use crate::Error;
 
-/// Longest time allowed to come to rest after the last sampling point, seconds.
-pub const MAX_SETTLE_S: f64 = 2.0;
-
-/// One cycle of a run.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CycleLog {
-    /// Time since the start, seconds.
-    pub t_s: f64,
-    /// Commanded position, rad.
-    pub q: Joints,
-    /// Measured position at the start of the cycle, rad (a simulated robot that follows the
-    /// commands reports the previous command).
-    pub q_measured: Joints,
-    /// Backward-difference velocity of the commands, rad/s.
-    pub qd: Joints,
-    /// Backward-difference acceleration, rad/s^2.
-    pub qdd: Joints,
-    /// Backward-difference jerk, rad/s^3.
-    pub qddd: Joints,
-    /// The executor's interpolated reference (before compensation), rad.
-    pub q_ref: Joints,
-    /// Path time of the reference, seconds.
-    pub s_s: f64,
-    /// Path rate `ds/dt` (1 at the path's own speed).
-    pub rate: f64,
-    /// Sampling point the segment started at.
-    pub point: u32,
-    /// Offset index of the segment's target.
-    pub offset_index: i32,
-    /// The requested offset at this cycle, metres (see [`crate::executor::Tick::offset_m`]).
-    pub offset_m: f64,
-    /// The offset read this cycle was clamped.
-    pub clamped: bool,
-    /// No valid offset arrived this cycle.
-    pub held: bool,
-    /// The command broke a limit (position, velocity, acceleration or jerk).
-    pub violation: bool,
-    /// Time spent in executor, compensator and monitor this cycle, nanoseconds.
-    pub compute_ns: u32,
-    /// Force following: the measured normal force (tared, signed), N; NaN otherwise.
-    pub force_n: f64,
-    /// Force following: the target, N; NaN otherwise.
-    pub force_target_n: f64,
-    /// Force following: the probe is in contact (the loop's view).
-    pub contact: bool,
-    /// Simulated tissue: the tissue law's force (no noise, no bias), N; NaN otherwise.
-    pub force_true_n: f64,
-    /// Simulated tissue: where the undeformed skin lies along the normal, metres; NaN
-    /// otherwise.
-    pub surface_m: f64,
-}
+// The loop's log and its settling time live with the loop (`control`), which this module
+// drives; they are named here too, where the simulation's users have always found them.
+pub use crate::control::{CycleLog, MAX_SETTLE_S};
 
 /// What a run did.
 #[derive(Debug, Clone, PartialEq)]

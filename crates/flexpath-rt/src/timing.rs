@@ -283,7 +283,7 @@ impl PathTiming {
                 self.set_down();
             }
             Phase::Stopping => {
-                let (a, v) = crate::compensation::joint_step(
+                let (a, v) = crate::jerk::joint_step(
                     self.rate,
                     self.rate_dot,
                     0.0,
