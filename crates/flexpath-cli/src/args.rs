@@ -479,6 +479,13 @@ pub(crate) struct SimulateArgs {
     /// `flexpath mcap`).
     #[arg(long)]
     pub(crate) mcap: bool,
+    /// A soak: run the plan this many times in one process, each time from rest at its start
+    /// to rest at its end (the simulated arm is put back at the start, where `run` would
+    /// move it), and write soak.csv (one row per repetition: cycles, cycles over a limit,
+    /// compute time percentiles, resident memory) and soak.json; sim.csv, summary.json and
+    /// the figures are the last repetition's. Offsets sequences only.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub(crate) repeat: u32,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]

@@ -175,7 +175,7 @@ fn force_case(plan: &FsPath, out: &FsPath, surface: &str) -> Result<RunSummary> 
         "--mcap".as_ref(),
     ])?;
     // The plan's own robot (the patient scan's has the probe as its tool).
-    crate::simulate::run_simulate(&w.sim, None)
+    crate::simulate::run_simulate(&w.sim, None).map(|(s, _)| s)
 }
 
 pub(crate) fn motion_line(s: &RunSummary) -> String {

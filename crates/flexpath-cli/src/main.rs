@@ -132,12 +132,17 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::Simulate(a) => {
             let model = a.robot.as_deref().map(load_robot).transpose()?;
-            let s = simulate::run_simulate(&a, model.as_ref())?;
+            let (s, soak) = simulate::run_simulate(&a, model.as_ref())?;
             simulate::print_summary(&s, &a.out, !a.no_plots);
+            if let Some(soak) = &soak {
+                println!("  {}", soak.describe());
+            }
             // A stop asked for with --stop-at that came to rest along the path is a success.
             let stopped_as_asked = a.stop_at.is_some() && s.stop.mode == "path";
-            let ok =
-                (s.finished || stopped_as_asked) && s.cycles_over_limit == 0 && s.fault.is_none();
+            let ok = (s.finished || stopped_as_asked)
+                && s.cycles_over_limit == 0
+                && s.fault.is_none()
+                && soak.as_ref().is_none_or(|k| k.ok(stopped_as_asked));
             batch::BatchStats {
                 ok: usize::from(ok),
                 failed: usize::from(!ok),

@@ -13,6 +13,8 @@ use flexpath_rt::{offsets, sim};
 
 use crate::args::{CompensatorArg, ExecArgs, InterpolationArg, OffsetArgs, SimulateArgs};
 
+pub(crate) mod soak;
+
 fn read_offset_file(plan: &Plan, path: &Path) -> Result<Vec<Offset>> {
     Ok(offsets::from_series(plan, &read_offset_series(path)?))
 }
@@ -81,8 +83,12 @@ pub(crate) fn compensator_for(
     Ok(exec_options(a, default_limit_use).compensator(model.limits(), q0)?)
 }
 
-/// Runs `simulate`; the robot is the plan's own unless `model` is given.
-pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Result<RunSummary> {
+/// Runs `simulate`; the robot is the plan's own unless `model` is given. With `--repeat N`
+/// (N > 1) also the soak's summary.
+pub(crate) fn run_simulate(
+    a: &SimulateArgs,
+    model: Option<&RobotModel>,
+) -> Result<(RunSummary, Option<soak::SoakSummary>)> {
     let plan = crate::planning::load_plan(&a.plan)?;
     let own;
     let model = match model {
@@ -101,7 +107,13 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
         offsets_for(&a.offsets, &plan)?
     };
     let q0 = plan.nodes[plan.start as usize].q;
-    let (mut comp, interpolation) = compensator_for(&a.exec, model, q0, 1.0)?;
+    if a.repeat == 0 {
+        bail!("--repeat must be at least 1");
+    }
+    if a.repeat > 1 && contact {
+        bail!("--repeat runs offsets sequences; force following on simulated tissue is not repeated yet");
+    }
+    let mut soak = (a.repeat > 1).then(soak::Soak::new);
     if let Some(t) = a.stop_at {
         if !(t.is_finite() && t >= 0.0) {
             bail!("--stop-at must be a time in seconds, at least 0, got {t}");
@@ -112,6 +124,23 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
         guard: checker.clone(),
         ..flexpath_rt::control::RunOptions::default()
     };
+    // The soak's repetitions before the last (which is the run written below).
+    if let Some(soak) = &mut soak {
+        for _ in 1..a.repeat {
+            let (mut comp, interpolation) = compensator_for(&a.exec, model, q0, 1.0)?;
+            let run = sim::simulate_opts(
+                &plan,
+                model.limits(),
+                comp.as_mut(),
+                &mut sim::sequence(&seq),
+                interpolation,
+                &timing_for(&a.exec)?,
+                &options,
+            )?;
+            soak.add(&run);
+        }
+    }
+    let (mut comp, interpolation) = compensator_for(&a.exec, model, q0, 1.0)?;
     let (run, label, force, baseline) = if contact {
         let t = flexpath_report::run::simulate_on_tissue(
             &plan,
@@ -136,6 +165,10 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
         )?;
         (run, label, None, None)
     };
+    let soak = soak.map(|mut s| {
+        s.add(&run);
+        s
+    });
     let (errors, mut summary) =
         analysed(model, &plan, &run, comp.name(), &label, checker.as_deref());
     summary.force = force;
@@ -212,7 +245,8 @@ pub(crate) fn run_simulate(a: &SimulateArgs, model: Option<&RobotModel>) -> Resu
         )?;
         println!("  {}", crate::mcap_export::describe(&stats));
     }
-    Ok(summary)
+    let soak = soak.map(|s| s.write(&a.out)).transpose()?;
+    Ok((summary, soak))
 }
 
 /// The simulated contact the flags ask for, checked against the plan's offset band.

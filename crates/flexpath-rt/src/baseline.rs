@@ -12,9 +12,9 @@ use flexpath_core::nalgebra::{Matrix6, SVector, UnitQuaternion, Vector3, Vector6
 use flexpath_core::plan::Plan;
 use flexpath_core::{Joints, RobotModel};
 
+use crate::control::CycleLog;
 use crate::executor::Offset;
 use crate::monitor::CommandMonitor;
-use crate::control::CycleLog;
 use crate::CYCLE_S;
 
 /// The null-space term of the follower.
