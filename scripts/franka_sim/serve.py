@@ -9,9 +9,22 @@ Prints "flexpath-sim-ready" on stdout once the FCI port is bound.
 
 With --tissue, the physics backend is tissue.TissueFrankaSim: a virtual tissue under a moving
 skin plane pushes on the probe tip, and its force is published as O_F_ext_hat_K.
+
+Faults on the robot link (issue 26), injected into the simulator's own UDP socket, seeded
+(--fault-seed): --state-loss P drops each state datagram with probability P,
+--state-jitter-ms J delays each by a uniform 0..J ms (which also reorders them),
+--state-duplicate P sends a state twice, --command-loss P drops each command datagram the
+client sends, --burst-loss-at S --burst-loss N drops N states in a row S seconds after the K-th
+Move command of the session (--fault-move K, default 2: a `flexpath run` moves to the plan's
+start first, then runs the plan), and --stall-at S --stall-ms N stops sending states for N ms
+there (the simulator's state thread sleeps; its physics goes on). What was injected is printed on stderr as
+"franka-sim fault: ..." lines.
 """
 
 import argparse
+import heapq
+import random
+import time
 
 import logging
 import socket as _socket
@@ -27,10 +40,122 @@ class _LoopbackSocketModule(types.ModuleType):
         return getattr(_socket, name)
 
 
+_FAULTS = None
+
+
+class Faults:
+    """What to do to the datagrams of the robot link (see the module documentation)."""
+
+    def __init__(self, args):
+        self.rng = random.Random(args.fault_seed)
+        self.state_loss = args.state_loss
+        self.jitter_s = args.state_jitter_ms * 1e-3
+        self.duplicate = args.state_duplicate
+        self.command_loss = args.command_loss
+        self.burst = (args.burst_loss_at, args.burst_loss) if args.burst_loss else None
+        self.stall = (args.stall_at, args.stall_ms * 1e-3) if args.stall_ms else None
+        self.counts = {"states": 0, "dropped": 0, "delayed": 0, "duplicated": 0,
+                       "commands": 0, "commands dropped": 0, "burst dropped": 0, "stalls": 0}
+        self.fault_move = args.fault_move
+        self.moves = []
+        self.last_report = time.monotonic()
+
+    def since_fault_move(self, now):
+        """Seconds since the K-th Move command (None before it)."""
+        if len(self.moves) < self.fault_move:
+            return None
+        return now - self.moves[self.fault_move - 1]
+
+    def any(self):
+        return any([self.state_loss, self.jitter_s, self.duplicate, self.command_loss,
+                    self.burst, self.stall])
+
+    def report(self, force=False):
+        now = time.monotonic()
+        if force or now - self.last_report >= 1.0:
+            self.last_report = now
+            print("franka-sim fault: " + ", ".join(f"{k} {v}" for k, v in self.counts.items()),
+                  file=sys.stderr, flush=True)
+
+
+class FaultySocket:
+    """The simulator's UDP socket with the faults of `Faults` applied: states on sendto, the
+    client's commands on recvfrom. Everything else is the socket's own."""
+
+    def __init__(self, sock, faults):
+        self._sock = sock
+        self._faults = faults
+        # Delayed states, sent by the sendto calls that come after they are due (one a
+        # millisecond: the delays' resolution), earliest first.
+        self._queue = []
+        self._n = 0
+        self._burst_from = None
+        self._stalled = False
+
+    def __getattr__(self, name):
+        return getattr(self._sock, name)
+
+    def _deliver(self, now):
+        while self._queue and self._queue[0][0] <= now:
+            _, _, data, addr = heapq.heappop(self._queue)
+            self._sock.sendto(data, addr)
+
+    def sendto(self, data, addr):
+        f = self._faults
+        now = time.monotonic()
+        t = f.since_fault_move(now)
+        f.counts["states"] += 1
+        if f.stall and not self._stalled and t is not None and t >= f.stall[0]:
+            self._stalled = True
+            f.counts["stalls"] += 1
+            print(f"franka-sim fault: stalling the state stream for {f.stall[1] * 1e3:.0f} ms "
+                  f"at {t:.3f} s", file=sys.stderr, flush=True)
+            time.sleep(f.stall[1])
+        self._deliver(now)
+        if f.burst and t is not None and t >= f.burst[0]:
+            if self._burst_from is None:
+                self._burst_from = f.counts["states"]
+                print(f"franka-sim fault: dropping {f.burst[1]} states in a row at {t:.3f} s",
+                      file=sys.stderr, flush=True)
+            if f.counts["states"] < self._burst_from + f.burst[1]:
+                f.counts["burst dropped"] += 1
+                f.report()
+                return len(data)
+        f.report()
+        if f.state_loss and f.rng.random() < f.state_loss:
+            f.counts["dropped"] += 1
+            return len(data)
+        copies = 2 if f.duplicate and f.rng.random() < f.duplicate else 1
+        if copies == 2:
+            f.counts["duplicated"] += 1
+        for _ in range(copies):
+            if f.jitter_s:
+                f.counts["delayed"] += 1
+                self._n += 1
+                heapq.heappush(self._queue,
+                               (now + f.rng.uniform(0.0, f.jitter_s), self._n, data, addr))
+            else:
+                self._sock.sendto(data, addr)
+        self._deliver(now)
+        return len(data)
+
+    def recvfrom(self, n):
+        data, addr = self._sock.recvfrom(n)
+        f = self._faults
+        f.counts["commands"] += 1
+        if f.command_loss and f.rng.random() < f.command_loss:
+            f.counts["commands dropped"] += 1
+            # Too short: the simulator skips it as a malformed datagram.
+            return b"", addr
+        return data, addr
+
+
 def _socket_on_loopback(*args, **kwargs):
     sock = _socket.socket(*args, **kwargs)
     if sock.type == _socket.SOCK_DGRAM:
         sock.bind(("127.0.0.1", 0))
+        if _FAULTS is not None:
+            return FaultySocket(sock, _FAULTS)
     return sock
 
 
@@ -50,8 +175,24 @@ def main() -> None:
                     help="FX,FY,FZ added to the published force (what a tare removes)")
     ap.add_argument("--udp-force", type=int,
                     help="also send the normal force (+0.8 N) as force datagrams to this port")
+    ap.add_argument("--fault-seed", type=int, default=26)
+    ap.add_argument("--fault-move", type=int, default=2)
+    ap.add_argument("--state-loss", type=float, default=0.0)
+    ap.add_argument("--state-jitter-ms", type=float, default=0.0)
+    ap.add_argument("--state-duplicate", type=float, default=0.0)
+    ap.add_argument("--command-loss", type=float, default=0.0)
+    ap.add_argument("--burst-loss-at", type=float, default=0.0)
+    ap.add_argument("--burst-loss", type=int, default=0)
+    ap.add_argument("--stall-at", type=float, default=0.0)
+    ap.add_argument("--stall-ms", type=float, default=0.0)
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    global _FAULTS
+    faults = Faults(args)
+    if faults.any():
+        _FAULTS = faults
+        # A dropped command shows there as a malformed datagram, each with a warning.
+        logging.getLogger(state_stream.__name__).setLevel(logging.ERROR)
     shim = _LoopbackSocketModule("socket")
     shim.socket = _socket_on_loopback
     state_stream.socket = shim
@@ -85,6 +226,15 @@ def main() -> None:
         print("flexpath-sim-ready", flush=True)
 
     server._bind_listener = bind_and_report
+    if _FAULTS is not None:
+        # The one-off faults are timed from a Move command (see the module documentation).
+        handle_move = server.handle_move_command
+
+        def handle_move_and_note(*a, **k):
+            _FAULTS.moves.append(time.monotonic())
+            return handle_move(*a, **k)
+
+        server.handle_move_command = handle_move_and_note
     try:
         server.start()
     except KeyboardInterrupt:

@@ -91,6 +91,14 @@ pub(crate) struct RunArgs {
     /// Stop (braking within the limits) when live offsets stop arriving for this long, ms.
     #[arg(long, default_value_t = 100.0)]
     pub(crate) offset_timeout_ms: f64,
+    /// Stop along the path when the robot's cycle count says more than this passed between
+    /// two states, ms (lost state packets: 20 ms = 19 in a row).
+    #[arg(long, default_value_t = 20.0, value_name = "MS")]
+    pub(crate) max_link_gap_ms: f64,
+    /// Stop along the path when a state arrives later than this after the one before by the
+    /// clock, ms (a robot, or simulator, that stalls while its count goes on by one).
+    #[arg(long, default_value_t = 50.0, value_name = "MS")]
+    pub(crate) max_state_interval_ms: f64,
     /// Drop live offsets whose time stamp is older than this, ms (0: no age check).
     #[arg(long, default_value_t = 100.0)]
     pub(crate) offset_max_age_ms: f64,

@@ -46,6 +46,12 @@ struct RobotRunSummary {
     udp: Option<UdpStats>,
     /// Cycles the robot reported lost (states more than 1 ms apart).
     lost_cycles: u64,
+    /// The longest gap between two states by the robot's cycle count, ms (above
+    /// --max-link-gap-ms the run stops along the path).
+    longest_link_gap_ms: f64,
+    /// The longest time between two states by the clock, ms (above --max-state-interval-ms
+    /// the run stops along the path).
+    longest_state_interval_ms: f64,
     /// The move to the start: duration and largest joint distance.
     move_to_start_s: f64,
     move_to_start_rad: f64,
@@ -97,6 +103,18 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
             .context("cannot install the Ctrl-C handler")?;
     }
 
+    if !(a.max_link_gap_ms.is_finite() && a.max_link_gap_ms >= 2.0) {
+        bail!(
+            "--max-link-gap-ms must be at least 2 ms (one lost state), got {}",
+            a.max_link_gap_ms
+        );
+    }
+    if !(a.max_state_interval_ms.is_finite() && a.max_state_interval_ms >= 2.0) {
+        bail!(
+            "--max-state-interval-ms must be at least 2 ms, got {}",
+            a.max_state_interval_ms
+        );
+    }
     // Live inputs: a shared key, and the window their send times must fall in.
     let key = a.key.as_deref().map(crate::keys::load_key).transpose()?;
     let max_age =
@@ -253,6 +271,8 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     let options = RunOptions {
         offset_timeout_s: a.offset_timeout_ms * 1e-3,
         guard: checker.clone(),
+        max_link_gap_s: a.max_link_gap_ms * 1e-3,
+        max_state_interval_s: a.max_state_interval_ms * 1e-3,
         ..RunOptions::default()
     };
     eprintln!(
@@ -325,6 +345,8 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     let stop_reason = outcome.stop.clone();
     let stop_from_s = outcome.braking_from_s.unwrap_or(f64::INFINITY);
     let lost_cycles = outcome.lost_cycles;
+    let longest_link_gap_ms = outcome.longest_gap_s * 1e3;
+    let longest_state_interval_ms = outcome.longest_state_interval_s * 1e3;
     let result = RunResult::from(outcome);
     let errors = analyse(&plan, &model, &result);
     let mut tracking = [0.0f64; 7];
@@ -381,6 +403,8 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
             .map(UdpOffsets::stats)
             .or_else(|| sensor.as_ref().map(UdpForce::stats)),
         lost_cycles,
+        longest_link_gap_ms,
+        longest_state_interval_ms,
         move_to_start_s: move_s,
         move_to_start_rad: move_rad,
     };
@@ -463,11 +487,13 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         }
     );
     println!(
-        "  tracking (measured vs commanded joints): max {:.2e} rad; offsets clamped {}, held {}; cycles lost by the robot link {}",
+        "  tracking (measured vs commanded joints): max {:.2e} rad; offsets clamped {}, held {}; cycles lost by the robot link {} (longest gap {:.0} ms; longest time between states {:.1} ms)",
         tracking.iter().copied().fold(0.0, f64::max),
         s.clamps,
         s.holds,
-        summary.lost_cycles
+        summary.lost_cycles,
+        summary.longest_link_gap_ms,
+        summary.longest_state_interval_ms
     );
     if let Some(f) = &summary.summary.force {
         println!(

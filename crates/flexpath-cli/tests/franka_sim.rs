@@ -495,33 +495,51 @@ fn flexpath_run_holds_a_contact_force_on_franka_sim_tissue() {
         String::from_utf8_lossy(&out.stderr)
     );
     // The still skin is the plane of the circle (z = 0.1 m, the probe pointing down, -z);
-    // the flange is the probe tip, 0.107 m beyond the link7 frame.
-    let sim = start_sim_with(
-        &dir,
-        &[
-            "--tissue",
-            "k=1000,b=10",
-            "--surface",
-            "sine:0.01,4",
-            "--plane",
-            "0.6,0,0.1,0,0,-1",
-            "--tip-z",
-            "0.107",
-        ],
-    );
+    // the flange is the probe tip, 0.107 m beyond the link7 frame. When the simulator falls
+    // far behind real time (more than 50 cycles lost by the robot link: two of six runs here
+    // on 2026-12-21, 99 and 150 lost, the force then 1.2-2.2 N RMS off; the others lost 3-9), the
+    // run is reported and repeated once: what is checked is flexpath's loop on a simulator
+    // that keeps up, not the machine's scheduling.
     let run_dir = tmp.join("force");
-    let (mut run, _started) = spawn_run(&plan, &["--offsets", "force"], &run_dir);
-    let status = wait_bounded(
-        &mut run,
-        Duration::from_secs(150),
-        "flexpath run --offsets force",
-    );
-    let s = summary(&run_dir);
-    let mut seen = 0;
-    check_sim_reports(&sim, &mut seen, &s, "the force run");
-    assert!(status.success(), "flexpath run failed: {status}: {s:#}");
-    assert_eq!(s["finished"], true, "{s:#}");
-    assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
+    let (sim, s) = 'attempts: {
+        for attempt in 1..=2 {
+            let sim = start_sim_with(
+                &dir,
+                &[
+                    "--tissue",
+                    "k=1000,b=10",
+                    "--surface",
+                    "sine:0.01,4",
+                    "--plane",
+                    "0.6,0,0.1,0,0,-1",
+                    "--tip-z",
+                    "0.107",
+                ],
+            );
+            let (mut run, _started) = spawn_run(&plan, &["--offsets", "force"], &run_dir);
+            let status = wait_bounded(
+                &mut run,
+                Duration::from_secs(150),
+                "flexpath run --offsets force",
+            );
+            let s = summary(&run_dir);
+            let mut seen = 0;
+            check_sim_reports(&sim, &mut seen, &s, "the force run");
+            assert!(status.success(), "flexpath run failed: {status}: {s:#}");
+            assert_eq!(s["finished"], true, "{s:#}");
+            assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
+            let lost = s["lost_cycles"].as_u64().unwrap();
+            if lost <= 50 || attempt == 2 {
+                break 'attempts (sim, s);
+            }
+            eprintln!(
+                "note: the simulator fell behind during the force run ({lost} cycles lost; force \
+                 {:#}); repeating it once",
+                s["force"]["steady"]
+            );
+        }
+        unreachable!("the second attempt always ends the loop")
+    };
     let f = &s["force"];
     eprintln!("force on franka-sim: {f:#}");
     assert_eq!(f["source"], "measured");
@@ -599,7 +617,7 @@ fn flexpath_run_holds_a_contact_force_on_franka_sim_tissue() {
         "flexpath run (UDP force)",
     );
     let s = summary(&run_dir);
-    check_sim_reports(&sim, &mut seen, &s, "the UDP force run");
+    check_sim_reports(&sim, &mut 0, &s, "the UDP force run");
     assert!(status.success(), "flexpath run failed: {status}: {s:#}");
     assert_eq!(s["finished"], true, "{s:#}");
     assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
@@ -631,6 +649,119 @@ fn flexpath_run_holds_a_contact_force_on_franka_sim_tissue() {
         s["udp"]
     );
     let _ = std::fs::remove_dir_all(&tmp);
+}
+
+/// Faults on the robot link, injected by the simulator's launcher into its own UDP socket
+/// (`scripts/franka_sim/serve.py --state-loss ...`): scattered losses, jitter, duplicates and
+/// reordering of the states and lost commands are ridden through; a 100 ms stall of the state
+/// stream and 30 states lost in a row stop the run along the path, within the limits, and
+/// the log says so.
+#[test]
+fn flexpath_run_rides_through_or_stops_on_faults_of_the_robot_link() {
+    let Some(dir) = std::env::var_os("FLEXPATH_FRANKA_SIM").map(PathBuf::from) else {
+        assert!(
+            std::env::var_os("FLEXPATH_REQUIRE_FRANKA_SIM").is_none(),
+            "FLEXPATH_REQUIRE_FRANKA_SIM is set but FLEXPATH_FRANKA_SIM is not"
+        );
+        eprintln!("\n*** SKIPPED: the franka-sim fault test needs FLEXPATH_FRANKA_SIM=DIR ***\n");
+        return;
+    };
+    let _turn = take_turn();
+    let tmp = std::env::temp_dir().join(format!("flexpath-franka-faults-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp).unwrap();
+    let plan = tmp.join("fr3.fxp");
+    let out = flexpath()
+        .args(["plan", "--robot", "fr3", "--out"])
+        .arg(&plan)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The one-off faults come 3 s after the plan's motion began (the session's second Move
+    // command; the first is the move to the start): about 1 s into the path here.
+    // What happens: rides through, or a stop along the path with the gap measured by the
+    // robot's count (states lost) or by the clock (a stall; franka-sim's count goes on by one).
+    let cases: [(&str, &[&str], Option<&str>); 3] = [
+        (
+            "1 % state loss, 5 ms jitter, 1 % duplicates, 1 % command loss",
+            &[
+                "--state-loss",
+                "0.01",
+                "--state-jitter-ms",
+                "5",
+                "--state-duplicate",
+                "0.01",
+                "--command-loss",
+                "0.01",
+            ],
+            None,
+        ),
+        (
+            "a 100 ms stall",
+            &["--stall-at", "3", "--stall-ms", "100"],
+            Some("longest_state_interval_ms"),
+        ),
+        (
+            "30 states lost in a row",
+            &["--burst-loss-at", "3", "--burst-loss", "30"],
+            Some("longest_link_gap_ms"),
+        ),
+    ];
+    for (n, (what, faults, stops_on)) in cases.into_iter().enumerate() {
+        let sim = start_sim_with(&dir, faults);
+        let run_dir = tmp.join(format!("fault{n}"));
+        let (mut run, _started) = spawn_run(&plan, &["--offsets", "sine"], &run_dir);
+        let status = wait_bounded(&mut run, Duration::from_secs(120), "flexpath run (faults)");
+        let s = summary(&run_dir);
+        let mut seen = 0;
+        check_sim_reports(&sim, &mut seen, &s, what);
+        report(what, &s);
+        eprintln!(
+            "{what}: stop {}; lost cycles {}, longest gap {} ms by the count, {} ms by the clock",
+            s["stop"]["reason"],
+            s["lost_cycles"],
+            s["longest_link_gap_ms"],
+            s["longest_state_interval_ms"]
+        );
+        // Within every limit whatever happened, and the log complete: one CSV row per cycle.
+        assert_eq!(s["cycles_over_limit"], 0, "{what}: {s:#}");
+        let rows = std::fs::read_to_string(run_dir.join("run.csv"))
+            .unwrap()
+            .lines()
+            .count();
+        assert_eq!(rows as u64, s["cycles"].as_u64().unwrap() + 1, "{what}");
+        let Some(gap) = stops_on else {
+            assert!(status.success(), "{what}: {status}: {s:#}");
+            assert_eq!(s["finished"], true, "{what}: {s:#}");
+            assert!(
+                s["lost_cycles"].as_u64().unwrap() > 0,
+                "{what}: no loss seen: {s:#}"
+            );
+            continue;
+        };
+        assert_eq!(status.code(), Some(1), "{what}: {s:#}");
+        assert_eq!(s["finished"], false, "{what}: {s:#}");
+        assert_eq!(s["stop"]["mode"], "path", "{what}: {s:#}");
+        let reason = s["stop"]["reason"].as_str().unwrap();
+        assert!(reason.contains("robot link was silent"), "{what}: {reason}");
+        let limit = if gap == "longest_link_gap_ms" {
+            20.0
+        } else {
+            50.0
+        };
+        assert!(s[gap].as_f64().unwrap() > limit, "{what}: {s:#}");
+        // Came to rest along the path: the commands stayed near the offset path while
+        // stopping.
+        assert!(
+            s["stop"]["max_path_distance_m"].as_f64().unwrap() < 5e-3,
+            "{what}: {s:#}"
+        );
+        drop(sim);
+    }
+    std::fs::remove_dir_all(&tmp).unwrap();
 }
 
 #[test]

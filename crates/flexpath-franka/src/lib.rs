@@ -266,7 +266,10 @@ impl Arm {
         let motion = self
             .robot
             .start_joint_position_control(MoveControllerMode::JointImpedance)?;
-        let mut io = FciIo { motion };
+        let mut io = FciIo {
+            motion,
+            last_read: None,
+        };
         Ok(control::run(
             exec,
             limits,
@@ -294,6 +297,8 @@ pub fn scaled_limits(limits: &JointLimits, f: f64) -> JointLimits {
 /// An FCI joint-position motion as a [`RobotIo`].
 struct FciIo<'a> {
     motion: franka::ActiveMotionGenerator<'a, JointPositions>,
+    /// When the previous state arrived (the wall-clock gap of [`RobotState::since_last_s`]).
+    last_read: Option<std::time::Instant>,
 }
 
 impl RobotIo for FciIo<'_> {
@@ -301,11 +306,17 @@ impl RobotIo for FciIo<'_> {
 
     fn read(&mut self) -> Result<RobotState, FrankaError> {
         let (state, period) = self.motion.read_once()?;
+        let now = std::time::Instant::now();
+        let since_last_s = self
+            .last_read
+            .replace(now)
+            .map_or(0.0, |t| now.duration_since(t).as_secs_f64());
         Ok(RobotState {
             q_measured: state.q,
             q_commanded: state.q_d,
             // Zero on the first read; more than one after lost packets.
             period_cycles: (period.as_secs_f64() * 1e3).round().max(1.0) as u32,
+            since_last_s,
             // The estimated external wrench at the stiffness frame K, base frame.
             wrench: Some(state.O_F_ext_hat_K),
             tissue: None,

@@ -308,6 +308,7 @@ impl RobotIo for ContactRobot<'_> {
             q_measured: self.q,
             q_commanded: self.q_cmd,
             period_cycles: 1,
+            since_last_s: 0.0,
             wrench: Some(wrench),
             tissue: Some(self.truth),
         })

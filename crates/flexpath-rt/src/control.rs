@@ -87,6 +87,10 @@ pub struct RobotState {
     pub q_commanded: Joints,
     /// 1 ms cycles since the previous state: 1 normally, more after lost packets.
     pub period_cycles: u32,
+    /// Wall time since the previous state arrived, seconds (0: not measured, as in a
+    /// simulation, whose states come when asked for). A robot whose states stall says 1 cycle
+    /// but arrives late.
+    pub since_last_s: f64,
     /// The estimated external wrench (force N, torque Nm; base frame, acting on the robot at
     /// the stiffness frame: libfranka's `O_F_ext_hat_K`), `None` when the robot gives none.
     pub wrench: Option<[f64; 6]>,
@@ -101,6 +105,7 @@ impl RobotState {
             q_measured,
             q_commanded,
             period_cycles: 1,
+            since_last_s: 0.0,
             wrench: None,
             tissue: None,
         }
@@ -214,7 +219,22 @@ pub struct RunOptions {
     /// the first command whose certified margin is negative requests a stop along the path
     /// ([`StopReason::Clearance`]).
     pub guard: Option<std::sync::Arc<flexpath_core::collision::Checker>>,
+    /// Stop along the path when the robot's own cycle count says more than this passed
+    /// between two states, seconds ([`StopReason::RobotLink`]; [`RobotState::period_cycles`]):
+    /// lost state packets. The robot's rules tolerate a few lost cycles; many in a row mean
+    /// the commands are not reaching it either.
+    pub max_link_gap_s: f64,
+    /// Stop along the path when a state arrives later than this after the previous one by
+    /// the wall clock, seconds ([`RobotState::since_last_s`]): a robot, or a simulator, that
+    /// stalls while its count goes on by one. Longer than [`RunOptions::max_link_gap_s`]: a
+    /// control PC's scheduling adds its own delays to the clock.
+    pub max_state_interval_s: f64,
 }
+
+/// The default of [`RunOptions::max_link_gap_s`], seconds: 20 cycles.
+pub const MAX_LINK_GAP_S: f64 = 0.02;
+/// The default of [`RunOptions::max_state_interval_s`], seconds.
+pub const MAX_STATE_INTERVAL_S: f64 = 0.05;
 
 impl Default for RunOptions {
     fn default() -> Self {
@@ -223,6 +243,8 @@ impl Default for RunOptions {
             max_settle_s: MAX_SETTLE_S,
             stop_at_s: None,
             guard: None,
+            max_link_gap_s: MAX_LINK_GAP_S,
+            max_state_interval_s: MAX_STATE_INTERVAL_S,
         }
     }
 }
@@ -284,6 +306,17 @@ pub enum StopReason {
         /// The smallest margin over the required distances then (negative), metres.
         margin_m: f64,
     },
+    /// The robot link went silent for longer than [`RunOptions::max_link_gap_s`] by the
+    /// robot's count (lost state packets) or [`RunOptions::max_state_interval_s`] by the clock
+    /// (a stall); the motion came to rest along the path.
+    RobotLink {
+        /// When the late state arrived, seconds.
+        at_s: f64,
+        /// The gap, seconds.
+        gap_s: f64,
+        /// Measured by the wall clock (the robot's count said less).
+        by_clock: bool,
+    },
 }
 
 impl std::fmt::Display for StopReason {
@@ -304,6 +337,20 @@ impl std::fmt::Display for StopReason {
                 f,
                 "the motion to the command at {at_s:.3} s could not be certified to keep the clearance (short by {:.1} mm, or a self-collision): came to rest along the path",
                 -margin_m * 1e3
+            ),
+            Self::RobotLink {
+                at_s,
+                gap_s,
+                by_clock,
+            } => write!(
+                f,
+                "the robot link was silent for {:.0} ms (at {at_s:.3} s; {}): came to rest along the path",
+                gap_s * 1e3,
+                if *by_clock {
+                    "a state came late, by the clock"
+                } else {
+                    "states lost, by the robot's count"
+                }
             ),
         }
     }
@@ -333,6 +380,12 @@ pub struct RunOutcome {
     pub stop_mode: StopMode,
     /// Time the motion was at rest, seconds (the last cycle).
     pub at_rest_s: f64,
+    /// The longest gap between two states by the robot's count, seconds (0.001 when nothing
+    /// was lost).
+    pub longest_gap_s: f64,
+    /// The longest time between two states by the wall clock, seconds (0 where not measured:
+    /// a simulation).
+    pub longest_state_interval_s: f64,
     /// Cycles the robot reported as lost (a state arriving more than 1 ms after the last):
     /// the loop steps through them and sends the newest command.
     pub lost_cycles: u64,
@@ -436,6 +489,11 @@ impl Cycler {
     /// The last commanded position, rad.
     pub fn last_q(&self) -> Joints {
         self.monitor.last().q
+    }
+
+    /// Time of the cycles run so far, seconds.
+    pub fn time_s(&self) -> f64 {
+        self.cycle as f64 * CYCLE_S
     }
 
     /// Cycles run so far.
@@ -650,6 +708,7 @@ impl Cycler {
         log: Vec<CycleLog>,
         stop: StopReason,
         lost_cycles: u64,
+        (longest_gap_s, longest_state_interval_s): (f64, f64),
     ) -> RunOutcome {
         RunOutcome {
             log,
@@ -663,7 +722,27 @@ impl Cycler {
             stop_mode: self.mode,
             at_rest_s: self.cycle as f64 * CYCLE_S,
             lost_cycles,
+            longest_gap_s,
+            longest_state_interval_s,
         }
+    }
+
+    /// Requests a stop along the path for `reason` (unless a stop is already under way): the
+    /// path rate decelerates to rest, the offset is held.
+    pub fn stop_along_path<P: std::ops::Deref<Target = Plan>>(
+        &mut self,
+        exec: &mut Executor<P>,
+        reason: StopReason,
+    ) {
+        if self.stopping.is_some() {
+            return;
+        }
+        self.stopping = Some(reason);
+        exec.request_stop();
+        if self.mode != StopMode::Joints {
+            self.mode = StopMode::Path;
+        }
+        self.braking_from_s = Some(self.cycle as f64 * CYCLE_S);
     }
 }
 
@@ -682,6 +761,7 @@ pub fn run<R: RobotIo>(
     let mut cycler = Cycler::new(limits, compensator, options);
     let mut log = Vec::with_capacity(cycler.log_capacity(exec));
     let mut lost_cycles = 0u64;
+    let mut longest = (0.0f64, 0.0f64);
     let mut hold = START_HOLD_CYCLES;
     let stop_reason: StopReason = 'run: loop {
         let state = match robot.read() {
@@ -703,6 +783,20 @@ pub fn run<R: RobotIo>(
         }
         let mut done = false;
         lost_cycles += u64::from(state.period_cycles.max(1) - 1);
+        let gap_s = f64::from(state.period_cycles.max(1)) * CYCLE_S;
+        longest.0 = longest.0.max(gap_s);
+        longest.1 = longest.1.max(state.since_last_s);
+        if gap_s > options.max_link_gap_s || state.since_last_s > options.max_state_interval_s {
+            let by_clock = gap_s <= options.max_link_gap_s;
+            cycler.stop_along_path(
+                exec,
+                StopReason::RobotLink {
+                    at_s: cycler.time_s(),
+                    gap_s: if by_clock { state.since_last_s } else { gap_s },
+                    by_clock,
+                },
+            );
+        }
         let mut last_q = cycler.last_q();
         for _ in 0..state.period_cycles.max(1) {
             let out = cycler.cycle(exec, compensator, offsets, stop, &state);
@@ -722,5 +816,5 @@ pub fn run<R: RobotIo>(
             break 'run cycler.finish_reason();
         }
     };
-    cycler.outcome(exec, log, stop_reason, lost_cycles)
+    cycler.outcome(exec, log, stop_reason, lost_cycles, longest)
 }

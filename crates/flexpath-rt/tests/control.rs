@@ -675,3 +675,82 @@ fn forged_replayed_and_random_datagrams_change_nothing_in_a_run() {
         "the offsets moved"
     );
 }
+
+/// A robot that follows the commands, losing states as told: `lost(cycle)` gives the cycles
+/// a state reports (1: none lost) and the wall-clock gap before it.
+struct Lossy<F: FnMut(u64) -> (u32, f64)> {
+    inner: FollowingRobot,
+    reads: u64,
+    lost: F,
+}
+
+impl<F: FnMut(u64) -> (u32, f64)> RobotIo for Lossy<F> {
+    type Error = std::convert::Infallible;
+    fn read(&mut self) -> Result<RobotState, Self::Error> {
+        let mut s = self.inner.read()?;
+        self.reads += 1;
+        (s.period_cycles, s.since_last_s) = (self.lost)(self.reads);
+        Ok(s)
+    }
+    fn write(&mut self, q: &Joints, finished: bool) -> Result<(), Self::Error> {
+        self.inner.write(q, finished)
+    }
+}
+
+#[test]
+fn a_silent_robot_link_stops_along_the_path_and_scattered_losses_do_not() {
+    let p = circle_plan();
+    let q0 = p.nodes[p.start as usize].q;
+    let never = AtomicBool::new(false);
+    let sine = |point: u32, _c: u64| Offset::Metres(0.005 * (f64::from(point) * 0.015).sin());
+    // 1 % of the states arrive after a lost one (two cycles), scattered: the run finishes.
+    let mut robot = Lossy {
+        inner: FollowingRobot::new(q0),
+        reads: 0,
+        lost: |r: u64| match r % 100 {
+            37 => (2, 0.002),
+            71 => (1, 0.04),
+            _ => (1, 0.001),
+        },
+    };
+    let out = run_on(&mut robot, "paper", &mut { sine }, &never);
+    assert_eq!(out.stop, StopReason::Finished);
+    assert_eq!(out.violation_cycles, 0);
+    assert!(out.lost_cycles > 50, "{}", out.lost_cycles);
+    assert!(
+        (out.longest_gap_s - 0.002).abs() < 1e-12,
+        "{}",
+        out.longest_gap_s
+    );
+    // 30 states lost in a row (the robot's count says 31 cycles), or a state 100 ms late by the
+    // clock while the count says one cycle (a stalled simulator; 40 ms late is tolerated, the
+    // clock's limit being 50 ms): a stop along the path,
+    // within the limits, reported with the gap.
+    for (what, gap) in [("30 lost", (31u32, 0.031)), ("100 ms stall", (1u32, 0.1))] {
+        let mut robot = Lossy {
+            inner: FollowingRobot::new(q0),
+            reads: 0,
+            lost: |r: u64| if r == 3000 { gap } else { (1, 0.001) },
+        };
+        let out = run_on(&mut robot, "paper", &mut { sine }, &never);
+        let StopReason::RobotLink {
+            at_s,
+            gap_s,
+            by_clock,
+        } = out.stop
+        else {
+            panic!("{what}: {}", out.stop);
+        };
+        assert_eq!(by_clock, gap.0 == 1, "{what}");
+        let want = (f64::from(gap.0) * 1e-3).max(gap.1);
+        assert!((gap_s - want).abs() < 1e-9, "{what}: {gap_s}");
+        assert!((at_s - 3.0).abs() < 0.01, "{what}: {at_s}");
+        assert_eq!(out.stop_mode, StopMode::Path, "{what}");
+        assert_clean_stop(&out);
+        assert!(
+            out.stop.to_string().contains("robot link was silent"),
+            "{}",
+            out.stop
+        );
+    }
+}

@@ -158,6 +158,7 @@ impl RobotIo for CountingRobot {
             q_measured: self.q,
             q_commanded: self.q,
             period_cycles: if self.cycles % 97 == 0 { 2 } else { 1 },
+            since_last_s: 0.0,
             wrench: None,
             tissue: None,
         };
