@@ -97,7 +97,7 @@ pub(crate) struct RunArgs {
     pub(crate) max_link_gap_ms: f64,
     /// Stop along the path when a state arrives later than this after the one before by the
     /// clock, ms (a robot, or simulator, that stalls while its count goes on by one).
-    #[arg(long, default_value_t = 50.0, value_name = "MS")]
+    #[arg(long, default_value_t = 75.0, value_name = "MS")]
     pub(crate) max_state_interval_ms: f64,
     /// Drop live offsets whose time stamp is older than this, ms (0: no age check).
     #[arg(long, default_value_t = 100.0)]

@@ -4,6 +4,7 @@ mod args;
 mod batch;
 mod demo;
 mod keys;
+mod live_log;
 mod mcap_export;
 mod patient;
 mod planning;

@@ -268,11 +268,15 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         crate::simulate::compensator_for(&a.exec, &model, arm.state()?.q_d, RUN_LIMIT_USE)?;
     let timing = crate::simulate::timing_for(&a.exec)?;
     let mut exec = Executor::with_options(&plan, interpolation, &timing)?;
+    // The log on disk as the run goes (run.live.csv), for a process that does not live to
+    // write run.csv.
+    let (tap, live) = crate::live_log::LiveLog::start(&a.out)?;
     let options = RunOptions {
         offset_timeout_s: a.offset_timeout_ms * 1e-3,
         guard: checker.clone(),
         max_link_gap_s: a.max_link_gap_ms * 1e-3,
         max_state_interval_s: a.max_state_interval_ms * 1e-3,
+        tap: Some(tap.clone()),
         ..RunOptions::default()
     };
     eprintln!(
@@ -342,6 +346,8 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     };
 
     // The log is written whatever happened.
+    let live_path = live.path().to_path_buf();
+    let live_rows = live.finish()?;
     let stop_reason = outcome.stop.clone();
     let stop_from_s = outcome.braking_from_s.unwrap_or(f64::INFINITY);
     let lost_cycles = outcome.lost_cycles;
@@ -367,6 +373,17 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     write_csv(&a.out.join("run.csv"), &result, &errors)?;
+    // The full log is on disk: the live one has done its work.
+    if tap.dropped() == 0 && live_rows == result.log.len() as u64 {
+        let _ = std::fs::remove_file(&live_path);
+    } else {
+        eprintln!(
+            "flexpath run: the live log {} kept {live_rows} of {} rows ({} dropped: its writer fell behind); run.csv has them all",
+            live_path.display(),
+            result.log.len(),
+            tap.dropped()
+        );
+    }
     let scene = crate::planning::scene_spec_for_run(&plan, &a.scene)?;
     let mut run_summary = summarize(&model, &plan, &result, &errors, comp.name(), &label);
     run_summary.plan = Some(flexpath_report::run::PlanFile::of(&a.plan)?);

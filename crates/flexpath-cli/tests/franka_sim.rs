@@ -733,6 +733,8 @@ fn flexpath_run_rides_through_or_stops_on_faults_of_the_robot_link() {
             .lines()
             .count();
         assert_eq!(rows as u64, s["cycles"].as_u64().unwrap() + 1, "{what}");
+        // The log kept as the run went is removed once the full one is written.
+        assert!(!run_dir.join("run.live.csv").exists(), "{what}");
         let Some(gap) = stops_on else {
             assert!(status.success(), "{what}: {status}: {s:#}");
             assert_eq!(s["finished"], true, "{what}: {s:#}");
@@ -750,7 +752,7 @@ fn flexpath_run_rides_through_or_stops_on_faults_of_the_robot_link() {
         let limit = if gap == "longest_link_gap_ms" {
             20.0
         } else {
-            50.0
+            75.0
         };
         assert!(s[gap].as_f64().unwrap() > limit, "{what}: {s:#}");
         // Came to rest along the path: the commands stayed near the offset path while
@@ -761,6 +763,38 @@ fn flexpath_run_rides_through_or_stops_on_faults_of_the_robot_link() {
         );
         drop(sim);
     }
+
+    // A run killed (SIGKILL) 3 s into the path leaves its log up to its last cycles in
+    // run.live.csv, every row whole.
+    let sim = start_sim(&dir);
+    let run_dir = tmp.join("killed");
+    let (mut run, started) = spawn_run(&plan, &["--offsets", "sine"], &run_dir);
+    started
+        .recv_timeout(Duration::from_secs(90))
+        .expect("the run did not start");
+    std::thread::sleep(Duration::from_secs(3));
+    run.kill().unwrap();
+    let _ = run.wait();
+    let live = std::fs::read_to_string(run_dir.join("run.live.csv")).unwrap();
+    let mut lines = live.lines();
+    let columns = lines.next().unwrap().split(',').count();
+    let mut last_t = 0.0f64;
+    let mut rows = 0;
+    for line in lines {
+        let values: Vec<f64> = line.split(',').map(|v| v.parse().unwrap()).collect();
+        assert_eq!(values.len(), columns, "{line}");
+        assert!(values[0] > last_t, "{line}");
+        last_t = values[0];
+        rows += 1;
+    }
+    eprintln!("killed run: run.live.csv has {rows} rows, up to {last_t} s");
+    // (3 s of wall time; the simulator runs below real time, so fewer cycles: 1.9 s here.)
+    assert!(
+        rows >= 1000 && last_t >= 1.0,
+        "{rows} rows up to {last_t} s"
+    );
+    assert!(!run_dir.join("run.csv").exists());
+    drop(sim);
     std::fs::remove_dir_all(&tmp).unwrap();
 }
 

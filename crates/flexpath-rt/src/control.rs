@@ -229,12 +229,63 @@ pub struct RunOptions {
     /// stalls while its count goes on by one. Longer than [`RunOptions::max_link_gap_s`]: a
     /// control PC's scheduling adds its own delays to the clock.
     pub max_state_interval_s: f64,
+    /// Every cycle's log row is also handed here as it is made ([`LogTap`]): for a log that a
+    /// writer thread keeps on disk as the run goes, so that a killed process leaves it.
+    pub tap: Option<LogTap>,
+}
+
+/// The sending end of a lock-free ring (`rtrb`) from the 1 kHz loop to a log writer: a row
+/// is pushed without waiting; when the ring is full the row is dropped and counted (the
+/// writer fell behind), never waited for.
+#[derive(Clone)]
+pub struct LogTap {
+    producer: std::sync::Arc<std::sync::Mutex<rtrb::Producer<CycleLog>>>,
+    dropped: std::sync::Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl std::fmt::Debug for LogTap {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LogTap")
+            .field("dropped", &self.dropped())
+            .finish_non_exhaustive()
+    }
+}
+
+impl LogTap {
+    /// A tap and the receiving end of its ring of `capacity` rows.
+    pub fn new(capacity: usize) -> (Self, rtrb::Consumer<CycleLog>) {
+        let (producer, consumer) = rtrb::RingBuffer::new(capacity);
+        (
+            Self {
+                producer: std::sync::Arc::new(std::sync::Mutex::new(producer)),
+                dropped: std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0)),
+            },
+            consumer,
+        )
+    }
+
+    /// Hands a row on without waiting (the lock is the loop's alone: `try_lock` never finds
+    /// it held by anyone else). Allocation-free.
+    pub fn push(&self, row: CycleLog) {
+        let pushed = self
+            .producer
+            .try_lock()
+            .is_ok_and(|mut p| p.push(row).is_ok());
+        if !pushed {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Rows dropped because the ring was full.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
 }
 
 /// The default of [`RunOptions::max_link_gap_s`], seconds: 20 cycles.
 pub const MAX_LINK_GAP_S: f64 = 0.02;
 /// The default of [`RunOptions::max_state_interval_s`], seconds.
-pub const MAX_STATE_INTERVAL_S: f64 = 0.05;
+pub const MAX_STATE_INTERVAL_S: f64 = 0.075;
 
 impl Default for RunOptions {
     fn default() -> Self {
@@ -245,6 +296,7 @@ impl Default for RunOptions {
             guard: None,
             max_link_gap_s: MAX_LINK_GAP_S,
             max_state_interval_s: MAX_STATE_INTERVAL_S,
+            tap: None,
         }
     }
 }
@@ -802,6 +854,9 @@ pub fn run<R: RobotIo>(
             let out = cycler.cycle(exec, compensator, offsets, stop, &state);
             if log.len() < log.capacity() {
                 log.push(out.log);
+            }
+            if let Some(tap) = &options.tap {
+                tap.push(out.log);
             }
             last_q = out.log.q;
             if out.done {

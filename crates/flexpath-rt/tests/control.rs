@@ -724,7 +724,7 @@ fn a_silent_robot_link_stops_along_the_path_and_scattered_losses_do_not() {
     );
     // 30 states lost in a row (the robot's count says 31 cycles), or a state 100 ms late by the
     // clock while the count says one cycle (a stalled simulator; 40 ms late is tolerated, the
-    // clock's limit being 50 ms): a stop along the path,
+    // clock's limit being 75 ms): a stop along the path,
     // within the limits, reported with the gap.
     for (what, gap) in [("30 lost", (31u32, 0.031)), ("100 ms stall", (1u32, 0.1))] {
         let mut robot = Lossy {
