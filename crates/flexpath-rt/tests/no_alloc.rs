@@ -223,8 +223,12 @@ fn the_control_loop_with_live_udp_offsets_does_not_allocate() {
         flexpath_core::collision::CollisionOptions::default(),
     )
     .unwrap();
+    // And with a log tap (run.live.csv's ring), read by nobody here: rows that do not fit are
+    // dropped and counted, without allocating or waiting.
+    let (tap, _rows) = flexpath_rt::control::LogTap::new(1024);
     let options = RunOptions {
         guard: Some(std::sync::Arc::new(guard)),
+        tap: Some(tap.clone()),
         ..RunOptions::default()
     };
     let out = control::run(
@@ -239,6 +243,7 @@ fn the_control_loop_with_live_udp_offsets_does_not_allocate() {
     sender.join().unwrap();
     assert!(robot.cycles > 500, "{}", robot.cycles);
     assert_eq!(robot.allocated_in_loop, 0, "the control loop allocated");
+    assert!(tap.dropped() > 0, "the ring should have filled");
     assert!(
         matches!(out.stop, StopReason::OffsetsLost { .. }),
         "{}",
