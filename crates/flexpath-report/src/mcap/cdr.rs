@@ -183,7 +183,8 @@ mod tests {
         c.start().bool(true).f64(1.0);
         // 1 byte, 7 of padding, 8 of float64, after the 4 of the header.
         assert_eq!(c.bytes().len(), 4 + 16);
+        // bool at 0, 3 of padding, float32 at 4..8, bool at 8, 3 of padding, int32 at 12..16.
         c.start().bool(true).f32(1.0).bool(false).i32(2);
-        assert_eq!(c.bytes().len(), 4 + 12);
+        assert_eq!(c.bytes().len(), 4 + 16);
     }
 }
