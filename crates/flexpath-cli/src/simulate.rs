@@ -124,23 +124,29 @@ pub(crate) fn run_simulate(
         guard: checker.clone(),
         ..flexpath_rt::control::RunOptions::default()
     };
+    // One run of the offsets sequence with a fresh compensator at rest at the start: each of
+    // the soak's repetitions, and the run written below.
+    let sequence_run = || -> Result<sim::RunResult> {
+        let (mut comp, interpolation) = compensator_for(&a.exec, model, q0, 1.0)?;
+        let run = sim::simulate_opts(
+            &plan,
+            model.limits(),
+            comp.as_mut(),
+            &mut sim::sequence(&seq),
+            interpolation,
+            &timing_for(&a.exec)?,
+            &options,
+        )?;
+        Ok(run)
+    };
     // The soak's repetitions before the last (which is the run written below).
     if let Some(soak) = &mut soak {
         for _ in 1..a.repeat {
-            let (mut comp, interpolation) = compensator_for(&a.exec, model, q0, 1.0)?;
-            let run = sim::simulate_opts(
-                &plan,
-                model.limits(),
-                comp.as_mut(),
-                &mut sim::sequence(&seq),
-                interpolation,
-                &timing_for(&a.exec)?,
-                &options,
-            )?;
-            soak.add(&run);
+            soak.add(&sequence_run()?);
         }
     }
-    let (mut comp, interpolation) = compensator_for(&a.exec, model, q0, 1.0)?;
+    // The compensator's name for the summary (the runs build their own).
+    let (comp, _) = compensator_for(&a.exec, model, q0, 1.0)?;
     let (run, label, force, baseline) = if contact {
         let t = flexpath_report::run::simulate_on_tissue(
             &plan,
@@ -154,16 +160,7 @@ pub(crate) fn run_simulate(
         )?;
         (t.run, t.label, Some(t.force), t.baseline)
     } else {
-        let run = sim::simulate_opts(
-            &plan,
-            model.limits(),
-            comp.as_mut(),
-            &mut sim::sequence(&seq),
-            interpolation,
-            &timing_for(&a.exec)?,
-            &options,
-        )?;
-        (run, label, None, None)
+        (sequence_run()?, label, None, None)
     };
     let soak = soak.map(|mut s| {
         s.add(&run);
