@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Motion quality on plan H (the paper circle, dt 10 ms, 720 q7 samples, +-20 mm, o = 10; with the
 # default min-motion policy, and as HS with --policy smooth-q7), both compensators, the simulate
-# defaults (manifold interpolation, path-rate ramps): the tables of BENCHMARKS.md "Motion
+# defaults (manifold interpolation, path-rate ramps) but at the robot's full acceleration and
+# jerk limits (--limit-use 1, as in the paper; the default is 0.9): the tables of BENCHMARKS.md "Motion
 # quality at 1 kHz". Each run's figures come from flexpath's summary.json
 # and, independently, from scripts/motion_check.py (its own FK, the analytic circle, backward
 # differences of the CSV's commanded positions).
@@ -18,7 +19,7 @@ $bin plan --q7-samples 720 --policy smooth-q7 --out "$out/HS.fxp" > /dev/null
 run() { # plan, name, then simulate flags
   local plan=$1 name=$2
   shift 2
-  $bin simulate "$out/$plan.fxp" --out "$out/$name" --no-plots "$@" > /dev/null
+  $bin simulate "$out/$plan.fxp" --out "$out/$name" --no-plots --limit-use 1 "$@" > /dev/null
 }
 
 # The offsets of a case: zero, or breathing (+-10 mm at 0.25 Hz, in metres).

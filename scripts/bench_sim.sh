@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Tracking-error table of BENCHMARKS.md: plan H (and H with 0.5 mm offset steps), simulate each
 # offset kind with both compensators and both interpolations, print the distance from the path,
-# the errors and the acceleration p99.
+# the errors and the acceleration p99; at the robot's full acceleration and jerk limits
+# (--limit-use 1, as in the paper; the default is 0.9).
 # Usage: scripts/bench_sim.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -26,7 +27,7 @@ for cfg in "720 10" "720 40"; do
     for ci in "paper manifold" "ruckig manifold" "paper joint" "ruckig joint"; do
       set -- $ci
       # shellcheck disable=SC2086
-      $bin simulate "$out/p.fxp" $r --compensator "$1" --interpolation "$2" --out "$out/s" --no-plots > /dev/null || true
+      $bin simulate "$out/p.fxp" $r --compensator "$1" --interpolation "$2" --limit-use 1 --out "$out/s" --no-plots > /dev/null || true
       python3 - "$m" "$o" "$d" "$2" "$out/s/summary.json" <<'PY'
 import json, sys
 m, o, d, interp, f = sys.argv[1:6]

@@ -176,7 +176,7 @@ def simulate(
     compensator: str = "paper",
     interpolation: str = "manifold",
     q7_filter: float = 0.15,
-    limit_use: float = 1.0,
+    limit_use: float = 0.9,
     ramp_limit_use: float = 0.04,
     ramp_max_s: float = 0.95,
     stop_at: Optional[float] = None,
@@ -212,6 +212,8 @@ def simulate(
             ``summary["force"]["baseline"]``; ``"preload"``: that baseline alone.
         compensator: ``"paper"`` (Algorithm 2) or ``"ruckig"``.
         interpolation: ``"manifold"`` or ``"joint"``.
+        limit_use: fraction (0, 1] of the acceleration and jerk limits the compensator, its
+            fallback and the brake may use (``--limit-use``; 0.9, as ``flexpath run``).
         stop_at: request a stop along the path at this time, seconds.
 
     Raises:

@@ -142,7 +142,7 @@ class Plan:
         compensator: str = "paper",
         interpolation: str = "manifold",
         q7_filter: float = 0.15,
-        limit_use: float = 1.0,
+        limit_use: float = 0.9,
         ramp_limit_use: float = 0.04,
         ramp_max_s: float = 0.95,
         guard: bool = True,

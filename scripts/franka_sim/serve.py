@@ -14,7 +14,10 @@ Faults on the robot link (issue 26), injected into the simulator's own UDP socke
 (--fault-seed): --state-loss P drops each state datagram with probability P,
 --state-jitter-ms J delays each by a uniform 0..J ms (which also reorders them),
 --state-duplicate P sends a state twice, --command-loss P drops each command datagram the
-client sends, --burst-loss-at S --burst-loss N drops N states in a row S seconds after the K-th
+client sends, --command-jitter-ms J delays each command by a uniform 0..J ms (so they arrive
+late and out of order; the delayed datagram is sent back into the simulator's socket from a
+helper socket on a timer thread, so the simulator's poll wakes for it),
+--command-duplicate P delivers a command twice, --burst-loss-at S --burst-loss N drops N states in a row S seconds after the K-th
 Move command of the session (--fault-move K, default 2: a `flexpath run` moves to the plan's
 start first, then runs the plan), and --stall-at S --stall-ms N stops sending states for N ms
 there (the simulator's state thread sleeps; its physics goes on). What was injected is printed on stderr as
@@ -24,6 +27,7 @@ there (the simulator's state thread sleeps; its physics goes on). What was injec
 import argparse
 import heapq
 import random
+import threading
 import time
 
 import logging
@@ -52,10 +56,13 @@ class Faults:
         self.jitter_s = args.state_jitter_ms * 1e-3
         self.duplicate = args.state_duplicate
         self.command_loss = args.command_loss
+        self.command_jitter_s = args.command_jitter_ms * 1e-3
+        self.command_duplicate = args.command_duplicate
         self.burst = (args.burst_loss_at, args.burst_loss) if args.burst_loss else None
         self.stall = (args.stall_at, args.stall_ms * 1e-3) if args.stall_ms else None
         self.counts = {"states": 0, "dropped": 0, "delayed": 0, "duplicated": 0,
-                       "commands": 0, "commands dropped": 0, "burst dropped": 0, "stalls": 0}
+                       "commands": 0, "commands dropped": 0, "commands delayed": 0,
+                       "commands duplicated": 0, "burst dropped": 0, "stalls": 0}
         self.fault_move = args.fault_move
         self.moves = []
         self.last_report = time.monotonic()
@@ -68,7 +75,7 @@ class Faults:
 
     def any(self):
         return any([self.state_loss, self.jitter_s, self.duplicate, self.command_loss,
-                    self.burst, self.stall])
+                    self.command_jitter_s, self.command_duplicate, self.burst, self.stall])
 
     def report(self, force=False):
         now = time.monotonic()
@@ -91,6 +98,18 @@ class FaultySocket:
         self._n = 0
         self._burst_from = None
         self._stalled = False
+        # Delayed and duplicated commands: a timer thread sends them back into this socket
+        # from a helper socket; recvfrom hands them on as the client's.
+        self._client = None
+        self._helper = None
+        if faults.command_jitter_s or faults.command_duplicate:
+            self._helper = _socket.socket(_socket.AF_INET, _socket.SOCK_DGRAM)
+            self._helper.bind(("127.0.0.1", 0))
+            self._helper_addr = self._helper.getsockname()
+            self._resend = []
+            self._resend_n = 0
+            self._resend_cv = threading.Condition()
+            threading.Thread(target=self._resender, daemon=True).start()
 
     def __getattr__(self, name):
         return getattr(self._sock, name)
@@ -139,15 +158,51 @@ class FaultySocket:
         self._deliver(now)
         return len(data)
 
+    def _resender(self):
+        with self._resend_cv:
+            while True:
+                if not self._resend:
+                    self._resend_cv.wait()
+                    continue
+                due, _, data = self._resend[0]
+                wait = due - time.monotonic()
+                if wait > 0:
+                    self._resend_cv.wait(wait)
+                    continue
+                heapq.heappop(self._resend)
+                try:
+                    self._helper.sendto(data, self._sock.getsockname())
+                except OSError:
+                    return
+
+    def _send_later(self, data, delay_s):
+        with self._resend_cv:
+            self._resend_n += 1
+            heapq.heappush(self._resend, (time.monotonic() + delay_s, self._resend_n, data))
+            self._resend_cv.notify()
+
     def recvfrom(self, n):
-        data, addr = self._sock.recvfrom(n)
         f = self._faults
-        f.counts["commands"] += 1
-        if f.command_loss and f.rng.random() < f.command_loss:
-            f.counts["commands dropped"] += 1
-            # Too short: the simulator skips it as a malformed datagram.
-            return b"", addr
-        return data, addr
+        while True:
+            data, addr = self._sock.recvfrom(n)
+            if self._helper is not None and addr == self._helper_addr:
+                # A delayed or duplicated command coming back: the client's, as it was sent.
+                return data, self._client
+            self._client = addr
+            f.counts["commands"] += 1
+            if f.command_loss and f.rng.random() < f.command_loss:
+                f.counts["commands dropped"] += 1
+                # Too short: the simulator skips it as a malformed datagram.
+                return b"", addr
+            if f.command_duplicate and f.rng.random() < f.command_duplicate:
+                f.counts["commands duplicated"] += 1
+                self._send_later(data, f.rng.uniform(0.0, max(f.command_jitter_s, 1e-3)))
+            if not f.command_jitter_s:
+                return data, addr
+            # Delayed: it comes back from the helper socket when due (within the jitter, so
+            # this wait ends); meanwhile the next datagram is read.
+            f.counts["commands delayed"] += 1
+            self._send_later(data, f.rng.uniform(0.0, f.command_jitter_s))
 
 
 def _socket_on_loopback(*args, **kwargs):
@@ -181,6 +236,8 @@ def main() -> None:
     ap.add_argument("--state-jitter-ms", type=float, default=0.0)
     ap.add_argument("--state-duplicate", type=float, default=0.0)
     ap.add_argument("--command-loss", type=float, default=0.0)
+    ap.add_argument("--command-jitter-ms", type=float, default=0.0)
+    ap.add_argument("--command-duplicate", type=float, default=0.0)
     ap.add_argument("--burst-loss-at", type=float, default=0.0)
     ap.add_argument("--burst-loss", type=int, default=0)
     ap.add_argument("--stall-at", type=float, default=0.0)

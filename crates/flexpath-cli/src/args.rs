@@ -288,6 +288,7 @@ pub(crate) enum InterpolationArg {
 
 /// The default time constant of each q7 filter stage, seconds of path time.
 pub(crate) const Q7_FILTER_S: f64 = flexpath_rt::setup::Q7_FILTER_S;
+pub(crate) const DEFAULT_LIMIT_USE: f64 = flexpath_rt::setup::DEFAULT_LIMIT_USE;
 
 /// Force following (`--offsets force`, `simulate` and `run`).
 #[derive(Debug, Args)]
@@ -412,11 +413,12 @@ pub(crate) struct ExecArgs {
     /// Longest start or end ramp of the path rate, seconds (the fraction above grows if needed).
     #[arg(long, default_value_t = 0.95)]
     pub(crate) ramp_max_s: f64,
-    /// Fraction (0, 1] of the robot's acceleration and jerk limits the compensator may use
-    /// (default: 1 for `simulate`; 0.9 for `run`, which leaves room for timing jitter on a real
-    /// robot). Velocity limits are the plan's.
-    #[arg(long)]
-    pub(crate) limit_use: Option<f64>,
+    /// Fraction (0, 1] of the robot's acceleration and jerk limits that the compensator, its
+    /// fallback and the brake may use: one margin for every stage that shapes the motion, the
+    /// same default for `run` and `simulate` (the rest leaves room for timing jitter on a real
+    /// robot). Velocity limits are the plan's; the command monitor checks the full limits.
+    #[arg(long, default_value_t = DEFAULT_LIMIT_USE)]
+    pub(crate) limit_use: f64,
 }
 
 #[derive(Debug, Args)]

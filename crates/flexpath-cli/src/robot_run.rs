@@ -21,10 +21,6 @@ use serde::Serialize;
 
 use crate::args::{RunArgs, SendOffsetsArgs};
 
-/// The fraction of the acceleration and jerk limits `run` lets the compensator use by default:
-/// a margin for timing jitter between the control PC and the robot.
-const RUN_LIMIT_USE: f64 = 0.9;
-
 /// `summary.json` of a run on the robot: the simulation's summary plus what only a robot has.
 #[derive(Debug, Serialize)]
 struct RobotRunSummary {
@@ -265,7 +261,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     }
 
     let (mut comp, interpolation) =
-        crate::simulate::compensator_for(&a.exec, &model, arm.state()?.q_d, RUN_LIMIT_USE)?;
+        crate::simulate::compensator_for(&a.exec, &model, arm.state()?.q_d)?;
     let timing = crate::simulate::timing_for(&a.exec)?;
     let mut exec = Executor::with_options(&plan, interpolation, &timing)?;
     // The log on disk as the run goes (run.live.csv), for a process that does not live to

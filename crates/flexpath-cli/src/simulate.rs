@@ -51,7 +51,7 @@ pub(crate) fn offsets_for(a: &OffsetArgs, plan: &Plan) -> Result<(Vec<Offset>, S
 }
 
 /// The execution options the flags ask for.
-pub(crate) fn exec_options(a: &ExecArgs, default_limit_use: f64) -> ExecOptions {
+pub(crate) fn exec_options(a: &ExecArgs) -> ExecOptions {
     ExecOptions {
         compensator: match a.compensator {
             CompensatorArg::Paper => CompensatorKind::Paper,
@@ -59,7 +59,7 @@ pub(crate) fn exec_options(a: &ExecArgs, default_limit_use: f64) -> ExecOptions 
         },
         manifold: matches!(a.interpolation, InterpolationArg::Manifold),
         q7_filter_s: a.q7_filter,
-        limit_use: a.limit_use.unwrap_or(default_limit_use),
+        limit_use: a.limit_use,
         ramp_limit_use: a.ramp_limit_use,
         ramp_max_s: a.ramp_max_s,
     }
@@ -67,20 +67,16 @@ pub(crate) fn exec_options(a: &ExecArgs, default_limit_use: f64) -> ExecOptions 
 
 /// The path rate's ramps the flags ask for.
 pub(crate) fn timing_for(a: &ExecArgs) -> Result<flexpath_rt::executor::TimingOptions> {
-    Ok(exec_options(a, 1.0).timing()?)
+    Ok(exec_options(a).timing()?)
 }
 
 /// The compensator and interpolation the flags ask for, at rest at `q0`.
-///
-/// `default_limit_use`: the fraction of the acceleration and jerk limits the compensator may
-/// use unless `--limit-use` says otherwise.
 pub(crate) fn compensator_for(
     a: &ExecArgs,
     model: &RobotModel,
     q0: flexpath_core::Joints,
-    default_limit_use: f64,
 ) -> Result<(Box<dyn Compensator>, Interpolation)> {
-    Ok(exec_options(a, default_limit_use).compensator(model.limits(), q0)?)
+    Ok(exec_options(a).compensator(model.limits(), q0)?)
 }
 
 /// Runs `simulate`; the robot is the plan's own unless `model` is given. With `--repeat N`
@@ -127,7 +123,7 @@ pub(crate) fn run_simulate(
     // One run of the offsets sequence with a fresh compensator at rest at the start: each of
     // the soak's repetitions, and the run written below.
     let sequence_run = || -> Result<sim::RunResult> {
-        let (mut comp, interpolation) = compensator_for(&a.exec, model, q0, 1.0)?;
+        let (mut comp, interpolation) = compensator_for(&a.exec, model, q0)?;
         let run = sim::simulate_opts(
             &plan,
             model.limits(),
@@ -146,12 +142,12 @@ pub(crate) fn run_simulate(
         }
     }
     // The compensator's name for the summary (the runs build their own).
-    let (comp, _) = compensator_for(&a.exec, model, q0, 1.0)?;
+    let (comp, _) = compensator_for(&a.exec, model, q0)?;
     let (run, label, force, baseline) = if contact {
         let t = flexpath_report::run::simulate_on_tissue(
             &plan,
             model,
-            &exec_options(&a.exec, 1.0),
+            &exec_options(&a.exec),
             &contact_sim(a, &plan)?,
             &a.force.config(),
             a.offsets.offsets == "preload",

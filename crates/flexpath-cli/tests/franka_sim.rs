@@ -662,7 +662,8 @@ fn flexpath_run_holds_a_contact_force_on_franka_sim_tissue() {
 
 /// Faults on the robot link, injected by the simulator's launcher into its own UDP socket
 /// (`scripts/franka_sim/serve.py --state-loss ...`): scattered losses, jitter, duplicates and
-/// reordering of the states and lost commands are ridden through; a 100 ms stall of the state
+/// reordering of the states, and lost, late, reordered and duplicated commands are ridden
+/// through; a 100 ms stall of the state
 /// stream and 30 states lost in a row stop the run along the path, within the limits, and
 /// the log says so.
 #[test]
@@ -695,7 +696,8 @@ fn flexpath_run_rides_through_or_stops_on_faults_of_the_robot_link() {
     // robot's count (states lost) or by the clock (a stall; franka-sim's count goes on by one).
     let cases: [(&str, &[&str], Option<&str>); 3] = [
         (
-            "1 % state loss, 5 ms jitter, 1 % duplicates, 1 % command loss",
+            "1 % state loss, 5 ms jitter, 1 % duplicates; 1 % command loss, commands delayed \
+             0..3 ms (reordered), 1 % duplicated",
             &[
                 "--state-loss",
                 "0.01",
@@ -704,6 +706,10 @@ fn flexpath_run_rides_through_or_stops_on_faults_of_the_robot_link() {
                 "--state-duplicate",
                 "0.01",
                 "--command-loss",
+                "0.01",
+                "--command-jitter-ms",
+                "3",
+                "--command-duplicate",
                 "0.01",
             ],
             None,

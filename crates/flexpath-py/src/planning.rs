@@ -566,7 +566,7 @@ impl Plan {
     /// `simulate`.
     #[pyo3(signature = (
         compensator="paper", interpolation="manifold", q7_filter=flexpath_rt::setup::Q7_FILTER_S,
-        limit_use=1.0, ramp_limit_use=0.04, ramp_max_s=0.95, guard=true, force=None
+        limit_use=0.9, ramp_limit_use=0.04, ramp_max_s=0.95, guard=true, force=None
     ))]
     #[allow(clippy::too_many_arguments)]
     fn executor(

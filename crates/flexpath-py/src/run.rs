@@ -250,7 +250,7 @@ fn contact_sim(
 #[pyo3(signature = (
     plan, offsets=None, *, amplitude=0.01, period=4.0, step=None, step_mm=0.5, seed=1,
     compensator="paper", interpolation="manifold", q7_filter=flexpath_rt::setup::Q7_FILTER_S,
-    limit_use=1.0, ramp_limit_use=0.04, ramp_max_s=0.95, stop_at=None, tissue=None, force=None
+    limit_use=0.9, ramp_limit_use=0.04, ramp_max_s=0.95, stop_at=None, tissue=None, force=None
 ))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn simulate(

@@ -61,6 +61,11 @@ pub trait Compensator {
     /// A short name for logs (`"paper"`, `"ruckig"`).
     fn name(&self) -> &'static str;
 
+    /// The limits it works within: the robot's, with the acceleration and jerk limits scaled
+    /// by the run's `--limit-use` ([`crate::setup::working_limits`]). The fallback compensator
+    /// and the brake of a [`crate::control::Cycler`] use the same ones.
+    fn limits(&self) -> &JointLimits;
+
     /// Puts the compensator at rest at `q` (where a robot's motion actually starts: its last
     /// commanded position). Allocation-free.
     fn reset_at_rest(&mut self, q: Joints);
@@ -234,6 +239,10 @@ impl Compensator for PaperCompensator {
 
     fn name(&self) -> &'static str {
         "paper"
+    }
+
+    fn limits(&self) -> &JointLimits {
+        &self.limits
     }
 
     fn reset_at_rest(&mut self, q: Joints) {
@@ -489,6 +498,10 @@ impl Compensator for RuckigCompensator {
 
     fn name(&self) -> &'static str {
         "ruckig"
+    }
+
+    fn limits(&self) -> &JointLimits {
+        &self.limits
     }
 
     fn reset_at_rest(&mut self, q: Joints) {

@@ -466,7 +466,10 @@ const BRAKE_RESERVE: u64 = 3000;
 /// Python package's executor does). Built once; a cycle allocates nothing.
 #[derive(Debug, Clone)]
 pub struct Cycler {
+    /// The robot's full limits: what the command monitor checks.
     limits: JointLimits,
+    /// The compensator's working limits: what the fallback and the brake keep.
+    working: JointLimits,
     monitor: CommandMonitor,
     settle_cycles: u64,
     timeout_cycles: u64,
@@ -502,11 +505,16 @@ pub struct CycleOutput {
 
 impl Cycler {
     /// The loop's state before the first cycle, with the stream at the compensator's current
-    /// position.
+    /// position. `limits` are the robot's full limits, which the command monitor checks; the
+    /// fallback compensator and the brake keep the compensator's own working limits
+    /// ([`Compensator::limits`]), so one margin setting covers every stage that shapes the
+    /// motion.
     pub fn new(limits: &JointLimits, compensator: &dyn Compensator, options: &RunOptions) -> Self {
         let q0 = compensator.current().q;
+        let working = *compensator.limits();
         Self {
             limits: *limits,
+            working,
             monitor: CommandMonitor::new(*limits, q0),
             settle_cycles: (options.max_settle_s / CYCLE_S) as u64,
             timeout_cycles: (options.offset_timeout_s / CYCLE_S).ceil() as u64,
@@ -522,7 +530,7 @@ impl Cycler {
             stopping_cycles: 0,
             braking_from_s: None,
             brake_cmd: Command::default(),
-            fallback: PaperCompensator::new(limits, q0).tracking(TRACKING_HORIZON_S),
+            fallback: PaperCompensator::new(&working, q0).tracking(TRACKING_HORIZON_S),
             fallback_active: false,
             guard: options.guard.clone(),
             guard_prev: None,
@@ -575,7 +583,7 @@ impl Cycler {
         stop: &AtomicBool,
         state: &RobotState,
     ) -> CycleOutput {
-        let limits = &self.limits;
+        let limits = &self.working;
         let t = Instant::now();
         let cycle = self.cycle;
         if self.last_offset_m.is_nan() {

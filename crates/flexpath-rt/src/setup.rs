@@ -66,6 +66,33 @@ impl FromStr for CompensatorKind {
     }
 }
 
+/// The default of [`ExecOptions::limit_use`] (`--limit-use`), shared by `run`, `simulate` and
+/// the Python package: the fraction of the robot's acceleration and jerk limits every stage
+/// that shapes the motion may use (the compensators, their fallback and the brake). The rest
+/// is a margin for timing jitter between the control PC and the robot, which differentiates
+/// the commands: at 0.995 franka-sim reported occasional jerk steps of 1.5x under load.
+pub const DEFAULT_LIMIT_USE: f64 = 0.9;
+
+/// The working limits for a margin `limit_use` (in (0, 1]): the robot's `limits` with the
+/// acceleration and jerk limits scaled by it. Positions and velocities stay the robot's (the
+/// planner keeps the velocity, with `--velocity-scale`).
+///
+/// # Errors
+/// [`SetupError::Option`] for a fraction outside (0, 1].
+pub fn working_limits(limits: &JointLimits, limit_use: f64) -> Result<JointLimits, SetupError> {
+    let f = limit_use;
+    if !(f > 0.0 && f <= 1.0) {
+        return Err(option_error(format!(
+            "--limit-use must be in (0, 1], got {f}"
+        )));
+    }
+    Ok(JointLimits {
+        qdd_max_rad_s2: limits.qdd_max_rad_s2.map(|v| v * f),
+        qddd_max_rad_s3: limits.qddd_max_rad_s3.map(|v| v * f),
+        ..*limits
+    })
+}
+
 /// The default time constant of each q7 filter stage, seconds of path time.
 pub const Q7_FILTER_S: f64 = 0.15;
 
@@ -81,7 +108,8 @@ pub struct ExecOptions {
     /// Time constant of each of the q7 filter's three stages (manifold interpolation),
     /// seconds of path time.
     pub q7_filter_s: f64,
-    /// Fraction of the acceleration and jerk limits the compensator may use.
+    /// Fraction of the acceleration and jerk limits the compensator, its fallback and the
+    /// brake may use ([`working_limits`]; default [`DEFAULT_LIMIT_USE`]).
     pub limit_use: f64,
     /// Fraction of each joint's acceleration limit the path rate's ramps may use (jerk: 0.375
     /// of it).
@@ -96,7 +124,7 @@ impl Default for ExecOptions {
             compensator: CompensatorKind::Paper,
             manifold: true,
             q7_filter_s: Q7_FILTER_S,
-            limit_use: 1.0,
+            limit_use: DEFAULT_LIMIT_USE,
             ramp_limit_use: 0.04,
             ramp_max_s: 0.95,
         }
@@ -133,8 +161,9 @@ impl ExecOptions {
         })
     }
 
-    /// The compensator, at rest at `q0`, within `limit_use` of `limits`' acceleration and
-    /// jerk, and the interpolation it works with.
+    /// The compensator, at rest at `q0`, within the working limits of `limits` (the robot's;
+    /// acceleration and jerk scaled by `limit_use`, see [`working_limits`]), and the
+    /// interpolation it works with.
     ///
     /// # Errors
     /// [`SetupError::Option`] for a limit fraction outside (0, 1].
@@ -143,17 +172,7 @@ impl ExecOptions {
         limits: &JointLimits,
         q0: Joints,
     ) -> Result<(Box<dyn Compensator>, Interpolation), SetupError> {
-        let f = self.limit_use;
-        if !(f > 0.0 && f <= 1.0) {
-            return Err(option_error(format!(
-                "--limit-use must be in (0, 1], got {f}"
-            )));
-        }
-        let limits = JointLimits {
-            qdd_max_rad_s2: limits.qdd_max_rad_s2.map(|v| v * f),
-            qddd_max_rad_s3: limits.qddd_max_rad_s3.map(|v| v * f),
-            ..*limits
-        };
+        let limits = working_limits(limits, self.limit_use)?;
         let comp: Box<dyn Compensator> = match self.compensator {
             CompensatorKind::Paper if self.manifold => {
                 Box::new(PaperCompensator::new(&limits, q0).tracking(TRACKING_HORIZON_S))

@@ -10,6 +10,7 @@ use flexpath_core::kinematics::fk;
 use flexpath_core::path::Path;
 use flexpath_core::path::PathSegment;
 use flexpath_core::plan::{plan, NoProgress, Plan, PlanConfig};
+use flexpath_core::robot::JointLimits;
 use flexpath_core::{Joints, RobotModel};
 use flexpath_rt::compensation::{
     Compensator, PaperCompensator, RuckigCompensator, TRACKING_HORIZON_S,
@@ -19,6 +20,7 @@ use flexpath_rt::control::{
     StopReason,
 };
 use flexpath_rt::executor::{Executor, Interpolation, Offset};
+use flexpath_rt::setup::working_limits;
 use flexpath_rt::udp::{unix_now_ns, Datagram, Key, UdpOffsets, UdpStats, SEALED_LEN};
 
 fn circle_plan() -> &'static Plan {
@@ -420,6 +422,9 @@ impl Compensator for FaultsAfter {
     fn name(&self) -> &'static str {
         "faulty"
     }
+    fn limits(&self) -> &flexpath_core::robot::JointLimits {
+        self.inner.limits()
+    }
     fn reset_at_rest(&mut self, q: Joints) {
         self.inner.reset_at_rest(q);
     }
@@ -458,6 +463,90 @@ fn a_compensator_fault_hands_over_and_stops_along_the_path() {
     assert!(out.log.last().unwrap().t_s - t_stop < 1.5);
     let dist = max_distance_from_path(&out, 0.0);
     assert!(dist < 1e-6, "{dist:.2e} m from the path");
+}
+
+/// The largest ratio of the commanded acceleration and jerk to `limits` over the cycles from
+/// `from_s` on.
+fn max_accel_jerk_ratio(out: &RunOutcome, limits: &JointLimits, from_s: f64) -> (f64, f64) {
+    out.log
+        .iter()
+        .filter(|c| c.t_s >= from_s)
+        .fold((0.0f64, 0.0f64), |(a, j), c| {
+            (0..7).fold((a, j), |(a, j), k| {
+                (
+                    a.max(c.qdd[k].abs() / limits.qdd_max_rad_s2[k]),
+                    j.max(c.qddd[k].abs() / limits.qddd_max_rad_s3[k]),
+                )
+            })
+        })
+}
+
+#[test]
+fn the_fallback_and_the_brake_keep_the_compensators_working_limits() {
+    let p = circle_plan();
+    let l = *RobotModel::panda().limits();
+    let half = working_limits(&l, 0.5).unwrap();
+    assert_eq!(half.qd_max_rad_s, l.qd_max_rad_s);
+    assert!((half.qdd_max_rad_s2[0] - 0.5 * l.qdd_max_rad_s2[0]).abs() < 1e-12);
+    assert!(working_limits(&l, 0.0).is_err() && working_limits(&l, f64::NAN).is_err());
+    let never = AtomicBool::new(false);
+    let offsets = |point: u32, _| Offset::Metres(0.006 * (f64::from(point) * 0.015).sin());
+
+    // A compensator at half the limits faults after 2 s: its fallback takes over, at half.
+    let mut exec = Executor::with_interpolation(p, MANIFOLD).unwrap();
+    let mut comp = FaultsAfter {
+        inner: PaperCompensator::new(&half, exec.start_q()).tracking(TRACKING_HORIZON_S),
+        cycles: 0,
+        at: 2000,
+    };
+    let mut robot = FollowingRobot::new(exec.start_q());
+    let out = control::run(
+        &mut exec,
+        &l,
+        &mut comp,
+        &mut robot,
+        &mut { offsets },
+        &never,
+        &RunOptions::default(),
+    );
+    assert!(
+        matches!(out.stop, StopReason::Compensator(_)),
+        "{}",
+        out.stop
+    );
+    assert_clean_stop(&out);
+    let (a, j) = max_accel_jerk_ratio(&out, &half, 0.0);
+    assert!(
+        a <= 1.0 + 1e-9 && j <= 1.0 + 1e-9,
+        "{a} {j} of the working limits"
+    );
+
+    // A stop that cannot settle along the path brakes every joint: as hard as half the
+    // limits allow, and no harder.
+    let mut exec = Executor::with_interpolation(p, MANIFOLD).unwrap();
+    let mut comp = PaperCompensator::new(&half, exec.start_q()).tracking(TRACKING_HORIZON_S);
+    let mut robot = FollowingRobot::new(exec.start_q());
+    let out = control::run(
+        &mut exec,
+        &l,
+        &mut comp,
+        &mut robot,
+        &mut { offsets },
+        &never,
+        &RunOptions {
+            stop_at_s: Some(3.0),
+            max_settle_s: 0.0,
+            ..RunOptions::default()
+        },
+    );
+    assert_eq!(out.stop_mode, StopMode::Joints, "{}", out.stop);
+    assert_clean_stop(&out);
+    let (a, j) = max_accel_jerk_ratio(&out, &half, 3.0);
+    assert!(
+        a <= 1.0 + 1e-9 && j <= 1.0 + 1e-9,
+        "{a} {j} of the working limits"
+    );
+    assert!(j > 0.99, "the brake used {j} of the working jerk limit");
 }
 
 #[test]
