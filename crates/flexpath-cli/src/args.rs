@@ -194,8 +194,7 @@ pub(crate) struct DemoArgs {
     pub(crate) out: PathBuf,
     /// The robot: `panda` (the paper's), `fr3`, `iiwa7`, `iiwa14`, `med7`, `med14`. The KUKA
     /// LBR arms get the paper circle with 0.75 probe turns (one turn is more than their
-    /// joints can absorb) and no patient scan (it needs collision capsules, which flexpath
-    /// has for the Franka arms only).
+    /// joints can absorb); the patient scan puts the same probe on every arm's flange.
     #[arg(long, default_value = "panda")]
     pub(crate) robot: String,
 }

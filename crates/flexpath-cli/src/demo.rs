@@ -12,15 +12,13 @@ use flexpath_report::run::{
     analyse, draw_joint_comparison, draw_joints_figure, draw_run, summarize, write_csv, RunSummary,
 };
 use flexpath_rt::baseline::{run_baseline, BaselineConfig, BaselineResult};
-use flexpath_rt::compensation::{
-    Compensator, PaperCompensator, RuckigCompensator, TRACKING_HORIZON_S,
-};
 use flexpath_rt::control::RunOptions;
-use flexpath_rt::executor::{Interpolation, Offset, TimingOptions};
+use flexpath_rt::executor::Offset;
+use flexpath_rt::setup::{CompensatorKind, ExecOptions};
 use flexpath_rt::{offsets, sim};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::args::{DemoArgs, KUKA_PROBE_TURNS, Q7_FILTER_S};
+use crate::args::{DemoArgs, KUKA_PROBE_TURNS};
 use crate::planning::Bar;
 
 fn figure(dir: &str, name: &str, caption: &str) -> Figure {
@@ -51,21 +49,23 @@ pub(crate) fn simulate_case(
     scene: Option<&flexpath_core::collision::scene::SceneSpec>,
 ) -> Result<SimCase> {
     let q0 = p.nodes[p.start as usize].q;
-    let mut c: Box<dyn Compensator> = match comp {
-        "paper" => Box::new(PaperCompensator::new(model.limits(), q0).tracking(TRACKING_HORIZON_S)),
-        _ => Box::new(RuckigCompensator::new(model.limits(), q0)),
+    // What `flexpath simulate` does by default (the shared margin, `--limit-use`, included).
+    let exec = ExecOptions {
+        compensator: if comp == "paper" {
+            CompensatorKind::Paper
+        } else {
+            CompensatorKind::Ruckig
+        },
+        ..ExecOptions::default()
     };
-    // What `flexpath simulate` does by default.
-    let interp = Interpolation::Manifold {
-        q7_time_constant_s: Q7_FILTER_S,
-    };
+    let (mut c, interp) = exec.compensator(model.limits(), q0)?;
     let run = sim::simulate_opts(
         p,
         model.limits(),
         c.as_mut(),
         &mut sim::sequence(seq),
         interp,
-        &TimingOptions::default(),
+        &exec.timing()?,
         &RunOptions {
             stop_at_s,
             guard,
@@ -383,11 +383,13 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
     stages.inc(1);
 
     stages.set_message("patient scan (collision-aware)");
-    let patient = if franka {
+    // The patient scan needs the arm's collision capsules (every built-in arm has them).
+    let patient = if model.spec().geometry.is_some() {
         Some(crate::patient::run(
             out,
             dt,
             if a.tiny { 120 } else { 360 },
+            &model,
         )?)
     } else {
         None
@@ -523,8 +525,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         rows.push(Row {
             label: "patient scan".into(),
             value: format!(
-                "not run for {}: it needs the arm's collision capsules, which flexpath has for the \
-                 Franka arms only",
+                "not run for {}: it needs the arm's collision capsules, which it has none of",
                 model.name()
             ),
         });

@@ -102,16 +102,38 @@ fn sweep_text(s: &Sweep) -> String {
     )
 }
 
-/// Runs the scenario into `out/patient/`.
-pub(crate) fn run(out: &FsPath, dt_s: f64, param_samples: usize) -> Result<Outcome> {
+/// The probe on `arm`: the Panda's is `examples/patient/robot_probe.toml`; another arm
+/// (with collision capsules) gets the same tool frame and probe capsules on its flange, named
+/// `<arm>-probe`. Returns the model and its robot file's text.
+pub(crate) fn probe_on(arm: &RobotModel) -> Result<(RobotModel, String)> {
+    let panda_probe =
+        RobotModel::from_toml_str(ROBOT_TOML).context("examples/patient/robot_probe.toml")?;
+    if arm.name() == "panda" {
+        return Ok((panda_probe, ROBOT_TOML.to_string()));
+    }
+    let mut spec = arm.spec().clone();
+    spec.name = format!("{}-probe", arm.name());
+    spec.tool = panda_probe.spec().tool;
+    spec.tool_geometry = panda_probe.spec().tool_geometry.clone();
+    let model = RobotModel::new(spec).with_context(|| format!("the probe on {}", arm.name()))?;
+    let text = flexpath_core::robot::spec_to_toml(model.spec())?;
+    Ok((model, text))
+}
+
+/// Runs the scenario into `out/patient/`, with the probe on `arm` (see [`probe_on`]).
+pub(crate) fn run(
+    out: &FsPath,
+    dt_s: f64,
+    param_samples: usize,
+    arm: &RobotModel,
+) -> Result<Outcome> {
     let dir = out.join("patient");
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let model =
-        RobotModel::from_toml_str(ROBOT_TOML).context("examples/patient/robot_probe.toml")?;
+    let (model, robot_text) = probe_on(arm)?;
     let scene = Scene::parse(SCENE_TOML, "examples/patient/scene.toml")?;
     let path = scan_path(dt_s)?;
     // The inputs, so that every step can be repeated with the CLI.
-    std::fs::write(dir.join("robot_probe.toml"), ROBOT_TOML)?;
+    std::fs::write(dir.join("robot_probe.toml"), robot_text)?;
     std::fs::write(dir.join("scene.toml"), SCENE_TOML)?;
     std::fs::write(
         dir.join("scan.json"),
@@ -229,10 +251,12 @@ pub(crate) fn run(out: &FsPath, dt_s: f64, param_samples: usize) -> Result<Outco
         Row {
             label: "patient scan".into(),
             value: format!(
-                "probe tip along the midline of a patient on a bed ({} points, dt {} ms, {} q7 samples, offsets -15..+15 mm along the probe axis in {:.1} mm steps); scene: bed, torso of 4 convex pieces, head, arms, lamp, monitor; clearance 30 mm, self-collision checked",
+                "{}: probe tip along the midline of a patient on a bed ({} points, dt {} ms, {} {} samples, offsets -15..+15 mm along the probe axis in {:.1} mm steps); scene: bed, torso of 4 convex pieces, head, arms, lamp, monitor; clearance 30 mm, self-collision checked",
+                model.name(),
                 path.len(),
                 dt_s * 1e3,
                 param_samples,
+                if arm.name() == "panda" || arm.name() == "fr3" { "q7" } else { "psi" },
                 step_mm
             ),
         },
@@ -268,11 +292,11 @@ pub(crate) fn run(out: &FsPath, dt_s: f64, param_samples: usize) -> Result<Outco
     let mut figures = vec![
         fig(
             "patient/map/fig3_feasibility_t_q7.png".into(),
-            "The patient scan over (t, q7) at zero offset: red cells hold IK solutions inside the limits that collide",
+            "The patient scan over (t, redundancy parameter) at zero offset: red cells hold IK solutions inside the limits that collide",
         ),
         fig(
             "patient/map/fig4_feasibility_t_y_q7.png".into(),
-            "The same over (t, y, q7): five offset slices",
+            "The same over (t, y, redundancy parameter): five offset slices",
         ),
     ];
     for (kind, case, _) in &sims {

@@ -241,7 +241,7 @@ fn demo_writes_every_output_and_the_report_references_every_figure() {
 }
 
 #[test]
-fn the_demo_runs_for_a_kuka_arm_and_says_what_it_left_out() {
+fn the_demo_runs_for_a_kuka_arm_with_its_patient_scan() {
     let dir = std::env::temp_dir().join(format!("flexpath-demo-kuka-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let out = Command::new(env!("CARGO_BIN_EXE_flexpath"))
@@ -268,9 +268,27 @@ fn the_demo_runs_for_a_kuka_arm_and_says_what_it_left_out() {
     assert!(stdout.contains("plan verified"), "{stdout}");
     let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
     assert!(html.contains("iiwa14") && html.contains("0.75 probe turns"));
+    // The patient scan, with the KUKA's capsules and the probe on its flange: planned with the
+    // scene, verified, and run under breathing without a guard stop and with every command
+    // keeping the clearance.
+    assert!(html.contains("patient: plan with the scene"), "{stdout}");
+    assert!(html.contains("iiwa14-probe"));
+    let s: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.join("patient/sim-paper-with-scene/summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(s["finished"], true, "{}", s["stop"]);
+    assert_eq!(
+        s["clearance"]["below"].as_u64(),
+        Some(0),
+        "{}",
+        s["clearance"]
+    );
+    assert!(s["clearance"]["min_scene_m"].as_f64().unwrap() >= 0.03);
+    assert!(s["clearance"]["certified_margin_m"].as_f64().unwrap() > 0.0);
+    let robot = std::fs::read_to_string(dir.join("patient/robot_probe.toml")).unwrap();
     assert!(
-        html.contains("not run for iiwa14"),
-        "the patient scan's absence is stated"
+        robot.contains("name = \"iiwa14-probe\"") && robot.contains("[[tool_geometry.capsules]]")
     );
     let mut pngs = Vec::new();
     files(&dir, "png", &mut pngs);
@@ -285,7 +303,8 @@ fn the_demo_runs_for_a_kuka_arm_and_says_what_it_left_out() {
             s.contains("sim-") && !s.contains("-stop")
         })
         .collect();
-    assert_eq!(runs.len(), 7);
+    // Eight runs of the circle but the stop, the patient scan with and without the scene.
+    assert_eq!(runs.len(), 9);
     for f in runs {
         let v: serde_json::Value = serde_json::from_slice(&std::fs::read(f).unwrap()).unwrap();
         assert_eq!(v["finished"], true, "{}", f.display());

@@ -324,7 +324,7 @@ fn kuka_spec(name: &str, d: [f64; 4], velocity_deg_s: [f64; DOF]) -> RobotSpec {
             qd_position_based: None,
         },
         tool: None,
-        geometry: None,
+        geometry: crate::collision::model::kuka_arm_geometry(name),
         tool_geometry: None,
         limits_source: Some(KUKA_LIMITS_SOURCE.into()),
     }

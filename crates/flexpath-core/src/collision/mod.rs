@@ -993,6 +993,74 @@ mod tests {
         }
     }
 
+    /// Heights above the base of Drake's iiwa link frames 0..7 and the flange with the arm
+    /// straight up (q = 0), from `iiwa14_primitive_collision.urdf`'s joint origins
+    /// (`shared/ARMS-MORE.md` 1.2): an independent placement of the links.
+    const IIWA14_LINK_Z_M: [f64; 9] = [0.0, 0.1575, 0.36, 0.5645, 0.78, 0.9645, 1.18, 1.261, 1.306];
+
+    #[test]
+    fn kuka_capsules_sit_on_their_links_of_the_straight_arm() {
+        for name in ["iiwa14", "iiwa7", "med7", "med14"] {
+            let m = RobotModel::builtin_by_name(name).unwrap();
+            let caps = robot_capsules(&m).unwrap();
+            assert_eq!(caps.len(), 8, "{name}");
+            let f = fk_frames(&m, &[0.0; 7]);
+            // The 7 kg arms are 40 mm shorter below the elbow's joint 4 (d_bs 0.34, d_se 0.40).
+            let short = if name.ends_with('7') { 0.04 } else { 0.0 };
+            let z: Vec<f64> = IIWA14_LINK_Z_M
+                .iter()
+                .enumerate()
+                .map(|(k, z)| match k {
+                    0 | 1 => *z,
+                    2 | 3 => z - 0.02,
+                    _ => z - short,
+                })
+                .collect();
+            for c in &caps {
+                let k = c.link as usize;
+                for p in [c.a, c.b] {
+                    let w = if c.frame == 0 {
+                        p
+                    } else {
+                        (f.base_from_link[c.frame as usize - 1] * Point3::from(p)).coords
+                    };
+                    // Within the link, between its frame's origin and the next one's (each
+                    // end sphere's centre lies inside the mesh it encloses), and near the axis.
+                    let (lo, hi) = (z[k] - 0.06, z[k + 1] + 0.06);
+                    assert!(
+                        w.z >= lo && w.z <= hi && w.xy().norm() < 0.06,
+                        "{name} link {k}: end at {w:?}, outside z {lo:.3}..{hi:.3}"
+                    );
+                }
+            }
+            // The straight arm keeps every checked pair beyond the self-distance cutoff (5 cm:
+            // farther distances are recorded as the cutoff), and only the base against the
+            // wrist and hand (links 5-7) is checked.
+            let checker = Checker::new(&m, None, CollisionOptions::default()).unwrap();
+            let sweep = checker.sweep(&[[0.0; 7]]);
+            assert!(sweep.min_self_m.unwrap() >= 0.05, "{name}: {sweep:?}");
+            for &(i, j) in &checker.pairs {
+                let (a, b) = (
+                    caps[i].link.min(caps[j].link),
+                    caps[i].link.max(caps[j].link),
+                );
+                assert!(
+                    a == 0 && b >= 5,
+                    "{name}: pair of links {a} and {b} checked"
+                );
+            }
+            assert_eq!(checker.pairs.len(), 3, "{name}");
+            // Folded back (joint 2 at 115 deg, joint 4 at -115 deg: the forearm over the
+            // base), the hand comes within the cutoff of the base or into it.
+            let folded = [0.0, 2.0, 0.0, -2.0, 0.0, 0.0, 0.0];
+            let close = checker.sweep(&[folded]).min_self_m.unwrap();
+            assert!(
+                close < 0.05,
+                "{name}: folded, the hand is {close} m from the base"
+            );
+        }
+    }
+
     #[test]
     fn scenes_with_more_objects_than_the_checker_handles_are_refused() {
         let text: String = (0..=MAX_OBJECTS)

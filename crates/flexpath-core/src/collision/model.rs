@@ -127,6 +127,131 @@ pub fn franka_arm_geometry() -> ArmGeometry {
     }
 }
 
+/// One capsule per link of a KUKA LBR arm, in the arm's *standard* DH frames (link, radius,
+/// A, B): the enclosing capsules fitted to lbr-stack's collision meshes (`lbr_fri_ros2_stack`
+/// `meshes/<arm>/collision/link_{0..7}.stl`; `shared/ARMS-MORE.md` section 1.5: every hull
+/// vertex inside). Link 7's capsule is a sphere.
+type KukaTable = [(f64, [f64; 3], [f64; 3]); 8];
+
+const IIWA7_CAPSULES: KukaTable = [
+    (0.1195, [-0.0387, -0.0072, 0.0662], [0.0, 0.0, 0.0593]),
+    (0.0793, [0.0, 0.1417, -0.0003], [0.0, -0.0018, -0.0417]),
+    (0.0794, [0.0, 0.0415, -0.0008], [0.0, 0.0003, 0.1439]),
+    (0.0787, [0.0, -0.1754, 0.0], [0.0, 0.0017, -0.0404]),
+    (0.0794, [0.0, -0.0415, -0.0008], [0.0, -0.0003, 0.144]),
+    (0.0714, [0.0005, 0.0153, -0.0482], [0.0, 0.1933, 0.0]),
+    (
+        0.0791,
+        [0.0039, -0.0021, 0.0251],
+        [0.0001, -0.0012, -0.0162],
+    ),
+    (0.0523, [0.0, -0.0002, -0.038], [0.0, -0.0002, -0.038]),
+];
+
+const IIWA14_CAPSULES: KukaTable = [
+    (0.1419, [-0.0255, 0.0, 0.0672], [-0.0111, -0.0009, 0.0537]),
+    (0.0907, [0.0, -0.0011, -0.0305], [0.0, 0.1733, -0.0004]),
+    (0.0941, [0.0, 0.0397, -0.0013], [0.0001, 0.0005, 0.14]),
+    (0.0787, [0.0, -0.1759, 0.0], [0.0, 0.0012, -0.0404]),
+    (0.0796, [0.0, -0.0412, -0.0013], [-0.0001, -0.0006, 0.1443]),
+    (0.0714, [0.0, 0.1937, 0.0], [-0.0009, 0.0162, -0.0491]),
+    (0.0793, [0.0017, -0.001, 0.0227], [-0.0012, 0.0003, -0.016]),
+    (0.0523, [0.0, 0.0, -0.0385], [0.0, 0.0, -0.0385]),
+];
+
+const MED7_CAPSULES: KukaTable = [
+    (0.1376, [-0.007, 0.0, 0.0484], [0.0068, 0.0, 0.048]),
+    (0.0793, [0.0, 0.1422, -0.0003], [0.0, -0.0013, -0.0417]),
+    (0.0789, [0.0, 0.0, 0.1769], [0.0, 0.0402, -0.0012]),
+    (0.0793, [0.0, -0.1422, -0.0003], [0.0, 0.0013, -0.0417]),
+    (0.0789, [0.0, -0.0402, -0.0012], [0.0, 0.0, 0.1769]),
+    (0.0685, [-0.0027, 0.0148, -0.0545], [0.0, 0.1746, 0.0]),
+    (0.0779, [0.0, -0.0021, -0.0197], [-0.0008, -0.0028, 0.0325]),
+    (0.0515, [0.0, 0.0, -0.0325], [0.0, 0.0, -0.0325]),
+];
+
+const MED14_CAPSULES: KukaTable = [
+    (0.1388, [-0.0051, 0.0, 0.0482], [0.005, 0.0, 0.0479]),
+    (0.0907, [0.0, -0.0011, -0.0305], [0.0, 0.1732, -0.0004]),
+    (0.0938, [0.0, 0.0394, -0.0012], [0.0, 0.0, 0.1727]),
+    (0.0793, [0.0, 0.0013, -0.0418], [0.0, -0.1417, -0.0003]),
+    (0.0789, [0.0, -0.0402, -0.0012], [0.0, 0.0, 0.1769]),
+    (0.0685, [-0.0027, 0.0147, -0.0541], [0.0, 0.1741, 0.0]),
+    (0.0790, [0.0018, 0.0002, -0.017], [-0.0035, -0.0023, 0.0321]),
+    (0.0515, [0.0, 0.0, -0.0325], [0.0, 0.0, -0.0325]),
+];
+
+/// The twist `alpha` of the KUKA LBR's standard DH rows 1..7 (ARMS.md section 1).
+const KUKA_ALPHA_RAD: [f64; 7] = {
+    const H: f64 = std::f64::consts::FRAC_PI_2;
+    [-H, H, H, -H, -H, H, 0.0]
+};
+
+/// The collision geometry of a KUKA LBR arm (`"iiwa7"`, `"iiwa14"`, `"med7"`, `"med14"`), or
+/// `None` for another name.
+///
+/// Capsules: one per link, enclosing lbr-stack's collision meshes (fitted:
+/// `shared/ARMS-MORE.md` 1.5). They are given in the standard DH frames and stored in the frames the checker uses (joint `k`'s
+/// axis as z: standard frame `k` is that frame turned by `Rx(alpha_k)`, since every `a` is 0),
+/// so a point `p` of link `k` is stored as `Rx(alpha_k) p`.
+///
+/// Self-collision pairs: those lbr-stack's MoveIt configuration checks (`lbr_moveit/srdf/
+/// <arm>.srdf`, from MoveIt's sampling of the meshes): the base (link 0) against links 5, 6
+/// and 7; every other pair of links is "Never" in collision there and is not checked. The tool
+/// (link 8) is checked against links 0-5: not against 7 (adjacent) nor 6, from which only joint
+/// 7 separates it. Joint 7's axis is the flange axis and runs along link 6's capsule, so their
+/// distance depends on q7 alone (for a tool symmetric about the flange axis it is a constant:
+/// planning cannot change it; the tool's design must keep it). With the fitted link-6 capsule
+/// reaching 0.10 m from the wrist centre and the flange 0.126 m away, any tool part wider than
+/// 2.4 cm right at the flange would otherwise rule out every configuration.
+pub fn kuka_arm_geometry(name: &str) -> Option<ArmGeometry> {
+    let table = match name {
+        "iiwa7" => &IIWA7_CAPSULES,
+        "iiwa14" => &IIWA14_CAPSULES,
+        "med7" => &MED7_CAPSULES,
+        "med14" => &MED14_CAPSULES,
+        _ => return None,
+    };
+    let capsules = table
+        .iter()
+        .enumerate()
+        .map(|(link, (r, a, b))| {
+            let to_checker = |p: &[f64; 3]| -> [f64; 3] {
+                if link == 0 {
+                    return *p;
+                }
+                let (s, c) = KUKA_ALPHA_RAD[link - 1].sin_cos();
+                [p[0], c * p[1] - s * p[2], s * p[1] + c * p[2]]
+            };
+            LinkCapsule {
+                name: format!("l{link}"),
+                link: link as u8,
+                a_m: to_checker(a),
+                b_m: to_checker(b),
+                radius_m: *r,
+            }
+        })
+        .collect();
+    let mut ignore_pairs = Vec::new();
+    for i in 0..8u8 {
+        for j in i + 2..8u8 {
+            if !(i == 0 && j >= 5) {
+                ignore_pairs.push([i, j]);
+            }
+        }
+    }
+    ignore_pairs.push([6, 8]);
+    Some(ArmGeometry {
+        source: format!(
+            "{name}: capsules enclosing lbr-stack lbr_fri_ros2_stack meshes/{name}/collision/link_0..7.stl \
+             (fitted, shared/ARMS-MORE.md 1.5; given in standard DH frames, stored in joint-axis \
+             frames), self-collision pairs of lbr_moveit/srdf/{name}.srdf (link 0 against 5, 6, 7; the tool against 0-5)"
+        ),
+        capsules,
+        ignore_pairs,
+    })
+}
+
 fn finite3(v: &[f64; 3]) -> bool {
     v.iter().all(|x| x.is_finite())
 }
