@@ -66,7 +66,7 @@ pub(crate) fn run_checker(
     };
     let checker = setup.checker(model)?;
     if !same {
-        if let Err(clash) = checker.check_plan(plan) {
+        if let Err(clash) = plan.check_against(&checker) {
             bail!(
                 "the plan was not made for scene {} (clearance {:.3} m): {clash}.\n  Plan again with `flexpath plan --scene {}`",
                 file.display(),

@@ -13,7 +13,6 @@
 //! configuration found in collision rejects it.
 
 pub mod geometry;
-pub mod model;
 pub mod scene;
 
 use nalgebra::{Point3, Vector3};
@@ -25,7 +24,9 @@ use crate::{Joints, DOF};
 use geometry::{point_segment_sq, segment_segment_sq};
 use scene::{Object, Scene, Shape};
 
-pub use model::{ArmGeometry, LinkCapsule, ToolCapsule, ToolGeometry};
+/// The robot's collision geometry (data of the robot model, [`crate::robot::geometry`]).
+pub use crate::robot::geometry as model;
+pub use crate::robot::geometry::{ArmGeometry, LinkCapsule, ToolCapsule, ToolGeometry};
 
 type V3 = Vector3<f64>;
 
@@ -785,22 +786,6 @@ pub struct Sweep {
     pub certified_margin_m: Option<f64>,
 }
 
-/// A plan node or edge that a scene rules out.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("node {node} (sampling point {i}, t = {t_s:.3} s, offset index {k}) {what}")]
-pub struct PlanClash {
-    /// Node index.
-    pub node: usize,
-    /// Sampling point.
-    pub i: u32,
-    /// Its time, seconds.
-    pub t_s: f64,
-    /// Offset index.
-    pub k: i32,
-    /// What collides.
-    pub what: String,
-}
-
 impl Checker {
     /// The closest approach over `configs`.
     pub fn sweep<'a>(&self, configs: impl IntoIterator<Item = &'a Joints>) -> Sweep {
@@ -858,71 +843,6 @@ impl Checker {
                 .collect();
         }
         s
-    }
-
-    /// Checks every node of `plan` and every edge of its successor table against this
-    /// checker (for a plan made without this scene, or with another clearance).
-    ///
-    /// # Errors
-    /// The first [`PlanClash`].
-    pub fn check_plan(&self, plan: &crate::plan::Plan) -> Result<usize, PlanClash> {
-        let rl = self.record_len();
-        let mut recs = vec![0u16; plan.nodes.len() * rl];
-        for (x, n) in plan.nodes.iter().enumerate() {
-            let rec = self.record(&n.q);
-            if !self.free(&rec) {
-                let c = self.contacts(&n.q);
-                let what = c.first().map_or_else(
-                    || "collides".to_string(),
-                    |c| {
-                        format!(
-                            "brings {} to {:.4} m (must keep {:.3} m)",
-                            c.what, c.distance_m, c.keep_m
-                        )
-                    },
-                );
-                return Err(PlanClash {
-                    node: x,
-                    i: n.i,
-                    t_s: plan.path[n.i as usize].t_s,
-                    k: n.k,
-                    what,
-                });
-            }
-            self.encode_record(&rec, &mut recs[x * rl..(x + 1) * rl]);
-        }
-        let w = (2 * plan.d + 1) as usize;
-        let mut edges = 0;
-        for (x, n) in plan.nodes.iter().enumerate() {
-            for e in 0..w {
-                let Some(&s) = plan.next.get(x * w + e) else {
-                    break;
-                };
-                if s == crate::plan::NO_NODE {
-                    continue;
-                }
-                let s = s as usize;
-                edges += 1;
-                let b = &plan.nodes[s];
-                if !self.edge_ok(
-                    &n.q,
-                    &recs[x * rl..(x + 1) * rl],
-                    &b.q,
-                    &recs[s * rl..(s + 1) * rl],
-                ) {
-                    return Err(PlanClash {
-                        node: x,
-                        i: n.i,
-                        t_s: plan.path[n.i as usize].t_s,
-                        k: n.k,
-                        what: format!(
-                            "has an edge to node {s} that cannot be certified collision-free"
-                        ),
-                    });
-                }
-            }
-        }
-        Ok(edges)
     }
 }
 

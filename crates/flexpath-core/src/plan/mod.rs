@@ -18,6 +18,7 @@
 //!    the layer being expanded are recomputed. The nodes kept are exactly the closure that the
 //!    executor can visit.
 
+mod clash;
 mod dp;
 pub mod file;
 mod grid;
@@ -34,6 +35,7 @@ use crate::path::{Path, PathPoint};
 use crate::robot::{PositionVelocityLimit, RobotModel, RobotSpec};
 use crate::{Joints, DOF};
 
+pub use clash::PlanClash;
 pub use file::{ExportNode, PlanExport};
 
 /// Which IK branches become grid nodes.

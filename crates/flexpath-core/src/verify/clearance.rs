@@ -11,9 +11,9 @@
 
 use nalgebra::{Matrix4, Vector3, Vector4};
 
-use crate::collision::model::builtin_tool;
 use crate::collision::scene::{SceneSpec, ShapeSpec};
 use crate::collision::CollisionOptions;
+use crate::robot::geometry::builtin_tool;
 use crate::robot::RobotSpec;
 use crate::{Joints, DOF};
 

@@ -8,10 +8,11 @@
 use nalgebra::{Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::collision::model::franka_arm_geometry;
-use crate::collision::{ArmGeometry, ToolCapsule, ToolGeometry};
+pub mod geometry;
+
 use crate::pose::Pose;
 use crate::{Error, Joints, Result, DOF};
+use geometry::{franka_arm_geometry, ArmGeometry, ToolCapsule, ToolGeometry};
 
 /// One modified (Craig) Denavit-Hartenberg row: `T = RotX(alpha) TransX(a) RotZ(q + theta_offset) TransZ(d)`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -324,7 +325,7 @@ fn kuka_spec(name: &str, d: [f64; 4], velocity_deg_s: [f64; DOF]) -> RobotSpec {
             qd_position_based: None,
         },
         tool: None,
-        geometry: crate::collision::model::kuka_arm_geometry(name),
+        geometry: geometry::kuka_arm_geometry(name),
         tool_geometry: None,
         limits_source: Some(KUKA_LIMITS_SOURCE.into()),
     }
@@ -389,7 +390,7 @@ impl RobotModel {
         let mut tool_capsules = Vec::new();
         if let Some(t) = &spec.tool_geometry {
             if let Some(b) = &t.builtin {
-                tool_capsules.extend(crate::collision::model::builtin_tool(b).unwrap_or_default());
+                tool_capsules.extend(geometry::builtin_tool(b).unwrap_or_default());
             }
             tool_capsules.extend(t.capsules.iter().cloned());
         }
@@ -417,7 +418,7 @@ impl RobotModel {
         Self::new(spec)
     }
 
-    /// This robot carrying a built-in tool (see [`crate::collision::model::BUILTIN_TOOLS`]).
+    /// This robot carrying a built-in tool (see [`geometry::BUILTIN_TOOLS`]).
     ///
     /// # Panics
     /// For an unknown name (a programming error; files go through [`RobotModel::with_tool_geometry`]).
@@ -740,7 +741,7 @@ fn validate(spec: &RobotSpec) -> Result<()> {
             }
         }
     }
-    crate::collision::model::validate(spec.geometry.as_ref(), spec.tool_geometry.as_ref())
+    geometry::validate(spec.geometry.as_ref(), spec.tool_geometry.as_ref())
         .map_err(|(f, r)| invalid(f, r))?;
     if let Some(t) = &spec.tool {
         if !t.translation_m.iter().all(|v| v.is_finite()) {
