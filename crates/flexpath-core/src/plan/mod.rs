@@ -579,9 +579,12 @@ pub enum PlanError {
     #[error(
         "no plan exists (d_max = -1): at offset 0, no node of sampling point {i} (t = {t_s:.3} s) \
          has a velocity-feasible successor at point {} among {nodes_here} node(s) reachable from \
-         the start and {nodes_next} node(s) there.{collision}\n  Try: a lower speed along the path (longer \
-         path timing), a smaller sampling interval, a velocity scale closer to 1, or turning off \
-         braking margins.\n  See `flexpath map` for where IK exists.",
+         the start and {nodes_next} node(s) there.{collision}\n  Try: more samples of the redundancy \
+         parameter (`--samples`; the chain moves it by whole samples, and one sample's step in one \
+         interval must keep the velocity limits: on a slow path a coarse grid fails where a finer \
+         one, or a longer `--dt`, plans), a lower speed along the path (longer path timing), a \
+         velocity scale closer to 1, or turning off braking margins.\n  See `flexpath map` for \
+         where IK exists.",
         i + 1
     )]
     NoPlan {
