@@ -122,8 +122,14 @@ fn draw<DB: DrawingBackend>(
             "largest use of the limits (the largest joint; 1 = at the limit)",
             ("sans-serif", 15),
         )
-        .build_cartesian_2d(0.0..1.05, 0.0..n as f64)?;
+        // Room right of 1.05 for the legend, clear of every bar.
+        .build_cartesian_2d(0.0..1.4, 0.0..n as f64)?;
     chart.configure_mesh().disable_y_mesh().y_labels(0).draw()?;
+    // The robot's limit.
+    chart.draw_series(LineSeries::new(
+        [(1.0, 0.0), (1.0, n as f64)],
+        BLACK.stroke_width(1),
+    ))?;
     for (k, name) in ["position", "velocity", "acceleration", "jerk"]
         .iter()
         .enumerate()
@@ -145,7 +151,7 @@ fn draw<DB: DrawingBackend>(
     }
     chart
         .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
+        .position(SeriesLabelPosition::UpperRight)
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .draw()?;
