@@ -181,6 +181,11 @@ const MED14_CAPSULES: KukaTable = [
     (0.0515, [0.0, 0.0, -0.0325], [0.0, 0.0, -0.0325]),
 ];
 
+/// Added to every radius of the KUKA tables: their numbers are rounded to 0.1 mm, and the
+/// meshes' farthest vertices lie up to 0.087 mm outside the rounded capsules
+/// (`scripts/check_kuka_capsules.py`); with this, every vertex is inside.
+const KUKA_ROUNDING_M: f64 = 1e-4;
+
 /// The twist `alpha` of the KUKA LBR's standard DH rows 1..7 (ARMS.md section 1).
 const KUKA_ALPHA_RAD: [f64; 7] = {
     const H: f64 = std::f64::consts::FRAC_PI_2;
@@ -228,7 +233,7 @@ pub fn kuka_arm_geometry(name: &str) -> Option<ArmGeometry> {
                 link: link as u8,
                 a_m: to_checker(a),
                 b_m: to_checker(b),
-                radius_m: *r,
+                radius_m: r + KUKA_ROUNDING_M,
             }
         })
         .collect();
