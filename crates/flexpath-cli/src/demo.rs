@@ -525,7 +525,7 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
         rows.push(Row {
             label: "patient scan".into(),
             value: format!(
-                "not run for {}: it needs the arm's collision capsules, which it has none of",
+                "not run for {}: it needs the arm's collision capsules, and this arm has none",
                 model.name()
             ),
         });

@@ -256,7 +256,7 @@ pub(crate) fn run(
                 path.len(),
                 dt_s * 1e3,
                 param_samples,
-                if arm.name() == "panda" || arm.name() == "fr3" { "q7" } else { "psi" },
+                safe.parameter().name,
                 step_mm
             ),
         },

@@ -492,23 +492,28 @@ fn the_fallback_and_the_brake_keep_the_compensators_working_limits() {
     let never = AtomicBool::new(false);
     let offsets = |point: u32, _| Offset::Metres(0.006 * (f64::from(point) * 0.015).sin());
 
+    let run_at_half = |comp: &mut dyn Compensator, options: &RunOptions| {
+        let mut exec = Executor::with_interpolation(p, MANIFOLD).unwrap();
+        let mut robot = FollowingRobot::new(exec.start_q());
+        control::run(
+            &mut exec,
+            &l,
+            comp,
+            &mut robot,
+            &mut { offsets },
+            &never,
+            options,
+        )
+    };
+    let q0 = Executor::with_interpolation(p, MANIFOLD).unwrap().start_q();
+
     // A compensator at half the limits faults after 2 s: its fallback takes over, at half.
-    let mut exec = Executor::with_interpolation(p, MANIFOLD).unwrap();
     let mut comp = FaultsAfter {
-        inner: PaperCompensator::new(&half, exec.start_q()).tracking(TRACKING_HORIZON_S),
+        inner: PaperCompensator::new(&half, q0).tracking(TRACKING_HORIZON_S),
         cycles: 0,
         at: 2000,
     };
-    let mut robot = FollowingRobot::new(exec.start_q());
-    let out = control::run(
-        &mut exec,
-        &l,
-        &mut comp,
-        &mut robot,
-        &mut { offsets },
-        &never,
-        &RunOptions::default(),
-    );
+    let out = run_at_half(&mut comp, &RunOptions::default());
     assert!(
         matches!(out.stop, StopReason::Compensator(_)),
         "{}",
@@ -523,16 +528,9 @@ fn the_fallback_and_the_brake_keep_the_compensators_working_limits() {
 
     // A stop that cannot settle along the path brakes every joint: as hard as half the
     // limits allow, and no harder.
-    let mut exec = Executor::with_interpolation(p, MANIFOLD).unwrap();
-    let mut comp = PaperCompensator::new(&half, exec.start_q()).tracking(TRACKING_HORIZON_S);
-    let mut robot = FollowingRobot::new(exec.start_q());
-    let out = control::run(
-        &mut exec,
-        &l,
+    let mut comp = PaperCompensator::new(&half, q0).tracking(TRACKING_HORIZON_S);
+    let out = run_at_half(
         &mut comp,
-        &mut robot,
-        &mut { offsets },
-        &never,
         &RunOptions {
             stop_at_s: Some(3.0),
             max_settle_s: 0.0,

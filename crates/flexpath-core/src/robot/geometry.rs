@@ -261,6 +261,28 @@ fn finite3(v: &[f64; 3]) -> bool {
     v.iter().all(|x| x.is_finite())
 }
 
+/// A capsule's ends and radius; `field` names a field of it for the error.
+fn check_capsule(
+    field: impl Fn(&str) -> String,
+    a: &[f64; 3],
+    b: &[f64; 3],
+    radius_m: f64,
+) -> Result<(), (String, String)> {
+    if !finite3(a) {
+        return Err((field("a_m"), "must be finite".into()));
+    }
+    if !finite3(b) {
+        return Err((field("b_m"), "must be finite".into()));
+    }
+    if !(radius_m.is_finite() && radius_m >= 0.0) {
+        return Err((
+            field("radius_m"),
+            format!("{radius_m} must be finite and >= 0"),
+        ));
+    }
+    Ok(())
+}
+
 /// Checks the geometry's numbers; returns `(field, reason)` of the first problem.
 pub(crate) fn validate(
     arm: Option<&ArmGeometry>,
@@ -272,18 +294,7 @@ pub(crate) fn validate(
             if c.link > 7 {
                 return Err((f("link"), format!("{} must be 0..=7", c.link)));
             }
-            if !finite3(&c.a_m) {
-                return Err((f("a_m"), "must be finite".into()));
-            }
-            if !finite3(&c.b_m) {
-                return Err((f("b_m"), "must be finite".into()));
-            }
-            if !(c.radius_m.is_finite() && c.radius_m >= 0.0) {
-                return Err((
-                    f("radius_m"),
-                    format!("{} must be finite and >= 0", c.radius_m),
-                ));
-            }
+            check_capsule(f, &c.a_m, &c.b_m, c.radius_m)?;
         }
         for (i, p) in arm.ignore_pairs.iter().enumerate() {
             if p[0] > 8 || p[1] > 8 {
@@ -308,18 +319,7 @@ pub(crate) fn validate(
         }
         for (i, c) in tool.capsules.iter().enumerate() {
             let f = |n: &str| format!("tool_geometry.capsules[{i}] ({}).{n}", c.name);
-            if !finite3(&c.a_m) {
-                return Err((f("a_m"), "must be finite".into()));
-            }
-            if !finite3(&c.b_m) {
-                return Err((f("b_m"), "must be finite".into()));
-            }
-            if !(c.radius_m.is_finite() && c.radius_m >= 0.0) {
-                return Err((
-                    f("radius_m"),
-                    format!("{} must be finite and >= 0", c.radius_m),
-                ));
-            }
+            check_capsule(f, &c.a_m, &c.b_m, c.radius_m)?;
         }
     }
     Ok(())
