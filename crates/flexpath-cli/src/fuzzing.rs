@@ -16,6 +16,7 @@ pub const TARGETS: &[&str] = &[
     "robot_json",
     "offsets_csv",
     "scene",
+    "mesh_file",
     "udp_datagram",
     "fk_request",
     "ik_request",
@@ -79,6 +80,23 @@ pub fn run(target: &str, data: &[u8]) -> bool {
         "offsets_csv" => text.is_some_and(|t| flexpath_rt::setup::parse_offsets_csv(t).is_ok()),
         "scene" => text.is_some_and(|t| {
             flexpath_core::collision::scene::Scene::parse(t, "fuzz input").is_ok()
+        }),
+        // A scene's mesh file, read as STL and as OBJ; a mesh that cleans must take a
+        // distance query and an inside test.
+        "mesh_file" => ["f.stl", "f.obj"].iter().any(|name| {
+            use flexpath_core::collision::mesh;
+            mesh::read_mesh(data, name).is_ok_and(|raw| {
+                if let Ok(c) = mesh::clean(&raw.vertices, &raw.triangles) {
+                    let m = mesh::MeshShape::new(&c);
+                    let (a, b) = (
+                        flexpath_core::nalgebra::Vector3::new(0.1, 0.2, 0.3),
+                        flexpath_core::nalgebra::Vector3::new(-0.2, 0.1, 0.5),
+                    );
+                    let _ = m.surface_distance(&a, &b, 0.05);
+                    let _ = m.contains(&a);
+                }
+                true
+            })
         }),
         // Offset and force datagrams: the same bytes through both parsers, and through a
         // key's tag check (then the parsers of what it lets through).

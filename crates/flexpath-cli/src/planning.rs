@@ -81,7 +81,11 @@ pub(crate) fn run_checker(
 /// Reads a scene file.
 pub(crate) fn load_scene(path: &FsPath) -> Result<Scene> {
     let (text, _) = crate::read_text_file(path, "scene file")?;
-    Ok(Scene::parse(&text, &path.display().to_string())?)
+    let scene = Scene::parse(&text, &path.display().to_string())?;
+    for w in scene.warnings() {
+        eprintln!("warning: scene {}: {w}", path.display());
+    }
+    Ok(scene)
 }
 
 /// The collision checking the flags ask for: a scene, and self-collision unless turned off

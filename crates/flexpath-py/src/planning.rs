@@ -357,7 +357,15 @@ pub(crate) fn plan(
         None => None,
         Some(file) => {
             let text = read_text(file, "scene file")?;
-            Some(flexpath_core::collision::scene::Scene::parse(&text, file).map_err(error)?)
+            let scene =
+                flexpath_core::collision::scene::Scene::parse(&text, file).map_err(error)?;
+            // What cleaning a mesh found (an open surface, dropped triangles) as UserWarnings.
+            let category = py.get_type::<pyo3::exceptions::PyUserWarning>();
+            for w in scene.warnings() {
+                let msg = std::ffi::CString::new(format!("scene {file}: {w}")).unwrap_or_default();
+                PyErr::warn(py, &category, &msg, 1)?;
+            }
+            Some(scene)
         }
     };
     let collision = CollisionSetup::for_robot(&robot.model, scene, clearance, self_collision, tube)

@@ -310,6 +310,18 @@ pub(crate) fn scene_objects(spec: &SceneSpec) -> Vec<SceneObject> {
                     Err(_) => continue,
                 }
             }
+            ShapeSpec::Mesh {
+                vertices,
+                triangles,
+                ..
+            } => SceneObject::Triangles {
+                name,
+                touch,
+                positions: triangles
+                    .iter()
+                    .flat_map(|t| t.iter().flat_map(|&i| a3(&vertices[i as usize])))
+                    .collect(),
+            },
             ShapeSpec::Halfspace { normal, offset } => {
                 // Its boundary: a 2 m square about the point nearest the base.
                 let n = Vector3::from(*normal).normalize();

@@ -210,10 +210,10 @@ fn the_control_loop_with_live_udp_offsets_does_not_allocate() {
     let stop = AtomicBool::new(false);
     // Pace the loop at about 1 kHz with a sleep inside the offset poll (no allocation).
     let mut source = Paced(&mut udp);
-    // With the clearance guard on (a scene away from the path, and self-collision): every
-    // command's distances are computed, without allocating.
+    // With the clearance guard on (a scene away from the path, a mesh among it, and
+    // self-collision): every command's distances are computed, without allocating.
     let scene = flexpath_core::collision::scene::Scene::parse(
-        "[[object]]\nname = \"bed\"\nshape = \"box\"\ncenter = [0.6, 0.0, -0.1]\nhalf_extents = [0.3, 0.5, 0.05]\n\n[[object]]\nname = \"post\"\nshape = \"convex\"\npoints = [[0.2,0.5,0],[0.3,0.5,0],[0.2,0.6,0],[0.3,0.6,0],[0.25,0.55,0.8]]\n",
+        "[[object]]\nname = \"bed\"\nshape = \"box\"\ncenter = [0.6, 0.0, -0.1]\nhalf_extents = [0.3, 0.5, 0.05]\n\n[[object]]\nname = \"post\"\nshape = \"convex\"\npoints = [[0.2,0.5,0],[0.3,0.5,0],[0.2,0.6,0],[0.3,0.6,0],[0.25,0.55,0.8]]\n\n[[object]]\nname = \"plinth\"\nshape = \"mesh\"\nvertices = [[0.45,-0.15,-0.05],[0.75,-0.15,-0.05],[0.45,0.15,-0.05],[0.75,0.15,-0.05],[0.45,-0.15,-0.01],[0.75,-0.15,-0.01],[0.45,0.15,-0.01],[0.75,0.15,-0.01]]\ntriangles = [[0,2,3],[0,3,1],[4,5,7],[4,7,6],[0,1,5],[0,5,4],[2,6,7],[2,7,3],[0,4,6],[0,6,2],[1,3,7],[1,7,5]]\n",
         "test",
     )
     .unwrap();

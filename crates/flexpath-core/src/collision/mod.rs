@@ -13,6 +13,7 @@
 //! configuration found in collision rejects it.
 
 pub mod geometry;
+pub mod mesh;
 pub mod scene;
 
 use nalgebra::{Point3, Vector3};
@@ -449,6 +450,15 @@ impl Checker {
             Shape::Sphere { c, r: ro } => point_segment_sq(c, a, b).sqrt() - ro - r,
             Shape::Capsule { a: p, b: q, r: ro } => segment_segment_sq(a, b, p, q).sqrt() - ro - r,
             Shape::Halfspace { n, h } => n.dot(a).min(n.dot(b)) - h - r,
+            Shape::Mesh(m) => {
+                let d = m.surface_distance(a, b, self.exact_below_m + r);
+                // Inside a solid: in collision, as deep as its surface is far.
+                if d > 0.0 && m.contains(a) {
+                    -m.surface_distance(a, b, f64::INFINITY) - r
+                } else {
+                    d - r
+                }
+            }
             Shape::Poly(p) => {
                 // Far: one face plane with the capsule's ball behind it settles it.
                 let mid = (a + b) * 0.5;

@@ -3,7 +3,7 @@
 //! ```toml
 //! [[object]]
 //! name = "bed"
-//! shape = "box"             # box | sphere | capsule | cylinder | halfspace | convex
+//! shape = "box"             # box | sphere | capsule | cylinder | halfspace | convex | mesh
 //! center = [0.6, 0.0, -0.07]
 //! half_extents = [0.3, 0.5, 0.05]
 //! rpy = [0.0, 0.0, 0.0]     # optional, radians (box, cylinder, convex)
@@ -13,14 +13,21 @@
 //!
 //! `sphere`: `center`, `radius`; `capsule`: `a`, `b`, `radius`; `cylinder`: `center`, `axis`,
 //! `half_length`, `radius`; `halfspace`: `normal`, `offset` (the solid is `normal . x <=
-//! offset`); `convex`: `points` (their hull; optional `center` and `rpy` place them). Every
-//! error names the file, the object and the field; unknown fields are errors.
+//! offset`); `convex`: `points` (their hull; optional `center` and `rpy` place them); `mesh`:
+//! `file` (STL, binary or ASCII, or OBJ; relative to the scene file) or inline `vertices` and
+//! `triangles`, placed by the optional `scale`, `rpy`, then `center` (see [`super::mesh`]: a
+//! closed mesh is a solid, any other a surface). Every error names the file, the object and
+//! the field; unknown fields are errors. What a mesh's cleaning changed or found is in
+//! [`Scene::warnings`].
+
+use std::sync::Arc;
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::geometry::{box_corners, cylinder_prism, Polytope};
+use super::mesh::{self, MeshShape};
 
 type V3 = Vector3<f64>;
 
@@ -82,6 +89,16 @@ pub enum ShapeSpec {
         /// Rotation, radians.
         rpy: [f64; 3],
     },
+    /// A triangle mesh, kept placed (in the base frame, metres) and cleaned
+    /// ([`mesh::clean`]): what the planner and the verifier both read.
+    Mesh {
+        /// The file it was read from, as the scene file names it (empty: given inline).
+        file: String,
+        /// Vertices, metres.
+        vertices: Vec<[f64; 3]>,
+        /// Triangles (indices into `vertices`).
+        triangles: Vec<[u32; 3]>,
+    },
 }
 
 /// One object of a scene file.
@@ -124,6 +141,7 @@ pub struct Scene {
     spec: SceneSpec,
     pub(crate) objects: Vec<Object>,
     checksum: u32,
+    warnings: Vec<String>,
 }
 
 /// A prepared object.
@@ -146,6 +164,7 @@ pub(crate) enum Shape {
     Capsule { a: V3, b: V3, r: f64 },
     Halfspace { n: V3, h: f64 },
     Poly(Box<Polytope>),
+    Mesh(Arc<MeshShape>),
 }
 
 fn rotation(rpy: &[f64; 3]) -> Matrix3<f64> {
@@ -154,6 +173,8 @@ fn rotation(rpy: &[f64; 3]) -> Matrix3<f64> {
 
 struct Ctx<'a> {
     file: &'a str,
+    /// What reading meshes found (warnings), with the object's place.
+    notes: std::cell::RefCell<Vec<String>>,
 }
 
 impl Ctx<'_> {
@@ -173,24 +194,54 @@ impl Scene {
     /// # Errors
     /// [`SceneError`] naming the object and field.
     pub fn parse(text: &str, file: &str) -> Result<Self, SceneError> {
-        let cx = Ctx { file };
+        let cx = Ctx {
+            file,
+            notes: Default::default(),
+        };
         let value: Value = if text.trim_start().starts_with('{') {
             serde_json::from_str(text).map_err(|e| cx.err("JSON", e.to_string()))?
         } else {
             toml::from_str(text).map_err(|e| cx.err("TOML", e.to_string()))?
         };
         let spec = spec_from_value(&cx, &value)?;
-        Self::from_spec(spec, file)
+        let mut scene = Self::from_spec(spec, file)?;
+        let mut notes = cx.notes.into_inner();
+        notes.append(&mut scene.warnings);
+        notes.dedup();
+        scene.warnings = notes;
+        Ok(scene)
     }
 
     /// Validates a spec (as stored in a plan file).
     ///
     /// # Errors
     /// [`SceneError`] naming the object and field.
-    pub fn from_spec(spec: SceneSpec, file: &str) -> Result<Self, SceneError> {
-        let cx = Ctx { file };
+    pub fn from_spec(mut spec: SceneSpec, file: &str) -> Result<Self, SceneError> {
+        let cx = Ctx {
+            file,
+            notes: Default::default(),
+        };
         let mut objects = Vec::with_capacity(spec.object.len());
-        for (i, o) in spec.object.iter().enumerate() {
+        let mut warnings = Vec::new();
+        for i in 0..spec.object.len() {
+            // A mesh is cleaned again (idempotent; a hand-made spec may not be clean), and the
+            // spec keeps the cleaned one, so that the verifier reads what the planner uses.
+            let mut mesh_shape = None;
+            let o_place = format!("object {} (\"{}\")", i + 1, spec.object[i].name);
+            if let ShapeSpec::Mesh {
+                vertices,
+                triangles,
+                ..
+            } = &mut spec.object[i].shape
+            {
+                let c = mesh::clean(vertices, triangles)
+                    .map_err(|r| cx.err(format!("{o_place}, field triangles"), r))?;
+                warnings.extend(c.notes.iter().map(|n| format!("{o_place}: {n}")));
+                mesh_shape = Some(Shape::Mesh(Arc::new(MeshShape::new(&c))));
+                *vertices = c.vertices;
+                *triangles = c.triangles;
+            }
+            let o = &spec.object[i];
             let place = |field: &str| format!("object {} (\"{}\"), field {field}", i + 1, o.name);
             if spec.object[..i].iter().any(|p| p.name == o.name) {
                 return Err(cx.err(place("name"), "two objects have this name"));
@@ -205,7 +256,10 @@ impl Scene {
                 }
                 ignore_mask |= 1 << l;
             }
-            let shape = prepare(&o.shape).map_err(|(f, r)| cx.err(place(f), r))?;
+            let shape = match mesh_shape {
+                Some(m) => m,
+                None => prepare(&o.shape).map_err(|(f, r)| cx.err(place(f), r))?,
+            };
             let (bound_center, bound_radius) = bound(&shape);
             objects.push(Object {
                 name: o.name.clone(),
@@ -221,7 +275,14 @@ impl Scene {
             checksum: crc32fast::hash(&canonical),
             spec,
             objects,
+            warnings,
         })
+    }
+
+    /// What reading and cleaning the scene's meshes changed or found (dropped triangles, an
+    /// open surface, millimetres?), each naming its object. Empty without meshes.
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
     }
 
     /// The scene as parsed (what plan files keep).
@@ -342,6 +403,8 @@ fn prepare(s: &ShapeSpec) -> Result<Shape, (&'static str, String)> {
                 Polytope::hull(&pts).map_err(|e| ("points", e.to_string()))?,
             ))
         }
+        // Prepared in `Scene::from_spec` (it cleans the mesh first).
+        ShapeSpec::Mesh { .. } => return Err(("triangles", "not prepared".into())),
     })
 }
 
@@ -350,6 +413,10 @@ fn bound(s: &Shape) -> (V3, f64) {
         Shape::Sphere { c, r } => (*c, *r),
         Shape::Capsule { a, b, r } => ((a + b) * 0.5, (b - a).norm() * 0.5 + r),
         Shape::Halfspace { .. } => (V3::zeros(), f64::INFINITY),
+        Shape::Mesh(m) => {
+            let (lo, hi) = m.aabb();
+            ((lo + hi) * 0.5, (hi - lo).norm() * 0.5)
+        }
         Shape::Poly(p) => {
             let n = p.vertices.len() as f64;
             let c = p.vertices.iter().sum::<V3>() / n;
@@ -373,6 +440,10 @@ fn shape_fields(shape: &str) -> Option<(&'static [&'static str], &'static [&'sta
         "cylinder" => (&["center", "axis", "half_length", "radius"], &["rpy"]),
         "halfspace" => (&["normal", "offset"], &[]),
         "convex" => (&["points"], &["center", "rpy"]),
+        "mesh" => (
+            &[],
+            &["file", "vertices", "triangles", "scale", "center", "rpy"],
+        ),
         _ => return None,
     })
 }
@@ -415,14 +486,14 @@ fn spec_from_value(cx: &Ctx<'_>, value: &Value) -> Result<SceneSpec, SceneError>
             None => {
                 return Err(cx.err(
                     place("shape"),
-                    "missing (box | sphere | capsule | cylinder | halfspace | convex)",
+                    "missing (box | sphere | capsule | cylinder | halfspace | convex | mesh)",
                 ))
             }
         };
         let Some((required, optional)) = shape_fields(&shape) else {
             return Err(cx.err(
                 place("shape"),
-                format!("unknown shape `{shape}` (box | sphere | capsule | cylinder | halfspace | convex; a mesh is not supported: model it as convex pieces)"),
+                format!("unknown shape `{shape}` (box | sphere | capsule | cylinder | halfspace | convex | mesh)"),
             ));
         };
         for k in map.keys() {
@@ -523,6 +594,82 @@ fn spec_from_value(cx: &Ctx<'_>, value: &Value) -> Result<SceneSpec, SceneError>
                 normal: vec3("normal")?,
                 offset: num("offset")?,
             },
+            "mesh" => {
+                let scale = if map.contains_key("scale") {
+                    num("scale")?
+                } else {
+                    1.0
+                };
+                if !(scale.is_finite() && scale > 0.0) {
+                    return Err(cx.err(
+                        place("scale"),
+                        format!("{scale} must be finite and positive"),
+                    ));
+                }
+                let (center, rpy) = (opt3("center")?, opt3("rpy")?);
+                for (k, v) in [("center", center), ("rpy", rpy)] {
+                    if !v.iter().all(|x| x.is_finite()) {
+                        return Err(cx.err(place(k), format!("{v:?} must be finite")));
+                    }
+                }
+                let (file, raw) =
+                    match (
+                        map.get("file"),
+                        map.contains_key("vertices") || map.contains_key("triangles"),
+                    ) {
+                        (Some(_), true) => {
+                            return Err(cx.err(
+                                place("file"),
+                                "give either `file` or inline `vertices` and `triangles`, not both",
+                            ))
+                        }
+                        (None, false) => return Err(cx.err(
+                            place("file"),
+                            "missing (a mesh needs `file`, or inline `vertices` and `triangles`)",
+                        )),
+                        (Some(Value::String(f)), false) => (
+                            f.clone(),
+                            read_mesh_file(cx, f).map_err(|r| cx.err(place("file"), r))?,
+                        ),
+                        (Some(_), false) => {
+                            return Err(cx.err(
+                                place("file"),
+                                "must be a string (a path relative to the scene file)",
+                            ))
+                        }
+                        (None, true) => (
+                            String::new(),
+                            inline_mesh(map).map_err(|(k, r)| cx.err(place(k), r))?,
+                        ),
+                    };
+                let r = rotation(&rpy);
+                let c = V3::from(center);
+                let placed: Vec<[f64; 3]> = raw
+                    .vertices
+                    .iter()
+                    .map(|p| (c + r * (V3::from(*p) * scale)).into())
+                    .collect();
+                let clean = mesh::clean(&placed, &raw.triangles).map_err(|e| {
+                    cx.err(place(if file.is_empty() { "triangles" } else { "file" }), e)
+                })?;
+                let what = if file.is_empty() {
+                    String::from("inline mesh")
+                } else {
+                    file.clone()
+                };
+                cx.notes.borrow_mut().extend(
+                    clean
+                        .notes
+                        .iter()
+                        .filter(|n| n.contains("dropped") || n.contains("turned"))
+                        .map(|n| format!("object {} (\"{name}\"), {what}: {n}", i + 1)),
+                );
+                ShapeSpec::Mesh {
+                    file,
+                    vertices: clean.vertices,
+                    triangles: clean.triangles,
+                }
+            }
             _ => {
                 let bad = || cx.err(place("points"), "must be a list of [x, y, z] points");
                 let a = map
@@ -553,6 +700,67 @@ fn spec_from_value(cx: &Ctx<'_>, value: &Value) -> Result<SceneSpec, SceneError>
         });
     }
     Ok(SceneSpec { object: objects })
+}
+
+/// Reads a mesh file named in a scene file (relative to the scene file's folder).
+fn read_mesh_file(cx: &Ctx<'_>, name: &str) -> Result<mesh::RawMesh, String> {
+    let base = std::path::Path::new(cx.file)
+        .parent()
+        .unwrap_or(std::path::Path::new(""));
+    let path = base.join(name);
+    let shown = path.display();
+    let meta = std::fs::metadata(&path).map_err(|e| format!("cannot read {shown}: {e}"))?;
+    if !meta.is_file() {
+        return Err(format!("{shown} is not a regular file"));
+    }
+    if meta.len() > mesh::MAX_FILE_BYTES {
+        return Err(format!(
+            "{shown} has {} bytes: at most {} (decimate the scan first)",
+            meta.len(),
+            mesh::MAX_FILE_BYTES
+        ));
+    }
+    let bytes = std::fs::read(&path).map_err(|e| format!("cannot read {shown}: {e}"))?;
+    mesh::read_mesh(&bytes, name).map_err(|e| format!("{shown}: {e}"))
+}
+
+/// An inline mesh: `vertices` (lists of 3 numbers) and `triangles` (lists of 3 indices).
+fn inline_mesh(
+    map: &serde_json::Map<String, Value>,
+) -> Result<mesh::RawMesh, (&'static str, String)> {
+    let list = |k: &'static str| -> Result<&Vec<Value>, (&'static str, String)> {
+        map.get(k).and_then(Value::as_array).ok_or((
+            k,
+            "missing or not a list (an inline mesh needs vertices and triangles)".into(),
+        ))
+    };
+    let mut out = mesh::RawMesh::default();
+    for (x, v) in list("vertices")?.iter().enumerate() {
+        let p = v
+            .as_array()
+            .filter(|p| p.len() == 3)
+            .and_then(|p| Some([p[0].as_f64()?, p[1].as_f64()?, p[2].as_f64()?]))
+            .ok_or(("vertices", format!("vertex {} must be [x, y, z]", x + 1)))?;
+        out.vertices.push(p);
+    }
+    for (x, t) in list("triangles")?.iter().enumerate() {
+        let tri = t
+            .as_array()
+            .filter(|p| p.len() == 3)
+            .and_then(|p| {
+                let i = |v: &Value| v.as_u64().and_then(|i| u32::try_from(i).ok());
+                Some([i(&p[0])?, i(&p[1])?, i(&p[2])?])
+            })
+            .ok_or((
+                "triangles",
+                format!("triangle {} must be 3 vertex indices (from 0)", x + 1),
+            ))?;
+        out.triangles.push(tri);
+    }
+    if out.triangles.is_empty() {
+        return Err(("triangles", "no triangles".into()));
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -604,7 +812,7 @@ radius = 0.05
                 "object 2 (\"lamp\"), field colour",
             ),
             (
-                BED.replace("shape = \"box\"", "shape = \"mesh\""),
+                BED.replace("shape = \"box\"", "shape = \"cone\""),
                 "object 1 (\"bed\"), field shape",
             ),
             (
@@ -632,5 +840,93 @@ radius = 0.05
         let flat = "[[object]]\nname = \"p\"\nshape = \"convex\"\npoints = [[0,0,0],[1,0,0],[0,1,0],[1,1,0]]\n";
         let e = Scene::parse(flat, "s.toml").unwrap_err();
         assert!(e.to_string().contains("coplanar"), "{e}");
+    }
+
+    const TETRA: &str = "[[object]]\nname = \"t\"\nshape = \"mesh\"\nvertices = [[0,0,0],[1,0,0],[0,1,0],[0,0,1]]\ntriangles = [[0,2,1],[0,1,3],[0,3,2],[1,2,3]]\n";
+
+    #[test]
+    fn meshes_parse_inline_and_from_files_and_keep_their_placed_cleaned_triangles() {
+        let s = Scene::parse(TETRA, "s.toml").unwrap();
+        assert!(s.warnings().is_empty(), "{:?}", s.warnings());
+        // Placed: scale, then rpy, then center.
+        let placed = TETRA.replace(
+            "shape = \"mesh\"\n",
+            "shape = \"mesh\"\nscale = 0.5\ncenter = [1, 2, 3]\n",
+        );
+        let p = Scene::parse(&placed, "s.toml").unwrap();
+        let ShapeSpec::Mesh { vertices, .. } = &p.spec().object[0].shape else {
+            panic!()
+        };
+        assert_eq!(vertices[1], [1.5, 2.0, 3.0]);
+        // The spec round-trips (what plan files keep) with the same checksum.
+        let json = serde_json::to_string(p.spec()).unwrap();
+        let back = Scene::from_spec(serde_json::from_str(&json).unwrap(), "plan").unwrap();
+        assert_eq!(back.checksum(), p.checksum());
+        // From a file beside the scene file.
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("t.obj"),
+            "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\n",
+        )
+        .unwrap();
+        let scene_file = dir.path().join("scene.toml");
+        let text = "[[object]]\nname = \"open\"\nshape = \"mesh\"\nfile = \"t.obj\"\n";
+        let f = Scene::parse(text, &scene_file.display().to_string()).unwrap();
+        assert!(
+            f.warnings()
+                .iter()
+                .any(|w| w.contains("object 1 (\"open\")") && w.contains("open surface")),
+            "{:?}",
+            f.warnings()
+        );
+        let ShapeSpec::Mesh { file, .. } = &f.spec().object[0].shape else {
+            panic!()
+        };
+        assert_eq!(file, "t.obj");
+    }
+
+    #[test]
+    fn bad_meshes_name_the_object_the_field_and_the_reason() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("empty.stl"), b"solid x\nendsolid x\n").unwrap();
+        let scene_file = dir.path().join("scene.toml").display().to_string();
+        let file_obj =
+            |f: &str| format!("[[object]]\nname = \"body\"\nshape = \"mesh\"\nfile = \"{f}\"\n");
+        let cases = [
+            (file_obj("missing.stl"), "field file", "missing.stl"),
+            (file_obj("empty.stl"), "field file", "no triangles"),
+            (file_obj("."), "field file", "not a regular file"),
+            (file_obj("body.ply"), "field file", "cannot read"),
+            (
+                TETRA.replace("[1,2,3]]", "[1,2,9]]"),
+                "field triangles",
+                "refers to vertex 10",
+            ),
+            (
+                TETRA.replace("shape = \"mesh\"\n", "shape = \"mesh\"\nfile = \"x.stl\"\n"),
+                "field file",
+                "not both",
+            ),
+            (
+                TETRA.replace("shape = \"mesh\"\n", "shape = \"mesh\"\nscale = -1\n"),
+                "field scale",
+                "positive",
+            ),
+            (
+                "[[object]]\nname = \"body\"\nshape = \"mesh\"\n".into(),
+                "field file",
+                "missing",
+            ),
+            (
+                TETRA.replace("[0,0,1]]", "[0,0]]"),
+                "field vertices",
+                "vertex 4",
+            ),
+        ];
+        for (text, field, reason) in cases {
+            let e = Scene::parse(&text, &scene_file).unwrap_err();
+            assert!(e.place.contains(field), "{e}");
+            assert!(e.to_string().contains(reason), "{e} (wanted {reason})");
+        }
     }
 }

@@ -10,6 +10,10 @@
 //! sums, never tighter than the planner's) and its own bisection.
 
 use nalgebra::{Matrix4, Vector3, Vector4};
+use parry3d_f64::math::Vector;
+use parry3d_f64::partitioning::BvhNode;
+use parry3d_f64::query::PointQuery;
+use parry3d_f64::shape::{TriMesh, TriMeshFlags};
 
 use crate::collision::scene::{SceneSpec, ShapeSpec};
 use crate::collision::CollisionOptions;
@@ -168,12 +172,98 @@ fn segment_hull(a: &V3, b: &V3, pts: &[V3]) -> f64 {
     min_norm(&diff[..2 * n]).0
 }
 
+/// A lower bound of the distance from the capsule `a`-`b`, radius `r`, to a mesh, exact up
+/// to the minimum-norm tolerance when it is below `far` (else at least `far`). parry's
+/// hierarchy picks the triangles; this module's bounds prune it (the distance of the segment's
+/// box from a node's box, and of the segment from the node's centre less its half diagonal)
+/// and this module's [`segment_hull`] measures each triangle. Inside a solid (parry's
+/// pseudo-normal test) it is minus the depth of the end `a`.
+fn mesh_distance(mesh: &TriMesh, solid: bool, a: &V3, b: &V3, r: f64, far: f64) -> f64 {
+    let to = |x: Vector| V3::new(x.x, x.y, x.z);
+    let (lo, hi) = (a.inf(b), a.sup(b));
+    let node_bound = |n: &BvhNode, _best: f64| -> f64 {
+        let (nlo, nhi) = (to(n.mins()), to(n.maxs()));
+        let gap = V3::from_fn(|c, _| (nlo[c] - hi[c]).max(lo[c] - nhi[c]).max(0.0)).norm();
+        let centre = (nlo + nhi) * 0.5;
+        let ab = b - a;
+        let t = ((centre - a).dot(&ab) / ab.norm_squared().max(1e-300)).clamp(0.0, 1.0);
+        let ball = (a + ab * t - centre).norm() - 0.5 * (nhi - nlo).norm();
+        gap.max(ball)
+    };
+    let triangle = |i: u32, _best: f64| -> Option<f64> {
+        let t = mesh.triangle(i);
+        Some(segment_hull(a, b, &[to(t.a), to(t.b), to(t.c)]))
+    };
+    let d = mesh
+        .bvh()
+        .find_best(far + r, node_bound, triangle)
+        .map_or(far + r, |(_, d)| d)
+        - r;
+    if d > 0.0 && solid && mesh.contains_local_point(Vector::new(a.x, a.y, a.z)) {
+        let p = mesh.project_local_point(Vector::new(a.x, a.y, a.z), false);
+        return -(to(p.point) - a).norm() - r;
+    }
+    d
+}
+
 /// Most points of one shape (the verifier's cylinder prism has 128).
 const MAX_POINTS: usize = 128;
 
 enum Kind {
     Points(Vec<V3>),
-    Half { n: V3, h: f64 },
+    Half {
+        n: V3,
+        h: f64,
+    },
+    /// A triangle mesh, measured with parry's distance queries (not this project's code);
+    /// `solid` when this module finds it closed and consistently oriented.
+    Mesh {
+        mesh: Box<TriMesh>,
+        solid: bool,
+    },
+}
+
+/// The verifier's own reading of a mesh's topology: closed and consistently oriented when
+/// every directed edge occurs once and its reverse once; then oriented outward by the sign of
+/// its volume. Returns parry's mesh and whether it is a solid.
+fn parry_mesh(vertices: &[[f64; 3]], triangles: &[[u32; 3]]) -> Option<(TriMesh, bool)> {
+    let mut directed: std::collections::HashMap<(u32, u32), u32> =
+        std::collections::HashMap::with_capacity(3 * triangles.len());
+    for t in triangles {
+        for e in 0..3 {
+            *directed.entry((t[e], t[(e + 1) % 3])).or_default() += 1;
+        }
+    }
+    let solid = directed
+        .iter()
+        .all(|(&(a, b), &n)| n == 1 && directed.get(&(b, a)) == Some(&1));
+    let pts: Vec<Vector> = vertices
+        .iter()
+        .map(|v| Vector::new(v[0], v[1], v[2]))
+        .collect();
+    let mut idx = triangles.to_vec();
+    if solid {
+        let volume: f64 = idx
+            .iter()
+            .map(|t| {
+                let [p, q, r] = t.map(|i| pts[i as usize]);
+                p.dot(q.cross(r))
+            })
+            .sum();
+        if volume < 0.0 {
+            for t in &mut idx {
+                t.swap(1, 2);
+            }
+        }
+    }
+    let flags = if solid {
+        TriMeshFlags::ORIENTED
+    } else {
+        TriMeshFlags::empty()
+    };
+    TriMesh::with_flags(pts, idx, flags)
+        .ok()
+        .map(|m| (m, solid))
 }
 
 struct Obj {
@@ -274,8 +364,31 @@ fn objects(scene: &SceneSpec) -> Vec<Obj> {
                         0.0,
                     )
                 }
+                ShapeSpec::Mesh {
+                    vertices,
+                    triangles,
+                    ..
+                } => match parry_mesh(vertices, triangles) {
+                    Some((mesh, solid)) => (
+                        Kind::Mesh {
+                            mesh: Box::new(mesh),
+                            solid,
+                        },
+                        0.0,
+                    ),
+                    // No triangles: nothing to keep away from (a validated scene has some).
+                    None => (Kind::Points(Vec::new()), 0.0),
+                },
             };
             let ball = match &kind {
+                Kind::Mesh { mesh, .. } => {
+                    let bb = mesh.local_aabb();
+                    let (lo, hi) = (bb.mins, bb.maxs);
+                    let c = V3::new(lo.x + hi.x, lo.y + hi.y, lo.z + hi.z) * 0.5;
+                    let r = 0.5 * (hi - lo).length();
+                    Some((c, r))
+                }
+                Kind::Points(p) if p.is_empty() => Some((V3::zeros(), -1e9)),
                 Kind::Points(p) => {
                     let c = p.iter().sum::<V3>() / p.len() as f64;
                     let r = p.iter().map(|v| (v - c).norm()).fold(0.0, f64::max) + grow;
@@ -530,6 +643,7 @@ impl Clearance {
                 (_, Some(lb)) if lb > far => lb,
                 (Kind::Half { n, h }, _) => n.dot(a).min(n.dot(b)) - h - c.r,
                 (Kind::Points(p), _) => segment_hull(a, b, p) - o.grow - c.r,
+                (Kind::Mesh { mesh, solid }, _) => mesh_distance(mesh, *solid, a, b, c.r, far),
             };
             out.push(d);
         }

@@ -290,3 +290,168 @@ radius = 0.05
     assert!(msg.contains("obstacle on the path"), "{msg}");
     assert!(msg.contains("closer to the scene"), "{msg}");
 }
+
+/// The 12 triangles of an axis-aligned box (outward), as an inline mesh object.
+fn box_mesh_toml(name: &str, c: [f64; 3], h: [f64; 3]) -> String {
+    let mut v = Vec::new();
+    for i in 0..8 {
+        let s = |b: usize, k: usize| c[k] + if i & b == 0 { -h[k] } else { h[k] };
+        v.push(format!("[{}, {}, {}]", s(1, 0), s(2, 1), s(4, 2)));
+    }
+    // Corner i has x from bit 1, y from bit 2, z from bit 4.
+    let faces = [
+        [0, 2, 3, 1], // z-
+        [4, 5, 7, 6], // z+
+        [0, 1, 5, 4], // y-
+        [2, 6, 7, 3], // y+
+        [0, 4, 6, 2], // x-
+        [1, 3, 7, 5], // x+
+    ];
+    let mut t = Vec::new();
+    for f in faces {
+        t.push(format!("[{}, {}, {}]", f[0], f[1], f[2]));
+        t.push(format!("[{}, {}, {}]", f[0], f[2], f[3]));
+    }
+    format!(
+        "[[object]]\nname = \"{name}\"\nshape = \"mesh\"\nvertices = [{}]\ntriangles = [{}]\n",
+        v.join(", "),
+        t.join(", ")
+    )
+}
+
+#[test]
+fn a_box_given_as_a_mesh_gives_the_boxs_distances_and_collisions() {
+    let model = RobotModel::panda().with_tool_geometry_builtin("franka_hand");
+    // A flat box that capsules cross, and a big one that holds whole capsules inside.
+    for (c, h) in [
+        ([0.45, 0.1, 0.35], [0.12, 0.2, 0.08]),
+        ([0.5, 0.0, 0.45], [0.3, 0.35, 0.3]),
+    ] {
+        box_and_mesh_agree(&model, c, h);
+    }
+}
+
+fn box_and_mesh_agree(model: &RobotModel, c: [f64; 3], h: [f64; 3]) {
+    let as_box = format!(
+        "[[object]]\nname = \"b\"\nshape = \"box\"\ncenter = {c:?}\nhalf_extents = {h:?}\n"
+    );
+    let boxed = Scene::parse(&as_box, "box").unwrap();
+    let meshed = Scene::parse(&box_mesh_toml("b", c, h), "mesh").unwrap();
+    assert!(meshed.warnings().is_empty(), "{:?}", meshed.warnings());
+    let opts = CollisionOptions {
+        self_collision: false,
+        ..CollisionOptions::default()
+    };
+    let cb = Checker::new(model, Some(&boxed), opts).unwrap();
+    let cm = Checker::new(model, Some(&meshed), opts).unwrap();
+    let mut rng = rng(11);
+    let (mut near, mut inside) = (0, 0);
+    for _ in 0..20_000 {
+        let q = random_q(model, &mut rng);
+        // Every capsule's entry (the record's first two are minima).
+        let (rb, rm) = (cb.record(&q), cm.record(&q));
+        for (&db, &dm) in rb.values().iter().zip(rm.values()) {
+            // A capsule inside the box: both in collision (the mesh is a closed solid).
+            assert_eq!(db < 0.0, dm < 0.0, "q {q:?}: box {db}, mesh {dm}");
+            if db.min(dm) >= 0.0 && db.min(dm) <= 0.04 {
+                assert!((db - dm).abs() < 1e-9, "q {q:?}: box {db}, mesh {dm}");
+                near += 1;
+            }
+            // Wholly inside (deeper than any capsule's radius).
+            if dm < -0.1 {
+                inside += 1;
+            }
+        }
+    }
+    eprintln!("{near} near, {inside} deep");
+    assert!(near > 200 && inside > 50, "{near} near, {inside} deep");
+}
+
+#[test]
+fn plans_with_a_mesh_from_a_file_verify_and_a_moved_mesh_does_not() {
+    // The elbow scene with the lamp head as a sphere mesh in a binary STL beside the scene.
+    let dir = tempfile::tempdir().unwrap();
+    let (c, r, rings, segs) = ([0.4, 0.25, 0.45], 0.05, 12, 18);
+    let mut tris: Vec<[[f32; 3]; 3]> = Vec::new();
+    let p = |i: usize, j: usize| {
+        let th = std::f64::consts::PI * i as f64 / rings as f64;
+        let ph = 2.0 * std::f64::consts::PI * j as f64 / segs as f64;
+        [
+            (c[0] + r * th.sin() * ph.cos()) as f32,
+            (c[1] + r * th.sin() * ph.sin()) as f32,
+            (c[2] + r * th.cos()) as f32,
+        ]
+    };
+    for i in 0..rings {
+        for j in 0..segs {
+            let (a, b, cc, d) = (p(i, j), p(i + 1, j), p(i + 1, j + 1), p(i, j + 1));
+            if i > 0 {
+                tris.push([a, b, d]);
+            }
+            if i + 1 < rings {
+                tris.push([b, cc, d]);
+            }
+        }
+    }
+    let mut stl = vec![0u8; 80];
+    stl.extend((tris.len() as u32).to_le_bytes());
+    for t in &tris {
+        stl.extend([0u8; 12]);
+        for v in t {
+            for x in v {
+                stl.extend(x.to_le_bytes());
+            }
+        }
+        stl.extend([0u8; 2]);
+    }
+    std::fs::create_dir(dir.path().join("meshes")).unwrap();
+    std::fs::write(dir.path().join("meshes/lamp.stl"), &stl).unwrap();
+    let text = "[[object]]\nname = \"bed\"\nshape = \"box\"\ncenter = [0.6, 0.0, -0.05]\nhalf_extents = [0.3, 0.5, 0.05]\n\n[[object]]\nname = \"lamp head\"\nshape = \"mesh\"\nfile = \"meshes/lamp.stl\"\n";
+    let scene_file = dir.path().join("scene.toml");
+    let scene = Scene::parse(text, &scene_file.display().to_string()).unwrap();
+    // Some poles' slivers, if any, are reported, never an open surface.
+    assert!(
+        !scene.warnings().iter().any(|w| w.contains("open")),
+        "{:?}",
+        scene.warnings()
+    );
+    let model = RobotModel::panda();
+    let cfg = PlanConfig {
+        grid: GridSpec {
+            param_samples: 180,
+            offset_steps: 5,
+            ..GridSpec::default()
+        },
+        collision: Some(CollisionSetup {
+            scene: Some(scene),
+            options: CollisionOptions::default(),
+        }),
+        ..PlanConfig::default()
+    };
+    let path = short_path(60, 0.01, 1.0);
+    let (p, _) = plan(&model, &path, &cfg, &mut flexpath_core::plan::NoProgress).unwrap();
+    let r = verify(&p).unwrap();
+    assert!(r.min_clearance_m.unwrap() >= 0.03 - 1e-9);
+    // The plan file keeps the mesh: it reads back without the STL.
+    let bytes = p.to_bytes();
+    drop(dir);
+    let back = flexpath_core::plan::Plan::from_bytes(&bytes).unwrap();
+    verify(&back).unwrap();
+    // The same mesh moved onto the flange of the start node: the verifier (its own code)
+    // rejects the plan.
+    let mut moved = back.clone();
+    let flange = flexpath_core::kinematics::fk(&model, &moved.nodes[moved.start as usize].q);
+    let shift = flange.translation.vector - nalgebra::Vector3::from(c);
+    let col = moved.collision.as_mut().unwrap();
+    for o in &mut col.scene.as_mut().unwrap().object {
+        if let flexpath_core::collision::scene::ShapeSpec::Mesh { vertices, .. } = &mut o.shape {
+            for v in vertices.iter_mut() {
+                for k in 0..3 {
+                    v[k] += shift[k];
+                }
+            }
+        }
+    }
+    let e = verify(&moved).unwrap_err();
+    assert!(e.what.contains("lamp head"), "{}", e.what);
+}
