@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Writes a torso as a closed triangle mesh (binary STL) and two scene files around it.
 
-    scripts/torso_mesh.py OUT_DIR [--triangles N]
+    scripts/torso_mesh.py OUT_DIR [--triangles N] [--patient]
 
 OUT_DIR/torso.stl is the torso of examples/bed_torso_lamp.toml as one smooth body: an
 elliptic cross-section (half width A = 0.17 m across x, height B = 0.21 m above the bed top,
@@ -9,6 +9,10 @@ flat underneath) swept along y from -0.30 to 0.30 m, narrowing to 90 % over the 
 flat end caps; about N triangles (default 100 000). OUT_DIR/mesh.toml is the bed, that torso
 and the lamp; OUT_DIR/box.toml the same scene with the torso's bounding box instead (the
 "box version" of BENCHMARKS.md "Meshes in scenes"). Robot base frame, metres.
+
+With --patient, the torso is the one of examples/patient/scene.toml (the demo's patient scan;
+its bed top at z = -0.10 m) with `touch = true`, and the two scenes are that
+scene's other objects (bed, head, arms, lamp, monitor) with the torso as the mesh or as its box.
 """
 import math
 import os
@@ -79,18 +83,35 @@ radius = 0.05
 """
 
 
+def patient_others():
+    """The demo's patient scene without its four convex torso pieces."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    text = open(os.path.join(here, "..", "examples", "patient", "scene.toml")).read()
+    blocks = text.split("[[object]]")[1:]
+    torso = ("chest", "upper abdomen", "lower abdomen", "pelvis")
+    keep = [b for b in blocks if not any(f'name = "{n}"' in b for n in torso)]
+    return ["[[object]]" + b.rstrip() + "\n" for b in keep]
+
+
 def main():
+    global BED_TOP, CX, BED, LAMP
     if len(sys.argv) < 2:
         sys.exit(__doc__)
     out = sys.argv[1]
+    touch = ""
+    if "--patient" in sys.argv:
+        BED_TOP, CX = -0.10, 0.50
+        others = patient_others()
+        BED, LAMP = others[0], "\n".join(others[1:])
+        touch = "touch = true\n"
     n = int(sys.argv[sys.argv.index("--triangles") + 1]) if "--triangles" in sys.argv else 100_000
     os.makedirs(out, exist_ok=True)
     verts, tris = torso(n)
     write_stl(os.path.join(out, "torso.stl"), verts, tris)
-    head = "# Written by scripts/torso_mesh.py: the bed, the torso {} and the lamp.\n\n"
+    head = "# Written by scripts/torso_mesh.py: the scene with the torso {}.\n\n"
     with open(os.path.join(out, "mesh.toml"), "w") as f:
         f.write(head.format(f"as a mesh of {len(tris)} triangles") + BED + "\n")
-        f.write('[[object]]\nname = "torso"\nshape = "mesh"\nfile = "torso.stl"\n\n' + LAMP)
+        f.write('[[object]]\nname = "torso"\nshape = "mesh"\nfile = "torso.stl"\n' + touch + "\n" + LAMP)
     xs = [v[0] for v in verts]
     zs = [v[2] for v in verts]
     c = [(min(xs) + max(xs)) / 2, 0.0, (min(zs) + max(zs)) / 2]
@@ -99,7 +120,7 @@ def main():
         f.write(head.format("as its bounding box") + BED + "\n")
         f.write('[[object]]\nname = "torso"\nshape = "box"\n'
                 f"center = [{c[0]:.4f}, {c[1]:.4f}, {c[2]:.4f}]\n"
-                f"half_extents = [{h[0]:.4f}, {h[1]:.4f}, {h[2]:.4f}]\n\n" + LAMP)
+                f"half_extents = [{h[0]:.4f}, {h[1]:.4f}, {h[2]:.4f}]\n" + touch + "\n" + LAMP)
     print(f"{out}/torso.stl: {len(tris)} triangles, {len(verts)} vertices")
 
 
