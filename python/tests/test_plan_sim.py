@@ -293,3 +293,25 @@ def test_readme_example_runs(tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyP
     exec(compile(block, "README.md", "exec"), {})
     assert (tmp_path / "run.png").stat().st_size > 10_000
     assert flexpath.load_plan(tmp_path / "circle.fxp").d >= 1
+
+
+def test_a_mesh_scene_plans_verifies_and_warns_about_an_open_surface(work) -> None:
+    # An open OBJ surface (three faces of a tetrahedron) beside the circle: it plans and
+    # verifies, and the reader says it is a surface, not a solid, as a UserWarning.
+    (work / "meshes").mkdir(exist_ok=True)
+    (work / "meshes" / "fin.obj").write_text(
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\n"
+    )
+    scene = work / "mesh_scene.toml"
+    scene.write_text(
+        '[[object]]\nname = "fin"\nshape = "mesh"\nfile = "meshes/fin.obj"\n'
+        "scale = 0.1\ncenter = [0.1, 0.45, 0.5]\n"
+    )
+    with pytest.warns(UserWarning, match=r'object 1 \("fin"\), meshes/fin.obj: open surface'):
+        p = flexpath.plan("panda", scene=str(scene), **SMALL)
+    report = p.verify()
+    assert report["min_clearance_m"] >= 0.03 - 1e-9
+    # A broken mesh file is an error naming the object, the field and the line.
+    (work / "meshes" / "fin.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 3\n")
+    with pytest.raises(flexpath.FlexpathError, match=r"field file.*line 3"):
+        flexpath.plan("panda", scene=str(scene), **SMALL)

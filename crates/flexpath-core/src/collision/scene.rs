@@ -231,12 +231,17 @@ impl Scene {
             if let ShapeSpec::Mesh {
                 vertices,
                 triangles,
-                ..
+                file,
             } = &mut spec.object[i].shape
             {
                 let c = mesh::clean(vertices, triangles)
                     .map_err(|r| cx.err(format!("{o_place}, field triangles"), r))?;
-                warnings.extend(c.notes.iter().map(|n| format!("{o_place}: {n}")));
+                let from = if file.is_empty() {
+                    String::new()
+                } else {
+                    format!(", {file}")
+                };
+                warnings.extend(c.notes.iter().map(|n| format!("{o_place}{from}: {n}")));
                 mesh_shape = Some(Shape::Mesh(Arc::new(MeshShape::new(&c))));
                 *vertices = c.vertices;
                 *triangles = c.triangles;
@@ -875,7 +880,7 @@ radius = 0.05
         assert!(
             f.warnings()
                 .iter()
-                .any(|w| w.contains("object 1 (\"open\")") && w.contains("open surface")),
+                .any(|w| w.contains("object 1 (\"open\"), t.obj: open surface")),
             "{:?}",
             f.warnings()
         );

@@ -2,7 +2,10 @@
 //! kinematics (4x4 DH products), its own shapes (point sets read from the plan's scene spec)
 //! and one distance algorithm for everything, the minimum-norm point of a Minkowski
 //! difference by Frank-Wolfe iterations with away steps, which returns a certified lower
-//! bound (Gilbert's separating-plane bound) next to the distance it found.
+//! bound (Gilbert's separating-plane bound) next to the distance it found. A mesh's triangles
+//! are point sets too; which of them to measure comes from parry3d's bounding-volume
+//! hierarchy, pruned by this module's own box bounds, and whether a segment is inside a closed
+//! mesh from parry3d's pseudo-normal test (no code shared with the planner's mesh module).
 //!
 //! Nodes: every capsule keeps the clearance from every object it is checked against, and
 //! every self-collision pair keeps its margin. Edges: the same theorem as the planner's
@@ -215,12 +218,14 @@ enum Kind {
         n: V3,
         h: f64,
     },
-    /// A triangle mesh, measured with parry's distance queries (not this project's code);
+    /// A triangle mesh, its triangles found through parry's hierarchy ([`mesh_distance`]);
     /// `solid` when this module finds it closed and consistently oriented.
     Mesh {
         mesh: Box<TriMesh>,
         solid: bool,
     },
+    /// A mesh parry cannot take (no triangles): every capsule checked against it fails.
+    Unusable,
 }
 
 /// The verifier's own reading of a mesh's topology: closed and consistently oriented when
@@ -376,8 +381,8 @@ fn objects(scene: &SceneSpec) -> Vec<Obj> {
                         },
                         0.0,
                     ),
-                    // No triangles: nothing to keep away from (a validated scene has some).
-                    None => (Kind::Points(Vec::new()), 0.0),
+                    // No triangles (a validated scene has some): nothing is certified near it.
+                    None => (Kind::Unusable, 0.0),
                 },
             };
             let ball = match &kind {
@@ -388,13 +393,12 @@ fn objects(scene: &SceneSpec) -> Vec<Obj> {
                     let r = 0.5 * (hi - lo).length();
                     Some((c, r))
                 }
-                Kind::Points(p) if p.is_empty() => Some((V3::zeros(), -1e9)),
                 Kind::Points(p) => {
                     let c = p.iter().sum::<V3>() / p.len() as f64;
                     let r = p.iter().map(|v| (v - c).norm()).fold(0.0, f64::max) + grow;
                     Some((c, r))
                 }
-                Kind::Half { .. } => None,
+                Kind::Half { .. } | Kind::Unusable => None,
             };
             Obj {
                 name: o.name.clone(),
@@ -644,6 +648,7 @@ impl Clearance {
                 (Kind::Half { n, h }, _) => n.dot(a).min(n.dot(b)) - h - c.r,
                 (Kind::Points(p), _) => segment_hull(a, b, p) - o.grow - c.r,
                 (Kind::Mesh { mesh, solid }, _) => mesh_distance(mesh, *solid, a, b, c.r, far),
+                (Kind::Unusable, _) => f64::NEG_INFINITY,
             };
             out.push(d);
         }
