@@ -367,29 +367,20 @@ pub fn clean(vertices: &[[f64; 3]], triangles: &[[u32; 3]]) -> Result<CleanMesh,
     // Edges: the triangles using each (undirected) edge.
     let mut edges: HashMap<(u32, u32), arrayvec::ArrayVec<u32, 2>> =
         HashMap::with_capacity(tris.len() * 3 / 2 + 1);
-    let mut over = 0usize;
+    // Edges used by more than two triangles (each counted once).
+    let mut over = std::collections::HashSet::new();
     for (ti, t) in tris.iter().enumerate() {
         for e in 0..3 {
             let (a, b) = (t[e], t[(e + 1) % 3]);
-            let users = edges.entry((a.min(b), a.max(b))).or_default();
-            if users.try_push(ti as u32).is_err() {
-                over += 1;
+            let key = (a.min(b), a.max(b));
+            if edges.entry(key).or_default().try_push(ti as u32).is_err() {
+                over.insert(key);
             }
         }
     }
     let boundary = edges.values().filter(|u| u.len() == 1).count();
-    let topology = if over > 0 {
-        let bad = {
-            let mut count: HashMap<(u32, u32), usize> = HashMap::new();
-            for t in &tris {
-                for e in 0..3 {
-                    let (a, b) = (t[e], t[(e + 1) % 3]);
-                    *count.entry((a.min(b), a.max(b))).or_default() += 1;
-                }
-            }
-            count.values().filter(|&&c| c > 2).count()
-        };
-        Topology::NonManifold { edges: bad }
+    let topology = if !over.is_empty() {
+        Topology::NonManifold { edges: over.len() }
     } else if boundary > 0 {
         Topology::Open {
             boundary_edges: boundary,

@@ -173,8 +173,6 @@ fn rotation(rpy: &[f64; 3]) -> Matrix3<f64> {
 
 struct Ctx<'a> {
     file: &'a str,
-    /// What reading meshes found (warnings), with the object's place.
-    notes: std::cell::RefCell<Vec<String>>,
 }
 
 impl Ctx<'_> {
@@ -194,22 +192,14 @@ impl Scene {
     /// # Errors
     /// [`SceneError`] naming the object and field.
     pub fn parse(text: &str, file: &str) -> Result<Self, SceneError> {
-        let cx = Ctx {
-            file,
-            notes: Default::default(),
-        };
+        let cx = Ctx { file };
         let value: Value = if text.trim_start().starts_with('{') {
             serde_json::from_str(text).map_err(|e| cx.err("JSON", e.to_string()))?
         } else {
             toml::from_str(text).map_err(|e| cx.err("TOML", e.to_string()))?
         };
         let spec = spec_from_value(&cx, &value)?;
-        let mut scene = Self::from_spec(spec, file)?;
-        let mut notes = cx.notes.into_inner();
-        notes.append(&mut scene.warnings);
-        notes.dedup();
-        scene.warnings = notes;
-        Ok(scene)
+        Self::from_spec(spec, file)
     }
 
     /// Validates a spec (as stored in a plan file).
@@ -217,15 +207,13 @@ impl Scene {
     /// # Errors
     /// [`SceneError`] naming the object and field.
     pub fn from_spec(mut spec: SceneSpec, file: &str) -> Result<Self, SceneError> {
-        let cx = Ctx {
-            file,
-            notes: Default::default(),
-        };
+        let cx = Ctx { file };
         let mut objects = Vec::with_capacity(spec.object.len());
         let mut warnings = Vec::new();
         for i in 0..spec.object.len() {
-            // A mesh is cleaned again (idempotent; a hand-made spec may not be clean), and the
-            // spec keeps the cleaned one, so that the verifier reads what the planner uses.
+            // A mesh is cleaned here, once (a scene file's as read, a plan file's again:
+            // idempotent), and the spec keeps the cleaned one, so that the verifier reads what
+            // the planner uses.
             let mut mesh_shape = None;
             let o_place = format!("object {} (\"{}\")", i + 1, spec.object[i].name);
             if let ShapeSpec::Mesh {
@@ -234,13 +222,13 @@ impl Scene {
                 file,
             } = &mut spec.object[i].shape
             {
-                let c = mesh::clean(vertices, triangles)
-                    .map_err(|r| cx.err(format!("{o_place}, field triangles"), r))?;
-                let from = if file.is_empty() {
-                    String::new()
+                let (field, from) = if file.is_empty() {
+                    ("triangles", String::new())
                 } else {
-                    format!(", {file}")
+                    ("file", format!(", {file}"))
                 };
+                let c = mesh::clean(vertices, triangles)
+                    .map_err(|r| cx.err(format!("{o_place}, field {field}"), r))?;
                 warnings.extend(c.notes.iter().map(|n| format!("{o_place}{from}: {n}")));
                 mesh_shape = Some(Shape::Mesh(Arc::new(MeshShape::new(&c))));
                 *vertices = c.vertices;
@@ -654,25 +642,11 @@ fn spec_from_value(cx: &Ctx<'_>, value: &Value) -> Result<SceneSpec, SceneError>
                     .iter()
                     .map(|p| (c + r * (V3::from(*p) * scale)).into())
                     .collect();
-                let clean = mesh::clean(&placed, &raw.triangles).map_err(|e| {
-                    cx.err(place(if file.is_empty() { "triangles" } else { "file" }), e)
-                })?;
-                let what = if file.is_empty() {
-                    String::from("inline mesh")
-                } else {
-                    file.clone()
-                };
-                cx.notes.borrow_mut().extend(
-                    clean
-                        .notes
-                        .iter()
-                        .filter(|n| n.contains("dropped") || n.contains("turned"))
-                        .map(|n| format!("object {} (\"{name}\"), {what}: {n}", i + 1)),
-                );
+                // Cleaned (and checked) in `Scene::from_spec`.
                 ShapeSpec::Mesh {
                     file,
-                    vertices: clean.vertices,
-                    triangles: clean.triangles,
+                    vertices: placed,
+                    triangles: raw.triangles,
                 }
             }
             _ => {
