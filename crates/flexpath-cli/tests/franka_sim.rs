@@ -35,11 +35,30 @@ fn take_turn() -> MutexGuard<'static, ()> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-/// The simulator process (killed by its process id when dropped) and the motion-limit
-/// violations its own checker reported on stderr.
+/// The simulator process (killed by its process id when dropped), the motion-limit
+/// violations its own checker reported on stderr, and the slowest real-time factor it reported
+/// (franka-sim warns, per 5 s of wall time, when its physics runs below 0.95x real time).
 struct Sim {
     child: Child,
     violations: Arc<Mutex<Vec<String>>>,
+    slowest_rtf: Arc<Mutex<f64>>,
+}
+
+impl Sim {
+    /// The slowest real-time factor the simulator reported so far (1 if it never warned).
+    fn slowest_rtf(&self) -> f64 {
+        *self.slowest_rtf.lock().unwrap()
+    }
+}
+
+/// `simulation running at 0.58x real time (physics overloaded)` -> 0.58.
+fn rtf_of(line: &str) -> Option<f64> {
+    line.split("simulation running at ")
+        .nth(1)?
+        .split('x')
+        .next()?
+        .parse()
+        .ok()
 }
 
 impl Drop for Sim {
@@ -67,11 +86,16 @@ fn start_sim_with(dir: &Path, args: &[&str]) -> Sim {
     let stderr = child.stderr.take().unwrap();
     let violations = Arc::new(Mutex::new(Vec::new()));
     let found = Arc::clone(&violations);
+    let slowest_rtf = Arc::new(Mutex::new(1.0_f64));
+    let slowest = Arc::clone(&slowest_rtf);
     std::thread::spawn(move || {
         for line in BufReader::new(stderr).lines().map_while(Result::ok) {
             eprintln!("franka-sim: {line}");
             if line.contains("limit violated") {
                 found.lock().unwrap().push(line);
+            } else if let Some(rtf) = rtf_of(&line) {
+                let mut s = slowest.lock().unwrap();
+                *s = s.min(rtf);
             }
         }
     });
@@ -83,7 +107,11 @@ fn start_sim_with(dir: &Path, args: &[&str]) -> Sim {
             }
         }
     });
-    let sim = Sim { child, violations };
+    let sim = Sim {
+        child,
+        violations,
+        slowest_rtf,
+    };
     rx.recv_timeout(Duration::from_secs(60))
         .expect("franka-sim did not start within 60 s");
     sim
@@ -253,8 +281,11 @@ fn flexpath_run_drives_franka_sim_with_live_offsets() {
             &url,
             "--sine",
             "0.005,4",
+            // Longer than any run (the sender is killed when the run ends): on a machine where
+            // the simulator runs at half real time, the move to the start and the 10 s path
+            // took the 40 s this once was (CI, 2026-12-21: "offsets stopped arriving").
             "--duration-s",
-            "40",
+            "600",
         ])
         .stderr(Stdio::null())
         .spawn()
@@ -544,34 +575,27 @@ fn flexpath_run_holds_a_contact_force_on_franka_sim_tissue() {
     let f = &s["force"];
     eprintln!("force on franka-sim: {f:#}");
     assert_eq!(f["source"], "measured");
-    // The force published by the simulator's tissue, tared. Over the steady part (path rate
-    // 1) the goal is an RMS of at most 0.5 N within +-1 N of the target: met when the
-    // simulator keeps up (4.55..5.44 N, RMS 0.13-0.17 N; BENCHMARKS.md has the figures). On
-    // this 2-core machine its physics falls to 0.6-0.93x real time even when nothing else
-    // runs, and then the force strays further (RMS 0.27-0.64 N, down to 2.3 N, with 3-17
-    // cycles lost; 1.2-2.2 N with 99-150 lost). So a run that misses the goal is repeated
-    // once (above) and what is asserted of the second is that the loop held the contact:
-    // RMS at most 1 N, within 2..8 N. Over the whole run after the
-    // force first reached the target (the start, where the probe arrives on a breathing skin
-    // while the path rate ramps up, and the end ramp included): out of contact for under 0.5 s, never
-    // near the ceiling; its RMS is reported, not bounded by the goal (see BENCHMARKS.md).
+    // The force published by the simulator's tissue, tared, over the steady part (path rate 1):
+    // see [`check_steady_force`] for what is asserted when the simulator keeps up and when it
+    // does not. Over the whole run after the force first reached the target (the start, where
+    // the probe arrives on a breathing skin while the path rate ramps up, and the end ramp
+    // included): out of contact for under 0.5 s, never near the ceiling; its RMS is reported,
+    // not bounded by the goal (see BENCHMARKS.md).
     let st = &f["steady"];
     let num = |v: &serde_json::Value| v.as_f64().unwrap();
-    let (rms, lo, hi) = (
+    eprintln!(
+        "franka-sim force: steady RMS {:.3} N, {:.2}..{:.2} N; whole run RMS {:.3} N, \
+         {:.2}..{:.2} N; simulator at {:.2}x real time or faster, {} cycles lost",
         num(&st["rms_error_n"]),
         num(&st["min_n"]),
         num(&st["max_n"]),
-    );
-    eprintln!(
-        "franka-sim force: steady RMS {rms:.3} N, {lo:.2}..{hi:.2} N; whole run RMS {:.3} N, \
-         {:.2}..{:.2} N",
         num(&f["rms_error_n"]),
         num(&f["min_n"]),
-        num(&f["max_n"])
+        num(&f["max_n"]),
+        sim.slowest_rtf(),
+        s["lost_cycles"]
     );
-    assert!(num(&st["duration_s"]) > 8.0, "{st:#}");
-    assert!(rms <= 1.0, "steady RMS {rms} N");
-    assert!(lo >= 2.0 && hi <= 8.0, "steady {lo}..{hi} N");
+    check_steady_force(st, kept_up(&sim, &s), "over FCI");
     // Never out of contact at path rate 1. Over the whole run, the start depends on where
     // the breathing skin is when the move to the start ends: pressing already (7-9 N), or
     // above it, when the first contact and a brief loss while the path rate ramps up can
@@ -633,21 +657,20 @@ fn flexpath_run_holds_a_contact_force_on_franka_sim_tissue() {
     let f = &s["force"];
     let st = &f["steady"];
     eprintln!(
-        "franka-sim force over UDP: steady RMS {:.3} N, {:.2}..{:.2} N; tare {:.2} N; udp {}",
+        "franka-sim force over UDP: steady RMS {:.3} N, {:.2}..{:.2} N; tare {:.2} N; udp {}; \
+         simulator at {:.2}x real time or faster, {} cycles lost",
         num(&st["rms_error_n"]),
         num(&st["min_n"]),
         num(&st["max_n"]),
         num(&f["follower"]["tare_normal_n"]),
-        s["udp"]
+        s["udp"],
+        sim.slowest_rtf(),
+        s["lost_cycles"]
     );
-    // The same bounds as over FCI above (the contact held: RMS at most 1 N, within 2..8 N);
-    // from the external sensor the samples also wait in a socket between two processes:
-    // 4.65..5.34 N on an idle machine, down to 3.87 N when the machine was busy with a build.
-    assert!(num(&st["rms_error_n"]) <= 1.0, "{st:#}");
-    assert!(
-        num(&st["min_n"]) >= 2.0 && num(&st["max_n"]) <= 8.0,
-        "{st:#}"
-    );
+    // The same as over FCI above; from the external sensor the samples also wait in a socket
+    // between two processes: 4.65..5.34 N on an idle machine, down to 3.87 N when the machine
+    // was busy with a build.
+    check_steady_force(st, kept_up(&sim, &s), "over UDP");
     assert!(
         (num(&f["follower"]["tare_normal_n"]) - 0.8).abs() < 0.05,
         "{f:#}"
@@ -811,6 +834,44 @@ fn flexpath_run_rides_through_or_stops_on_faults_of_the_robot_link() {
     assert!(!run_dir.join("run.csv").exists());
     drop(sim);
     std::fs::remove_dir_all(&tmp).unwrap();
+}
+
+/// The simulator kept up with real time during a run: it never warned of a real-time factor
+/// below 0.95 and the robot link lost at most 50 cycles.
+fn kept_up(sim: &Sim, summary: &serde_json::Value) -> bool {
+    sim.slowest_rtf() >= 0.95 && summary["lost_cycles"].as_u64().unwrap() <= 50
+}
+
+/// The force over the steady part of a force-following run (path rate 1), against the goal:
+/// an RMS of at most 0.5 N from the 5 N target. A simulator that keeps up ([`kept_up`]) shows
+/// it (4.55..5.44 N, RMS 0.13-0.17 N; BENCHMARKS.md has the figures) and is held to it, and to
+/// 3.5..6.5 N (franka-sim's warning averages 5 s, so a run without one can still hide a slower
+/// second: 4.26..6.19 N, RMS 0.27 N, at 0.91x with one cycle lost). On this 2-core machine franka-sim's physics often runs at 0.55-0.93x real
+/// time even when nothing else runs (the robot's clock then lags the wall clock, and cycles are
+/// lost); the force then strays further (RMS 0.27-0.69 N, down to 1.7 N in CI on 2026-12-21,
+/// with 53 cycles lost at 0.53-0.78x). What is asserted then is that the loop held the
+/// contact: never below the contact force (1 N), RMS at most 1 N, at most 8 N (the ceiling
+/// is 15 N). Contact is never lost either way.
+fn check_steady_force(st: &serde_json::Value, kept_up: bool, what: &str) {
+    let num = |k: &str| st[k].as_f64().unwrap();
+    let (rms, lo, hi) = (num("rms_error_n"), num("min_n"), num("max_n"));
+    assert!(num("duration_s") > 8.0, "{what}: {st:#}");
+    assert_eq!(num("contact_lost_s"), 0.0, "{what}: {st:#}");
+    if kept_up {
+        assert!(
+            rms <= 0.5 && lo >= 3.5 && hi <= 6.5,
+            "{what}, the simulator keeping up: steady RMS {rms} N, {lo}..{hi} N"
+        );
+    } else {
+        eprintln!(
+            "note: {what}, the simulator fell behind real time: the contact is checked, not \
+             the goal"
+        );
+        assert!(
+            rms <= 1.0 && lo >= 1.0 && hi <= 8.0,
+            "{what}, the simulator behind: steady RMS {rms} N, {lo}..{hi} N"
+        );
+    }
 }
 
 #[test]
