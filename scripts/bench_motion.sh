@@ -13,7 +13,7 @@ cargo build --release -q -p flexpath-cli
 bin=target/release/flexpath
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
-$bin plan --q7-samples 720 --out "$out/H.fxp" > /dev/null
+$bin plan --q7-samples 720 --policy min-motion --out "$out/H.fxp" > /dev/null
 $bin plan --q7-samples 720 --policy smooth-q7 --out "$out/HS.fxp" > /dev/null
 
 run() { # plan, name, then simulate flags
@@ -54,22 +54,24 @@ done
 echo
 echo "### A stop requested at 5 s (simulate --stop-at 5)"
 echo
-printf '| offsets | compensator | stop mode | at rest after [s] (check) | largest distance from the path while stopping [m] (check) | whole run [m] | cycles over a limit |\n'
-printf '|---|---|---|---|---|---|---|\n'
+printf '| plan | offsets | compensator | stop mode | at rest after [s] (check) | largest distance from the path while stopping [m] (check) | whole run [m] | cycles over a limit |\n'
+printf '|---|---|---|---|---|---|---|---|\n'
+for plan in H HS; do
 for off in zero breathing; do
   for comp in paper ruckig; do
     offsets_of "$off"
-    run H "stop-$off-$comp" "${flags[@]}" --compensator "$comp" --stop-at 5
-    python3 scripts/motion_check.py "$out/stop-$off-$comp/sim.csv" --stop-at 5 --json > "$out/check.json"
-    python3 - "$off" "$comp" "$out/stop-$off-$comp/summary.json" "$out/check.json" <<'PY'
+    run "$plan" "stop-$plan-$off-$comp" "${flags[@]}" --compensator "$comp" --stop-at 5
+    python3 scripts/motion_check.py "$out/stop-$plan-$off-$comp/sim.csv" --stop-at 5 --json > "$out/check.json"
+    python3 - "$plan" "$off" "$comp" "$out/stop-$plan-$off-$comp/summary.json" "$out/check.json" <<'PY'
 import json, sys
-off, comp, f, c = sys.argv[1:5]
+plan, off, comp, f, c = sys.argv[1:6]
 s, k = json.load(open(f)), json.load(open(c))
 st = s["stop"]
-print(f"| {off} | {comp} | {st['mode']} | {st['time_to_rest_s']:.3f} ({k['stop_time_to_rest_s']:.3f}) | "
+print(f"| {plan} | {off} | {comp} | {st['mode']} | {st['time_to_rest_s']:.3f} ({k['stop_time_to_rest_s']:.3f}) | "
       f"{st['max_path_distance_m']:.1e} ({k['stop_max_path_distance_m']:.1e}) | {s['path_distance']['max_m']:.1e} | {s['cycles_over_limit']} |")
 PY
   done
+done
 done
 
 echo
