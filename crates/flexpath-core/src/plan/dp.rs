@@ -247,6 +247,21 @@ impl LayerStore {
     }
 }
 
+/// `L` of the next layer's slots, and per cell the largest `L` of its branches (`-1`: none
+/// live), which lets a successor scan skip a cell none of whose branches can raise its best.
+#[derive(Clone, Copy)]
+struct NextL<'a> {
+    l: &'a [i8],
+    cell_best: &'a [i8],
+}
+
+/// The largest `L` per cell of a layer's slots `l`.
+fn cell_best_of(l: &[i8]) -> Vec<i8> {
+    l.chunks(B)
+        .map(|c| c.iter().copied().max().unwrap_or(-1))
+        .collect()
+}
+
 /// `min(cap, max L')` over the velocity-feasible successors of `q` (at offset row `kk`, cell
 /// `j`, branch `own`) among the nodes of offset row `kp` of the next layer; `-1` if there is
 /// none. Successors on the node's own branch are tried first (a branch change moves some joint
@@ -264,12 +279,18 @@ fn best_successor(
     kp: usize,
     j: usize,
     next: &Layer,
-    l_next: &[i8],
+    l_next: &NextL,
     cap: i8,
 ) -> i8 {
+    let NextL {
+        l: l_next,
+        cell_best,
+    } = *l_next;
     let mut best = -1i8;
-    let window = ctx.window_of(j, kp.abs_diff(kk));
-    for jp in window {
+    // Nearest `j` first: the result does not depend on the order (the largest `L` among the
+    // good successors, capped), but the scan stops at the cap sooner.
+    let window = ctx.window_near(j, kp.abs_diff(kk));
+    for jp in window.clone() {
         let cell = kp * ctx.m + jp;
         if next.mask[cell] & (1 << own) == 0 {
             continue;
@@ -285,6 +306,10 @@ fn best_successor(
     }
     for jp in window {
         let cell = kp * ctx.m + jp;
+        // No branch of this cell can raise `best`.
+        if cell_best[cell] <= best {
+            continue;
+        }
         let mut mask = next.mask[cell] & !(1u8 << own);
         while mask != 0 {
             let b = mask.trailing_zeros() as usize;
@@ -314,7 +339,7 @@ fn node_l(
     kk: usize,
     j: usize,
     next: &Layer,
-    l_next: &[i8],
+    l_next: &NextL,
 ) -> i8 {
     let b0 = best_successor(ctx, q, rq, own, kk, kk, j, next, l_next, ctx.d_sat);
     if b0 < 0 {
@@ -527,7 +552,11 @@ pub(super) fn backward(
         stats.nodes_built += cur.count();
         let t_dp = Instant::now();
         let mut l_cur = vec![-1i8; slots];
-        let l_next_ref = &l_next;
+        let cell_best = cell_best_of(&l_next);
+        let l_next_ref = &NextL {
+            l: &l_next,
+            cell_best: &cell_best,
+        };
         let (cur_ref, next_ref) = (&cur, &next);
         l_cur.par_chunks_mut(B).enumerate().for_each(|(cell, out)| {
             let mut mask = cur_ref.mask[cell];

@@ -225,6 +225,22 @@ impl GridContext {
         }
     }
 
+    /// The samples of [`GridContext::window_of`]`(j, dk)`, nearest `j` first (`j`, then
+    /// `j - 1`, `j + 1`, `j - 2`, ...): the same set, in the order in which a successor
+    /// within the velocity limits is likeliest, so that a scan that stops at its first
+    /// good enough successor stops sooner.
+    #[inline]
+    pub(super) fn window_near(&self, j: usize, dk: usize) -> NearWindow {
+        NearWindow {
+            j,
+            t: 0,
+            side: 0,
+            w: self.windows[dk],
+            m: self.m,
+            wraps: self.param.wraps,
+        }
+    }
+
     /// Evaluates one cell: writes the node joint vectors into `q` (8 slots) and their
     /// collision records into `rec` (8 records) and returns the branch mask plus the
     /// diagnostic class of the cell.
@@ -313,6 +329,55 @@ impl Iterator for Window {
         let j = self.next;
         self.next += 1;
         Some(if j >= self.m { j % self.m } else { j })
+    }
+}
+
+/// The samples of a window, nearest its centre first ([`GridContext::window_near`]).
+#[derive(Debug, Clone)]
+pub(super) struct NearWindow {
+    j: usize,
+    /// Distance from the centre of the next candidate pair.
+    t: usize,
+    /// 0: `j - t` next, 1: `j + t` next.
+    side: u8,
+    w: usize,
+    m: usize,
+    wraps: bool,
+}
+
+impl Iterator for NearWindow {
+    type Item = usize;
+
+    #[inline(always)]
+    fn next(&mut self) -> Option<usize> {
+        while self.t <= self.w {
+            let (t, side) = (self.t, self.side);
+            if side == 0 {
+                // The centre once, then `j - t`.
+                self.side = 1;
+                if t == 0 {
+                    self.t = 1;
+                    self.side = 0;
+                    return Some(self.j);
+                }
+                if self.wraps {
+                    return Some((self.j + self.m - t) % self.m);
+                }
+                if t <= self.j {
+                    return Some(self.j - t);
+                }
+            } else {
+                self.side = 0;
+                self.t += 1;
+                if self.wraps {
+                    return Some((self.j + t) % self.m);
+                }
+                if self.j + t < self.m {
+                    return Some(self.j + t);
+                }
+            }
+        }
+        None
     }
 }
 
@@ -485,6 +550,29 @@ mod tests {
         GridContext::new(model, &short, &spec, None).unwrap()
     }
 
+    /// The centre-out order visits exactly the window's samples, each once, nearest first.
+    fn near_window_is_the_window(ctx: &GridContext) {
+        for j in [0, 1, 2, 5, ctx.m / 2, ctx.m - 3, ctx.m - 2, ctx.m - 1] {
+            for dk in [0, 1, 5, 20] {
+                let mut a: Vec<usize> = ctx.window_of(j, dk).collect();
+                let mut b: Vec<usize> = ctx.window_near(j, dk).collect();
+                assert_eq!(b[0], j);
+                let dist = |x: usize| {
+                    let d = x.abs_diff(j);
+                    if ctx.param.wraps {
+                        d.min(ctx.m - d)
+                    } else {
+                        d
+                    }
+                };
+                assert!(b.windows(2).all(|p| dist(p[0]) <= dist(p[1])), "{b:?}");
+                a.sort_unstable();
+                b.sort_unstable();
+                assert_eq!(a, b, "j {j} dk {dk}");
+            }
+        }
+    }
+
     #[test]
     fn the_psi_window_wraps_around_the_circle_and_the_q7_window_does_not() {
         let ctx = context(&RobotModel::iiwa14(), 360);
@@ -509,6 +597,7 @@ mod tests {
                 assert_eq!(runs, want, "runs of j {j}");
             }
         }
+        near_window_is_the_window(&ctx);
         // Windows never shrink with the offset change, and a larger one is needed for
         // larger changes (the wrist point moves with the offset).
         assert!(ctx.windows.windows(2).all(|w| w[0] <= w[1]));
@@ -522,6 +611,7 @@ mod tests {
             ctx.window_of(0, 0).collect::<Vec<_>>(),
             (0..=w).collect::<Vec<_>>()
         );
+        near_window_is_the_window(&ctx);
         let last: Vec<usize> = ctx.window_of(ctx.m - 1, 3).collect();
         assert_eq!(last, (ctx.m - 1 - w..ctx.m).collect::<Vec<_>>());
         assert_eq!(ctx.window_of(7, 0).runs()[0], (7 - w, 8 + w));
