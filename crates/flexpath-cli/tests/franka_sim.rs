@@ -858,7 +858,8 @@ fn kept_up(sim: &Sim, summary: &serde_json::Value) -> bool {
 /// UDP the force also waits in a socket between the simulator's thread and flexpath, which
 /// the simulator's real-time warnings do not see (2.72..5.47 N, RMS 0.42 N, in CI with the
 /// simulator at 1.00x and no cycle lost; 4.65..5.34 N on an idle machine): there a simulator
-/// that kept up is held to an RMS of at most 1 N besides the contact and the ceiling.
+/// that kept up is held to the bounds this run always had, an RMS of at most 1 N within
+/// 2..8 N.
 fn check_steady_force(st: &serde_json::Value, kept_up: bool, goal: bool, what: &str) {
     let num = |k: &str| st[k].as_f64().unwrap();
     let (rms, lo, hi) = (num("rms_error_n"), num("min_n"), num("max_n"));
@@ -866,7 +867,7 @@ fn check_steady_force(st: &serde_json::Value, kept_up: bool, goal: bool, what: &
     assert_eq!(num("contact_lost_s"), 0.0, "{what}: {st:#}");
     if kept_up && !goal {
         assert!(
-            rms <= 1.0 && lo >= 1.0 && hi < 15.0,
+            rms <= 1.0 && lo >= 2.0 && hi <= 8.0,
             "{what}, the simulator keeping up: steady RMS {rms} N, {lo}..{hi} N"
         );
     } else if kept_up {
