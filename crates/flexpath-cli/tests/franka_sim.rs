@@ -526,57 +526,17 @@ fn flexpath_run_holds_a_contact_force_on_franka_sim_tissue() {
         String::from_utf8_lossy(&out.stderr)
     );
     // The still skin is the plane of the circle (z = 0.1 m, the probe pointing down, -z);
-    // the flange is the probe tip, 0.107 m beyond the link7 frame. When the simulator falls
-    // far behind real time (more than 50 cycles lost by the robot link: two of six runs here
-    // on 2026-12-21, 99 and 150 lost, the force then 1.2-2.2 N RMS off; the others lost 3-9), the
-    // run is reported and repeated once: what is checked is flexpath's loop on a simulator
-    // that keeps up, not the machine's scheduling.
+    // the flange is the probe tip, 0.107 m beyond the link7 frame. A run that misses what
+    // [`steady_force_verdict`] holds it to is reported and repeated once (see
+    // [`force_run_twice`]): what is checked is flexpath's loop on a simulator that keeps
+    // up, not the machine's scheduling.
     let run_dir = tmp.join("force");
-    let (sim, s) = 'attempts: {
-        for attempt in 1..=2 {
-            let sim = start_sim_with(
-                &dir,
-                &[
-                    "--tissue",
-                    "k=1000,b=10",
-                    "--surface",
-                    "sine:0.01,4",
-                    "--plane",
-                    "0.6,0,0.1,0,0,-1",
-                    "--tip-z",
-                    "0.107",
-                ],
-            );
-            let (mut run, _started) = spawn_run(&plan, &["--offsets", "force"], &run_dir);
-            let status = wait_bounded(
-                &mut run,
-                Duration::from_secs(150),
-                "flexpath run --offsets force",
-            );
-            let s = summary(&run_dir);
-            let mut seen = 0;
-            check_sim_reports(&sim, &mut seen, &s, "the force run");
-            assert!(status.success(), "flexpath run failed: {status}: {s:#}");
-            assert_eq!(s["finished"], true, "{s:#}");
-            assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
-            let lost = s["lost_cycles"].as_u64().unwrap();
-            let steady_rms = s["force"]["steady"]["rms_error_n"].as_f64().unwrap();
-            if (lost <= 50 && steady_rms <= 0.5) || attempt == 2 {
-                break 'attempts (sim, s);
-            }
-            eprintln!(
-                "note: the force run missed the goal on the simulator ({lost} cycles lost; force \
-                 {:#}); repeating it once",
-                s["force"]["steady"]
-            );
-        }
-        unreachable!("the second attempt always ends the loop")
-    };
+    let (sim, s) = force_run_twice(&dir, &plan, &[], &[], &run_dir, true, "over FCI");
     let f = &s["force"];
     eprintln!("force on franka-sim: {f:#}");
     assert_eq!(f["source"], "measured");
     // The force published by the simulator's tissue, tared, over the steady part (path rate 1):
-    // see [`check_steady_force`] for what is asserted when the simulator keeps up and when it
+    // see [`steady_force_verdict`] for what is asserted when the simulator keeps up and when it
     // does not. Over the whole run after the force first reached the target (the start, where
     // the probe arrives on a breathing skin while the path rate ramps up, and the end ramp
     // included): out of contact for under 0.5 s, never near the ceiling; its RMS is reported,
@@ -595,7 +555,9 @@ fn flexpath_run_holds_a_contact_force_on_franka_sim_tissue() {
         sim.slowest_rtf(),
         s["lost_cycles"]
     );
-    check_steady_force(st, kept_up(&sim, &s), true, "over FCI");
+    if let Err(e) = steady_force_verdict(st, kept_up(&sim, &s), true) {
+        panic!("over FCI, both runs: {e}");
+    }
     // Never out of contact at path rate 1. Over the whole run, the start depends on where
     // the breathing skin is when the move to the start ends: pressing already (7-9 N), or
     // above it, when the first contact and a brief loss while the path rate ramps up can
@@ -622,38 +584,17 @@ fn flexpath_run_holds_a_contact_force_on_franka_sim_tissue() {
     // free air, where the arm starts.)
     let port = 46_000 + (std::process::id() % 1000) as u16;
     let port_s = port.to_string();
-    let sim = start_sim_with(
-        &dir,
-        &[
-            "--tissue",
-            "k=1000,b=10",
-            "--surface",
-            "sine:0.01,4",
-            "--plane",
-            "0.6,0,0.1,0,0,-1",
-            "--tip-z",
-            "0.107",
-            "--udp-force",
-            &port_s,
-        ],
-    );
     let run_dir = tmp.join("force-udp");
     let url = format!("udp://127.0.0.1:{port}");
-    let (mut run, _started) = spawn_run(
+    let (sim, s) = force_run_twice(
+        &dir,
         &plan,
-        &["--offsets", "force", "--force-source", &url],
+        &["--udp-force", &port_s],
+        &["--force-source", &url],
         &run_dir,
+        false,
+        "over UDP",
     );
-    let status = wait_bounded(
-        &mut run,
-        Duration::from_secs(150),
-        "flexpath run (UDP force)",
-    );
-    let s = summary(&run_dir);
-    check_sim_reports(&sim, &mut 0, &s, "the UDP force run");
-    assert!(status.success(), "flexpath run failed: {status}: {s:#}");
-    assert_eq!(s["finished"], true, "{s:#}");
-    assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
     let f = &s["force"];
     let st = &f["steady"];
     eprintln!(
@@ -667,10 +608,12 @@ fn flexpath_run_holds_a_contact_force_on_franka_sim_tissue() {
         sim.slowest_rtf(),
         s["lost_cycles"]
     );
-    // As over FCI above, but not held to the goal (see [`check_steady_force`]): from the
+    // As over FCI above, but not held to the goal (see [`steady_force_verdict`]): from the
     // external sensor the samples also wait in a socket between two processes (4.65..5.34 N
     // on an idle machine, down to 3.87 N when the machine was busy with a build, 2.72 N in CI).
-    check_steady_force(st, kept_up(&sim, &s), false, "over UDP");
+    if let Err(e) = steady_force_verdict(st, kept_up(&sim, &s), false) {
+        panic!("over UDP, both runs: {e}");
+    }
     assert!(
         (num(&f["follower"]["tare_normal_n"]) - 0.8).abs() < 0.05,
         "{f:#}"
@@ -860,31 +803,89 @@ fn kept_up(sim: &Sim, summary: &serde_json::Value) -> bool {
 /// simulator at 1.00x and no cycle lost; 4.65..5.34 N on an idle machine): there a simulator
 /// that kept up is held to the bounds this run always had, an RMS of at most 1 N within
 /// 2..8 N.
-fn check_steady_force(st: &serde_json::Value, kept_up: bool, goal: bool, what: &str) {
+///
+/// `Err` says what was missed.
+fn steady_force_verdict(st: &serde_json::Value, kept_up: bool, goal: bool) -> Result<(), String> {
     let num = |k: &str| st[k].as_f64().unwrap();
     let (rms, lo, hi) = (num("rms_error_n"), num("min_n"), num("max_n"));
-    assert!(num("duration_s") > 8.0, "{what}: {st:#}");
-    assert_eq!(num("contact_lost_s"), 0.0, "{what}: {st:#}");
-    if kept_up && !goal {
-        assert!(
-            rms <= 1.0 && lo >= 2.0 && hi <= 8.0,
-            "{what}, the simulator keeping up: steady RMS {rms} N, {lo}..{hi} N"
-        );
-    } else if kept_up {
-        assert!(
-            rms <= 0.5 && lo >= 3.5 && hi <= 6.5,
-            "{what}, the simulator keeping up: steady RMS {rms} N, {lo}..{hi} N"
-        );
+    let ok = num("duration_s") > 8.0
+        && num("contact_lost_s") == 0.0
+        && match (kept_up, goal) {
+            (true, false) => rms <= 1.0 && lo >= 2.0 && hi <= 8.0,
+            (true, true) => rms <= 0.5 && lo >= 3.5 && hi <= 6.5,
+            (false, _) => lo >= 1.0 && hi < 15.0,
+        };
+    let held_to = match (kept_up, goal) {
+        (true, false) => "the simulator keeping up: RMS <= 1 N within 2..8 N",
+        (true, true) => "the simulator keeping up: RMS <= 0.5 N within 3.5..6.5 N",
+        (false, _) => "the simulator behind real time: contact kept, 1..15 N",
+    };
+    if ok {
+        Ok(())
     } else {
-        eprintln!(
-            "note: {what}, the simulator fell behind real time: the contact is checked, not \
-             the goal"
-        );
-        assert!(
-            lo >= 1.0 && hi < 15.0,
-            "{what}, the simulator behind: steady RMS {rms} N, {lo}..{hi} N"
-        );
+        Err(format!(
+            "{held_to}, missed: steady RMS {rms:.3} N, {lo:.2}..{hi:.2} N, over {:.2} s, \
+             contact lost {:.3} s",
+            num("duration_s"),
+            num("contact_lost_s")
+        ))
     }
+}
+
+/// One force-following run on a new simulator over the breathing tissue of the force test
+/// (`sim_args` added to the simulator's, `run_args` to `flexpath run --offsets force`),
+/// repeated once if it misses what [`steady_force_verdict`] holds it to (a run with the
+/// simulator behind real time from one second to the next can do so without a warning: in
+/// CI on 2026-12-22 at 1.00x with 2 cycles lost, RMS 0.395 N but down to 2.38 N). What
+/// holds whatever the simulator does is asserted on every attempt: the run succeeds and
+/// finishes with no cycle over a limit. Returns the kept attempt's simulator and summary.
+fn force_run_twice(
+    dir: &Path,
+    plan: &Path,
+    sim_args: &[&str],
+    run_args: &[&str],
+    run_dir: &Path,
+    goal: bool,
+    what: &str,
+) -> (Sim, serde_json::Value) {
+    for attempt in 1..=2 {
+        let mut args = vec![
+            "--tissue",
+            "k=1000,b=10",
+            "--surface",
+            "sine:0.01,4",
+            "--plane",
+            "0.6,0,0.1,0,0,-1",
+            "--tip-z",
+            "0.107",
+        ];
+        args.extend_from_slice(sim_args);
+        let sim = start_sim_with(dir, &args);
+        let mut all_args = vec!["--offsets", "force"];
+        all_args.extend_from_slice(run_args);
+        let (mut run, _started) = spawn_run(plan, &all_args, run_dir);
+        let status = wait_bounded(
+            &mut run,
+            Duration::from_secs(150),
+            "flexpath run --offsets force",
+        );
+        let s = summary(run_dir);
+        check_sim_reports(&sim, &mut 0, &s, what);
+        assert!(status.success(), "flexpath run failed: {status}: {s:#}");
+        assert_eq!(s["finished"], true, "{s:#}");
+        assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
+        let verdict = steady_force_verdict(&s["force"]["steady"], kept_up(&sim, &s), goal);
+        match verdict {
+            Err(e) if attempt == 1 => eprintln!(
+                "note: the force run {what} missed ({e}; simulator at {:.2}x or faster, {} \
+                 cycles lost); repeating it once",
+                sim.slowest_rtf(),
+                s["lost_cycles"]
+            ),
+            _ => return (sim, s),
+        }
+    }
+    unreachable!("the second attempt always returns")
 }
 
 #[test]
