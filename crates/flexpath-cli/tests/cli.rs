@@ -251,3 +251,78 @@ fn kuka_fk_names_psi_and_ik_takes_param_and_recovers_the_configuration() {
     assert_eq!(v["param_name"], "q7");
     assert!((v["param"].as_f64().unwrap() - std::f64::consts::FRAC_PI_4).abs() < 1e-15);
 }
+
+/// A robot file that asks for the locked-joint solver (`[ik] locked_joint = 3` on the iiwa 14):
+/// `fk` names q3 as the parameter, `ik` at that q3 gives the configuration back, and a joint
+/// outside 1..7 is refused by name.
+#[test]
+fn a_robot_file_chooses_the_locked_joint_solver() {
+    let dir = std::env::temp_dir().join(format!("flexpath-locked-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let base = String::from_utf8(flexpath(&["robot", "--robot", "iiwa14"], "").stdout).unwrap();
+    let file = dir.join("iiwa14-q3.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "{}\n[ik]\nlocked_joint = 3\n",
+            base.replace("name = \"iiwa14\"", "name = \"iiwa14-q3\"")
+        ),
+    )
+    .unwrap();
+    let robot = file.to_str().unwrap();
+    let q = "0.3,0.6,-0.2,-1.4,0.4,1.1,0.2";
+    let out = flexpath(&["fk", "--robot", robot, "--q", q], "");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let fk = &json_lines(&out)[0];
+    assert_eq!(fk["param_name"], "q3", "{fk}");
+    assert!((fk["param"].as_f64().unwrap() + 0.2).abs() < 1e-15, "{fk}");
+    let pose: Vec<String> = fk["pose"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.to_string())
+        .collect();
+    let out = flexpath(
+        &[
+            "ik",
+            "--robot",
+            robot,
+            "--pose",
+            &pose.join(","),
+            "--param",
+            "-0.2",
+        ],
+        "",
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let sols = json_lines(&out)[0]["solutions"].as_array().unwrap().clone();
+    let want: Vec<f64> = q.split(',').map(|x| x.parse().unwrap()).collect();
+    assert!(
+        sols.iter().any(
+            |s| s["q"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .zip(&want)
+                .all(|(a, b)| (a.as_f64().unwrap() - b).abs() < 1e-9)
+        ),
+        "{sols:?}"
+    );
+    std::fs::write(&file, format!("{base}\n[ik]\nlocked_joint = 8\n")).unwrap();
+    let out = flexpath(&["fk", "--robot", robot, "--q", q], "");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("ik.locked_joint") && err.contains("8"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -43,6 +43,18 @@ pub enum Error {
         /// Upper limit of joint 7.
         max_rad: f64,
     },
+    /// A locked-joint redundancy parameter lies outside its joint's limits.
+    #[error("{name} = {value_rad} rad is outside its joint's limits [{min_rad}, {max_rad}]")]
+    ParameterOutOfRange {
+        /// The parameter, e.g. `q3`.
+        name: &'static str,
+        /// The value given.
+        value_rad: f64,
+        /// Lower limit of the joint.
+        min_rad: f64,
+        /// Upper limit of the joint.
+        max_rad: f64,
+    },
     /// A robot description is invalid; `field` names the offending field.
     #[error("invalid robot model: {field}: {reason}")]
     InvalidModel {
@@ -97,8 +109,8 @@ pub enum Error {
     /// A plan failed verification.
     #[error(transparent)]
     Verify(#[from] crate::verify::Violation),
-    /// The model's geometry is not the Franka geometry the closed-form IK is derived for.
-    #[error("the closed-form IK needs the Franka geometry, but {reason}")]
+    /// No closed-form IK fits the model's geometry.
+    #[error("no closed-form IK fits this arm: {reason}")]
     UnsupportedGeometry {
         /// Which structural condition fails.
         reason: String,

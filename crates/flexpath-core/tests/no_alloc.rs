@@ -125,3 +125,38 @@ fn srs_ik_and_the_arm_ik_dispatch_do_not_allocate() {
     assert!(total > 0);
     assert_eq!(n, 0, "{n} allocations on the SRS IK path");
 }
+
+#[test]
+fn locked_joint_ik_does_not_allocate() {
+    use flexpath_core::ik::{LockedIk, RedundantIk};
+    let cases = [(RobotModel::panda(), 6), (RobotModel::iiwa14(), 2)];
+    let qs = [
+        [0.3, -0.6, -0.2, -1.4, 0.4, 1.1, 0.2],
+        [0.3, 0.0, -0.2, -1.4, 0.4, 1.1, 0.2], // q2 = 0
+        [0.3, 0.6, -0.2, -1.4, 0.0, 1.5, 0.2],
+    ];
+    let iks: Vec<LockedIk> = cases
+        .iter()
+        .map(|(m, j)| LockedIk::new(m, *j).unwrap())
+        .collect();
+    let poses: Vec<Vec<Pose>> = cases
+        .iter()
+        .map(|(m, _)| qs.iter().map(|q| fk(m, q)).collect())
+        .collect();
+    let mut bad = poses[0][0];
+    bad.translation.vector.x = f64::NAN;
+    let mut total = 0usize;
+    let n = allocations_during(|| {
+        for (ik, ps) in iks.iter().zip(&poses) {
+            for (q, pose) in qs.iter().zip(ps) {
+                let sols = ik.solve_unchecked(pose, ik.param_of(q), q[0]);
+                total += sols.len();
+                std::hint::black_box((sols, ik.branch_of(q), ik.factors_of(q)));
+            }
+        }
+        assert!(iks[0].solve(&bad, 0.5).is_err());
+        assert!(iks[0].solve(&poses[0][0], 9.0).is_err());
+    });
+    assert!(total > 0);
+    assert_eq!(n, 0, "{n} allocations on the locked-joint IK path");
+}

@@ -35,9 +35,12 @@ use crate::robot::RobotModel;
 use crate::{Error, Joints, Result};
 
 mod franka;
+mod locked;
 mod srs;
+pub mod subproblem;
 
 pub use franka::FrankaIk;
+pub use locked::{LockedFamily, LockedIk, INTERSECT_TOLERANCE_M};
 pub use srs::{SrsIk, REFERENCE_SINGULAR_EPS};
 
 /// Tolerance on joint limits: a solution within 1e-9 rad outside a limit is kept and clamped.
@@ -321,36 +324,58 @@ pub trait RedundantIk {
     fn factors_of(&self, q: &Joints) -> SingularityFactors;
 }
 
-/// The closed-form solver that fits a robot model: [`FrankaIk`] or [`SrsIk`].
+/// The closed-form solver that fits a robot model: [`FrankaIk`], [`SrsIk`] or [`LockedIk`].
+// Built once per planner, executor or verifier and called in place: its size (the locked
+// solver's 616 bytes) costs nothing, a box would cost an indirection per call.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum ArmIk {
     /// The Franka arms, parameter q7.
     Franka(FrankaIk),
     /// SRS arms (KUKA LBR iiwa / Med), parameter psi.
     Srs(SrsIk),
+    /// One joint locked as the parameter, the other six by subproblems.
+    Locked(LockedIk),
 }
 
 impl ArmIk {
-    /// The solver for `model`: the Franka solver if its geometry fits, else the SRS solver.
+    /// The solver for `model`: the locked-joint solver on the joint the robot file names
+    /// (`[ik] locked_joint`), else the Franka solver if its geometry fits, else the SRS
+    /// solver, else the locked-joint solver on the first joint that fits, trying q7, then q1
+    /// to q6.
     ///
     /// # Errors
-    /// [`Error::UnsupportedGeometry`] when neither fits (naming why, for both).
+    /// [`Error::UnsupportedGeometry`] when none fits (naming why, for each).
     pub fn new(model: &RobotModel) -> Result<Self> {
-        match FrankaIk::new(model) {
-            Ok(ik) => Ok(Self::Franka(ik)),
-            Err(Error::UnsupportedGeometry { reason: franka }) => match SrsIk::new(model) {
-                Ok(ik) => Ok(Self::Srs(ik)),
-                Err(Error::UnsupportedGeometry { reason: srs }) => {
-                    Err(Error::UnsupportedGeometry {
-                        reason: format!(
-                            "not the Franka structure ({franka}) nor an SRS arm ({srs})"
-                        ),
-                    })
-                }
-                Err(e) => Err(e),
-            },
-            Err(e) => Err(e),
+        if let Some(ik) = &model.spec().ik {
+            return Ok(Self::Locked(LockedIk::new(model, ik.locked_joint - 1)?));
         }
+        let reason = |e: Error| match e {
+            Error::UnsupportedGeometry { reason } => Ok(reason),
+            e => Err(e),
+        };
+        let franka = match FrankaIk::new(model) {
+            Ok(ik) => return Ok(Self::Franka(ik)),
+            Err(e) => reason(e)?,
+        };
+        let srs = match SrsIk::new(model) {
+            Ok(ik) => return Ok(Self::Srs(ik)),
+            Err(e) => reason(e)?,
+        };
+        let mut locked = Vec::new();
+        for lock in [6, 0, 1, 2, 3, 4, 5] {
+            match LockedIk::new(model, lock) {
+                Ok(ik) => return Ok(Self::Locked(ik)),
+                Err(e) => locked.push(reason(e)?),
+            }
+        }
+        Err(Error::UnsupportedGeometry {
+            reason: format!(
+                "not the Franka structure ({franka}), nor an SRS arm ({srs}), nor closed-form \
+                 with one joint locked ({})",
+                locked.join("; ")
+            ),
+        })
     }
 
     /// Every solution of `target` at the parameter `param_rad` (q7 or psi), with the
@@ -368,6 +393,13 @@ impl ArmIk {
         match self {
             Self::Franka(ik) => ik.solve_near(target, param_rad, q1_ref_rad),
             Self::Srs(ik) => ik.solve_near(target, param_rad, q1_ref_rad),
+            Self::Locked(ik) => {
+                if !q1_ref_rad.is_finite() {
+                    return Err(Error::NonFinite { what: "q1_ref" });
+                }
+                RedundantIk::solve(ik, target, param_rad)?;
+                Ok(ik.solve_unchecked(target, param_rad, q1_ref_rad))
+            }
         }
     }
 
@@ -377,6 +409,7 @@ impl ArmIk {
         match self {
             Self::Franka(ik) => Self::Franka(ik.with_near_singular_threshold(threshold)),
             Self::Srs(ik) => Self::Srs(ik.with_near_singular_threshold(threshold)),
+            Self::Locked(ik) => Self::Locked(ik.with_near_singular_threshold(threshold)),
         }
     }
 }
@@ -386,6 +419,7 @@ impl RedundantIk for ArmIk {
         match self {
             Self::Franka(ik) => ik.parameter(),
             Self::Srs(ik) => ik.parameter(),
+            Self::Locked(ik) => ik.parameter(),
         }
     }
 
@@ -393,6 +427,7 @@ impl RedundantIk for ArmIk {
         match self {
             Self::Franka(ik) => RedundantIk::solve(ik, target, param_rad),
             Self::Srs(ik) => RedundantIk::solve(ik, target, param_rad),
+            Self::Locked(ik) => RedundantIk::solve(ik, target, param_rad),
         }
     }
 
@@ -401,6 +436,7 @@ impl RedundantIk for ArmIk {
         match self {
             Self::Franka(ik) => ik.solve_near_unchecked(target, param_rad, q1_ref_rad),
             Self::Srs(ik) => ik.solve_unchecked(target, param_rad, q1_ref_rad),
+            Self::Locked(ik) => ik.solve_unchecked(target, param_rad, q1_ref_rad),
         }
     }
 
@@ -408,6 +444,7 @@ impl RedundantIk for ArmIk {
         match self {
             Self::Franka(ik) => ik.param_of(q),
             Self::Srs(ik) => ik.param_of(q),
+            Self::Locked(ik) => ik.param_of(q),
         }
     }
 
@@ -415,6 +452,7 @@ impl RedundantIk for ArmIk {
         match self {
             Self::Franka(ik) => ik.branch_of(q),
             Self::Srs(ik) => ik.branch_of(q),
+            Self::Locked(ik) => ik.branch_of(q),
         }
     }
 
@@ -422,6 +460,7 @@ impl RedundantIk for ArmIk {
         match self {
             Self::Franka(ik) => ik.factors_of(q),
             Self::Srs(ik) => ik.factors_of(q),
+            Self::Locked(ik) => ik.factors_of(q),
         }
     }
 }

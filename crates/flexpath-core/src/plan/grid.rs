@@ -91,6 +91,8 @@ impl GridContext {
             // q7 is joint 7: it moves at most its own velocity step.
             ArmIk::Franka(_) => vec![step_max[6]; 2 * spec.offset_steps + 1],
             ArmIk::Srs(srs) => srs_param_steps(srs, path, spec, &step_max),
+            // A locked joint likewise.
+            ArmIk::Locked(ik) => vec![step_max[ik.locked_joint()]; 2 * spec.offset_steps + 1],
         };
         let windows: Vec<usize> = param_steps
             .iter()

@@ -205,6 +205,18 @@ pub struct RobotSpec {
     /// capsules in the flange frame, one part of which may be the contact part (a probe tip).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tool_geometry: Option<ToolGeometry>,
+    /// The IK solver (absent: the closed form that fits, see [`crate::ik::ArmIk::new`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ik: Option<IkSpec>,
+}
+
+/// A robot file's choice of IK solver (`[ik]` in TOML).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IkSpec {
+    /// Lock this joint (1..7) as the redundancy parameter and solve the other six by
+    /// subproblems ([`crate::ik::LockedIk`]).
+    pub locked_joint: usize,
 }
 
 /// Precomputed constants of one DH row (the trigonometry of `alpha` done once).
@@ -327,6 +339,7 @@ fn kuka_spec(name: &str, d: [f64; 4], velocity_deg_s: [f64; DOF]) -> RobotSpec {
         tool: None,
         geometry: geometry::kuka_arm_geometry(name),
         tool_geometry: None,
+        ik: None,
         limits_source: Some(KUKA_LIMITS_SOURCE.into()),
     }
 }
@@ -451,6 +464,7 @@ impl RobotModel {
             tool: None,
             geometry: Some(franka_arm_geometry()),
             tool_geometry: None,
+            ik: None,
             dh_convention: DhConvention::Modified,
             limits_source: None,
         })
@@ -477,6 +491,7 @@ impl RobotModel {
             tool: None,
             geometry: Some(franka_arm_geometry()),
             tool_geometry: None,
+            ik: None,
             dh_convention: DhConvention::Modified,
             limits_source: None,
         })
@@ -665,6 +680,14 @@ fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Error {
 fn validate(spec: &RobotSpec) -> Result<()> {
     if spec.name.trim().is_empty() {
         return Err(invalid("name", "must not be empty"));
+    }
+    if let Some(ik) = &spec.ik {
+        if !(1..=DOF).contains(&ik.locked_joint) {
+            return Err(invalid(
+                "ik.locked_joint",
+                format!("{} is not a joint (1 to 7)", ik.locked_joint),
+            ));
+        }
     }
     for (i, row) in spec.dh.iter().enumerate() {
         for (name, v) in [

@@ -5,6 +5,7 @@ mod collision;
 mod common;
 mod ik;
 mod jacobian;
+mod locked;
 mod oracle;
 mod plan;
 mod srs;

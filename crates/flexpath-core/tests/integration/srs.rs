@@ -297,13 +297,26 @@ fn arm_ik_picks_the_solver_and_names_the_parameter() {
         match ik {
             ArmIk::Franka(_) => assert_eq!((p.name, p.wraps), ("q7", false)),
             ArmIk::Srs(_) => assert_eq!((p.name, p.wraps), ("psi", true)),
+            ArmIk::Locked(_) => panic!("{} has a closed form of its own", m.name()),
         }
     }
-    // Neither structure: both reasons named.
+    // An offset elbow (axes 3 and 4 1 cm apart) is no SRS arm, but with q7 locked it has a
+    // spherical shoulder and axes 5, 6 meeting: the Franka structure.
     let mut spec = RobotModel::iiwa14().spec().clone();
     spec.dh[2].a_m = 0.01;
+    let ik = ArmIk::new(&RobotModel::new(spec.clone()).unwrap()).unwrap();
+    assert_eq!(ik.parameter().name, "q7");
+    // Offset shoulder and wrist too (axes 2, 3 and 6, 7 1 cm apart): nothing fits, every
+    // reason named.
+    spec.dh[1].a_m = 0.01;
+    spec.dh[5].a_m = 0.01;
     let e = ArmIk::new(&RobotModel::new(spec).unwrap()).unwrap_err();
-    assert!(e.to_string().contains("SRS"), "{e}");
+    let msg = e.to_string();
+    assert!(msg.contains("SRS") && msg.contains("Franka"), "{msg}");
+    assert!(
+        msg.contains("q7 locked") && msg.contains("q3 locked"),
+        "{msg}"
+    );
     // The psi reference's singular direction (wrist straight below the shoulder) lies below
     // the mounting plane: over random configurations whose wrist point is above it,
     // 1 + u_z stays above 1 - d_bs / |S - W|_min = 0.12.

@@ -1,0 +1,578 @@
+//! The locked-joint solver: one joint of a 7R arm is the redundancy parameter, and the
+//! remaining 6R chain is solved in closed form from its geometry by Paden-Kahan subproblems
+//! ([`super::subproblem`]), after IK-Geo (Elias and Wen, Mechanism and Machine Theory 209,
+//! 2025; `shared/ARMS-MORE.md` section 2.2).
+//!
+//! **The chain.** The arm is taken in product-of-exponentials form at `q = 0`: joint `i`
+//! turns about the line through the point `o_i` along the unit axis `h_i` (both in the base
+//! frame), and the target frame (the tool if the model has one, else the flange) sits at
+//! `T_home`. Then `T(q) = G_1(q_1) ... G_7(q_7) T_home`, `G_i` the rotation about joint `i`'s
+//! line. Locking joint `L` at `theta` moves `G_L(theta)` to the right: the joints after `L`
+//! and `T_home` are carried by `G_L(theta)`, and a 6R chain remains.
+//!
+//! **The family.** Two shapes of the 6R chain have a closed form here (IK-Geo's "spherical,
+//! two intersecting", forward and reversed):
+//!
+//! - *forward*: its joints 1 and 2 intersect at `P`, joints 4, 5, 6 meet at the wrist point
+//!   `W` (the KUKA LBR iiwa / Med with q3 locked; Kinova Gen3 with q1..q4 locked);
+//! - *reversed*: joints 1, 2, 3 meet at the shoulder point `S`, joints 5 and 6 intersect at
+//!   `W` (Franka Panda / FR3 and UFACTORY xArm7 with q7, or q4..q6, locked).
+//!
+//! Both pairs and the triple must be consecutive joints of the 7R arm (the locked joint not
+//! among them), so that their intersections do not depend on `theta`.
+//!
+//! **Solution (forward).** The wrist point's target `W_t = M W` (`M = T T_home^-1`) fixes
+//! `|W_t - P|`, so joint 3 by subproblem 3 (two roots: the *elbow* sign, `A`); joints 1 and 2
+//! turn `W` onto `W_t` by subproblem 2 (two roots: the pair's sign); the wrist rotation
+//! `R_456 = (R_1 R_2 R_3)^T R_M` splits into joints 4, 5, 6 by subproblem 4 for joint 5 (two
+//! roots: the triple's sign) and subproblem 1 for joints 4 and 6. *Reversed*: the same on
+//! `M^-1` with the chain read from the tip (`S' = M^-1 S` by joints 6, 5, 4 turned by minus
+//! their angles), then `R_123 = R_M (R_4 R_5 R_6)^T` splits as the wrist did. At most
+//! 2 x 2 x 2 = 8 solutions. The [`Branch`] is `A` the elbow sign, `C` (shoulder) the sign of
+//! the group at the base and `B` (wrist) that of the group at the tip; each sign is that of
+//! `sin(angle - phase)` in its subproblem, so it changes only where its two roots meet
+//! (there the matching [`SingularityFactors`] entry, `|sin(angle - phase)|`, is 0).
+
+use std::f64::consts::TAU;
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::subproblem::{rot, rotate, rotate_sc, sp1, sp2_second, sp3, sp4, sp4_phase, Roots};
+use super::{
+    Branch, IkFlags, IkSolution, IkSolutions, Parameter, RedundantIk, LIMIT_TOLERANCE_RAD,
+};
+use crate::kinematics::{fk_frames, SingularityFactors};
+use crate::pose::{check_pose, Pose};
+use crate::robot::RobotModel;
+use crate::{Error, Joints, Result, DOF};
+
+type V3 = Vector3<f64>;
+
+/// Two axes count as intersecting when their lines pass closer than this, m.
+pub const INTERSECT_TOLERANCE_M: f64 = 1e-9;
+
+/// Below this `|sin(y - phi)|` a spherical group's middle angle is found again from the whole
+/// rotation (above it the error of `acos` is about 1e-14 rad or less).
+const REFINE_BELOW: f64 = 1e-2;
+
+const NAMES: [&str; DOF] = ["q1", "q2", "q3", "q4", "q5", "q6", "q7"];
+
+/// Which end of the 6R chain the intersecting pair is at (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LockedFamily {
+    /// Joints 1, 2 of the 6R chain intersect; joints 4, 5, 6 meet at the wrist.
+    Forward,
+    /// Joints 1, 2, 3 of the 6R chain meet at the shoulder; joints 5, 6 intersect.
+    Reversed,
+}
+
+/// The locked-joint closed-form solver for one robot model and one locked joint; build once,
+/// call often.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LockedIk {
+    lock: usize,
+    /// The arm's joints other than the locked one, in chain order.
+    six: [usize; 6],
+    family: LockedFamily,
+    /// Joint axes at `q = 0`, base frame.
+    axis: [V3; DOF],
+    /// A point of each joint's line at `q = 0`: the intersection points where the family
+    /// needs them.
+    point: [V3; DOF],
+    /// The target frame at `q = 0`.
+    home: Pose,
+    q_min: Joints,
+    q_max: Joints,
+    near_singular_threshold: f64,
+}
+
+/// The 6R chain at one value of the locked joint.
+struct Six {
+    h: [V3; 6],
+    o: [V3; 6],
+    home: Pose,
+}
+
+/// The closest points of two lines and their distance; `None` for parallel lines.
+fn closest_points(o1: &V3, h1: &V3, o2: &V3, h2: &V3) -> Option<(V3, V3, f64)> {
+    let n = h1.cross(h2);
+    let nn = n.norm_squared();
+    if nn < 1e-12 {
+        return None;
+    }
+    let d = o2 - o1;
+    let t1 = d.cross(h2).dot(&n) / nn;
+    let t2 = d.cross(h1).dot(&n) / nn;
+    let (a, b) = (o1 + h1 * t1, o2 + h2 * t2);
+    Some((a, b, (a - b).norm()))
+}
+
+impl LockedIk {
+    /// Builds the solver for `model` with joint `lock` (0-based: 6 is q7) as the parameter.
+    ///
+    /// # Errors
+    /// [`Error::UnsupportedGeometry`] when the remaining 6R chain is neither family, naming
+    /// the axes that do not meet.
+    pub fn new(model: &RobotModel, lock: usize) -> Result<Self> {
+        if lock >= DOF {
+            return Err(Error::UnsupportedGeometry {
+                reason: format!("joint index {lock} is not one of the 7 joints"),
+            });
+        }
+        let frames = fk_frames(model, &[0.0; DOF]);
+        let mut axis = [V3::zeros(); DOF];
+        let mut point = [V3::zeros(); DOF];
+        for (i, f) in frames.base_from_link.iter().enumerate() {
+            axis[i] = f.rotation.matrix().column(2).into_owned();
+            point[i] = f.translation.vector;
+        }
+        let flange = frames.base_from_flange;
+        let home = match model.flange_from_tool() {
+            Some(t) => flange * t,
+            None => flange,
+        };
+        let mut six = [0; 6];
+        for (k, j) in (0..DOF).filter(|&j| j != lock).enumerate() {
+            six[k] = j;
+        }
+        // Where the pair of 7R joints (a, a + 1) meets, if it does.
+        let meet = |a: usize, b: usize| -> std::result::Result<V3, String> {
+            if b != a + 1 {
+                return Err(format!(
+                    "joints {} and {} are not neighbours once q{} is locked",
+                    a + 1,
+                    b + 1,
+                    lock + 1
+                ));
+            }
+            match closest_points(&point[a], &axis[a], &point[b], &axis[b]) {
+                Some((x, y, dist)) if dist < INTERSECT_TOLERANCE_M => Ok((x + y) * 0.5),
+                Some((_, _, dist)) => Err(format!(
+                    "axes {} and {} pass {dist:.3e} m apart",
+                    a + 1,
+                    b + 1
+                )),
+                None => Err(format!("axes {} and {} are parallel", a + 1, b + 1)),
+            }
+        };
+        let triple = |a: usize, b: usize, c: usize| -> std::result::Result<V3, String> {
+            let x = meet(a, b)?;
+            let y = meet(b, c)?;
+            if (x - y).norm() < INTERSECT_TOLERANCE_M {
+                Ok((x + y) * 0.5)
+            } else {
+                Err(format!(
+                    "axes {}, {}, {} do not meet in one point ({:.3e} m apart)",
+                    a + 1,
+                    b + 1,
+                    c + 1,
+                    (x - y).norm()
+                ))
+            }
+        };
+        let forward = meet(six[0], six[1]).and_then(|p| Ok((p, triple(six[3], six[4], six[5])?)));
+        let reversed = triple(six[0], six[1], six[2]).and_then(|s| Ok((s, meet(six[4], six[5])?)));
+        let (family, base, tip) = match (forward, reversed) {
+            (Ok((p, w)), _) => (LockedFamily::Forward, p, w),
+            (Err(_), Ok((s, w))) => (LockedFamily::Reversed, s, w),
+            (Err(f), Err(r)) => {
+                return Err(Error::UnsupportedGeometry {
+                    reason: format!(
+                        "with q{} locked, the other six joints are neither 1-2 intersecting with \
+                         a spherical wrist ({f}) nor a spherical shoulder with 5-6 intersecting \
+                         ({r})",
+                        lock + 1
+                    ),
+                })
+            }
+        };
+        let (base_joints, tip_joints): (&[usize], &[usize]) = match family {
+            LockedFamily::Forward => (&six[0..2], &six[3..6]),
+            LockedFamily::Reversed => (&six[0..3], &six[4..6]),
+        };
+        for &j in base_joints {
+            point[j] = base;
+        }
+        for &j in tip_joints {
+            point[j] = tip;
+        }
+        let l = model.limits();
+        Ok(Self {
+            lock,
+            six,
+            family,
+            axis,
+            point,
+            home,
+            q_min: l.q_min_rad,
+            q_max: l.q_max_rad,
+            near_singular_threshold: 0.05,
+        })
+    }
+
+    /// Sets the threshold below which a singularity factor raises a `near_*` flag
+    /// (default 0.05).
+    #[must_use]
+    pub fn with_near_singular_threshold(mut self, threshold: f64) -> Self {
+        self.near_singular_threshold = threshold;
+        self
+    }
+
+    /// The locked joint, 0-based (6 is q7).
+    pub fn locked_joint(&self) -> usize {
+        self.lock
+    }
+
+    /// The family of the 6R chain.
+    pub fn family(&self) -> LockedFamily {
+        self.family
+    }
+
+    /// The 6R chain with the locked joint at `theta`.
+    #[inline]
+    fn six(&self, theta: f64) -> Six {
+        let (hl, ol) = (self.axis[self.lock], self.point[self.lock]);
+        let r = rot(&hl, theta);
+        let mut h = [V3::zeros(); 6];
+        let mut o = [V3::zeros(); 6];
+        for (k, &j) in self.six.iter().enumerate() {
+            if j > self.lock {
+                h[k] = r * self.axis[j];
+                o[k] = ol + r * (self.point[j] - ol);
+            } else {
+                h[k] = self.axis[j];
+                o[k] = self.point[j];
+            }
+        }
+        let g = Pose::from_parts(
+            nalgebra::Translation3::from(ol - r * ol),
+            nalgebra::Rotation3::from_matrix_unchecked(r),
+        );
+        Six {
+            h,
+            o,
+            home: g * self.home,
+        }
+    }
+
+    /// Every in-limit solution at `theta` (clamped into the joint's range), with `q1_ref_rad`
+    /// for joint 1 where only a sum of two angles is defined. Never panics, never allocates.
+    pub fn solve_unchecked(&self, target: &Pose, theta: f64, q1_ref_rad: f64) -> IkSolutions {
+        let theta = theta.clamp(self.q_min[self.lock], self.q_max[self.lock]);
+        let six = self.six(theta);
+        let motion = target * six.home.inverse();
+        let mut out = IkSolutions::new();
+        match self.family {
+            LockedFamily::Forward => {
+                let w_t = motion * nalgebra::Point3::from(six.o[5]);
+                let r_m = *motion.rotation.matrix();
+                self.position(
+                    &six,
+                    [0, 1, 2],
+                    six.o[0],
+                    six.o[5],
+                    w_t.coords,
+                    q1_ref_rad,
+                    |pos| {
+                        let r3 = rot(&six.h[0], pos.angles[0])
+                            * rot(&six.h[1], pos.angles[1])
+                            * rot(&six.h[2], pos.angles[2]);
+                        let rw = r3.transpose() * r_m;
+                        spherical(&six.h[3], &six.h[4], &six.h[5], &rw, 0.0, |sph| {
+                            let q6 = [
+                                pos.angles[0],
+                                pos.angles[1],
+                                pos.angles[2],
+                                sph.angles[0],
+                                sph.angles[1],
+                                sph.angles[2],
+                            ];
+                            self.emit(theta, q6, &pos, &sph, &mut out);
+                        });
+                    },
+                );
+            }
+            LockedFamily::Reversed => {
+                let inv = motion.inverse();
+                let s_t = inv * nalgebra::Point3::from(six.o[0]);
+                let r_m = *motion.rotation.matrix();
+                self.position(
+                    &six,
+                    [5, 4, 3],
+                    six.o[5],
+                    six.o[0],
+                    s_t.coords,
+                    0.0,
+                    |pos| {
+                        // Joints 6, 5, 4 turned by minus their angles.
+                        let (q4, q5, q6) = (-pos.angles[2], -pos.angles[1], -pos.angles[0]);
+                        let r456 = rot(&six.h[3], q4) * rot(&six.h[4], q5) * rot(&six.h[5], q6);
+                        let rs = r_m * r456.transpose();
+                        spherical(&six.h[0], &six.h[1], &six.h[2], &rs, q1_ref_rad, |sph| {
+                            let q6v = [sph.angles[0], sph.angles[1], sph.angles[2], q4, q5, q6];
+                            self.emit(theta, q6v, &pos, &sph, &mut out);
+                        });
+                    },
+                );
+            }
+        }
+        out
+    }
+
+    /// The position part: joints `j = [a, b, c]` of the 6R chain (`a`, `b` intersecting at
+    /// `p`, `c` the elbow) turn the far point `x` so that it lands on `y`:
+    /// `R(h_a, alpha) R(h_b, beta) (o_c - p + R(h_c, gamma)(x - o_c)) = y - p`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn position(
+        &self,
+        six: &Six,
+        j: [usize; 3],
+        p: V3,
+        x: V3,
+        y: V3,
+        alpha_ref: f64,
+        mut each: impl FnMut(Part),
+    ) {
+        let (ka, kb, kc, oc) = (six.h[j[0]], six.h[j[1]], six.h[j[2]], six.o[j[2]]);
+        let yp = y - p;
+        let elbow = sp3(&kc, &(x - oc), &(p - oc), yp.norm());
+        let (elbow_phi, _) = sp4_phase(&(p - oc), &kc, &(x - oc));
+        for (gamma, elbow_sign) in elbow.each() {
+            let v = oc - p + rotate(&kc, gamma, &(x - oc));
+            // R(-ka, alpha) (y - p) = R(kb, beta) v.
+            let nka = -ka;
+            let pair = sp4(&kb, &nka, &yp, kb.dot(&v));
+            let (pair_phi, _) = sp4_phase(&kb, &nka, &yp);
+            let mut emit = |alpha: f64, pair_sign: bool, free: bool| {
+                if let Some(beta) = sp2_second(&nka, &yp, &kb, &v, alpha) {
+                    each(Part {
+                        angles: [alpha, beta, gamma],
+                        signs: [pair_sign, elbow_sign],
+                        factors: [
+                            (alpha - pair_phi).sin().abs(),
+                            (gamma - elbow_phi).sin().abs(),
+                        ],
+                        free,
+                    });
+                }
+            };
+            match pair {
+                Roots::Any => emit(alpha_ref, true, true),
+                roots => {
+                    for (alpha, s) in roots.each() {
+                        emit(alpha, s, false);
+                    }
+                }
+            }
+        }
+    }
+
+    #[inline]
+    fn emit(&self, theta: f64, q6: [f64; 6], pos: &Part, sph: &Part, out: &mut IkSolutions) {
+        let mut q = [0.0; DOF];
+        q[self.lock] = theta;
+        let mut clamped = false;
+        for (k, &j) in self.six.iter().enumerate() {
+            let lo = self.q_min[j] - LIMIT_TOLERANCE_RAD;
+            let v = lo + (q6[k] - lo).rem_euclid(TAU);
+            if v > self.q_max[j] + LIMIT_TOLERANCE_RAD {
+                return;
+            }
+            let c = v.clamp(self.q_min[j], self.q_max[j]);
+            clamped |= c != v;
+            q[j] = c;
+        }
+        // The base group, the tip group.
+        let (base, tip) = match self.family {
+            LockedFamily::Forward => (
+                (pos.signs[0], pos.factors[0]),
+                (sph.signs[0], sph.factors[0]),
+            ),
+            LockedFamily::Reversed => (
+                (sph.signs[0], sph.factors[0]),
+                (pos.signs[0], pos.factors[0]),
+            ),
+        };
+        let factors = SingularityFactors {
+            shoulder: base.1,
+            wrist: tip.1,
+            elbow: pos.factors[1],
+        };
+        let t = self.near_singular_threshold;
+        let flags = IkFlags {
+            clamped,
+            shoulder_singular: pos.free || sph.free,
+            near_shoulder: factors.shoulder < t,
+            near_wrist: factors.wrist < t,
+            near_elbow: factors.elbow < t,
+        };
+        let _ = out.try_push(IkSolution {
+            q,
+            branch: Branch {
+                elbow_up: pos.signs[1],
+                wrist_pos: tip.0,
+                shoulder_pos: base.0,
+            },
+            factors,
+            flags,
+        });
+    }
+
+    /// The three signs and factors of a configuration, as [`LockedIk::solve_unchecked`]
+    /// labels it.
+    fn signs_of(&self, q: &Joints) -> (Branch, SingularityFactors) {
+        let six = self.six(q[self.lock]);
+        let q6: [f64; 6] = std::array::from_fn(|k| q[self.six[k]]);
+        let sign = |x: f64| x.sin() >= 0.0;
+        // Position part: (a, b, c), angles, the pair point p and the far point x.
+        let (j, angles, p, x, sph) = match self.family {
+            LockedFamily::Forward => ([0, 1, 2], [q6[0], q6[1], q6[2]], six.o[0], six.o[5], [3, 4]),
+            LockedFamily::Reversed => (
+                [5, 4, 3],
+                [-q6[5], -q6[4], -q6[3]],
+                six.o[5],
+                six.o[0],
+                [0, 1],
+            ),
+        };
+        let (ka, kb, kc, oc) = (six.h[j[0]], six.h[j[1]], six.h[j[2]], six.o[j[2]]);
+        let (elbow_phi, _) = sp4_phase(&(p - oc), &kc, &(x - oc));
+        let v = oc - p + rotate(&kc, angles[2], &(x - oc));
+        let yp = rotate(&ka, angles[0], &rotate(&kb, angles[1], &v));
+        let (pair_phi, _) = sp4_phase(&kb, &(-ka), &yp);
+        let (a, b, c) = (six.h[sph[0]], six.h[sph[1]], six.h[sph[1] + 1]);
+        let (sph_phi, _) = sp4_phase(&a, &b, &c);
+        let y = q6[sph[1]];
+        let pair = (angles[0] - pair_phi, (angles[0] - pair_phi).sin().abs());
+        let triple = (y - sph_phi, (y - sph_phi).sin().abs());
+        let elbow = angles[2] - elbow_phi;
+        let (base, tip) = match self.family {
+            LockedFamily::Forward => (pair, triple),
+            LockedFamily::Reversed => (triple, pair),
+        };
+        (
+            Branch {
+                elbow_up: sign(elbow),
+                wrist_pos: sign(tip.0),
+                shoulder_pos: sign(base.0),
+            },
+            SingularityFactors {
+                shoulder: base.1,
+                wrist: tip.1,
+                elbow: elbow.sin().abs(),
+            },
+        )
+    }
+}
+
+/// One root of a group: its angles, the signs of its subproblem roots (the pair or triple
+/// first, then the elbow's), their factors, and whether an angle was free.
+struct Part {
+    angles: [f64; 3],
+    signs: [bool; 2],
+    factors: [f64; 2],
+    free: bool,
+}
+
+/// `r = R(a, x) R(b, y) R(c, z)` for three axes through one point: `y` by subproblem 4
+/// (`a . r c = a . R(b, y) c`), `x` and `z` by subproblem 1 (`x = x_ref` where axes `a` and
+/// `R(b, y) c` line up and only `x +- z` is defined).
+#[inline]
+fn spherical(a: &V3, b: &V3, c: &V3, r: &Matrix3<f64>, x_ref: f64, mut each: impl FnMut(Part)) {
+    let rc = r * c;
+    let roots = sp4(a, b, c, a.dot(&rc));
+    let (phi, _) = sp4_phase(a, b, c);
+    let across = |k: &V3| {
+        if k.x.abs() < 0.9 {
+            k.cross(&V3::x()).normalize()
+        } else {
+            k.cross(&V3::y()).normalize()
+        }
+    };
+    let (uc, ub) = (across(c), across(b));
+    let ruc = r * uc;
+    // x from y, then z from what is left: R(c, z) uc = R(b, -y) R(a, -x) r uc.
+    let split = |y: f64| -> Option<(f64, f64, bool)> {
+        let (sy, cy) = y.sin_cos();
+        let (x, free) = match sp1(a, &rotate_sc(b, sy, cy, c), &rc) {
+            Some(x) => (x, false),
+            None => (x_ref, true),
+        };
+        let (sx, cx) = x.sin_cos();
+        let w = rotate_sc(b, -sy, cy, &rotate_sc(a, -sx, cx, &ruc));
+        let z = sp1(c, &uc, &w)?;
+        Some((x, z, free))
+    };
+    for (y0, s) in roots.each() {
+        let Some((x0, z0, free0)) = split(y0) else {
+            continue;
+        };
+        // `a . r c` fixes y only to second order where its two roots meet (an error of
+        // 1e-16 / |sin(y - phi)|); the whole rotation fixes it to first order: there y again
+        // from R(b, y) ub = R(a, -x) r R(c, -z) ub, then x and z from it.
+        let (x, y, z, free) = if (y0 - phi).sin().abs() < REFINE_BELOW {
+            let t = rotate(a, -x0, &(r * rotate(c, -z0, &ub)));
+            let y = sp1(b, &ub, &t).unwrap_or(y0);
+            let Some((x, z, free)) = split(y) else {
+                continue;
+            };
+            (x, y, z, free)
+        } else {
+            (x0, y0, z0, free0)
+        };
+        each(Part {
+            angles: [x, y, z],
+            signs: [s, true],
+            factors: [(y - phi).sin().abs(), 1.0],
+            free,
+        });
+    }
+}
+
+impl RedundantIk for LockedIk {
+    fn parameter(&self) -> Parameter {
+        Parameter {
+            name: NAMES[self.lock],
+            min_rad: self.q_min[self.lock],
+            max_rad: self.q_max[self.lock],
+            wraps: false,
+        }
+    }
+
+    fn solve(&self, target: &Pose, param_rad: f64) -> Result<IkSolutions> {
+        check_pose(target, "pose")?;
+        if !param_rad.is_finite() {
+            return Err(Error::NonFinite {
+                what: NAMES[self.lock],
+            });
+        }
+        let (lo, hi) = (self.q_min[self.lock], self.q_max[self.lock]);
+        if param_rad < lo - LIMIT_TOLERANCE_RAD || param_rad > hi + LIMIT_TOLERANCE_RAD {
+            return Err(Error::ParameterOutOfRange {
+                name: NAMES[self.lock],
+                value_rad: param_rad,
+                min_rad: lo,
+                max_rad: hi,
+            });
+        }
+        Ok(self.solve_unchecked(target, param_rad, 0.0))
+    }
+
+    #[inline]
+    fn solve_unchecked(&self, target: &Pose, param_rad: f64, q1_ref_rad: f64) -> IkSolutions {
+        LockedIk::solve_unchecked(self, target, param_rad, q1_ref_rad)
+    }
+
+    fn param_of(&self, q: &Joints) -> f64 {
+        q[self.lock]
+    }
+
+    fn branch_of(&self, q: &Joints) -> Branch {
+        self.signs_of(q).0
+    }
+
+    fn factors_of(&self, q: &Joints) -> SingularityFactors {
+        self.signs_of(q).1
+    }
+}
