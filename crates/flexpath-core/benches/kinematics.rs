@@ -2,7 +2,7 @@
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use flexpath_core::ik::{FrankaIk, RedundantIk, SrsIk};
+use flexpath_core::ik::{FrankaIk, LockedIk, RedundantIk, SrsIk};
 use flexpath_core::kinematics::{fk, fk_batch_row_major, jacobian};
 use flexpath_core::{Joints, RobotModel};
 use rand::{rngs::StdRng, Rng, SeedableRng};
@@ -79,6 +79,32 @@ fn srs(c: &mut Criterion) {
     });
 }
 
+/// The locked-joint IK (`LockedIk`, subproblems): the Panda with q7 locked (the same cases as
+/// `ik all branches`) and the iiwa 14 with q3 locked, on the FK of random configurations at
+/// their own value of the locked joint.
+fn locked(c: &mut Criterion) {
+    for (m, lock, name) in [
+        (RobotModel::panda(), 6, "locked ik all branches (panda, q7)"),
+        (
+            RobotModel::iiwa14(),
+            2,
+            "locked ik all branches (iiwa14, q3)",
+        ),
+    ] {
+        let ik = LockedIk::new(&m, lock).unwrap();
+        let qs = random_configurations(&m, 1024);
+        let poses: Vec<_> = qs.iter().map(|q| (fk(&m, q), q[lock])).collect();
+        let mut i = 0usize;
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                i = (i + 1) & 1023;
+                let (pose, theta) = &poses[i];
+                black_box(ik.solve(black_box(pose), *theta))
+            })
+        });
+    }
+}
+
 /// The floor of FK with the platform's libm: seven `sin_cos` calls.
 fn trig(c: &mut Criterion) {
     let qs: Vec<[f64; 7]> = (0..1024)
@@ -105,5 +131,5 @@ fn trig(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, kinematics, srs, trig);
+criterion_group!(benches, kinematics, srs, locked, trig);
 criterion_main!(benches);
