@@ -214,10 +214,16 @@ pub(crate) fn run_demo(a: &DemoArgs) -> Result<()> {
             a.robot
         )
     })?;
-    let franka = matches!(
-        flexpath_core::ik::ArmIk::new(&model),
-        Ok(flexpath_core::ik::ArmIk::Franka(_))
-    );
+    let ik = flexpath_core::ik::ArmIk::new(&model);
+    if let Ok(flexpath_core::ik::ArmIk::Locked(_)) = &ik {
+        anyhow::bail!(
+            "the demo does not run on `{}` yet (its circle, scene and probe are set for the Franka \
+             and KUKA arms); plan it with `flexpath plan --robot {} --circle-center 0.45,0,0.3`",
+            model.name(),
+            model.name()
+        );
+    }
+    let franka = matches!(ik, Ok(flexpath_core::ik::ArmIk::Franka(_)));
     let param = if franka { "q7" } else { "psi" };
     let turns = if franka { 1.0 } else { KUKA_PROBE_TURNS };
     let path_name = if franka {

@@ -1020,3 +1020,65 @@ fn the_iiwa_plans_verifies_and_simulates_and_run_refuses_it() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("sampling point"));
 }
+
+/// The xArm7 (built in, IK by the locked-joint solver with q7 locked) plans the paper circle
+/// moved to (0.45, 0, 0.3) m (at the paper's centre its d is 0: the circle lies at the edge
+/// of its reach), verifies, and simulates on the offset path within its limits.
+#[test]
+fn the_xarm7_plans_verifies_and_simulates() {
+    let dir = temp_dir("xarm7");
+    let plan = dir.join("p.fxp");
+    let out = flexpath(&[
+        "plan",
+        "--robot",
+        "xarm7",
+        "--circle-center",
+        "0.45,0,0.3",
+        "--dt",
+        "0.02",
+        "--samples",
+        "240",
+        "--out",
+        plan.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(s["robot"], "xarm7");
+    assert_eq!(s["param"], "q7");
+    assert!(s["d"].as_i64().unwrap() >= 1, "{s}");
+    let out = flexpath(&["verify", plan.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let sim = dir.join("sim");
+    let out = flexpath(&[
+        "simulate",
+        plan.to_str().unwrap(),
+        "--offsets",
+        "sine",
+        "--out",
+        sim.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(sim.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["finished"], true, "{summary}");
+    assert_eq!(summary["cycles_over_limit"], 0, "{summary}");
+    assert!(
+        summary["path_distance"]["max_m"].as_f64().unwrap() < 1e-9,
+        "{}",
+        summary["path_distance"]
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -119,6 +119,19 @@ impl LockedIk {
                 reason: format!("joint index {lock} is not one of the 7 joints"),
             });
         }
+        let l = model.limits();
+        for j in (0..DOF).filter(|&j| j != lock) {
+            let span = l.q_max_rad[j] - l.q_min_rad[j];
+            if span > TAU + LIMIT_TOLERANCE_RAD {
+                return Err(Error::UnsupportedGeometry {
+                    reason: format!(
+                        "joint {}'s range is {span:.4} rad, more than 2 pi: the locked-joint \
+                         solver returns one representative of each angle (narrow the range)",
+                        j + 1
+                    ),
+                });
+            }
+        }
         let frames = fk_frames(model, &[0.0; DOF]);
         let mut axis = [V3::zeros(); DOF];
         let mut point = [V3::zeros(); DOF];
@@ -196,7 +209,6 @@ impl LockedIk {
         for &j in tip_joints {
             point[j] = tip;
         }
-        let l = model.limits();
         Ok(Self {
             lock,
             six,

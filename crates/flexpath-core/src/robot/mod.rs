@@ -305,6 +305,13 @@ const KUKA_LIMITS_SOURCE: &str = "positions and velocities: KUKA data sheet valu
     flexpath as 500 x the acceleration (full acceleration in 2 ms, Franka's ratio), KUKA \
     publishes none";
 
+/// Where the xArm7's limits come from.
+pub const XARM7_LIMITS_SOURCE: &str = "positions: xarm7.urdf (xarm_ros2, as example-robot-data \
+    6.0.0 ships it), joints 1, 3, 5, 7 narrowed from +-2 pi to +-pi (the IK returns one \
+    representative of each angle); velocities: the URDF's 3.14 rad/s; accelerations: \
+    xarm_moveit_config's joint_limits.yaml (20 rad/s^2); jerk: chosen by flexpath as 500 x \
+    the acceleration (full acceleration in 2 ms, Franka's ratio), UFACTORY publishes none";
+
 /// A KUKA LBR arm in standard DH from `[d_bs, d_se, d_ew, d_wf]` (ARMS.md section 1).
 fn kuka_spec(name: &str, d: [f64; 4], velocity_deg_s: [f64; DOF]) -> RobotSpec {
     const H: f64 = std::f64::consts::FRAC_PI_2;
@@ -535,12 +542,55 @@ impl RobotModel {
         ))
     }
 
+    /// UFACTORY xArm7: the kinematics of its URDF (`xarm7.urdf` of xarm_ros2 as
+    /// example-robot-data 6.0.0 ships it, with `pi / 2` where the file rounds it to 1.5708),
+    /// in modified DH; limits as [`XARM7_LIMITS_SOURCE`] says. No collision capsules yet: plans
+    /// for it check the joint limits only. Its IK is the locked-joint solver with q7 locked
+    /// (a spherical shoulder, axes 5 and 6 meeting).
+    pub fn xarm7() -> Self {
+        const H: f64 = std::f64::consts::FRAC_PI_2;
+        let row = |a_m: f64, alpha_rad: f64, d_m: f64| DhRow {
+            a_m,
+            alpha_rad,
+            d_m,
+            theta_offset_rad: 0.0,
+        };
+        let pi = std::f64::consts::PI;
+        Self::builtin(RobotSpec {
+            name: "xarm7".into(),
+            dh: [
+                row(0.0, 0.0, 0.267),
+                row(0.0, -H, 0.0),
+                row(0.0, H, 0.293),
+                row(0.0525, H, 0.0),
+                row(0.0775, H, 0.3425),
+                row(0.0, H, 0.0),
+                row(0.076, -H, 0.097),
+            ],
+            flange_d_m: 0.0,
+            limits: JointLimits {
+                q_min_rad: [-pi, -2.059, -pi, -0.19198, -pi, -1.69297, -pi],
+                q_max_rad: [pi, 2.0944, pi, 3.927, pi, pi, pi],
+                qd_max_rad_s: [3.14; DOF],
+                qdd_max_rad_s2: [20.0; DOF],
+                qddd_max_rad_s3: [20.0 * KUKA_JERK_PER_ACCELERATION_S; DOF],
+                qd_position_based: None,
+            },
+            tool: None,
+            geometry: None,
+            tool_geometry: None,
+            ik: Some(IkSpec { locked_joint: 7 }),
+            dh_convention: DhConvention::Modified,
+            limits_source: Some(XARM7_LIMITS_SOURCE.into()),
+        })
+    }
+
     /// The names [`RobotModel::builtin_by_name`] knows.
-    pub const BUILTIN_NAMES: [&'static str; 6] =
-        ["panda", "fr3", "iiwa7", "iiwa14", "med7", "med14"];
+    pub const BUILTIN_NAMES: [&'static str; 7] =
+        ["panda", "fr3", "iiwa7", "iiwa14", "med7", "med14", "xarm7"];
 
     /// A built-in model by name (`"panda"` (or `"fer"`), `"fr3"`, `"iiwa7"`, `"iiwa14"`,
-    /// `"med7"`, `"med14"`).
+    /// `"med7"`, `"med14"`, `"xarm7"`).
     pub fn builtin_by_name(name: &str) -> Option<Self> {
         match name {
             "panda" | "fer" => Some(Self::panda()),
@@ -549,6 +599,7 @@ impl RobotModel {
             "iiwa14" => Some(Self::iiwa14()),
             "med7" => Some(Self::med7()),
             "med14" => Some(Self::med14()),
+            "xarm7" => Some(Self::xarm7()),
             _ => None,
         }
     }

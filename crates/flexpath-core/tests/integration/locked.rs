@@ -236,3 +236,82 @@ fn planning_with_q7_locked_gives_the_franka_plan() {
         verify(&b).unwrap();
     }
 }
+
+/// The xArm7 built in: its FK against the URDF's chain written out here (each joint
+/// `Trans(xyz) RotX(roll) RotZ(q)`, the numbers of `xarm7.urdf` in example-robot-data 6.0.0,
+/// with `pi / 2` for the file's 1.5708), and its IK (q7 locked) recovering random
+/// configurations.
+#[test]
+fn the_xarm7_matches_its_urdf_and_its_ik_recovers_configurations() {
+    use nalgebra::{Matrix4, Vector3};
+    let h = std::f64::consts::FRAC_PI_2;
+    // (xyz, roll) of joint1..joint7's <origin>; every rpy's pitch and yaw are 0.
+    let origins: [([f64; 3], f64); 7] = [
+        ([0.0, 0.0, 0.267], 0.0),
+        ([0.0, 0.0, 0.0], -h),
+        ([0.0, -0.293, 0.0], h),
+        ([0.0525, 0.0, 0.0], h),
+        ([0.0775, -0.3425, 0.0], h),
+        ([0.0, 0.0, 0.0], h),
+        ([0.076, 0.097, 0.0], -h),
+    ];
+    let urdf_fk = |q: &Joints, roll_scale: f64| -> Matrix4<f64> {
+        let mut t = Matrix4::identity();
+        for (i, (xyz, roll)) in origins.iter().enumerate() {
+            let r = roll * roll_scale;
+            let (sr, cr) = r.sin_cos();
+            let (sq, cq) = q[i].sin_cos();
+            #[rustfmt::skip]
+            let origin = Matrix4::new(
+                1.0, 0.0, 0.0, xyz[0],
+                0.0, cr, -sr, xyz[1],
+                0.0, sr, cr, xyz[2],
+                0.0, 0.0, 0.0, 1.0,
+            );
+            #[rustfmt::skip]
+            let joint = Matrix4::new(
+                cq, -sq, 0.0, 0.0,
+                sq, cq, 0.0, 0.0,
+                0.0, 0.0, 1.0, 0.0,
+                0.0, 0.0, 0.0, 1.0,
+            );
+            t = t * origin * joint;
+        }
+        t
+    };
+    let model = RobotModel::xarm7();
+    let ik = LockedIk::new(&model, 6).unwrap();
+    assert_eq!(ik.family(), LockedFamily::Reversed);
+    let mut r = rng(74);
+    let (mut worst_fk, mut worst_rounded, mut worst_q) = (0.0f64, 0.0f64, 0.0f64);
+    for _ in 0..2000 {
+        let q = random_q(&model, &mut r);
+        let p = fk(&model, &q);
+        let want = urdf_fk(&q, 1.0);
+        let got = p.to_homogeneous();
+        worst_fk = worst_fk.max((got - want).abs().max());
+        // The file as written (1.5708 for pi / 2): what a URDF import keeps.
+        let rounded = urdf_fk(&q, 1.5708 / h);
+        let d =
+            Vector3::new(rounded[(0, 3)], rounded[(1, 3)], rounded[(2, 3)]) - p.translation.vector;
+        worst_rounded = worst_rounded.max(d.norm());
+        let sols = ik.solve(&p, q[6]).unwrap();
+        let own = sols.iter().find(|s| s.branch == ik.branch_of(&q)).unwrap();
+        let f = own.factors;
+        let tol = (1e-10 / (f.elbow * f.wrist * f.shoulder)).clamp(1e-9, 1e-4);
+        assert!(own.distance_to(&q) < tol, "{q:?}: {sols:#?}");
+        worst_q = worst_q.max(own.distance_to(&q));
+        assert!(worst_pose_error(&model, &p, &sols) < 1e-12);
+    }
+    eprintln!(
+        "xarm7: FK vs the URDF chain {worst_fk:.2e}; the file's rounded 1.5708 moves the flange \
+         up to {worst_rounded:.2e} m; IK recovered to {worst_q:.2e} rad"
+    );
+    assert!(worst_fk < 1e-14, "{worst_fk}");
+    // Joints 1, 3, 5, 7 over +-2 pi would need two representatives per angle: refused.
+    let mut spec = model.spec().clone();
+    spec.limits.q_min_rad[0] = -2.0 * std::f64::consts::TAU / 2.0 - 3.0;
+    let wide = RobotModel::new(spec).unwrap();
+    let e = LockedIk::new(&wide, 6).unwrap_err().to_string();
+    assert!(e.contains("joint 1's range") && e.contains("2 pi"), "{e}");
+}

@@ -297,7 +297,7 @@ fn arm_ik_picks_the_solver_and_names_the_parameter() {
         match ik {
             ArmIk::Franka(_) => assert_eq!((p.name, p.wraps), ("q7", false)),
             ArmIk::Srs(_) => assert_eq!((p.name, p.wraps), ("psi", true)),
-            ArmIk::Locked(_) => panic!("{} has a closed form of its own", m.name()),
+            ArmIk::Locked(_) => assert_eq!((m.name(), p.name, p.wraps), ("xarm7", "q7", false)),
         }
     }
     // An offset elbow (axes 3 and 4 1 cm apart) is no SRS arm, but with q7 locked it has a
