@@ -349,22 +349,19 @@ impl LockedIk {
         let (ka, kb, kc, oc) = (six.h[j[0]], six.h[j[1]], six.h[j[2]], six.o[j[2]]);
         let yp = y - p;
         let elbow = sp3(&kc, &(x - oc), &(p - oc), yp.norm());
-        let (elbow_phi, _) = sp4_phase(&(p - oc), &kc, &(x - oc));
+        let elbow_factor = elbow.sin_half();
         for (gamma, elbow_sign) in elbow.each() {
             let v = oc - p + rotate(&kc, gamma, &(x - oc));
             // R(-ka, alpha) (y - p) = R(kb, beta) v.
             let nka = -ka;
             let pair = sp4(&kb, &nka, &yp, kb.dot(&v));
-            let (pair_phi, _) = sp4_phase(&kb, &nka, &yp);
+            let pair_factor = pair.sin_half();
             let mut emit = |alpha: f64, pair_sign: bool, free: bool| {
                 if let Some(beta) = sp2_second(&nka, &yp, &kb, &v, alpha) {
                     each(Part {
                         angles: [alpha, beta, gamma],
                         signs: [pair_sign, elbow_sign],
-                        factors: [
-                            (alpha - pair_phi).sin().abs(),
-                            (gamma - elbow_phi).sin().abs(),
-                        ],
+                        factors: [pair_factor, elbow_factor],
                         free,
                     });
                 }
@@ -386,9 +383,20 @@ impl LockedIk {
         q[self.lock] = theta;
         let mut clamped = false;
         for (k, &j) in self.six.iter().enumerate() {
+            // The representative in [lo, lo + 2 pi) (the angles come from atan2 and sums of
+            // two: a few turns at most; a non-finite angle fails the check below).
             let lo = self.q_min[j] - LIMIT_TOLERANCE_RAD;
-            let v = lo + (q6[k] - lo).rem_euclid(TAU);
-            if v > self.q_max[j] + LIMIT_TOLERANCE_RAD {
+            let mut v = q6[k];
+            let mut turns = 0;
+            while v < lo && turns < 4 {
+                v += TAU;
+                turns += 1;
+            }
+            while v >= lo + TAU && turns < 8 {
+                v -= TAU;
+                turns += 1;
+            }
+            if !(v >= lo && v <= self.q_max[j] + LIMIT_TOLERANCE_RAD) {
                 return;
             }
             let c = v.clamp(self.q_min[j], self.q_max[j]);
@@ -494,7 +502,7 @@ struct Part {
 fn spherical(a: &V3, b: &V3, c: &V3, r: &Matrix3<f64>, x_ref: f64, mut each: impl FnMut(Part)) {
     let rc = r * c;
     let roots = sp4(a, b, c, a.dot(&rc));
-    let (phi, _) = sp4_phase(a, b, c);
+    let factor = roots.sin_half();
     let across = |k: &V3| {
         if k.x.abs() < 0.9 {
             k.cross(&V3::x()).normalize()
@@ -523,7 +531,7 @@ fn spherical(a: &V3, b: &V3, c: &V3, r: &Matrix3<f64>, x_ref: f64, mut each: imp
         // `a . r c` fixes y only to second order where its two roots meet (an error of
         // 1e-16 / |sin(y - phi)|); the whole rotation fixes it to first order: there y again
         // from R(b, y) ub = R(a, -x) r R(c, -z) ub, then x and z from it.
-        let (x, y, z, free) = if (y0 - phi).sin().abs() < REFINE_BELOW {
+        let (x, y, z, free) = if factor < REFINE_BELOW {
             let t = rotate(a, -x0, &(r * rotate(c, -z0, &ub)));
             let y = sp1(b, &ub, &t).unwrap_or(y0);
             let Some((x, z, free)) = split(y) else {
@@ -536,7 +544,7 @@ fn spherical(a: &V3, b: &V3, c: &V3, r: &Matrix3<f64>, x_ref: f64, mut each: imp
         each(Part {
             angles: [x, y, z],
             signs: [s, true],
-            factors: [(y - phi).sin().abs(), 1.0],
+            factors: [factor, 1.0],
             free,
         });
     }

@@ -90,6 +90,26 @@ pub enum Roots {
 }
 
 impl Roots {
+    /// `|sin(theta - phi)|` at either root, `sin(half)`: 0 where the two roots meet (and for
+    /// [`Roots::Any`], where the angle is free), 1 for [`Roots::None`].
+    #[inline]
+    pub fn sin_half(&self) -> f64 {
+        match *self {
+            Roots::Two { half, .. } => half.sin(),
+            Roots::Double { .. } | Roots::Any => 0.0,
+            Roots::None => 1.0,
+        }
+    }
+
+    /// The phase `phi` where there are roots (`None` for [`Roots::None`] and [`Roots::Any`]).
+    #[inline]
+    pub fn phase(&self) -> Option<f64> {
+        match *self {
+            Roots::Double { phi, .. } | Roots::Two { phi, .. } => Some(phi),
+            Roots::None | Roots::Any => None,
+        }
+    }
+
     /// The roots, `+` first, with their sign (`true` for `+`); at most two.
     pub fn each(&self) -> impl Iterator<Item = (f64, bool)> {
         let (a, b) = match *self {

@@ -547,6 +547,8 @@ impl RobotModel {
     /// in modified DH; limits as [`XARM7_LIMITS_SOURCE`] says. No collision capsules yet: plans
     /// for it check the joint limits only. Its IK is the locked-joint solver with q7 locked
     /// (a spherical shoulder, axes 5 and 6 meeting).
+    // The URDF's velocity limit is 3.14 rad/s, a number of its own, not pi.
+    #[allow(clippy::approx_constant)]
     pub fn xarm7() -> Self {
         const H: f64 = std::f64::consts::FRAC_PI_2;
         let row = |a_m: f64, alpha_rad: f64, d_m: f64| DhRow {

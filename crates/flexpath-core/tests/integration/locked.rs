@@ -291,7 +291,9 @@ fn the_xarm7_matches_its_urdf_and_its_ik_recovers_configurations() {
         let got = p.to_homogeneous();
         worst_fk = worst_fk.max((got - want).abs().max());
         // The file as written (1.5708 for pi / 2): what a URDF import keeps.
-        let rounded = urdf_fk(&q, 1.5708 / h);
+        #[allow(clippy::approx_constant)]
+        let as_written = 1.5708;
+        let rounded = urdf_fk(&q, as_written / h);
         let d =
             Vector3::new(rounded[(0, 3)], rounded[(1, 3)], rounded[(2, 3)]) - p.translation.vector;
         worst_rounded = worst_rounded.max(d.norm());
