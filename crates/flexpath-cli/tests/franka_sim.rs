@@ -836,9 +836,11 @@ fn steady_force_verdict(st: &serde_json::Value, kept_up: bool, goal: bool) -> Re
 /// (`sim_args` added to the simulator's, `run_args` to `flexpath run --offsets force`),
 /// repeated once if it misses what [`steady_force_verdict`] holds it to (a run with the
 /// simulator behind real time from one second to the next can do so without a warning: in
-/// CI on 2026-12-22 at 1.00x with 2 cycles lost, RMS 0.395 N but down to 2.38 N). What
-/// holds whatever the simulator does is asserted on every attempt: the run succeeds and
-/// finishes with no cycle over a limit. Returns the kept attempt's simulator and summary.
+/// CI on 2026-12-22 at 1.00x with 2 cycles lost, RMS 0.395 N but down to 2.38 N), or that
+/// came to rest at the force ceiling with the simulator behind real time. What holds whatever
+/// the simulator does is asserted on every attempt: no cycle over a limit; and the run
+/// succeeds and finishes unless it stopped at the ceiling on a simulator behind real time
+/// (then the second attempt must succeed). Returns the kept attempt's simulator and summary.
 fn force_run_twice(
     dir: &Path,
     plan: &Path,
@@ -871,10 +873,26 @@ fn force_run_twice(
         );
         let s = summary(run_dir);
         check_sim_reports(&sim, &mut 0, &s, what);
-        assert!(status.success(), "flexpath run failed: {status}: {s:#}");
-        assert_eq!(s["finished"], true, "{s:#}");
         assert_eq!(s["cycles_over_limit"], 0, "{s:#}");
-        let verdict = steady_force_verdict(&s["force"]["steady"], kept_up(&sim, &s), goal);
+        let kept = kept_up(&sim, &s);
+        // A run that came to rest along the path because the force stayed above the ceiling
+        // is a safe stop, not a wrong command; with the simulator behind real time (the loop
+        // then sees the tissue later than the arm presses it; CI rehearsal of 2026-12-23 at
+        // 0.80-0.89x: 15.8 N, stopped, steady RMS 0.287 N) it is repeated once like a miss.
+        let stopped_at_ceiling = !status.success()
+            && s["stop"]["reason"]
+                .as_str()
+                .is_some_and(|r| r.contains("above the ceiling"));
+        let verdict = if stopped_at_ceiling && !kept {
+            Err(format!(
+                "stopped along the path: {}",
+                s["stop"]["reason"].as_str().unwrap_or("")
+            ))
+        } else {
+            assert!(status.success(), "flexpath run failed: {status}: {s:#}");
+            assert_eq!(s["finished"], true, "{s:#}");
+            steady_force_verdict(&s["force"]["steady"], kept, goal)
+        };
         match verdict {
             Err(e) if attempt == 1 => eprintln!(
                 "note: the force run {what} missed ({e}; simulator at {:.2}x or faster, {} \
@@ -882,6 +900,7 @@ fn force_run_twice(
                 sim.slowest_rtf(),
                 s["lost_cycles"]
             ),
+            Err(e) if !status.success() => panic!("{what}, both runs: {e}: {s:#}"),
             _ => return (sim, s),
         }
     }
