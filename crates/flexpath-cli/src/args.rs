@@ -434,6 +434,14 @@ pub(crate) struct ExecArgs {
     /// robot). Velocity limits are the plan's; the command monitor checks the full limits.
     #[arg(long, default_value_t = DEFAULT_LIMIT_USE)]
     pub(crate) limit_use: f64,
+    /// With a scene or self-collision: the strict clearance guard. Every command sent, the
+    /// stops' included, keeps a certified way to rest: a command whose joint brake could not
+    /// be certified to keep the clearance is not sent and every joint brakes from the last
+    /// one (which leaves the path); a stop along the path begins once less than two brakes'
+    /// room is left. Stops sooner than the default guard, which certifies each command's
+    /// motion and stops along the path when it cannot, without certifying that stop.
+    #[arg(long)]
+    pub(crate) guard_strict: bool,
 }
 
 #[derive(Debug, Args)]

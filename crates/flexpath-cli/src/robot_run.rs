@@ -270,6 +270,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     let options = RunOptions {
         offset_timeout_s: a.offset_timeout_ms * 1e-3,
         guard: checker.clone(),
+        guard_strict: a.exec.guard_strict,
         max_link_gap_s: a.max_link_gap_ms * 1e-3,
         max_state_interval_s: a.max_state_interval_ms * 1e-3,
         tap: Some(tap.clone()),

@@ -118,6 +118,7 @@ pub(crate) fn run_simulate(
     let options = flexpath_rt::control::RunOptions {
         stop_at_s: a.stop_at,
         guard: checker.clone(),
+        guard_strict: a.exec.guard_strict,
         ..flexpath_rt::control::RunOptions::default()
     };
     // One run of the offsets sequence with a fresh compensator at rest at the start: each of
@@ -336,11 +337,12 @@ pub(crate) fn print_summary(s: &RunSummary, out: &Path, plots: bool) {
         let mm =
             |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{:.1} mm", v * 1e3));
         println!(
-            "  clearance of every command: scene {}, self {}; {} commands closer than required; certified margin of the whole motion {}{}",
+            "  clearance of every command: scene {}, self {}; {} commands closer than required; certified margin of the whole motion {}; the guard's (every command's motion and joint-brake box) {}{}",
             mm(c.min_scene_m),
             mm(c.min_self_m),
             c.below,
             mm(c.certified_margin_m),
+            mm(s.guard_margin_m),
             if c.worst.is_empty() {
                 String::new()
             } else {

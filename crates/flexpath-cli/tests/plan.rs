@@ -916,6 +916,33 @@ fn scenes_are_planned_for_verified_and_enforced_on_runs() {
         s["clearance"]
     );
 
+    // The strict guard: every command keeps a certified way to rest. On this fast circle its
+    // conservative brake bound asks for a stop along the path (a failed run, exit 1), and
+    // every command of the run and of the stop keeps the clearance, certified.
+    let strict = dir.join("sim-strict");
+    let out = flexpath(&[
+        "simulate",
+        safe.to_str().unwrap(),
+        "--scene",
+        scene.to_str().unwrap(),
+        "--offsets",
+        "sine",
+        "--guard-strict",
+        "--no-plots",
+        "-o",
+        strict.to_str().unwrap(),
+    ]);
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(strict.join("summary.json")).unwrap()).unwrap();
+    let reason = s["stop"]["reason"].as_str().unwrap();
+    assert!(
+        out.status.success() || reason.contains("strict guard"),
+        "{reason}"
+    );
+    assert_eq!(s["clearance"]["below"], 0, "{}", s["clearance"]);
+    assert!(s["clearance"]["certified_margin_m"].as_f64().unwrap() >= 0.0);
+    assert!(s["guard_margin_m"].as_f64().unwrap() >= 0.0, "{s}");
+
     // A malformed scene names the file, the object and the field.
     std::fs::write(&scene, SCENE.replace("radius = 0.05", "radius = \"big\"")).unwrap();
     let bad = dir.join("x.fxp");

@@ -327,6 +327,11 @@ pub struct RunSummary {
     /// command checked with exact distances).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub clearance: Option<flexpath_core::collision::Sweep>,
+    /// With the clearance guard: the smallest margin it certified for the commands it let
+    /// through, the motion to each and the joint brake's box around it, metres
+    /// ([`flexpath_rt::control::RunOutcome::guard_margin_m`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub guard_margin_m: Option<f64>,
     /// Force following (or a run on simulated tissue): the contact force's statistics.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub force: Option<ForceSummary>,
@@ -718,6 +723,7 @@ pub fn summarize(
         holds: run.holds,
         manifold_fallbacks: run.manifold_fallbacks,
         node_deviation_max_rad: run.node_deviation_max_rad,
+        guard_margin_m: run.guard_margin_m,
         compute: ComputeStats {
             median_us: pick(0.5),
             p99_us: pick(0.99),

@@ -129,6 +129,7 @@ impl BaselineResult {
             stop_mode: crate::control::StopMode::End,
             stop_requested_s: None,
             at_rest_s: self.log.last().map_or(0.0, |c| c.t_s),
+            guard_margin_m: None,
         }
     }
 }

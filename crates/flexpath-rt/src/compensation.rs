@@ -108,6 +108,35 @@ pub fn brake(cmd: &Command, limits: &JointLimits) -> Command {
     next
 }
 
+/// How far [`brake`], called from `cmd` until the velocities are zero, can move each joint
+/// from `cmd.q`, rad: an upper bound (the brake is per joint, so every command of it lies in
+/// the box of these half-widths around `cmd.q`, and so does the straight motion between any
+/// two of them). Per joint, with `A`, `J` the limits the brake uses: the velocity can first
+/// grow while the acceleration is ramped down, by at most `a^2 / 2J`, to `v_peak`; the brake
+/// then takes at most `(a + A) / J` to reach full deceleration and `A / J` to ramp it back,
+/// during which the joint moves at most `v_peak` per second, and `v_peak^2 / 2A` at full
+/// deceleration; a few cycles of the discrete law on top. A joint decelerating when the brake
+/// begins can cross zero velocity by `a^2 / 2J` and move back: bounded the same way.
+/// Allocation-free (the clearance guard evaluates it every cycle).
+pub fn brake_reach_rad(cmd: &Command, limits: &JointLimits) -> Joints {
+    std::array::from_fn(|c| {
+        let am = limits.qdd_max_rad_s2[c] * LIMIT_USE;
+        let jm = limits.qddd_max_rad_s3[c] * LIMIT_USE;
+        let (v, a) = (cmd.qd[c], cmd.qdd[c]);
+        if v == 0.0 && a == 0.0 {
+            return 0.0;
+        }
+        let dir = if v == 0.0 { a.signum() } else { v.signum() };
+        let reach = |v0: f64, a_up: f64| {
+            let v_peak = v0 + a_up * a_up / (2.0 * jm) + a_up * CYCLE_S;
+            let ramps = (a_up + am) / jm + am / jm + 3.0 * CYCLE_S;
+            v_peak * (ramps + CYCLE_S) + v_peak * v_peak / (2.0 * am)
+        };
+        let along = dir * a;
+        reach(v.abs(), along.max(0.0)).max(reach(0.0, (-along).max(0.0)))
+    })
+}
+
 /// The paper's Algorithm 2 (DESIGN.md section 6), per joint and cycle:
 /// 1. desired velocity `qd_d = (q_{i+1} - q_now) / t_r` toward the next sampling point;
 /// 2. the acceleration that reaches `qd_d` without overshoot when ramped down at full jerk;
@@ -511,5 +540,72 @@ impl Compensator for RuckigCompensator {
         };
         self.q_prev = [q, q];
         self.continuing = false;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use flexpath_core::RobotModel;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn the_brake_stays_within_its_reach_and_the_reach_is_not_far_beyond_it() {
+        let limits = *RobotModel::panda().limits();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let (mut ratio_sum, mut counted) = (0.0, 0u32);
+        let runs = 3000;
+        for run in 0..runs {
+            // Every kind of state: at full speed, accelerating, decelerating, at rest.
+            let cmd = Command {
+                q: [0.0; 7],
+                qd: std::array::from_fn(|c| {
+                    let v = limits.qd_max_rad_s[c];
+                    match run % 4 {
+                        0 => rng.random_range(-v..=v),
+                        1 => rng.random_range(-0.01..=0.01),
+                        2 => v * if rng.random_bool(0.5) { 1.0 } else { -1.0 },
+                        _ => 0.0,
+                    }
+                }),
+                qdd: std::array::from_fn(|c| {
+                    let a = limits.qdd_max_rad_s2[c] * LIMIT_USE;
+                    rng.random_range(-a..=a)
+                }),
+            };
+            let reach = brake_reach_rad(&cmd, &limits);
+            let mut far = [0.0f64; 7];
+            let mut b = cmd;
+            for _ in 0..5000 {
+                b = brake(&b, &limits);
+                for c in 0..7 {
+                    far[c] = far[c].max((b.q[c] - cmd.q[c]).abs());
+                }
+                if b.qd.iter().all(|v| *v == 0.0) {
+                    break;
+                }
+            }
+            assert!(b.qd.iter().all(|v| *v == 0.0), "the brake did not end");
+            for c in 0..7 {
+                assert!(
+                    far[c] <= reach[c] + 1e-12,
+                    "joint {c}: moved {} > reach {} from v {} a {}",
+                    far[c],
+                    reach[c],
+                    cmd.qd[c],
+                    cmd.qdd[c]
+                );
+                if far[c] > 1e-3 {
+                    ratio_sum += reach[c] / far[c];
+                    counted += 1;
+                }
+            }
+        }
+        // A bound much wider than the brake would make the guard stop for nothing.
+        let mean = ratio_sum / f64::from(counted);
+        assert!(
+            counted > 10_000 && mean < 1.4,
+            "reach / actual {mean} on average"
+        );
     }
 }

@@ -19,7 +19,9 @@ use flexpath_core::plan::Plan;
 use flexpath_core::robot::JointLimits;
 use flexpath_core::Joints;
 
-use crate::compensation::{brake, Command, Compensator, PaperCompensator, TRACKING_HORIZON_S};
+use crate::compensation::{
+    brake, brake_reach_rad, Command, Compensator, PaperCompensator, TRACKING_HORIZON_S,
+};
 use crate::executor::{Executor, Offset};
 use crate::force::{ForceStatus, ForceStop, Observation};
 use crate::monitor::CommandMonitor;
@@ -217,8 +219,17 @@ pub struct RunOptions {
     /// self-collision pairs (exact distances, no allocation), and so is the straight joint
     /// motion to it from the previous command (the certified bound of COLLISION.md section 5);
     /// the first command whose certified margin is negative requests a stop along the path
-    /// ([`StopReason::Clearance`]).
+    /// ([`StopReason::Clearance`]). The commands of that stop are not certified; see
+    /// [`RunOptions::guard_strict`].
     pub guard: Option<std::sync::Arc<flexpath_core::collision::Checker>>,
+    /// The strict clearance guard: every command sent, those of any stop included, keeps a
+    /// certified way to rest. Besides the motion to it, the box around it that the joint
+    /// brake from it cannot leave ([`crate::compensation::brake_reach_rad`]) must keep the
+    /// clearance (the bound of COLLISION.md section 5 over the box); a command that fails is
+    /// not sent and every joint brakes from the last command, whose box was certified. A stop
+    /// along the path is requested once less than two brakes' room is left. Stops sooner than
+    /// the default guard: the bound is conservative (see README, "Collision-aware planning").
+    pub guard_strict: bool,
     /// Stop along the path when the robot's own cycle count says more than this passed
     /// between two states, seconds ([`StopReason::RobotLink`]; [`RobotState::period_cycles`]):
     /// lost state packets. The robot's rules tolerate a few lost cycles; many in a row mean
@@ -294,6 +305,7 @@ impl Default for RunOptions {
             max_settle_s: MAX_SETTLE_S,
             stop_at_s: None,
             guard: None,
+            guard_strict: false,
             max_link_gap_s: MAX_LINK_GAP_S,
             max_state_interval_s: MAX_STATE_INTERVAL_S,
             tap: None,
@@ -350,13 +362,20 @@ pub enum StopReason {
     /// The force loop asked for a stop (the ceiling, the surface out of range, force samples
     /// lost); the motion came to rest along the path.
     Force(ForceStop),
-    /// A command, or the motion to it from the last one, could not be certified to keep the
-    /// clearance (or the self-collision margin); the motion came to rest along the path.
+    /// The clearance guard stopped the motion ([`RunOptions::guard`]): a negative margin
+    /// without `braked`, the motion to a command could not be certified to keep the clearance
+    /// (or the self-collision margin) and the motion came to rest along the path; with
+    /// `braked` (the strict guard, [`RunOptions::guard_strict`]), a command (the motion to it,
+    /// or the brake box around it) could not be certified, so it was not sent and every joint
+    /// braked from the last certified command; a margin >= 0 without `braked` (strict guard),
+    /// less than two brakes' room was left and the motion came to rest along the path.
     Clearance {
         /// When, seconds.
         at_s: f64,
-        /// The smallest margin over the required distances then (negative), metres.
+        /// The certified margin then, metres (negative when `braked`).
         margin_m: f64,
+        /// Every joint braked (the stop left the path).
+        braked: bool,
     },
     /// The robot link went silent for longer than [`RunOptions::max_link_gap_s`] by the
     /// robot's count (lost state packets) or [`RunOptions::max_state_interval_s`] by the clock
@@ -385,10 +404,32 @@ impl std::fmt::Display for StopReason {
             Self::Compensator(e) => write!(f, "compensator fault ({e}): came to rest"),
             Self::Robot(e) => write!(f, "robot error: {e}"),
             Self::Force(e) => write!(f, "{e}: came to rest along the path"),
-            Self::Clearance { at_s, margin_m } => write!(
+            Self::Clearance {
+                at_s,
+                margin_m,
+                braked: true,
+            } => write!(
+                f,
+                "the command at {at_s:.3} s could not be certified to keep the clearance (short by {:.1} mm, or a self-collision): not sent, every joint braked from the last certified command",
+                -margin_m * 1e3
+            ),
+            Self::Clearance {
+                at_s,
+                margin_m,
+                braked: false,
+            } if *margin_m < 0.0 => write!(
                 f,
                 "the motion to the command at {at_s:.3} s could not be certified to keep the clearance (short by {:.1} mm, or a self-collision): came to rest along the path",
                 -margin_m * 1e3
+            ),
+            Self::Clearance {
+                at_s,
+                margin_m,
+                braked: false,
+            } => write!(
+                f,
+                "at {at_s:.3} s the certified clearance margin ({:.1} mm) was less than two joint brakes need (strict guard): came to rest along the path",
+                margin_m * 1e3
             ),
             Self::RobotLink {
                 at_s,
@@ -441,6 +482,10 @@ pub struct RunOutcome {
     /// Cycles the robot reported as lost (a state arriving more than 1 ms after the last):
     /// the loop steps through them and sends the newest command.
     pub lost_cycles: u64,
+    /// With the clearance guard: the smallest certified margin of the commands it let
+    /// through (of the motion to each, and of the joint brake's box around it), metres.
+    /// A brake it started is certified by the box of the last of them.
+    pub guard_margin_m: Option<f64>,
 }
 
 /// The state of the command stream as the robot sees it (backward differences), which is
@@ -490,6 +535,10 @@ pub struct Cycler {
     /// The clearance guard, its last command and that command's margin.
     guard: Option<std::sync::Arc<flexpath_core::collision::Checker>>,
     guard_prev: Option<(Joints, f64)>,
+    guard_strict: bool,
+    /// The smallest certified margin of the commands the guard let through (the motion to
+    /// each and the brake box around it), metres.
+    guard_margin_m: f64,
     /// The offset commanded in the last cycle, metres (shown to the offset source).
     last_offset_m: f64,
 }
@@ -534,6 +583,8 @@ impl Cycler {
             fallback_active: false,
             guard: options.guard.clone(),
             guard_prev: None,
+            guard_strict: options.guard_strict,
+            guard_margin_m: f64::INFINITY,
             last_offset_m: f64::NAN,
         }
     }
@@ -664,7 +715,8 @@ impl Cycler {
                 }
             }
         };
-        if let (Some(g), None) = (&self.guard, &self.stopping) {
+        let mut cmd = cmd;
+        if let (Some(g), false, None) = (&self.guard, self.guard_strict, &self.stopping) {
             // The command and the straight motion to it from the last one: certified with the
             // bound of COLLISION.md section 5 (the robot interpolates between commands; at
             // most 1 ms of joint travel).
@@ -674,16 +726,80 @@ impl Cycler {
                 None => margin,
             };
             self.guard_prev = Some((cmd.q, margin));
+            self.guard_margin_m = self.guard_margin_m.min(certified);
             if certified < 0.0 {
                 self.stopping = Some(StopReason::Clearance {
                     at_s: cycle as f64 * CYCLE_S,
                     margin_m: certified,
+                    braked: false,
                 });
                 exec.request_stop();
                 if self.mode != StopMode::Joints {
                     self.mode = StopMode::Path;
                 }
                 self.braking_from_s = Some(cycle as f64 * CYCLE_S);
+            }
+        } else if let (Some(g), true) = (
+            &self.guard,
+            self.guard_strict && matches!(self.mode, StopMode::End | StopMode::Path),
+        ) {
+            // Every command sent keeps a certified way to rest: the straight motion to it from
+            // the last one (at most 1 ms of joint travel) is certified with the bound of
+            // COLLISION.md section 5, and so is the box around it that the joint brake from it
+            // cannot leave (`brake_reach_rad`, from the stream state it would leave). A command
+            // that fails either is not sent: every joint brakes from the last command instead,
+            // whose box was certified, so the brake keeps the clearance too. Long before that,
+            // when less than a second brake's room is left, a stop along the path is requested
+            // (its commands are checked the same way).
+            let rec = g.record(&cmd.q);
+            let margin = g.margin(&rec);
+            let certified = match self.guard_prev {
+                Some((pq, pm)) => g.segment_margin(&pq, pm, &cmd.q, margin),
+                None => margin,
+            };
+            let last = self.monitor.last();
+            let mut next = Command {
+                q: cmd.q,
+                ..Command::default()
+            };
+            for c in 0..7 {
+                next.qd[c] = (cmd.q[c] - last.q[c]) / CYCLE_S;
+                next.qdd[c] = (next.qd[c] - last.qd[c]) / CYCLE_S;
+            }
+            let reach = brake_reach_rad(&next, limits);
+            let box_margin = g.box_margin(&rec, &reach);
+            let at_s = cycle as f64 * CYCLE_S;
+            if certified < 0.0 || box_margin < 0.0 {
+                // A stop along the path under way for another reason becomes this brake.
+                if !matches!(
+                    self.stopping,
+                    Some(StopReason::Clearance { braked: true, .. })
+                ) {
+                    self.stopping = Some(StopReason::Clearance {
+                        at_s,
+                        margin_m: certified.min(box_margin),
+                        braked: true,
+                    });
+                }
+                exec.request_stop();
+                self.mode = StopMode::Joints;
+                self.braking_from_s.get_or_insert(at_s);
+                self.brake_cmd = brake(&stream_state(&self.monitor), limits);
+                cmd = self.brake_cmd;
+            } else {
+                self.guard_prev = Some((cmd.q, margin));
+                self.guard_margin_m = self.guard_margin_m.min(certified.min(box_margin));
+                let twice: Joints = std::array::from_fn(|c| 2.0 * reach[c]);
+                if self.stopping.is_none() && g.box_margin(&rec, &twice) < 0.0 {
+                    self.stopping = Some(StopReason::Clearance {
+                        at_s,
+                        margin_m: box_margin,
+                        braked: false,
+                    });
+                    exec.request_stop();
+                    self.mode = StopMode::Path;
+                    self.braking_from_s = Some(at_s);
+                }
             }
         }
         let d = self.monitor.push(&cmd.q);
@@ -784,6 +900,8 @@ impl Cycler {
             lost_cycles,
             longest_gap_s,
             longest_state_interval_s,
+            guard_margin_m: (self.guard.is_some() && self.guard_margin_m.is_finite())
+                .then_some(self.guard_margin_m),
         }
     }
 

@@ -43,6 +43,9 @@ pub struct RunResult {
     pub stop_requested_s: Option<f64>,
     /// When the motion was at rest, seconds.
     pub at_rest_s: f64,
+    /// With the clearance guard: the smallest margin it certified for the commands it let
+    /// through (see [`RunOutcome::guard_margin_m`]), metres.
+    pub guard_margin_m: Option<f64>,
 }
 
 /// Runs `plan` to the end against a robot that follows the commands. Every cycle,
@@ -161,6 +164,7 @@ impl From<RunOutcome> for RunResult {
             stop_mode: out.stop_mode,
             stop_requested_s: out.braking_from_s,
             at_rest_s: out.at_rest_s,
+            guard_margin_m: out.guard_margin_m,
         }
     }
 }

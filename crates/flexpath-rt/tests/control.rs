@@ -579,7 +579,7 @@ fn the_clearance_guard_stops_along_the_path_before_an_object_that_the_plan_did_n
             ..RunOptions::default()
         },
     );
-    let StopReason::Clearance { at_s, margin_m } = out.stop else {
+    let StopReason::Clearance { at_s, margin_m, .. } = out.stop else {
         panic!("{}", out.stop)
     };
     assert!(
@@ -839,5 +839,74 @@ fn a_silent_robot_link_stops_along_the_path_and_scattered_losses_do_not() {
             "{}",
             out.stop
         );
+    }
+}
+
+#[test]
+fn the_strict_guard_certifies_every_command_of_the_run_and_of_its_stop() {
+    use flexpath_core::collision::scene::Scene;
+    use flexpath_core::collision::{Checker, CollisionOptions};
+    // The ball on the circle that the plan did not know, as above; offsets that jump by d
+    // between the range ends and a calm run, both compensators.
+    let scene = Scene::parse(
+        "[[object]]\nname = \"ball\"\nshape = \"sphere\"\ncenter = [0.7, 0.0, 0.1]\nradius = 0.02\n",
+        "test",
+    )
+    .unwrap();
+    let model = RobotModel::panda();
+    let guard = std::sync::Arc::new(
+        Checker::new(&model, Some(&scene), CollisionOptions::default()).unwrap(),
+    );
+    let p = circle_plan();
+    let (o, d) = (p.o(), p.d);
+    for which in ["paper", "ruckig"] {
+        for bang in [false, true] {
+            let mut exec = Executor::with_interpolation(p, MANIFOLD).unwrap();
+            let mut comp = compensator(which, exec.start_q());
+            let mut robot = FollowingRobot::new(exec.start_q());
+            let stop = AtomicBool::new(false);
+            let mut k = 0;
+            let out = control::run(
+                &mut exec,
+                model.limits(),
+                comp.as_mut(),
+                &mut robot,
+                &mut |_: u32, _: u64| {
+                    if bang {
+                        k = if k >= o { -o } else { (k + d).min(o) };
+                    }
+                    Offset::Index(k)
+                },
+                &stop,
+                &RunOptions {
+                    guard: Some(guard.clone()),
+                    guard_strict: true,
+                    ..RunOptions::default()
+                },
+            );
+            let label = format!("{which}, bang {bang}: {}", out.stop);
+            let StopReason::Clearance { at_s, .. } = out.stop else {
+                panic!("{label}")
+            };
+            // Calm: before the ball (about 1.5 s in); jumping offsets need far more room to
+            // brake in, and the bound is conservative: it stops at once.
+            assert!(at_s < 3.5 && (bang || at_s > 0.3), "{label}");
+            assert_eq!(out.violation_cycles, 0, "{label}");
+            // Every command, the stop's included, and every motion between two of them keeps
+            // the clearance: measured again over the whole log, and certified.
+            let all: Vec<Joints> = out.log.iter().map(|c| c.q).collect();
+            let sweep = guard.sweep(&all);
+            assert_eq!(sweep.below, 0, "{label}");
+            assert!(
+                sweep.certified_margin_m.unwrap() >= 0.0,
+                "{label}: {sweep:?}"
+            );
+            assert!(out.guard_margin_m.unwrap() >= 0.0, "{label}");
+            let last = out.log.last().unwrap();
+            assert!(
+                last.qd.iter().all(|v| v.abs() < 1e-6),
+                "{label}: not at rest"
+            );
+        }
     }
 }

@@ -327,6 +327,86 @@ fn the_control_loop_with_force_following_does_not_allocate() {
     assert!(out.log.iter().any(|c| c.contact && c.force_n > 4.0));
 }
 
+#[test]
+fn the_strict_clearance_guard_and_its_brake_do_not_allocate() {
+    // A ball on the circle that the plan did not know: the strict guard requests a stop along
+    // the path (calm offsets, or offsets jumping by d), or brakes every joint (the ball at the
+    // start); neither allocates.
+    let model = RobotModel::panda();
+    let p = small_plan(&model, 4.0);
+    let q0 = p.nodes[p.start as usize].q;
+    let guard_with_ball_at = |x: f64| {
+        let scene = flexpath_core::collision::scene::Scene::parse(
+            &format!("[[object]]\nname = \"ball\"\nshape = \"sphere\"\ncenter = [{x}, 0.0, 0.1]\nradius = 0.02\n"),
+            "test",
+        )
+        .unwrap();
+        std::sync::Arc::new(
+            flexpath_core::collision::Checker::new(
+                &model,
+                Some(&scene),
+                flexpath_core::collision::CollisionOptions::default(),
+            )
+            .unwrap(),
+        )
+    };
+    // Half way round; and at the start, where the first command cannot be certified.
+    let (ahead, at_start) = (guard_with_ball_at(0.7), guard_with_ball_at(0.5));
+    let mut reasons = Vec::new();
+    for (guard, jump) in [(&ahead, 0), (&ahead, p.d), (&at_start, 0)] {
+        let mut robot = CountingRobot {
+            q: q0,
+            mark: None,
+            allocated_in_loop: 0,
+            cycles: 0,
+        };
+        let mut exec = Executor::with_interpolation(
+            &p,
+            flexpath_rt::executor::Interpolation::Manifold {
+                q7_time_constant_s: 0.15,
+            },
+        )
+        .unwrap();
+        let mut paper = PaperCompensator::new(model.limits(), q0).tracking(0.03);
+        let stop = AtomicBool::new(false);
+        let (o, mut k) = (p.o(), 0);
+        let out = control::run(
+            &mut exec,
+            model.limits(),
+            &mut paper,
+            &mut robot,
+            &mut |_: u32, _: u64| {
+                k = if k + jump > o { -o } else { k + jump };
+                Offset::Index(k)
+            },
+            &stop,
+            &RunOptions {
+                guard: Some(guard.clone()),
+                guard_strict: true,
+                ..RunOptions::default()
+            },
+        );
+        assert!(robot.cycles > 5, "{}", robot.cycles);
+        assert_eq!(robot.allocated_in_loop, 0, "the strict guard allocated");
+        assert!(
+            matches!(out.stop, StopReason::Clearance { .. }),
+            "{}",
+            out.stop
+        );
+        reasons.push(out.stop);
+    }
+    // Both of the guard's ways to stop ran.
+    assert!(
+        reasons
+            .iter()
+            .any(|r| matches!(r, StopReason::Clearance { braked: true, .. }))
+            && reasons
+                .iter()
+                .any(|r| matches!(r, StopReason::Clearance { braked: false, .. })),
+        "{reasons:?}"
+    );
+}
+
 struct Paced<'a>(&'a mut UdpOffsets);
 
 impl OffsetSource for Paced<'_> {

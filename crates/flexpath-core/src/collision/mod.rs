@@ -40,6 +40,10 @@ pub const MAX_ENTRIES: usize = 160;
 /// Deepest bisection of an edge (`2^6 = 64` pieces).
 pub const MAX_BISECTIONS: u32 = 6;
 
+/// Deepest bisection when the widest certified tube of an edge is sought
+/// ([`Checker::edge_tube_rad`]).
+pub const TUBE_BISECTIONS: u32 = 3;
+
 /// What a plan's collision checking covers (recorded in plan files).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -619,6 +623,23 @@ impl Checker {
         0.5 * (ma + mb - self.motion_bound(a, b))
     }
 
+    /// The certified margin of every configuration in the box of half-widths `half_rad`
+    /// (per joint) around the configuration whose record is `rec`: each entry's distance
+    /// minus its own bound `sum_j r_j half_j`, less what it must keep, the smallest over the
+    /// entries, metres. Non-negative: the whole box keeps every distance (the clearance guard
+    /// certifies a brake this way). Allocation-free.
+    #[inline]
+    pub fn box_margin(&self, rec: &Record, half_rad: &Joints) -> f64 {
+        rec.values()
+            .iter()
+            .zip(&self.entries)
+            .map(|(d, e)| {
+                let moved: f64 = (0..DOF).map(|c| e.r[c] * half_rad[c].abs()).sum();
+                d - moved - e.keep
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// Writes the compact form of a free node's record (`record_len` entries).
     pub fn encode_record(&self, rec: &Record, out: &mut [u16]) {
         let ne = self.env.len();
@@ -714,6 +735,67 @@ impl Checker {
             return false;
         }
         self.bisect(qa, da, &qm, &rec.d, depth + 1) && self.bisect(&qm, &rec.d, qb, db, depth + 1)
+    }
+
+    /// The widest tube around the chord from `qa` to `qb` (their records `ra`, `rb`) that the
+    /// bound certifies, rad per joint, at most `cap_rad`: every configuration within the
+    /// returned half-width of a point of the chord keeps every distance. The chord is bisected
+    /// (at most [`TUBE_BISECTIONS`] levels) where that widens the tube; negative when even the
+    /// chord itself is not certified at that depth. Used for the tube the executor's smoothed
+    /// reference may use ([`crate::plan::Plan::tube_rad`]).
+    pub fn edge_tube_rad(
+        &self,
+        qa: &Joints,
+        ra: &Record,
+        qb: &Joints,
+        rb: &Record,
+        cap_rad: f64,
+    ) -> f64 {
+        self.tube_piece(qa, &ra.d, qb, &rb.d, cap_rad, 0)
+    }
+
+    fn tube_piece(
+        &self,
+        qa: &Joints,
+        da: &[f64; MAX_ENTRIES],
+        qb: &Joints,
+        db: &[f64; MAX_ENTRIES],
+        cap: f64,
+        depth: u32,
+    ) -> f64 {
+        // Entry x keeps its distance over the tube of half-width t if
+        // da + db - r . (|dq| + 2t) >= 2 keep; `limit` is what any bisection could reach
+        // (the piece next to the worse end).
+        let (mut tube, mut limit) = (cap, cap);
+        for (x, e) in self.entries.iter().enumerate() {
+            let sum: f64 = e.r.iter().sum();
+            let travel: f64 = (0..DOF).map(|c| e.r[c] * (qa[c] - qb[c]).abs()).sum();
+            let spare = da[x] + db[x] - 2.0 * e.keep - travel;
+            if sum <= 0.0 {
+                // An entry no joint moves (a base capsule): its distance is constant.
+                if spare < 0.0 {
+                    return -1.0;
+                }
+                continue;
+            }
+            tube = tube.min(spare / (2.0 * sum));
+            limit = limit.min((da[x].min(db[x]) - e.keep) / sum);
+        }
+        // Bisect only where it can widen the tube by more than a tenth.
+        if tube >= cap || depth >= TUBE_BISECTIONS || limit <= 1.1 * tube.max(0.0) {
+            return tube;
+        }
+        let qm: Joints = std::array::from_fn(|c| 0.5 * (qa[c] + qb[c]));
+        let rec = self.record(&qm);
+        if !self.free(&rec) {
+            return tube;
+        }
+        let left = self.tube_piece(qa, da, &qm, &rec.d, cap, depth + 1);
+        if left <= tube {
+            return tube;
+        }
+        let right = self.tube_piece(&qm, &rec.d, qb, db, cap, depth + 1);
+        tube.max(left.min(right))
     }
 
     /// Every entry of `q` closer than it may be, worst first (for error messages).
@@ -880,6 +962,57 @@ mod tests {
             );
         }
         assert!((r[6] - (table[6] - 0.03)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn every_configuration_in_the_widest_certified_tube_keeps_the_clearance() {
+        use rand::{Rng, SeedableRng};
+        let m = RobotModel::panda().with_tool_geometry_builtin("franka_hand");
+        let text = "[[object]]\nname = \"block\"\nshape = \"box\"\ncenter = [0.55, 0.0, 0.35]\n\
+                    half_extents = [0.08, 0.3, 0.08]\n";
+        let scene = Scene::parse(text, "block.toml").unwrap();
+        let checker = Checker::new(&m, Some(&scene), CollisionOptions::default()).unwrap();
+        let lim = *m.limits();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        let (mut certified, mut wide, mut probes) = (0, 0, 0);
+        while certified < 150 {
+            let qa: Joints =
+                std::array::from_fn(|c| rng.random_range(lim.q_min_rad[c]..lim.q_max_rad[c]));
+            let qb: Joints = std::array::from_fn(|c| {
+                (qa[c] + rng.random_range(-0.08..0.08)).clamp(lim.q_min_rad[c], lim.q_max_rad[c])
+            });
+            let (ra, rb) = (checker.record(&qa), checker.record(&qb));
+            if !checker.free(&ra) || !checker.free(&rb) {
+                continue;
+            }
+            let tube = checker.edge_tube_rad(&qa, &ra, &qb, &rb, 0.3);
+            if tube < 0.0 {
+                continue;
+            }
+            certified += 1;
+            wide += usize::from(tube > 0.005);
+            // The corners of the tube's boxes along the chord are where a capsule moves most.
+            for _ in 0..60 {
+                let u: f64 = rng.random_range(0.0..=1.0);
+                let q: Joints = std::array::from_fn(|c| {
+                    let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+                    qa[c] + (qb[c] - qa[c]) * u + sign * tube * rng.random_range(0.9..=1.0)
+                });
+                let rec = checker.record(&q);
+                probes += 1;
+                assert!(
+                    checker.free(&rec),
+                    "q = {q:?} within {tube} rad of the chord from {qa:?} to {qb:?} is not free                      (margin {})",
+                    checker.margin(&rec)
+                );
+            }
+        }
+        // Not vacuous: many edges get tubes ten times the planner's 0.5 mrad.
+        assert!(
+            wide > 10,
+            "only {wide} of {certified} tubes wider than 5 mrad"
+        );
+        assert_eq!(probes, 150 * 60);
     }
 
     #[test]
