@@ -196,6 +196,7 @@ def simulate(
     force_approach: Optional[float] = None,
     force_probe: Optional[float] = None,
     force_timeout_ms: Optional[float] = None,
+    guard_strict: bool = False,
 ) -> Run:
     """Simulate ``plan`` at 1 kHz against a robot that follows the commands exactly
     (``flexpath simulate`` with the same options and defaults).
@@ -215,6 +216,9 @@ def simulate(
         limit_use: fraction (0, 1] of the acceleration and jerk limits the compensator, its
             fallback and the brake may use (``--limit-use``; 0.9, as ``flexpath run``).
         stop_at: request a stop along the path at this time, seconds.
+        guard_strict: the strict clearance guard (``--guard-strict``) for a plan made with a
+            scene or self-collision: every command keeps a certified joint brake, the stops'
+            included; ``summary["guard_margin_m"]`` is the smallest margin it certified.
 
     Raises:
         FlexpathError: bad options or offsets (named as the command-line flags).
@@ -264,4 +268,5 @@ def simulate(
         stop_at=stop_at,
         tissue=contact,
         force=force,
+        guard_strict=guard_strict,
     )

@@ -147,10 +147,12 @@ class Plan:
         ramp_max_s: float = 0.95,
         guard: bool = True,
         force: Union[bool, Dict[str, float], None] = None,
+        guard_strict: bool = False,
     ) -> "Executor":
         """A step-by-step executor. ``force``: True, or a dict of ``force_*`` settings (the
         keywords of :func:`flexpath.simulate`), makes it follow a contact force given to each
-        :meth:`Executor.step` instead of offsets."""
+        :meth:`Executor.step` instead of offsets. ``guard``: the clearance guard of a plan made
+        with a scene or self-collision; ``guard_strict``: its strict form (``--guard-strict``)."""
     def offsets(
         self,
         kind: str = "zero",

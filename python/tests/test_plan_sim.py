@@ -315,3 +315,30 @@ def test_a_mesh_scene_plans_verifies_and_warns_about_an_open_surface(work) -> No
     (work / "meshes" / "fin.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 3\n")
     with pytest.raises(flexpath.FlexpathError, match=r"field file.*line 3"):
         flexpath.plan("panda", scene=str(scene), **SMALL)
+
+
+def test_the_strict_guard_certifies_every_command_of_a_run(work) -> None:
+    # The paper circle beside a bed and a lamp (the CLI test's scene), planned with it: the
+    # default guard lets the breathing run finish; the strict one may stop it along the path
+    # (its brake bound is conservative), and keeps every command clear, certified.
+    scene = work / "lamp_scene.toml"
+    scene.write_text(
+        '[[object]]\nname = "bed"\nshape = "box"\ncenter = [0.6, 0.0, -0.05]\n'
+        "half_extents = [0.3, 0.5, 0.05]\n\n"
+        '[[object]]\nname = "lamp head"\nshape = "sphere"\ncenter = [0.4, 0.25, 0.45]\n'
+        "radius = 0.05\n"
+    )
+    p = flexpath.plan("panda", scene=str(scene), dt=0.02, q7_samples=240)
+    calm = flexpath.simulate(p, "sine")
+    assert calm.summary["stop"]["mode"] == "end"
+    strict = flexpath.simulate(p, "sine", guard_strict=True)
+    reason = strict.summary["stop"]["reason"]
+    assert strict.summary["stop"]["mode"] == "end" or "strict guard" in reason, reason
+    assert strict.summary["clearance"]["below"] == 0
+    assert strict.summary["guard_margin_m"] >= 0.0
+    assert calm.summary["guard_margin_m"] >= 0.0
+    # The step-by-step executor takes the same option.
+    ex = p.executor(guard_strict=True)
+    while not ex.done:
+        ex.step(offset_m=0.0)
+    assert ex.point > 0

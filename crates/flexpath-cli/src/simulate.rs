@@ -62,6 +62,7 @@ pub(crate) fn exec_options(a: &ExecArgs) -> ExecOptions {
         limit_use: a.limit_use,
         ramp_limit_use: a.ramp_limit_use,
         ramp_max_s: a.ramp_max_s,
+        guard_strict: a.guard_strict,
     }
 }
 

@@ -574,7 +574,8 @@ impl Plan {
     /// `simulate`.
     #[pyo3(signature = (
         compensator="paper", interpolation="manifold", q7_filter=flexpath_rt::setup::Q7_FILTER_S,
-        limit_use=0.9, ramp_limit_use=0.04, ramp_max_s=0.95, guard=true, force=None
+        limit_use=0.9, ramp_limit_use=0.04, ramp_max_s=0.95, guard=true, force=None,
+        guard_strict=false
     ))]
     #[allow(clippy::too_many_arguments)]
     fn executor(
@@ -587,6 +588,7 @@ impl Plan {
         ramp_max_s: f64,
         guard: bool,
         force: Option<&Bound<'_, PyAny>>,
+        guard_strict: bool,
     ) -> PyResult<crate::run::Executor> {
         // force: True (the defaults) or a dict of `force_*` settings; None or False: offsets.
         let force = match force {
@@ -604,6 +606,7 @@ impl Plan {
             limit_use,
             ramp_limit_use,
             ramp_max_s,
+            guard_strict,
         )?;
         crate::run::Executor::new(self, &options, guard, force)
     }

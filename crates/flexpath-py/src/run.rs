@@ -30,6 +30,7 @@ pub(crate) fn exec_options(
     limit_use: f64,
     ramp_limit_use: f64,
     ramp_max_s: f64,
+    guard_strict: bool,
 ) -> PyResult<ExecOptions> {
     let compensator: CompensatorKind = compensator.parse().map_err(error)?;
     let manifold = match interpolation {
@@ -48,6 +49,7 @@ pub(crate) fn exec_options(
         limit_use,
         ramp_limit_use,
         ramp_max_s,
+        guard_strict,
     };
     // Checked here, before any thread starts.
     options.timing().map_err(error)?;
@@ -250,7 +252,8 @@ fn contact_sim(
 #[pyo3(signature = (
     plan, offsets=None, *, amplitude=0.01, period=4.0, step=None, step_mm=0.5, seed=1,
     compensator="paper", interpolation="manifold", q7_filter=flexpath_rt::setup::Q7_FILTER_S,
-    limit_use=0.9, ramp_limit_use=0.04, ramp_max_s=0.95, stop_at=None, tissue=None, force=None
+    limit_use=0.9, ramp_limit_use=0.04, ramp_max_s=0.95, stop_at=None, tissue=None, force=None,
+    guard_strict=false
 ))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn simulate(
@@ -271,6 +274,7 @@ pub(crate) fn simulate(
     stop_at: Option<f64>,
     tissue: Option<&Bound<'_, pyo3::types::PyDict>>,
     force: Option<&Bound<'_, pyo3::types::PyDict>>,
+    guard_strict: bool,
 ) -> PyResult<Run> {
     let core = plan.plan.clone();
     let model = plan.robot.model.clone();
@@ -283,6 +287,7 @@ pub(crate) fn simulate(
             limit_use,
             ramp_limit_use,
             ramp_max_s,
+            guard_strict,
         )?;
         let empty = pyo3::types::PyDict::new(py);
         let contact = contact_sim(&core, tissue.unwrap_or(&empty), seed)?;
@@ -294,6 +299,7 @@ pub(crate) fn simulate(
             let run_options = RunOptions {
                 stop_at_s: stop_at,
                 guard: checker.clone(),
+                guard_strict: options.guard_strict,
                 ..RunOptions::default()
             };
             let t = flexpath_report::run::simulate_on_tissue(
@@ -341,6 +347,7 @@ pub(crate) fn simulate(
         limit_use,
         ramp_limit_use,
         ramp_max_s,
+        guard_strict,
     )?;
     if let Some(t) = stop_at {
         if !(t.is_finite() && t >= 0.0) {
@@ -359,6 +366,7 @@ pub(crate) fn simulate(
         let run_options = RunOptions {
             stop_at_s: stop_at,
             guard: checker.clone(),
+            guard_strict: options.guard_strict,
             ..RunOptions::default()
         };
         let run = sim::simulate_until(
@@ -705,6 +713,7 @@ impl Executor {
             } else {
                 None
             },
+            guard_strict: options.guard_strict,
             ..RunOptions::default()
         };
         let exec = RtExecutor::with_options(core, interpolation, &timing).map_err(error)?;

@@ -116,6 +116,9 @@ pub struct ExecOptions {
     pub ramp_limit_use: f64,
     /// Longest start or end ramp of the path rate, seconds.
     pub ramp_max_s: f64,
+    /// The strict clearance guard ([`crate::control::RunOptions::guard_strict`]), where a
+    /// guard runs.
+    pub guard_strict: bool,
 }
 
 impl Default for ExecOptions {
@@ -127,6 +130,7 @@ impl Default for ExecOptions {
             limit_use: DEFAULT_LIMIT_USE,
             ramp_limit_use: 0.04,
             ramp_max_s: 0.95,
+            guard_strict: false,
         }
     }
 }
