@@ -103,7 +103,9 @@ fn sweep_text(s: &Sweep) -> String {
 }
 
 /// The probe on `arm`: the Panda's is `examples/patient/robot_probe.toml`; another arm
-/// (with collision capsules) gets the same tool frame and probe capsules on its flange, named
+/// (with collision capsules) gets the same probe on its own tool frame (the Panda has none:
+/// its probe is given in its flange frame, whose z points away from the arm; the Gen3's
+/// flange z points back into the arm and its tool frame turns it round), named
 /// `<arm>-probe`. Returns the model and its robot file's text.
 pub(crate) fn probe_on(arm: &RobotModel) -> Result<(RobotModel, String)> {
     let panda_probe =
@@ -113,8 +115,29 @@ pub(crate) fn probe_on(arm: &RobotModel) -> Result<(RobotModel, String)> {
     }
     let mut spec = arm.spec().clone();
     spec.name = format!("{}-probe", arm.name());
-    spec.tool = panda_probe.spec().tool;
-    spec.tool_geometry = panda_probe.spec().tool_geometry.clone();
+    let probe = panda_probe.spec();
+    let mount = arm.spec().tool.map(|t| t.to_pose());
+    spec.tool = match (mount, probe.tool) {
+        (Some(m), Some(t)) => Some(flexpath_core::robot::ToolSpec::from_pose(
+            &(m * t.to_pose()),
+        )),
+        (Some(m), None) => Some(flexpath_core::robot::ToolSpec::from_pose(&m)),
+        (None, t) => t,
+    };
+    spec.tool_geometry = probe.tool_geometry.clone().map(|mut g| {
+        if let Some(m) = mount {
+            let on_mount = |p: [f64; 3]| -> [f64; 3] {
+                let [x, y, z] = p;
+                let moved = m.transform_point(&flexpath_core::nalgebra::Point3::new(x, y, z));
+                [moved.x, moved.y, moved.z]
+            };
+            for c in &mut g.capsules {
+                c.a_m = on_mount(c.a_m);
+                c.b_m = on_mount(c.b_m);
+            }
+        }
+        g
+    });
     let model = RobotModel::new(spec).with_context(|| format!("the probe on {}", arm.name()))?;
     let text = flexpath_core::robot::spec_to_toml(model.spec())?;
     Ok((model, text))

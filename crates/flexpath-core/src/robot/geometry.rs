@@ -325,6 +325,62 @@ pub fn xarm7_arm_geometry() -> ArmGeometry {
     }
 }
 
+/// The Kinova Gen3 7-DoF's capsules: one per link enclosing the collision meshes of
+/// Kinovarobotics/ros2_kortex @1fdbef3 `kortex_description/arms/gen3/7dof/meshes/` (both the
+/// `.dae` the URDF uses and the `.STL` of the same geometry; the bracelet with and without
+/// the vision module), fitted by `scripts/fit_gen3_capsules.py` in the DH frames of the
+/// built-in `gen3` (each radius includes how far the URDF's and the DH table's chains place
+/// the mesh apart, up to 1.2 mm at the bracelet). Self-collision pairs: those that
+/// `kinova_gen3_7dof_robotiq_2f_85_moveit_config/config/gen3.srdf` does not disable (the base
+/// against links 5-7, links 1 and 2 against 6 and 7); the tool against links 0-5.
+pub fn gen3_arm_geometry() -> ArmGeometry {
+    // (link, radius, a, b) in the link's DH frame, metres.
+    #[rustfmt::skip]
+    const CAPSULES: &[(u8, f64, [f64; 3], [f64; 3])] = &[
+        (0, 0.0528, [-0.0045, 0.0000, 0.0149], [0.0001, 0.0000, 0.1445]),
+        (1, 0.0534, [0.0000, 0.0000, 0.0958], [0.0000, -0.0078, 0.0000]),
+        (2, 0.0476, [0.0000, -0.0038, -0.0127], [0.0000, 0.2129, 0.0001]),
+        (3, 0.0521, [0.0000, 0.0000, 0.1806], [0.0000, -0.0043, -0.0051]),
+        (4, 0.0476, [0.0000, -0.0034, -0.0137], [0.0002, 0.1887, 0.0003]),
+        (5, 0.0434, [0.0000, -0.0129, 0.0000], [0.0001, -0.0008, 0.0771]),
+        (6, 0.0395, [0.0000, 0.0010, -0.0197], [0.0000, 0.1006, -0.0003]),
+        (7, 0.0485, [0.0000, 0.0003, 0.0256], [0.0000, -0.0532, 0.0067]),
+    ];
+    ArmGeometry {
+        source: "gen3: capsules enclosing Kinovarobotics/ros2_kortex @1fdbef3 kortex_description/arms/gen3/\
+                 7dof/meshes (fitted, scripts/fit_gen3_capsules.py), self-collision pairs of \
+                 kinova_gen3_7dof_robotiq_2f_85_moveit_config/config/gen3.srdf (the tool against links 0-5)"
+            .into(),
+        capsules: CAPSULES
+            .iter()
+            .map(|(link, r, a, b)| LinkCapsule {
+                name: format!("l{link}"),
+                link: *link,
+                a_m: *a,
+                b_m: *b,
+                radius_m: *r,
+            })
+            .collect(),
+        ignore_pairs: vec![
+            [0, 2],
+            [0, 3],
+            [0, 4],
+            [1, 3],
+            [1, 4],
+            [1, 5],
+            [2, 4],
+            [2, 5],
+            [3, 5],
+            [3, 6],
+            [3, 7],
+            [4, 6],
+            [4, 7],
+            [5, 7],
+            [6, 8],
+        ],
+    }
+}
+
 fn finite3(v: &[f64; 3]) -> bool {
     v.iter().all(|x| x.is_finite())
 }

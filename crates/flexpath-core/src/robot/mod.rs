@@ -637,8 +637,8 @@ impl RobotModel {
     /// -0.0128, -0.3143, 0, -0.1674` m, joint offsets `pi` on joints 2 to 7, an exactly
     /// spherical wrist. The flange is DH frame 7; the tool frame is Kinova's end-effector
     /// frame, turned by pi about x (a probe's own transform composes onto it in a robot file).
-    /// Limits: see [`GEN3_LIMITS_SOURCE`]. No collision geometry (Kinova publishes meshes
-    /// only). Its IK is the locked-joint solver with q3 locked (axes 1 and 2 meet, a spherical
+    /// Limits: see [`GEN3_LIMITS_SOURCE`]. Collision capsules fitted to Kinova's meshes
+    /// ([`geometry::gen3_arm_geometry`]). Its IK is the locked-joint solver with q3 locked (axes 1 and 2 meet, a spherical
     /// wrist), the parameter nearest the KUKA arms' elbow joint.
     pub fn gen3() -> Self {
         const H: f64 = std::f64::consts::FRAC_PI_2;
@@ -675,7 +675,7 @@ impl RobotModel {
                 translation_m: [0.0; 3],
                 rotation_wxyz: [0.0, 1.0, 0.0, 0.0],
             }),
-            geometry: None,
+            geometry: Some(geometry::gen3_arm_geometry()),
             tool_geometry: None,
             ik: Some(IkSpec {
                 locked_joint: 3,

@@ -203,6 +203,34 @@ fn the_xarm7_capsules_leave_its_named_poses_free_and_rule_out_some_configuration
     assert!((0.01..0.5).contains(&share), "{share}");
 }
 
+#[test]
+#[allow(clippy::approx_constant)] // the SRDF's values as written (3.14, 1.57)
+fn the_gen3_capsules_leave_its_named_poses_free_and_rule_out_some_configurations() {
+    // The fitted capsules (scripts/fit_gen3_capsules.py) and the SRDF's pairs: the named
+    // states of ros2_kortex's gen3.srdf ("Home", "Retract", "Vertical") are free of
+    // self-contact; random configurations are caught sometimes, not never and not mostly.
+    let gen3 = RobotModel::gen3();
+    let c = Checker::new(&gen3, None, CollisionOptions::default()).unwrap();
+    assert_eq!(c.pair_count(), 7, "the SRDF leaves 7 pairs of links");
+    for (name, q) in [
+        ("Home", [0.0, 0.26, 3.14, -2.27, 0.0, 0.96, 1.57]),
+        ("Retract", [0.0, -0.35, 3.14, -2.54, 0.0, -0.87, 1.57]),
+        ("Vertical", [0.0; 7]),
+    ] {
+        assert!(c.contacts(&q).is_empty(), "{name}: {:?}", c.contacts(&q));
+    }
+    let mut rng = rng(12);
+    let (mut hit, n) = (0, 20_000);
+    for _ in 0..n {
+        if !c.contacts(&random_q(&gen3, &mut rng)).is_empty() {
+            hit += 1;
+        }
+    }
+    let share = f64::from(hit) / f64::from(n);
+    eprintln!("gen3 self-contact in {share:.3} of random configurations");
+    assert!((0.005..0.5).contains(&share), "{share}");
+}
+
 /// A ball where the elbow of many of the circle's IK solutions goes.
 const ELBOW_SCENE: &str = r#"
 [[object]]
