@@ -410,4 +410,49 @@ mod tests {
         let s = flexpath_core::collision::scene::Scene::parse(super::SCENE_TOML, "scene").unwrap();
         assert!(s.len() >= 8);
     }
+
+    #[test]
+    fn the_probe_sits_on_each_arms_tool_frame_as_on_the_pandas() {
+        use flexpath_core::nalgebra::Point3;
+        let panda = flexpath_core::RobotModel::from_toml_str(super::ROBOT_TOML).unwrap();
+        let pose = |m: &flexpath_core::RobotModel| {
+            m.spec()
+                .tool
+                .map_or_else(flexpath_core::Pose::identity, |t| t.to_pose())
+        };
+        // Each probe capsule's ends in the tool frame (the probe tip's frame).
+        let in_tool = |m: &flexpath_core::RobotModel| -> Vec<[f64; 3]> {
+            let tool = pose(m).inverse();
+            m.tool_capsules()
+                .iter()
+                .flat_map(|c| [c.a_m, c.b_m])
+                .map(|[x, y, z]| {
+                    let p = tool.transform_point(&Point3::new(x, y, z));
+                    [p.x, p.y, p.z]
+                })
+                .collect()
+        };
+        let want = in_tool(&panda);
+        // The Gen3's tool frame turns its flange round; the xArm7 has none.
+        for name in ["gen3", "xarm7"] {
+            let arm = flexpath_core::RobotModel::builtin_by_name(name).unwrap();
+            let (probe, _) = super::probe_on(&arm).unwrap();
+            let got = in_tool(&probe);
+            assert_eq!(got.len(), want.len());
+            for (g, w) in got.iter().zip(&want) {
+                for c in 0..3 {
+                    assert!((g[c] - w[c]).abs() < 1e-12, "{name}: {g:?} vs {w:?}");
+                }
+            }
+            // And the probe points away from the arm: its tip beyond the flange along the
+            // arm's own tool axis.
+            let tip = probe.spec().tool.unwrap().translation_m;
+            let axis = pose(&arm).rotation * flexpath_core::nalgebra::Vector3::z();
+            let along = axis.dot(&flexpath_core::nalgebra::Vector3::from(tip));
+            assert!(
+                along > 0.15,
+                "{name}: the tip {along} m along the tool axis"
+            );
+        }
+    }
 }
