@@ -108,23 +108,25 @@ pub fn brake(cmd: &Command, limits: &JointLimits) -> Command {
     next
 }
 
-/// How far [`brake`], called from `cmd` until the velocities are zero, can move each joint
-/// from `cmd.q`, rad: an upper bound (the brake is per joint, so every command of it lies in
-/// the box of these half-widths around `cmd.q`, and so does the straight motion between any
-/// two of them). Per joint, with `A`, `J` the limits the brake uses: the velocity can first
-/// grow while the acceleration is ramped down, by at most `a^2 / 2J`, to `v_peak`; the brake
-/// then takes at most `(a + A) / J` to reach full deceleration and `A / J` to ramp it back,
-/// during which the joint moves at most `v_peak` per second, and `v_peak^2 / 2A` at full
-/// deceleration; a few cycles of the discrete law on top. A joint decelerating when the brake
-/// begins can cross zero velocity by `a^2 / 2J` and move back: bounded the same way.
-/// Allocation-free (the clearance guard evaluates it every cycle).
-pub fn brake_reach_rad(cmd: &Command, limits: &JointLimits) -> Joints {
-    std::array::from_fn(|c| {
+/// Where [`brake`], called from `cmd` until the velocities are zero, can take each joint:
+/// `(lo, hi)` with `lo <= 0 <= hi`, so that every position of joint `c` while braking lies in
+/// `cmd.q[c] + [lo[c], hi[c]]`, rad (an upper bound). The brake is per joint, so every command
+/// of it lies in that box, and so does the straight motion between any two of them. Per
+/// joint, with `A`, `J` the limits the brake uses: the velocity can first grow while the
+/// acceleration is ramped down, by at most `a^2 / 2J`, to `v_peak`; the brake then takes at
+/// most `(a + A) / J` to reach full deceleration and `A / J` to ramp it back, during which
+/// the joint moves at most `v_peak` per second, and `v_peak^2 / 2A` at full deceleration; a
+/// few cycles of the discrete law on top. That is the reach along the velocity; a joint
+/// decelerating when the brake begins can cross zero velocity by `a^2 / 2J` and move back,
+/// bounded the same way. Allocation-free (the clearance guard evaluates it every cycle).
+pub fn brake_interval_rad(cmd: &Command, limits: &JointLimits) -> (Joints, Joints) {
+    let (mut lo, mut hi) = ([0.0; 7], [0.0; 7]);
+    for c in 0..7 {
         let am = limits.qdd_max_rad_s2[c] * LIMIT_USE;
         let jm = limits.qddd_max_rad_s3[c] * LIMIT_USE;
         let (v, a) = (cmd.qd[c], cmd.qdd[c]);
         if v == 0.0 && a == 0.0 {
-            return 0.0;
+            continue;
         }
         let dir = if v == 0.0 { a.signum() } else { v.signum() };
         let reach = |v0: f64, a_up: f64| {
@@ -133,8 +135,17 @@ pub fn brake_reach_rad(cmd: &Command, limits: &JointLimits) -> Joints {
             v_peak * (ramps + CYCLE_S) + v_peak * v_peak / (2.0 * am)
         };
         let along = dir * a;
-        reach(v.abs(), along.max(0.0)).max(reach(0.0, (-along).max(0.0)))
-    })
+        let (ahead, back) = (
+            reach(v.abs(), along.max(0.0)),
+            reach(0.0, (-along).max(0.0)),
+        );
+        (lo[c], hi[c]) = if dir > 0.0 {
+            (-back, ahead)
+        } else {
+            (-ahead, back)
+        };
+    }
+    (lo, hi)
 }
 
 /// The paper's Algorithm 2 (DESIGN.md section 6), per joint and cycle:
@@ -550,7 +561,7 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     #[test]
-    fn the_brake_stays_within_its_reach_and_the_reach_is_not_far_beyond_it() {
+    fn the_brake_stays_within_its_interval_and_the_interval_is_not_far_beyond_it() {
         let limits = *RobotModel::panda().limits();
         let mut rng = rand::rngs::StdRng::seed_from_u64(5);
         let (mut ratio_sum, mut counted) = (0.0, 0u32);
@@ -573,13 +584,14 @@ mod tests {
                     rng.random_range(-a..=a)
                 }),
             };
-            let reach = brake_reach_rad(&cmd, &limits);
-            let mut far = [0.0f64; 7];
+            let (lo, hi) = brake_interval_rad(&cmd, &limits);
+            let (mut low, mut high) = ([0.0f64; 7], [0.0f64; 7]);
             let mut b = cmd;
             for _ in 0..5000 {
                 b = brake(&b, &limits);
                 for c in 0..7 {
-                    far[c] = far[c].max((b.q[c] - cmd.q[c]).abs());
+                    low[c] = low[c].min(b.q[c] - cmd.q[c]);
+                    high[c] = high[c].max(b.q[c] - cmd.q[c]);
                 }
                 if b.qd.iter().all(|v| *v == 0.0) {
                     break;
@@ -588,15 +600,18 @@ mod tests {
             assert!(b.qd.iter().all(|v| *v == 0.0), "the brake did not end");
             for c in 0..7 {
                 assert!(
-                    far[c] <= reach[c] + 1e-12,
-                    "joint {c}: moved {} > reach {} from v {} a {}",
-                    far[c],
-                    reach[c],
+                    low[c] >= lo[c] - 1e-12 && high[c] <= hi[c] + 1e-12,
+                    "joint {c}: moved over [{}, {}], outside [{}, {}], from v {} a {}",
+                    low[c],
+                    high[c],
+                    lo[c],
+                    hi[c],
                     cmd.qd[c],
                     cmd.qdd[c]
                 );
-                if far[c] > 1e-3 {
-                    ratio_sum += reach[c] / far[c];
+                let (moved, bound) = (high[c] - low[c], hi[c] - lo[c]);
+                if moved > 1e-3 {
+                    ratio_sum += bound / moved;
                     counted += 1;
                 }
             }
@@ -605,7 +620,7 @@ mod tests {
         let mean = ratio_sum / f64::from(counted);
         assert!(
             counted > 10_000 && mean < 1.4,
-            "reach / actual {mean} on average"
+            "bound / actual {mean} on average"
         );
     }
 }

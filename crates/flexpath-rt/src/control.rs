@@ -20,7 +20,7 @@ use flexpath_core::robot::JointLimits;
 use flexpath_core::Joints;
 
 use crate::compensation::{
-    brake, brake_reach_rad, Command, Compensator, PaperCompensator, TRACKING_HORIZON_S,
+    brake, brake_interval_rad, Command, Compensator, PaperCompensator, TRACKING_HORIZON_S,
 };
 use crate::executor::{Executor, Offset};
 use crate::force::{ForceStatus, ForceStop, Observation};
@@ -224,7 +224,7 @@ pub struct RunOptions {
     pub guard: Option<std::sync::Arc<flexpath_core::collision::Checker>>,
     /// The strict clearance guard: every command sent, those of any stop included, keeps a
     /// certified way to rest. Besides the motion to it, the box around it that the joint
-    /// brake from it cannot leave ([`crate::compensation::brake_reach_rad`]) must keep the
+    /// brake from it cannot leave ([`crate::compensation::brake_interval_rad`]) must keep the
     /// clearance (the bound of COLLISION.md section 5 over the box); a command that fails is
     /// not sent and every joint brakes from the last command, whose box was certified. A stop
     /// along the path is requested once less than two brakes' room is left. Stops sooner than
@@ -746,7 +746,7 @@ impl Cycler {
             // Every command sent keeps a certified way to rest: the straight motion to it from
             // the last one (at most 1 ms of joint travel) is certified with the bound of
             // COLLISION.md section 5, and so is the box around it that the joint brake from it
-            // cannot leave (`brake_reach_rad`, from the stream state it would leave). A command
+            // cannot leave (`brake_interval_rad`, from the stream state it would leave). A command
             // that fails either is not sent: every joint brakes from the last command instead,
             // whose box was certified, so the brake keeps the clearance too. Long before that,
             // when less than a second brake's room is left, a stop along the path is requested
@@ -766,8 +766,14 @@ impl Cycler {
                 next.qd[c] = (cmd.q[c] - last.q[c]) / CYCLE_S;
                 next.qdd[c] = (next.qd[c] - last.qd[c]) / CYCLE_S;
             }
-            let reach = brake_reach_rad(&next, limits);
-            let box_margin = g.box_margin(&rec, &reach);
+            // The box's centre has its own record (the brake moves each joint one way,
+            // mostly: the box is half as wide about its centre as about the command).
+            let (lo, hi) = brake_interval_rad(&next, limits);
+            let centre: Joints = std::array::from_fn(|c| cmd.q[c] + 0.5 * (lo[c] + hi[c]));
+            let half: Joints = std::array::from_fn(|c| 0.5 * (hi[c] - lo[c]));
+            let moving = half.iter().any(|h| *h > 0.0);
+            let rec_centre = if moving { g.record(&centre) } else { rec };
+            let box_margin = g.box_margin(&rec_centre, &half);
             let at_s = cycle as f64 * CYCLE_S;
             if certified < 0.0 || box_margin < 0.0 {
                 // A stop along the path under way for another reason becomes this brake.
@@ -789,8 +795,9 @@ impl Cycler {
             } else {
                 self.guard_prev = Some((cmd.q, margin));
                 self.guard_margin_m = self.guard_margin_m.min(certified.min(box_margin));
-                let twice: Joints = std::array::from_fn(|c| 2.0 * reach[c]);
-                if self.stopping.is_none() && g.box_margin(&rec, &twice) < 0.0 {
+                // Two brakes' room: the box twice as wide about the same centre.
+                let twice: Joints = std::array::from_fn(|c| 2.0 * half[c]);
+                if self.stopping.is_none() && g.box_margin(&rec_centre, &twice) < 0.0 {
                     self.stopping = Some(StopReason::Clearance {
                         at_s,
                         margin_m: box_margin,
