@@ -34,7 +34,7 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from fit_xarm7_capsules import fit_link, stl_vertices, volume  # noqa: E402
+from fit_xarm7_capsules import fit_link, report, stl_vertices  # noqa: E402
 
 PI = math.pi
 H = PI / 2
@@ -163,26 +163,11 @@ def main():
             a4, b4 = np.round(a, 4), np.round(b, 4)
             slack = max(np.abs(a4 - a).max(), np.abs(b4 - b).max()) * math.sqrt(3)
             caps.append((math.ceil((r + slack + spread) * 1e4) / 1e4, a4, b4))
-        dist = np.min(
-            [
-                np.linalg.norm(
-                    local
-                    - (a + np.clip(((local - a) @ (b - a)) / max((b - a) @ (b - a), 1e-18), 0, 1)[:, None] * (b - a)),
-                    axis=1,
-                )
-                - r
-                for r, a, b in caps
-            ],
-            axis=0,
-        )
-        out = dist.max()
-        fmt = lambda p: "[" + ", ".join(f"{x:.4f}" for x in p + 0.0) + "]"
-        for r, a, b in caps:
-            print(f"    ({k}, {r:.4f}, {fmt(a)}, {fmt(b)}),")
-        print(
-            f"link {k} ({'+'.join(names)}, {len(pts)} vertices, {len(caps)} capsule(s), volume "
-            f"{sum(volume(*c) for c in caps) * 1e6:.0f} cm^3, chains' spread {spread * 1e3:.3f} mm): "
-            f"farthest vertex {out:+.2e} m from the surface"
+        out = report(
+            k,
+            f"{'+'.join(names)}, {len(pts)} vertices, chains' spread {spread * 1e3:.3f} mm",
+            local,
+            caps,
         )
         if out > -spread + 1e-9:
             raise SystemExit(f"link {k}: a vertex lies outside by {out:.2e} m")

@@ -178,6 +178,32 @@ def fit_link(pts):
     return best[1]
 
 
+def report(k, label, pts, caps):
+    """Prints the table rows of link `k`'s capsules and how far its farthest vertex lies from
+    their surface (negative: every vertex inside one of them); returns that distance."""
+    dist = np.min(
+        [
+            np.linalg.norm(
+                pts
+                - (a + np.clip(((pts - a) @ (b - a)) / max((b - a) @ (b - a), 1e-18), 0, 1)[:, None] * (b - a)),
+                axis=1,
+            )
+            - r
+            for r, a, b in caps
+        ],
+        axis=0,
+    )
+    out = dist.max()
+    fmt = lambda p: "[" + ", ".join(f"{x:.4f}" for x in p + 0.0) + "]"
+    for r, a, b in caps:
+        print(f"    ({k}, {r:.4f}, {fmt(a)}, {fmt(b)}),")
+    print(
+        f"link {k} ({label}, {len(caps)} capsule(s), volume "
+        f"{sum(volume(*c) for c in caps) * 1e6:.0f} cm^3): farthest vertex {out:+.2e} m from the surface"
+    )
+    return out
+
+
 def main():
     mesh_dir = sys.argv[1]
     if len(sys.argv) > 2:
@@ -190,27 +216,7 @@ def main():
             a4, b4 = np.round(a, 4), np.round(b, 4)
             slack = max(np.abs(a4 - a).max(), np.abs(b4 - b).max())
             caps.append((math.ceil((r + slack) * 1e4) / 1e4, a4, b4))
-        # Every vertex inside one of the link's capsules.
-        dist = np.min(
-            [
-                np.linalg.norm(
-                    pts
-                    - (a + np.clip(((pts - a) @ (b - a)) / max((b - a) @ (b - a), 1e-18), 0, 1)[:, None] * (b - a)),
-                    axis=1,
-                )
-                - r
-                for r, a, b in caps
-            ],
-            axis=0,
-        )
-        out = dist.max()
-        fmt = lambda p: "[" + ", ".join(f"{x:.4f}" for x in p + 0.0) + "]"
-        for r, a, b in caps:
-            print(f"    ({k}, {r:.4f}, {fmt(a)}, {fmt(b)}),")
-        print(
-            f"link {k} ({name}, {len(pts)} vertices, {len(caps)} capsule(s), volume "
-            f"{sum(volume(*c) for c in caps) * 1e6:.0f} cm^3): farthest vertex {out:+.2e} m from the surface"
-        )
+        out = report(k, f"{name}, {len(pts)} vertices", pts, caps)
         if out > 1e-9:
             raise SystemExit(f"link {k}: a vertex lies outside by {out:.2e} m")
 

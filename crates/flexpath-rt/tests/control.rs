@@ -547,12 +547,14 @@ fn the_fallback_and_the_brake_keep_the_compensators_working_limits() {
     assert!(j > 0.99, "the brake used {j} of the working jerk limit");
 }
 
-#[test]
-fn the_clearance_guard_stops_along_the_path_before_an_object_that_the_plan_did_not_know() {
+/// The Panda's clearance guard against a ball on the circle (radius 0.1 m about (0.6, 0) at
+/// z = 0.1, flange pointing down) half way round, which the plan was made without.
+fn ball_on_the_circle() -> (
+    RobotModel,
+    std::sync::Arc<flexpath_core::collision::Checker>,
+) {
     use flexpath_core::collision::scene::Scene;
     use flexpath_core::collision::{Checker, CollisionOptions};
-    // The circle (radius 0.1 m about (0.6, 0) at z = 0.1, flange pointing down) runs into a
-    // ball placed on it half way round; the plan was made without it.
     let scene = Scene::parse(
         "[[object]]\nname = \"ball\"\nshape = \"sphere\"\ncenter = [0.7, 0.0, 0.1]\nradius = 0.02\n",
         "test",
@@ -562,6 +564,12 @@ fn the_clearance_guard_stops_along_the_path_before_an_object_that_the_plan_did_n
     let guard = std::sync::Arc::new(
         Checker::new(&model, Some(&scene), CollisionOptions::default()).unwrap(),
     );
+    (model, guard)
+}
+
+#[test]
+fn the_clearance_guard_stops_along_the_path_before_an_object_that_the_plan_did_not_know() {
+    let (model, guard) = ball_on_the_circle();
     let p = circle_plan();
     let mut exec = Executor::with_interpolation(p, MANIFOLD).unwrap();
     let mut comp = compensator("paper", exec.start_q());
@@ -844,19 +852,9 @@ fn a_silent_robot_link_stops_along_the_path_and_scattered_losses_do_not() {
 
 #[test]
 fn the_strict_guard_certifies_every_command_of_the_run_and_of_its_stop() {
-    use flexpath_core::collision::scene::Scene;
-    use flexpath_core::collision::{Checker, CollisionOptions};
     // The ball on the circle that the plan did not know, as above; offsets that jump by d
     // between the range ends and a calm run, both compensators.
-    let scene = Scene::parse(
-        "[[object]]\nname = \"ball\"\nshape = \"sphere\"\ncenter = [0.7, 0.0, 0.1]\nradius = 0.02\n",
-        "test",
-    )
-    .unwrap();
-    let model = RobotModel::panda();
-    let guard = std::sync::Arc::new(
-        Checker::new(&model, Some(&scene), CollisionOptions::default()).unwrap(),
-    );
+    let (model, guard) = ball_on_the_circle();
     let p = circle_plan();
     let (o, d) = (p.o(), p.d);
     for which in ["paper", "ruckig"] {

@@ -741,8 +741,9 @@ impl Checker {
     /// bound certifies, rad per joint, at most `cap_rad`: every configuration within the
     /// returned half-width of a point of the chord keeps every distance. The chord is bisected
     /// (at most [`TUBE_BISECTIONS`] levels) where that widens the tube; negative when even the
-    /// chord itself is not certified at that depth. Used for the tube the executor's smoothed
-    /// reference may use ([`crate::plan::Plan::tube_rad`]).
+    /// chord itself is not certified at that depth. It measures how far from the chords the
+    /// bound can certify the executed motion (the example `tube_widths`; README,
+    /// "Collision-aware planning").
     pub fn edge_tube_rad(
         &self,
         qa: &Joints,

@@ -287,28 +287,12 @@ pub fn xarm7_arm_geometry() -> ArmGeometry {
         (6, 0.0610, [0.0760, 0.0206, 0.0000], [0.0172, 0.0087, 0.0175]),
         (7, 0.0398, [-0.0005, -0.0126, -0.0141], [0.0000, 0.0000, -0.0140]),
     ];
-    let mut capsules: Vec<LinkCapsule> = Vec::new();
-    for (link, r, a, b) in CAPSULES {
-        let nth = capsules.iter().filter(|c| c.link == *link).count();
-        let several = CAPSULES.iter().filter(|c| c.0 == *link).count() > 1;
-        capsules.push(LinkCapsule {
-            name: if several {
-                format!("l{link}{}", (b'a' + nth as u8) as char)
-            } else {
-                format!("l{link}")
-            },
-            link: *link,
-            a_m: *a,
-            b_m: *b,
-            radius_m: *r,
-        });
-    }
     ArmGeometry {
+        capsules: fitted_capsules(CAPSULES),
         source: "xarm7: capsules enclosing example-robot-data 6.0.0 xarm_description/meshes/xarm7/visual/\
                  {link_base,link1..7}.stl (fitted, scripts/fit_xarm7_capsules.py), self-collision pairs of \
                  xarm_description/srdf/xarm7.srdf (the tool against links 0-5)"
             .into(),
-        capsules,
         ignore_pairs: vec![
             [0, 2],
             [0, 3],
@@ -323,6 +307,28 @@ pub fn xarm7_arm_geometry() -> ArmGeometry {
             [6, 8],
         ],
     }
+}
+
+/// Capsules from a fitted table of `(link, radius, a, b)` (metres, the link's DH frame), named
+/// `l<link>`, or `l<link>a`, `l<link>b`, ... where a link has several.
+fn fitted_capsules(table: &[(u8, f64, [f64; 3], [f64; 3])]) -> Vec<LinkCapsule> {
+    let mut capsules: Vec<LinkCapsule> = Vec::new();
+    for (link, r, a, b) in table {
+        let nth = capsules.iter().filter(|c| c.link == *link).count();
+        let several = table.iter().filter(|c| c.0 == *link).count() > 1;
+        capsules.push(LinkCapsule {
+            name: if several {
+                format!("l{link}{}", (b'a' + nth as u8) as char)
+            } else {
+                format!("l{link}")
+            },
+            link: *link,
+            a_m: *a,
+            b_m: *b,
+            radius_m: *r,
+        });
+    }
+    capsules
 }
 
 /// The Kinova Gen3 7-DoF's capsules: one per link enclosing the collision meshes of
@@ -351,16 +357,7 @@ pub fn gen3_arm_geometry() -> ArmGeometry {
                  7dof/meshes (fitted, scripts/fit_gen3_capsules.py), self-collision pairs of \
                  kinova_gen3_7dof_robotiq_2f_85_moveit_config/config/gen3.srdf (the tool against links 0-5)"
             .into(),
-        capsules: CAPSULES
-            .iter()
-            .map(|(link, r, a, b)| LinkCapsule {
-                name: format!("l{link}"),
-                link: *link,
-                a_m: *a,
-                b_m: *b,
-                radius_m: *r,
-            })
-            .collect(),
+        capsules: fitted_capsules(CAPSULES),
         ignore_pairs: vec![
             [0, 2],
             [0, 3],
