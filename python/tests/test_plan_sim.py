@@ -342,3 +342,9 @@ def test_the_strict_guard_certifies_every_command_of_a_run(work) -> None:
     while not ex.done:
         ex.step(offset_m=0.0)
     assert ex.point > 0
+    # Without collision checking there is nothing to guard: refused by name.
+    bare = flexpath.plan("panda", dt=0.02, q7_samples=240, self_collision=False)
+    with pytest.raises(flexpath.FlexpathError, match="guard_strict needs a clearance guard"):
+        flexpath.simulate(bare, "sine", guard_strict=True)
+    with pytest.raises(flexpath.FlexpathError, match="guard_strict needs a clearance guard"):
+        bare.executor(guard_strict=True)

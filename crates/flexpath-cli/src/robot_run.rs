@@ -91,6 +91,12 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         );
     }
     let checker = crate::planning::run_checker(&plan, &model, &a.scene)?.map(std::sync::Arc::new);
+    if a.exec.guard_strict && checker.is_none() {
+        bail!(
+            "--guard-strict needs a clearance guard: a plan made with collision checking (--scene, \
+             --clearance, or self-collision on an arm with capsules), or --scene FILE here"
+        );
+    }
 
     // Ctrl-C (and SIGTERM) raise a flag; the loops brake to rest when they see it.
     let stop = Arc::new(AtomicBool::new(false));

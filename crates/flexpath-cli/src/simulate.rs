@@ -97,6 +97,12 @@ pub(crate) fn run_simulate(
     };
     plan.check_robot(model)?;
     let checker = crate::planning::run_checker(&plan, model, &a.scene)?.map(std::sync::Arc::new);
+    if a.exec.guard_strict && checker.is_none() {
+        bail!(
+            "--guard-strict needs a clearance guard: a plan made with collision checking (--scene, \
+             --clearance, or self-collision on an arm with capsules), or --scene FILE here"
+        );
+    }
     let contact = matches!(a.offsets.offsets.as_str(), "force" | "preload");
     let (seq, label) = if contact {
         (Vec::new(), String::new())

@@ -943,6 +943,28 @@ fn scenes_are_planned_for_verified_and_enforced_on_runs() {
     assert!(s["clearance"]["certified_margin_m"].as_f64().unwrap() >= 0.0);
     assert!(s["guard_margin_m"].as_f64().unwrap() >= 0.0, "{s}");
 
+    // Asked of a plan with no collision checking (and no --scene), the strict guard would
+    // guard nothing: refused by name.
+    let bare = dir.join("bare.fxp");
+    let mut args = vec!["plan"];
+    args.extend(grid);
+    args.extend(["--no-self-collision", "-o", bare.to_str().unwrap()]);
+    assert!(flexpath(&args).status.success());
+    let out = flexpath(&[
+        "simulate",
+        bare.to_str().unwrap(),
+        "--guard-strict",
+        "--no-plots",
+        "-o",
+        dir.join("sim-bare").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("--guard-strict needs a clearance guard"),
+        "{err}"
+    );
+
     // A malformed scene names the file, the object and the field.
     std::fs::write(&scene, SCENE.replace("radius = 0.05", "radius = \"big\"")).unwrap();
     let bad = dir.join("x.fxp");

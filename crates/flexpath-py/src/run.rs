@@ -294,6 +294,9 @@ pub(crate) fn simulate(
         let cfg = force_config(force)?;
         cfg.check(&core).map_err(error)?;
         let checker = plan_checker(&core, &model)?;
+        if options.guard_strict && checker.is_none() {
+            return Err(error("guard_strict needs a clearance guard: a plan made with collision checking (scene, clearance, or self-collision on an arm with capsules)"));
+        }
         let preload_only = k == "preload";
         let result = interruptible(py, |stop| -> Result<Run, String> {
             let run_options = RunOptions {
@@ -357,6 +360,9 @@ pub(crate) fn simulate(
         }
     }
     let checker = plan_checker(&core, &model)?;
+    if options.guard_strict && checker.is_none() {
+        return Err(error("guard_strict needs a clearance guard: a plan made with collision checking (scene, clearance, or self-collision on an arm with capsules)"));
+    }
     let result = interruptible(py, |stop| -> Result<Run, String> {
         let q0 = core.nodes[core.start as usize].q;
         let (mut comp, interpolation) = options
@@ -707,12 +713,16 @@ impl Executor {
         let (mut compensator, interpolation) =
             options.compensator(model.limits(), q0).map_err(error)?;
         let timing = options.timing().map_err(error)?;
+        let checker = if guard {
+            plan_checker(&core, model)?
+        } else {
+            None
+        };
+        if options.guard_strict && checker.is_none() {
+            return Err(error("guard_strict needs a clearance guard: a plan made with collision checking (scene, clearance, or self-collision on an arm with capsules)"));
+        }
         let run_options = RunOptions {
-            guard: if guard {
-                plan_checker(&core, model)?
-            } else {
-                None
-            },
+            guard: checker,
             guard_strict: options.guard_strict,
             ..RunOptions::default()
         };
