@@ -672,9 +672,10 @@ pub(crate) struct PlanArgs {
     #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub(crate) start_q: Option<Vec<f64>>,
     /// Memory for the backward pass's finished layers, MiB (the rest goes to a temporary
-    /// file and is read back; the plan is the same whatever the budget). The plan itself and
-    /// two layers of IK come on top.
-    #[arg(long, value_name = "MIB", default_value_t = 512)]
+    /// file and is read back; the plan is the same whatever the budget). Two layers of IK and
+    /// the forward pass's current layer come on top (the plan goes to the file block by
+    /// block, except with --export-json, which holds it whole).
+    #[arg(long, value_name = "MIB", default_value_t = 256)]
     pub(crate) max_memory: u64,
     /// Where to write the plan file.
     #[arg(long, short, default_value = "plan.fxp")]

@@ -61,6 +61,19 @@ pub fn run(target: &str, data: &[u8]) -> bool {
                 }
                 let _ = flexpath_rt::executor::Executor::new(p);
             }
+            // The same bytes read through a window (`simulate` and `run` do): refused or
+            // opened, never a panic; opened, the executor takes it.
+            let file = std::env::temp_dir().join(format!(
+                "flexpath-fuzz-plan-{}-{:?}.fxp",
+                std::process::id(),
+                std::thread::current().id()
+            ));
+            if std::fs::write(&file, with_crc(data)).is_ok() {
+                if let Ok(s) = flexpath_core::plan::StreamedPlan::open(&file) {
+                    let _ = flexpath_rt::executor::Executor::new(&s);
+                }
+                let _ = std::fs::remove_file(&file);
+            }
             plain || fixed.is_ok()
         }
         "path_csv" => text.is_some_and(|t| flexpath_core::path::Path::from_csv_str(t).is_ok()),

@@ -172,7 +172,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Baseline(a) => {
             let model = match (&a.robot, &a.plan) {
                 (Some(r), _) => load_robot(r)?,
-                (None, Some(p)) => RobotModel::new(planning::load_plan(p)?.robot)
+                (None, Some(p)) => RobotModel::new(planning::load_plan(p)?.head.robot)
                     .context("the plan's robot description")?,
                 (None, None) => RobotModel::panda(),
             };

@@ -85,7 +85,7 @@ pub(crate) fn run_mcap(a: &McapArgs) -> Result<McapStats> {
             plan: &plan,
             scene: scene.as_ref(),
         };
-        Ok(mcap::write_plan(&out, &src)?)
+        Ok(mcap::write_plan(&out, &src, &plan)?)
     }
 }
 

@@ -6,7 +6,8 @@ use anyhow::{bail, Context, Result};
 use flexpath_core::ik::Branch;
 use flexpath_core::path::Path;
 use flexpath_core::plan::{
-    self, Branches, GridSpec, Plan, PlanConfig, PlanStats, PolicyRule, Progress,
+    self, Branches, GridSpec, Plan, PlanConfig, PlanHead, PlanStats, PolicyRule, Progress,
+    StreamedPlan,
 };
 use flexpath_core::verify::verify;
 use flexpath_core::RobotModel;
@@ -25,7 +26,7 @@ use flexpath_core::plan::CollisionSetup;
 /// plan was made with the same scene and at least that clearance) or the plan's own.
 /// The scene a run's view draws: `--scene FILE`, else the plan's own.
 pub(crate) fn scene_spec_for_run(
-    plan: &Plan,
+    plan: &PlanHead,
     a: &crate::args::SceneCheckArgs,
 ) -> Result<Option<flexpath_core::collision::scene::SceneSpec>> {
     Ok(match &a.scene {
@@ -34,10 +35,13 @@ pub(crate) fn scene_spec_for_run(
     })
 }
 
+/// `whole` gives the plan's every node, for a check against another scene (a streamed plan is
+/// read whole for it).
 pub(crate) fn run_checker(
-    plan: &Plan,
+    plan: &PlanHead,
     model: &RobotModel,
     a: &crate::args::SceneCheckArgs,
+    whole: &dyn Fn() -> Result<Plan>,
 ) -> Result<Option<flexpath_core::collision::Checker>> {
     let own = match &plan.collision {
         Some(c) => Some(c.setup().context("the plan file's scene")?),
@@ -66,7 +70,7 @@ pub(crate) fn run_checker(
     };
     let checker = setup.checker(model)?;
     if !same {
-        if let Err(clash) = plan.check_against(&checker) {
+        if let Err(clash) = whole()?.check_against(&checker) {
             bail!(
                 "the plan was not made for scene {} (clearance {:.3} m): {clash}.\n  Plan again with `flexpath plan --scene {}`",
                 file.display(),
@@ -200,7 +204,7 @@ pub(crate) struct PlanSummary {
     pub(crate) plan_file_bytes: u64,
 }
 
-pub(crate) fn summary(plan: &Plan, stats: &PlanStats, out: &FsPath, bytes: u64) -> PlanSummary {
+pub(crate) fn summary(plan: &PlanHead, stats: &PlanStats, out: &FsPath, bytes: u64) -> PlanSummary {
     PlanSummary {
         plan: plan.summary(),
         stats: stats.clone(),
@@ -325,17 +329,44 @@ pub(crate) fn run_plan(a: &PlanArgs, robot: &RobotModel) -> Result<()> {
         }
     }
     let mut bar = Bar::default();
-    let (plan, stats) = plan::plan(robot, &path, &config, &mut bar)?;
-    let file = std::fs::File::create(&a.out)
-        .with_context(|| format!("cannot write {}", a.out.display()))?;
-    plan.write_to(std::io::BufWriter::new(file))
-        .with_context(|| format!("cannot write {}", a.out.display()))?;
-    let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
-    if let Some(p) = &a.export_json {
+    // Into a temporary file beside the output, renamed over it once whole: a failed plan (a
+    // full disk, Ctrl-C) leaves an existing plan file as it was.
+    let dir = match a.out.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(".flexpath-plan-").suffix(".tmp");
+    // A plan file as any other file the user writes (the umask applies), not owner-only.
+    #[cfg(unix)]
+    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
+    let tmp = builder
+        .tempfile_in(&dir)
+        .with_context(|| format!("cannot write {} (in {})", a.out.display(), dir.display()))?;
+    let (head, stats, bytes) = if let Some(p) = &a.export_json {
+        // The JSON export needs the whole plan in memory.
+        let (plan, stats) = plan::plan(robot, &path, &config, &mut bar)?;
+        plan.write_to(std::io::BufWriter::new(tmp.as_file()))
+            .with_context(|| format!("cannot write {}", a.out.display()))?;
         let f =
             std::fs::File::create(p).with_context(|| format!("cannot write {}", p.display()))?;
         serde_json::to_writer(std::io::BufWriter::new(f), &plan.export())?;
-    }
+        let bytes = tmp.as_file().metadata().map(|m| m.len()).unwrap_or(0);
+        (plan.head, stats, bytes)
+    } else {
+        // Block by block as the forward pass finishes them: the plan is never whole in memory.
+        plan::plan_to_file(
+            robot,
+            &path,
+            &config,
+            &mut bar,
+            std::io::BufWriter::new(tmp.as_file()),
+        )
+        .with_context(|| format!("cannot write {}", a.out.display()))?
+    };
+    tmp.persist(&a.out)
+        .with_context(|| format!("cannot write {}", a.out.display()))?;
+    let plan = head;
     let s = summary(&plan, &stats, &a.out, bytes);
     if a.json {
         println!("{}", serde_json::to_string_pretty(&s)?);
@@ -355,6 +386,75 @@ pub(crate) fn load_plan(path: &FsPath) -> Result<Plan> {
     let bytes =
         std::fs::read(path).with_context(|| format!("cannot read plan file {}", path.display()))?;
     Plan::from_bytes(&bytes).with_context(|| format!("plan file {}", path.display()))
+}
+
+/// Opens a plan file to be read through a window of layers (its memory does not grow with the
+/// path); a version 1 file, which cannot be, is read whole. For a `robot`, the executor never
+/// waits for the window (it stops along the path if the reader falls behind).
+pub(crate) fn open_plan(path: &FsPath, robot: bool) -> Result<PlanFile> {
+    let options = if robot {
+        // A robot never waits for the reader: 4 s of path read ahead, 1 s needed.
+        plan::StreamOptions::default()
+    } else {
+        // A simulation waits for it (it has no deadline), so less is read ahead.
+        plan::StreamOptions {
+            read_ahead_s: 2.0,
+            wait_for_reader: true,
+            ..plan::StreamOptions::default()
+        }
+    };
+    match StreamedPlan::open_with(path, options) {
+        Ok(p) => Ok(PlanFile::Streamed(p)),
+        Err(plan::file::PlanFileError::Version { found: 1 }) => {
+            Ok(PlanFile::Whole(load_plan(path)?))
+        }
+        Err(e) => Err(e).with_context(|| format!("plan file {}", path.display())),
+    }
+}
+
+/// A plan file as a run reads it.
+pub(crate) enum PlanFile {
+    /// Through a window of layers.
+    Streamed(StreamedPlan),
+    /// Whole (a version 1 file).
+    Whole(Plan),
+}
+
+impl PlanFile {
+    /// How it was read, in words: the window's size and the blocks read (a streamed plan).
+    pub(crate) fn describe(&self) -> String {
+        match self {
+            Self::Streamed(p) => {
+                use plan::PlanSource as _;
+                let mut s = format!(
+                    "through a window of {} of its {} node blocks ({} blocks read)",
+                    p.window_blocks(),
+                    p.node_count().div_ceil(65_536),
+                    p.blocks_read()
+                );
+                if let Some(f) = p.window_fault() {
+                    s.push_str(&format!("; the reader stopped: {f}"));
+                }
+                s
+            }
+            Self::Whole(_) => "whole (a version 1 file)".into(),
+        }
+    }
+
+    /// Where the executor looks up the nodes.
+    pub(crate) fn source(&self) -> &dyn plan::PlanSource {
+        match self {
+            Self::Streamed(p) => p,
+            Self::Whole(p) => p,
+        }
+    }
+}
+
+impl std::ops::Deref for PlanFile {
+    type Target = PlanHead;
+    fn deref(&self) -> &PlanHead {
+        self.source().head()
+    }
 }
 
 pub(crate) fn run_verify(a: &VerifyArgs) -> Result<bool> {

@@ -73,7 +73,11 @@ fn with_realtime_hint(e: anyhow::Error, no_realtime: bool) -> anyhow::Error {
 }
 
 fn run_robot_inner(a: &RunArgs) -> Result<bool> {
-    let plan = crate::planning::load_plan(&a.plan)?;
+    // Read through a window of layers ahead of the arm (the loop never waits for it: if the
+    // reader falls behind, or the file changes, the arm stops along the path).
+    let file = crate::planning::open_plan(&a.plan, true)?;
+    let source = file.source();
+    let plan: &flexpath_core::plan::PlanHead = &file;
     let model = match &a.robot {
         Some(r) => crate::load_robot(r)?,
         None => RobotModel::new(plan.robot.clone()).context("the plan's robot description")?,
@@ -90,7 +94,10 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
             model.name()
         );
     }
-    let checker = crate::planning::run_checker(&plan, &model, &a.scene)?.map(std::sync::Arc::new);
+    let checker = crate::planning::run_checker(plan, &model, &a.scene, &|| {
+        crate::planning::load_plan(&a.plan)
+    })?
+    .map(std::sync::Arc::new);
     if a.exec.guard_strict && checker.is_none() {
         bail!(
             "--guard-strict needs a clearance guard: a plan made with collision checking (--scene, \
@@ -150,7 +157,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     let force_cfg = a.force.config();
     let mut sensor = None;
     if force {
-        force_cfg.check(&plan)?;
+        force_cfg.check(plan)?;
         if !(a.force_tare_s.is_finite() && a.force_tare_s > 0.0) {
             bail!(
                 "--force-tare-s must be a positive number of seconds, got {}",
@@ -192,7 +199,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
             }
         );
     } else {
-        let (s, l) = crate::simulate::offsets_for(&a.offsets, &plan)?;
+        let (s, l) = crate::simulate::offsets_for(&a.offsets, plan)?;
         seq = s;
         label = l;
     }
@@ -200,7 +207,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     let arm = Arm::connect(&a.robot_ip, !a.no_realtime)
         .with_context(|| format!("cannot connect to the robot at {}", a.robot_ip))?;
     arm.check_plan_robot(model.name())?;
-    let q_start = plan.nodes[plan.start as usize].q;
+    let q_start = source.node(plan.start).context("the plan's start node")?.q;
     let now = arm.state()?;
     let (far_joint, far) = (0..7)
         .map(|c| (c, (now.q[c] - q_start[c]).abs()))
@@ -269,7 +276,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     let (mut comp, interpolation) =
         crate::simulate::compensator_for(&a.exec, &model, arm.state()?.q_d)?;
     let timing = crate::simulate::timing_for(&a.exec)?;
-    let mut exec = Executor::with_options(&plan, interpolation, &timing)?;
+    let mut exec = Executor::with_options(source, interpolation, &timing)?;
     // The log on disk as the run goes (run.live.csv), for a process that does not live to
     // write run.csv.
     let (tap, live) = crate::live_log::LiveLog::start(&a.out)?;
@@ -290,7 +297,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     );
     let mut counts = None;
     let outcome = if force {
-        let follower = flexpath_rt::force::ForceFollower::new(&plan, force_cfg, tare.0)?
+        let follower = flexpath_rt::force::ForceFollower::new(plan, force_cfg, tare.0)?
             .with_normal_tare(tare.1);
         match sensor.take() {
             Some(rx) => {
@@ -357,7 +364,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     let longest_link_gap_ms = outcome.longest_gap_s * 1e3;
     let longest_state_interval_ms = outcome.longest_state_interval_s * 1e3;
     let result = RunResult::from(outcome);
-    let errors = analyse(&plan, &model, &result);
+    let errors = analyse(plan, &model, &result);
     let mut tracking = [0.0f64; 7];
     let (mut measured, mut measured_stopping) = (Vec::new(), Vec::new());
     for (k, c) in result.log.iter().enumerate().skip(1) {
@@ -387,9 +394,10 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
             tap.dropped()
         );
     }
-    let scene = crate::planning::scene_spec_for_run(&plan, &a.scene)?;
-    let mut run_summary = summarize(&model, &plan, &result, &errors, comp.name(), &label);
+    let scene = crate::planning::scene_spec_for_run(plan, &a.scene)?;
+    let mut run_summary = summarize(&model, plan, &result, &errors, comp.name(), &label);
     run_summary.plan = Some(flexpath_report::run::PlanFile::of(&a.plan)?);
+    run_summary.plan_read = Some(file.describe());
     if let Some(c) = &checker {
         let q: Vec<[f64; 7]> = result.log.iter().map(|c| c.q).collect();
         run_summary.clearance = Some(c.sweep_named(&q));
@@ -434,7 +442,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
             &a.out,
             &flexpath_report::mcap::McapSource {
                 model: &model,
-                plan: &plan,
+                plan,
                 scene: scene.as_ref(),
             },
             &result,
@@ -454,7 +462,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
                 comp.name()
             ),
             &model,
-            &plan,
+            plan,
             scene.as_ref(),
             &flexpath_report::view::run_moments(&result),
         )?;

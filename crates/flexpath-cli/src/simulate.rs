@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use flexpath_core::plan::Plan;
+use flexpath_core::plan::PlanHead;
 use flexpath_core::RobotModel;
 use flexpath_report::run::{analysed, draw_run, summarize, write_csv, RunSummary};
 use flexpath_rt::compensation::Compensator;
@@ -15,7 +15,7 @@ use crate::args::{CompensatorArg, ExecArgs, InterpolationArg, OffsetArgs, Simula
 
 pub(crate) mod soak;
 
-fn read_offset_file(plan: &Plan, path: &Path) -> Result<Vec<Offset>> {
+fn read_offset_file(plan: &PlanHead, path: &Path) -> Result<Vec<Offset>> {
     Ok(offsets::from_series(plan, &read_offset_series(path)?))
 }
 
@@ -27,7 +27,7 @@ pub(crate) fn read_offset_series(path: &Path) -> Result<Vec<(f64, Offset)>> {
     setup::parse_offsets_csv(&text).with_context(|| format!("{}", path.display()))
 }
 
-pub(crate) fn offsets_for(a: &OffsetArgs, plan: &Plan) -> Result<(Vec<Offset>, String)> {
+pub(crate) fn offsets_for(a: &OffsetArgs, plan: &PlanHead) -> Result<(Vec<Offset>, String)> {
     let name = a.offsets.as_str();
     if let Some(kind) =
         OffsetKind::from_name(name, a.step, a.step_mm, a.amplitude, a.period, a.seed)
@@ -86,7 +86,10 @@ pub(crate) fn run_simulate(
     a: &SimulateArgs,
     model: Option<&RobotModel>,
 ) -> Result<(RunSummary, Option<soak::SoakSummary>)> {
-    let plan = crate::planning::load_plan(&a.plan)?;
+    // Read through a window of layers: memory does not grow with the path.
+    let file = crate::planning::open_plan(&a.plan, false)?;
+    let source = file.source();
+    let plan: &PlanHead = &file;
     let own;
     let model = match model {
         Some(m) => m,
@@ -96,7 +99,10 @@ pub(crate) fn run_simulate(
         }
     };
     plan.check_robot(model)?;
-    let checker = crate::planning::run_checker(&plan, model, &a.scene)?.map(std::sync::Arc::new);
+    let checker = crate::planning::run_checker(plan, model, &a.scene, &|| {
+        crate::planning::load_plan(&a.plan)
+    })?
+    .map(std::sync::Arc::new);
     if a.exec.guard_strict && checker.is_none() {
         bail!(
             "--guard-strict needs a clearance guard: a plan made with collision checking (--scene, \
@@ -107,9 +113,9 @@ pub(crate) fn run_simulate(
     let (seq, label) = if contact {
         (Vec::new(), String::new())
     } else {
-        offsets_for(&a.offsets, &plan)?
+        offsets_for(&a.offsets, plan)?
     };
-    let q0 = plan.nodes[plan.start as usize].q;
+    let q0 = source.node(plan.start).context("the plan's start node")?.q;
     if a.repeat == 0 {
         bail!("--repeat must be at least 1");
     }
@@ -133,7 +139,7 @@ pub(crate) fn run_simulate(
     let sequence_run = || -> Result<sim::RunResult> {
         let (mut comp, interpolation) = compensator_for(&a.exec, model, q0)?;
         let run = sim::simulate_opts(
-            &plan,
+            source,
             model.limits(),
             comp.as_mut(),
             &mut sim::sequence(&seq),
@@ -153,10 +159,10 @@ pub(crate) fn run_simulate(
     let (comp, _) = compensator_for(&a.exec, model, q0)?;
     let (run, label, force, baseline) = if contact {
         let t = flexpath_report::run::simulate_on_tissue(
-            &plan,
+            source,
             model,
             &exec_options(&a.exec),
-            &contact_sim(a, &plan)?,
+            &contact_sim(a, plan)?,
             &a.force.config(),
             a.offsets.offsets == "preload",
             &options,
@@ -171,15 +177,16 @@ pub(crate) fn run_simulate(
         s
     });
     let (errors, mut summary) =
-        analysed(model, &plan, &run, comp.name(), &label, checker.as_deref());
+        analysed(model, plan, &run, comp.name(), &label, checker.as_deref());
     summary.force = force;
     summary.plan = Some(flexpath_report::run::PlanFile::of(&a.plan)?);
+    summary.plan_read = Some(file.describe());
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     write_csv(&a.out.join("sim.csv"), &run, &errors)?;
     crate::write_summary(&a.out, &summary)?;
     if !a.no_plots {
-        let scene = crate::planning::scene_spec_for_run(&plan, &a.scene)?;
+        let scene = crate::planning::scene_spec_for_run(plan, &a.scene)?;
         flexpath_report::view::write_view(
             &a.out.join("view.html"),
             &format!(
@@ -188,7 +195,7 @@ pub(crate) fn run_simulate(
                 comp.name()
             ),
             model,
-            &plan,
+            plan,
             scene.as_ref(),
             &flexpath_report::view::run_moments(&run),
         )?;
@@ -231,12 +238,12 @@ pub(crate) fn run_simulate(
         )?;
     }
     if a.mcap {
-        let scene = crate::planning::scene_spec_for_run(&plan, &a.scene)?;
+        let scene = crate::planning::scene_spec_for_run(plan, &a.scene)?;
         let stats = crate::mcap_export::write_run_mcap(
             &a.out,
             &flexpath_report::mcap::McapSource {
                 model,
-                plan: &plan,
+                plan,
                 scene: scene.as_ref(),
             },
             &run,
@@ -251,7 +258,7 @@ pub(crate) fn run_simulate(
 }
 
 /// The simulated contact the flags ask for, checked against the plan's offset band.
-fn contact_sim(a: &SimulateArgs, plan: &Plan) -> Result<flexpath_rt::contact::ContactSim> {
+fn contact_sim(a: &SimulateArgs, plan: &PlanHead) -> Result<flexpath_rt::contact::ContactSim> {
     let t = &a.tissue;
     Ok(flexpath_rt::contact::ContactSim::from_settings(
         plan,
@@ -359,6 +366,9 @@ pub(crate) fn print_summary(s: &RunSummary, out: &Path, plots: bool) {
     }
     if let Some(f) = &s.fault {
         println!("  fault: {f}");
+    }
+    if let Some(r) = &s.plan_read {
+        println!("  plan read {r}");
     }
     println!(
         "  {}",

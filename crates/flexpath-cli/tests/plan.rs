@@ -1190,3 +1190,83 @@ fn a_robot_with_a_base_transform_plans_verifies_and_simulates() {
     let _ = std::fs::remove_dir_all(&run);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_plan_is_written_whole_or_not_at_all() {
+    let dir = temp_dir("plan-write");
+    let plan = dir.join("p.fxp");
+    let args = |out: &str| {
+        vec![
+            "plan".to_string(),
+            "--dt".into(),
+            "0.02".into(),
+            "--q7-samples".into(),
+            "240".into(),
+            "--out".into(),
+            out.to_string(),
+        ]
+    };
+    let run = |a: &[String], tmpdir: Option<&str>| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_flexpath"));
+        c.args(a);
+        if let Some(t) = tmpdir {
+            c.env("TMPDIR", t);
+        }
+        c.output().unwrap()
+    };
+    // Written block by block as it is planned: the same file as the plan held whole (which
+    // --export-json makes).
+    let out = run(&args(plan.to_str().unwrap()), None);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let whole = dir.join("whole.fxp");
+    let mut a = args(whole.to_str().unwrap());
+    a.extend([
+        "--export-json".into(),
+        dir.join("w.json").to_str().unwrap().into(),
+    ]);
+    assert!(run(&a, None).status.success());
+    assert!(std::fs::read(&plan).unwrap() == std::fs::read(&whole).unwrap());
+    #[cfg(unix)]
+    {
+        // With the permissions of any file written there (not the temporary file's own).
+        use std::os::unix::fs::PermissionsExt;
+        let other = dir.join("other");
+        std::fs::write(&other, b"x").unwrap();
+        let mode = |f: &std::path::Path| std::fs::metadata(f).unwrap().permissions().mode();
+        assert_eq!(mode(&plan), mode(&other));
+        std::fs::remove_file(other).unwrap();
+    }
+    let before = std::fs::read(&plan).unwrap();
+    // A missing temporary directory: one clear error, and the existing plan file unchanged.
+    let out = run(
+        &args(plan.to_str().unwrap()),
+        Some("/nonexistent-flexpath-tmp"),
+    );
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        e.contains("/nonexistent-flexpath-tmp") && e.contains("TMPDIR"),
+        "{e}"
+    );
+    assert!(std::fs::read(&plan).unwrap() == before);
+    // An output directory that does not exist: named, before any planning.
+    let out = run(&args("/nonexistent-flexpath-dir/p.fxp"), None);
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        e.contains("cannot write /nonexistent-flexpath-dir/p.fxp"),
+        "{e}"
+    );
+    // Nothing left beside the plan but what was asked for.
+    let mut left: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    left.sort();
+    assert_eq!(left, ["p.fxp", "w.json", "whole.fxp"]);
+    std::fs::remove_dir_all(dir).unwrap();
+}

@@ -254,9 +254,9 @@ impl Arm {
     ///
     /// # Errors
     /// [`Error::Franka`] if the motion cannot be started.
-    pub fn run(
+    pub fn run<P: flexpath_core::plan::PlanSource>(
         &self,
-        exec: &mut Executor<&flexpath_core::plan::Plan>,
+        exec: &mut Executor<P>,
         limits: &JointLimits,
         compensator: &mut dyn Compensator,
         offsets: &mut dyn OffsetSource,

@@ -544,7 +544,7 @@ impl Plan {
             plan: &self.plan,
             scene,
         };
-        flexpath_report::mcap::write_plan(&file, &src)
+        flexpath_report::mcap::write_plan(&file, &src, &self.plan)
             .map(|_| ())
             .map_err(error)
     }

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use flexpath_core::kinematics::fk_tool;
 use flexpath_core::path::PathSegment;
-use flexpath_core::plan::Plan;
+use flexpath_core::plan::PlanHead;
 use flexpath_core::{Joints, RobotModel};
 use flexpath_rt::sim::{CycleLog, RunResult};
 use nalgebra::Vector3;
@@ -53,7 +53,7 @@ pub fn errors_from_positions(pairs: &[(Vector3<f64>, Vector3<f64>)]) -> Vec<Cycl
 
 /// The offset path at path time `s_s`: the smooth nominal path ([`PathSegment`], as the
 /// executor interpolates it) shifted by `offset_m` along its normal, m.
-pub fn offset_path_at(plan: &Plan, s_s: f64, offset_m: f64) -> Vector3<f64> {
+pub fn offset_path_at(plan: &PlanHead, s_s: f64, offset_m: f64) -> Vector3<f64> {
     let n = plan.n();
     let x = (s_s / plan.grid.dt_s).clamp(0.0, n as f64);
     let i = (x.floor() as usize).min(n.saturating_sub(1));
@@ -63,7 +63,7 @@ pub fn offset_path_at(plan: &Plan, s_s: f64, offset_m: f64) -> Vector3<f64> {
 
 /// Distance from `x` to the offset path (offset `offset_m`) within two sampling intervals of
 /// path time `s_s`: a scan at a twentieth of an interval, then a golden-section refinement.
-pub fn distance_to_offset_path(plan: &Plan, x: &Vector3<f64>, s_s: f64, offset_m: f64) -> f64 {
+pub fn distance_to_offset_path(plan: &PlanHead, x: &Vector3<f64>, s_s: f64, offset_m: f64) -> f64 {
     let dt = plan.grid.dt_s;
     let end = plan.path[plan.n()].t_s;
     let f = |s: f64| (offset_path_at(plan, s.clamp(0.0, end), offset_m) - x).norm();
@@ -92,7 +92,7 @@ pub fn distance_to_offset_path(plan: &Plan, x: &Vector3<f64>, s_s: f64, offset_m
 
 /// The Cartesian errors of every cycle of `run`: against the offset path at the cycle's path
 /// time (time-indexed) and wherever along the path it is closest.
-pub fn analyse(plan: &Plan, model: &RobotModel, run: &RunResult) -> Vec<CycleError> {
+pub fn analyse(plan: &PlanHead, model: &RobotModel, run: &RunResult) -> Vec<CycleError> {
     let mut out = Vec::with_capacity(run.log.len());
     for c in &run.log {
         let expected = offset_path_at(plan, c.s_s, c.offset_m);
@@ -339,6 +339,10 @@ pub struct RunSummary {
     /// use it); `None` for a plan that came from no file (the Python package's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub plan: Option<PlanFile>,
+    /// How the run read the plan's nodes, in words (through a window of layers, or whole),
+    /// and why the window failed if it did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plan_read: Option<String>,
 }
 
 /// Which plan file a run ran: its absolute path and a checksum of its bytes, so that a reader
@@ -357,11 +361,22 @@ impl PlanFile {
     /// # Errors
     /// [`Error::Io`] if it cannot be read.
     pub fn of(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(io_err(path))?;
+        use sha2::Digest as _;
+        // In pieces: a long scan's plan file need not fit in memory.
+        let mut file = std::fs::File::open(path).map_err(io_err(path))?;
+        let mut hash = sha2::Sha256::new();
+        let mut buf = vec![0u8; 1 << 20];
+        loop {
+            let got = std::io::Read::read(&mut file, &mut buf).map_err(io_err(path))?;
+            if got == 0 {
+                break;
+            }
+            hash.update(&buf[..got]);
+        }
         let abs = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
         Ok(Self {
             file: abs.display().to_string(),
-            sha256: Self::checksum(&bytes),
+            sha256: hex(&hash.finalize()),
         })
     }
 
@@ -370,11 +385,12 @@ impl PlanFile {
     /// constant.)
     pub fn checksum(bytes: &[u8]) -> String {
         use sha2::Digest as _;
-        sha2::Sha256::digest(bytes)
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect()
+        hex(&sha2::Sha256::digest(bytes))
     }
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// A run's contact force, from the tissue model's force in simulation (`force_true_n`) or the
@@ -554,7 +570,7 @@ pub struct OffsetBound {
 
 /// [`OffsetBound`] of a run, over the sampling points the run passed in its steady part
 /// (path rate 1).
-pub fn offset_bound(plan: &Plan, model: &RobotModel, run: &RunResult) -> OffsetBound {
+pub fn offset_bound(plan: &PlanHead, model: &RobotModel, run: &RunResult) -> OffsetBound {
     let mut out = OffsetBound {
         max_m: 0.0,
         t_s: 0.0,
@@ -621,7 +637,7 @@ pub fn offset_bound(plan: &Plan, model: &RobotModel, run: &RunResult) -> OffsetB
 /// clearance of every command when the run was checked against a scene (`checker`).
 pub fn analysed(
     model: &RobotModel,
-    plan: &Plan,
+    plan: &PlanHead,
     run: &RunResult,
     compensator: &str,
     offsets: &str,
@@ -639,7 +655,7 @@ pub fn analysed(
 /// Builds the summary of a run.
 pub fn summarize(
     model: &RobotModel,
-    plan: &Plan,
+    plan: &PlanHead,
     run: &RunResult,
     errors: &[CycleError],
     compensator: &str,
@@ -734,6 +750,7 @@ pub fn summarize(
         clearance: None,
         force: None,
         plan: None,
+        plan_read: None,
     }
 }
 
@@ -1335,8 +1352,8 @@ pub struct TissueRun {
 /// # Errors
 /// [`Error::Setup`] for bad settings or a plan that cannot be executed.
 #[allow(clippy::too_many_arguments)]
-pub fn simulate_on_tissue(
-    plan: &Plan,
+pub fn simulate_on_tissue<S: flexpath_core::plan::PlanSource + ?Sized>(
+    plan: &S,
     model: &RobotModel,
     exec: &flexpath_rt::setup::ExecOptions,
     contact: &flexpath_rt::contact::ContactSim,
@@ -1346,7 +1363,7 @@ pub fn simulate_on_tissue(
     stop: &std::sync::atomic::AtomicBool,
 ) -> Result<TissueRun> {
     use flexpath_rt::setup::{tissue_run, TissueSource};
-    force.check(plan)?;
+    force.check(plan.head())?;
     let summary = |run: &RunResult, target_n: f64| -> Result<ForceSummary> {
         let mut s =
             force_summary(run, target_n, force.contact_n, force.max_n).ok_or_else(|| {

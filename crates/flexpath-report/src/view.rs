@@ -12,7 +12,7 @@ use flexpath_core::collision::geometry::{box_corners, Polytope};
 use flexpath_core::collision::scene::{SceneSpec, ShapeSpec};
 use flexpath_core::kinematics::fk_frames;
 use flexpath_core::path::PathSegment;
-use flexpath_core::plan::Plan;
+use flexpath_core::plan::{Plan, PlanHead};
 use flexpath_core::{Joints, RobotModel};
 use nalgebra::{Rotation3, Vector3};
 use serde::Serialize;
@@ -386,7 +386,7 @@ pub fn write_view(
     path: &FsPath,
     title: &str,
     model: &RobotModel,
-    plan: &Plan,
+    plan: &PlanHead,
     scene: Option<&SceneSpec>,
     moments: &[ViewMoment],
 ) -> Result<u64> {

@@ -9,7 +9,7 @@
 
 use flexpath_core::kinematics::{tool_jacobian, Jacobian};
 use flexpath_core::nalgebra::{Matrix6, SVector, UnitQuaternion, Vector3, Vector6};
-use flexpath_core::plan::Plan;
+use flexpath_core::plan::{Plan, PlanHead};
 use flexpath_core::{Joints, RobotModel};
 
 use crate::control::CycleLog;
@@ -150,7 +150,7 @@ fn path_time(t: f64, ramp: f64) -> f64 {
 
 /// The target pose at path time `tau`: nominal path interpolated plus the offset (one per
 /// sampling point, metres) interpolated along the interpolated normal.
-fn target(plan: &Plan, offsets_m: &[f64], tau: f64) -> (Vector3<f64>, UnitQuaternion<f64>) {
+fn target(plan: &PlanHead, offsets_m: &[f64], tau: f64) -> (Vector3<f64>, UnitQuaternion<f64>) {
     let n = plan.n();
     let dt = plan.grid.dt_s;
     let x = (tau / dt).clamp(0.0, n as f64);
@@ -166,7 +166,7 @@ fn target(plan: &Plan, offsets_m: &[f64], tau: f64) -> (Vector3<f64>, UnitQuater
 
 /// Offsets per sampling point in metres (index 0 is the start, at offset 0); missing or
 /// non-finite ones hold the previous value.
-fn offsets_in_metres(plan: &Plan, offsets: &[Offset]) -> Vec<f64> {
+fn offsets_in_metres(plan: &PlanHead, offsets: &[Offset]) -> Vec<f64> {
     let mut out = Vec::with_capacity(plan.path.len());
     let mut y = plan.grid.offset_m(0);
     out.push(y);

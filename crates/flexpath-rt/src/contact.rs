@@ -65,7 +65,7 @@ impl ContactSim {
     /// arm stiffness.
     #[allow(clippy::too_many_arguments)]
     pub fn from_settings(
-        plan: &flexpath_core::plan::Plan,
+        plan: &flexpath_core::plan::PlanHead,
         tissue: &str,
         surface: &str,
         noise_n: f64,

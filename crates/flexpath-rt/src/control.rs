@@ -15,7 +15,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-use flexpath_core::plan::Plan;
+use flexpath_core::plan::PlanSource;
 use flexpath_core::robot::JointLimits;
 use flexpath_core::Joints;
 
@@ -377,6 +377,14 @@ pub enum StopReason {
         /// Every joint braked (the stop left the path).
         braked: bool,
     },
+    /// A plan read through a window of layers
+    /// ([`flexpath_core::plan::StreamedPlan`]) did not have enough of the path ahead read in
+    /// time, or its file could not be read again unchanged (the plan source says why: its
+    /// `window_fault`); the motion came to rest along the path on the layers it had.
+    PlanWindow {
+        /// When, seconds.
+        at_s: f64,
+    },
     /// The robot link went silent for longer than [`RunOptions::max_link_gap_s`] by the
     /// robot's count (lost state packets) or [`RunOptions::max_state_interval_s`] by the clock
     /// (a stall); the motion came to rest along the path.
@@ -430,6 +438,11 @@ impl std::fmt::Display for StopReason {
                 f,
                 "at {at_s:.3} s the certified clearance margin ({:.1} mm) was less than two joint brakes need (strict guard): came to rest along the path",
                 margin_m * 1e3
+            ),
+            Self::PlanWindow { at_s } => write!(
+                f,
+                "the plan's window of layers was not read ahead in time, or its file changed or \
+                 could not be read again (at {at_s:.3} s): came to rest along the path"
             ),
             Self::RobotLink {
                 at_s,
@@ -618,7 +631,7 @@ impl Cycler {
     }
 
     /// Cycles reserved for a run's log: the path, settling and braking.
-    pub fn log_capacity<P: std::ops::Deref<Target = Plan>>(&self, exec: &Executor<P>) -> usize {
+    pub fn log_capacity<P: PlanSource>(&self, exec: &Executor<P>) -> usize {
         (exec.path_cycles() + 2 * self.settle_cycles + BRAKE_RESERVE) as usize
     }
 
@@ -626,7 +639,7 @@ impl Cycler {
     /// compensator (or the fallback, or the brake), checks the clearance and the command stream
     /// and returns the command. `stop` raised requests a stop along the path; the robot's
     /// `state` is shown to the offset source (its wrench) and logged. Never allocates.
-    pub fn cycle<P: std::ops::Deref<Target = Plan>>(
+    pub fn cycle<P: PlanSource>(
         &mut self,
         exec: &mut Executor<P>,
         compensator: &mut dyn Compensator,
@@ -675,6 +688,15 @@ impl Cycler {
         } else {
             offset
         });
+        if exec.window_lost() && self.stopping.is_none() {
+            // A streamed plan's window fell behind or its file failed: the executor has begun
+            // a stop along the path on the layers it still holds.
+            self.stopping = Some(StopReason::PlanWindow {
+                at_s: cycle as f64 * CYCLE_S,
+            });
+            self.mode = StopMode::Path;
+            self.braking_from_s = Some(cycle as f64 * CYCLE_S);
+        }
         let cmd = if self.mode == StopMode::Joints {
             self.brake_cmd = brake(&self.brake_cmd, limits);
             self.brake_cmd
@@ -885,7 +907,7 @@ impl Cycler {
     }
 
     /// The run's outcome after it ended with `stop`.
-    pub fn outcome<P: std::ops::Deref<Target = Plan>>(
+    pub fn outcome<P: PlanSource>(
         &self,
         exec: &Executor<P>,
         log: Vec<CycleLog>,
@@ -914,11 +936,7 @@ impl Cycler {
 
     /// Requests a stop along the path for `reason` (unless a stop is already under way): the
     /// path rate decelerates to rest, the offset is held.
-    pub fn stop_along_path<P: std::ops::Deref<Target = Plan>>(
-        &mut self,
-        exec: &mut Executor<P>,
-        reason: StopReason,
-    ) {
+    pub fn stop_along_path<P: PlanSource>(&mut self, exec: &mut Executor<P>, reason: StopReason) {
         if self.stopping.is_some() {
             return;
         }
@@ -932,8 +950,8 @@ impl Cycler {
 }
 
 /// Runs the plan behind `exec` on `robot`; see the module documentation.
-pub fn run<R: RobotIo>(
-    exec: &mut Executor<&Plan>,
+pub fn run<R: RobotIo, P: PlanSource>(
+    exec: &mut Executor<P>,
     limits: &JointLimits,
     compensator: &mut dyn Compensator,
     robot: &mut R,

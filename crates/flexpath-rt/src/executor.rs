@@ -12,7 +12,7 @@
 
 use flexpath_core::ik::{ArmIk, Parameter, RedundantIk};
 use flexpath_core::path::PathSegment;
-use flexpath_core::plan::Plan;
+use flexpath_core::plan::{PlanHead, PlanNode, PlanSource};
 use flexpath_core::{Joints, RobotModel};
 
 use crate::timing::{PathTiming, Phase, RateLimits};
@@ -178,16 +178,22 @@ impl Default for TimingOptions {
 }
 
 /// Executes a plan: build once, call [`Executor::step`] every 1 ms. `P` holds the plan: a
-/// `&Plan`, or an `Arc<Plan>` for an executor that owns its share of it.
+/// `&Plan`, an `Arc<Plan>` for an executor that owns its share of it, or a plan read through
+/// a window of layers ([`flexpath_core::plan::StreamedPlan`], by reference or owned).
 #[derive(Debug, Clone)]
 pub struct Executor<P> {
     plan: P,
     manifold: Option<ManifoldState>,
     timing: PathTiming,
-    /// Node at the start of the current segment.
+    /// Node at the start of the current segment, and a copy of it (the window of a streamed
+    /// plan may move on).
     from: u32,
-    /// Node at its end.
+    from_node: PlanNode,
+    /// Node at its end, and a copy.
     to: u32,
+    to_node: PlanNode,
+    /// The plan's window could not keep up (or its file failed): a stop was requested.
+    window_lost: bool,
     /// The current segment's shape (nominal pose between its sampling points).
     shape: PathSegment,
     started: bool,
@@ -232,46 +238,23 @@ fn note_edge_speed(v: &mut Joints, a: &Joints, b: &Joints, dt: f64) {
     }
 }
 
-/// The largest joint speed `|dq/ds|` of every joint over the edges leaving the plan's kept
-/// nodes: `(over the layers from `from_layer` on, over all layers)`, rad/s. One pass over the
-/// plan (at construction, not in the 1 kHz loop).
-fn joint_speeds(plan: &Plan, from_layer: usize) -> (Joints, Joints) {
-    let (mut tail, mut all) = ([0.0f64; 7], [0.0f64; 7]);
-    let w = (2 * plan.d + 1).max(1) as usize;
-    let dt = plan.grid.dt_s;
-    for (x, node) in plan.nodes.iter().enumerate() {
-        if node.i as usize >= plan.n() {
-            continue;
-        }
-        let mut v = [0.0f64; 7];
-        for &s in plan.next.get(x * w..(x + 1) * w).unwrap_or(&[]) {
-            if let Some(b) = plan.nodes.get(s as usize) {
-                note_edge_speed(&mut v, &node.q, &b.q, dt);
-            }
-        }
-        for c in 0..7 {
-            all[c] = all[c].max(v[c]);
-            if node.i as usize >= from_layer {
-                tail[c] = tail[c].max(v[c]);
-            }
-        }
-    }
-    (tail, all)
-}
-
 /// The largest joint speed `|dq/ds|` of every joint along the chain of successors from node
-/// `x` that keeps offset index `k`, over at most `segments` segments, rad/s.
-fn chain_speeds(plan: &Plan, mut x: u32, k: i32, segments: usize) -> Joints {
+/// `x` that keeps offset index `k`, over at most `segments` segments, rad/s; `None` if the
+/// chain left a streamed plan's window before its end (then the caller takes a bound over
+/// the whole plan instead).
+fn chain_speeds(plan: &impl PlanSource, mut x: u32, k: i32, segments: usize) -> Option<Joints> {
     let mut v = [0.0f64; 7];
+    let dt = plan.head().grid.dt_s;
+    let mut a = plan.node(x)?;
     for _ in 0..segments {
         let Some(next) = plan.successor(x, k) else {
             break;
         };
-        let (a, b) = (&plan.nodes[x as usize], &plan.nodes[next as usize]);
-        note_edge_speed(&mut v, &a.q, &b.q, plan.grid.dt_s);
-        x = next;
+        let b = plan.node(next)?;
+        note_edge_speed(&mut v, &a.q, &b.q, dt);
+        (x, a) = (next, b);
     }
-    v
+    Some(v)
 }
 
 /// Rate limits that keep every joint within `use_` of its acceleration and jerk limits at the
@@ -311,7 +294,7 @@ fn rate_limits(
     }
 }
 
-impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
+impl<P: PlanSource> Executor<P> {
     /// Prepares the execution of `plan` from its start node (joint interpolation).
     ///
     /// # Errors
@@ -331,43 +314,50 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
         interpolation: Interpolation,
         timing: &TimingOptions,
     ) -> Result<Self, Error> {
-        let ratio = plan.grid.dt_s / CYCLE_S;
+        let h = plan.head();
+        // A streamed plan: its window from the start, read before the loop begins.
+        plan.prepare(h.start);
+        let ratio = h.grid.dt_s / CYCLE_S;
         if (ratio - ratio.round()).abs() > 1e-6 || ratio < 1.0 {
-            return Err(Error::Interval {
-                dt_s: plan.grid.dt_s,
-            });
+            return Err(Error::Interval { dt_s: h.grid.dt_s });
         }
-        if plan.nodes.is_empty() || plan.path.len() < 2 {
+        let start_node = plan.node(h.start);
+        let Some(start_node) = start_node.filter(|_| h.path.len() >= 2) else {
             return Err(Error::EmptyPlan);
-        }
-        let model = RobotModel::new(plan.robot.clone()).map_err(|_| Error::Robot)?;
-        let grid = plan.grid.clone();
+        };
+        let model = RobotModel::new(h.robot.clone()).map_err(|_| Error::Robot)?;
+        let grid = h.grid.clone();
         let g = &grid;
-        let n = plan.n();
+        let n = h.n();
         let o = timing;
         let window = ((o.ramp_max_s.max(0.0) / g.dt_s).ceil() as usize + 1).min(n);
+        // The end ramp for every node near the end (refined for the chain followed just before
+        // it begins), stops for every node of the plan.
+        let (near_end, everywhere) = plan.joint_speeds(n - window);
         // The start ramp for the chain the arm starts on (offset 0): the offsets revealed
-        // during the ramp move along the normal at a path-rate-scaled speed too.
+        // during the ramp move along the normal at a path-rate-scaled speed too. (Beyond a
+        // streamed plan's window, every node's speeds bound it.)
         let up = rate_limits(
-            &chain_speeds(&plan, plan.start, 0, window),
+            &chain_speeds(&plan, h.start, 0, window).unwrap_or(everywhere),
             model.limits(),
             o.ramp_limit_use,
             o.ramp_max_s,
         );
-        // The end ramp for every node near the end (refined for the chain followed just before
-        // it begins), stops for every node of the plan.
-        let (near_end, everywhere) = joint_speeds(&plan, n - window);
         let down = rate_limits(&near_end, model.limits(), o.ramp_limit_use, o.ramp_max_s);
         let stop = rate_limits(&everywhere, model.limits(), o.stop_limit_use, o.stop_max_s);
-        let duration = plan.path[n].t_s - plan.path[0].t_s;
-        let q0 = plan.nodes[plan.start as usize].q;
-        let (start, shape) = (plan.start, PathSegment::new(&plan.path, 0));
+        let h = plan.head();
+        let duration = h.path[n].t_s - h.path[0].t_s;
+        let q0 = start_node.q;
+        let (start, shape) = (h.start, PathSegment::new(&h.path, 0));
         let mut e = Self {
             plan,
             manifold: None,
             timing: PathTiming::new(duration, up, down, stop),
             from: start,
+            from_node: start_node,
             to: start,
+            to_node: start_node,
+            window_lost: false,
             shape,
             started: false,
             model_limits: *model.limits(),
@@ -394,7 +384,7 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
         };
         if let Interpolation::Manifold { q7_time_constant_s } = interpolation {
             let ik = ArmIk::new(&model).map_err(|_| Error::Robot)?;
-            let p0 = e.node_param(e.plan.start);
+            let p0 = e.param_of(&start_node);
             e.manifold = Some(ManifoldState {
                 param: ik.parameter(),
                 ik,
@@ -428,16 +418,27 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
         self.manifold.as_ref().map_or(0.0, |m| m.node_deviation_max)
     }
 
-    /// The plan it executes.
-    pub fn plan(&self) -> &Plan {
+    /// The plan it executes (everything but the nodes).
+    pub fn plan(&self) -> &PlanHead {
+        self.plan.head()
+    }
+
+    /// Where it looks up the plan's nodes.
+    pub fn source(&self) -> &P {
         &self.plan
+    }
+
+    /// Whether the plan's window (a streamed plan) fell behind or failed, which made the
+    /// executor stop along the path ([`PlanSource::window_ok`]).
+    pub fn window_lost(&self) -> bool {
+        self.window_lost
     }
 
     /// The path normal where the reference is (between the sampling points of the current
     /// segment, linear and renormalized), base frame.
     pub fn normal(&self) -> nalgebra::Vector3<f64> {
-        let path = &self.plan.path;
-        let i = (self.plan.nodes[self.from as usize].i as usize).min(path.len() - 1);
+        let path = &self.plan.head().path;
+        let i = (self.from_node.i as usize).min(path.len() - 1);
         match path.get(i + 1) {
             Some(next) => path[i].lerp_position_normal(next, self.last_u).1,
             None => path[i].normal,
@@ -446,7 +447,9 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
 
     /// The joint configuration the robot must be at before the first step (the plan's start).
     pub fn start_q(&self) -> Joints {
-        self.plan.nodes[self.plan.start as usize].q
+        self.plan
+            .node(self.plan.head().start)
+            .map_or(self.from_node.q, |n| n.q)
     }
 
     /// The sampling point whose next segment the coming [`Executor::step`] uses: the point the
@@ -454,14 +457,14 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
     /// reaches it (then the offset read for the point after it is consumed). An offset
     /// source is asked for the offset of the point after this one.
     pub fn point(&self) -> u32 {
-        let seg = self.plan.nodes[self.from as usize].i;
-        if !self.started || self.finished || seg as usize + 1 >= self.plan.n() {
+        let seg = self.from_node.i;
+        if !self.started || self.finished || seg as usize + 1 >= self.plan.head().n() {
             return seg;
         }
         // The timing is deterministic: advance a copy (no heap, a few dozen bytes).
         let mut next = self.timing.clone();
         next.advance();
-        if next.s() / self.plan.grid.dt_s >= f64::from(seg + 1) - 1e-9 {
+        if next.s() / self.plan.head().grid.dt_s >= f64::from(seg + 1) - 1e-9 {
             seg + 1
         } else {
             seg
@@ -511,10 +514,9 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
 
     /// Quantizes and clamps an offset read for the point after node `from`; returns
     /// `(index, clamped, held)`.
-    fn next_index(&self, from: u32, offset: Offset) -> (i32, bool, bool) {
-        let node = self.plan.nodes[from as usize];
-        let o = self.plan.o();
-        let d = self.plan.d;
+    fn next_index(&self, node: &PlanNode, offset: Offset) -> (i32, bool, bool) {
+        let o = self.plan.head().o();
+        let d = self.plan.head().d;
         let wanted = match offset {
             _ if self.stop_requested => return (node.k, false, true),
             Offset::Missing => return (node.k, false, true),
@@ -533,11 +535,18 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
     /// Begins the segment from node `self.from`: reads the offset for its end point, picks the
     /// successor and sets up the offset curve and the segment's shape.
     fn begin_segment(&mut self, offset: Offset) -> (bool, bool) {
-        let (k, clamped, held) = self.next_index(self.from, offset);
-        let grid_y = self.plan.grid.offset_m(k);
+        let seg = self.from_node.i as usize;
+        // A streamed plan: the window may move on; and if it does not reach far enough ahead,
+        // the run stops along the path on what it still holds.
+        self.plan.hold_from(self.from);
+        if !self.window_lost && !self.plan.window_ok(self.from_node.i) {
+            self.window_lost = true;
+            self.request_stop();
+        }
+        let (k, clamped, held) = self.next_index(&self.from_node, offset);
+        let grid_y = self.plan.head().grid.offset_m(k);
         let half = 0.5 * self.offset_step_m;
-        let seg = self.plan.nodes[self.from as usize].i as usize;
-        let last = seg + 1 >= self.plan.n();
+        let last = seg + 1 >= self.plan.head().n();
         let y_new = match offset {
             // The path ends on a plan node: at the last point, the grid offset.
             _ if last => grid_y,
@@ -557,7 +566,7 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
         // overshoots little when the offsets turn. Offsets that jump around (a noisy sensor)
         // are joined linearly, the least motion between them.
         let (step, step_prev) = (self.y_to - self.y_from, self.y_from - self.y_prev);
-        let dt = self.plan.grid.dt_s;
+        let dt = self.plan.head().grid.dt_s;
         // (After a stop request the offset follows its own curve, see `offset_at`.)
         if (step - step_prev).abs() > SMOOTH_OFFSET_ACCEL_M_S2 * dt * dt {
             self.m_from = step;
@@ -574,15 +583,16 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
         self.holds += u64::from(held && !self.stop_requested);
         // The plan guarantees a successor for every k within d; fall back to holding the
         // node's own offset if a corrupted plan lacks one (the verifier rules this out).
-        let node_k = self.plan.nodes[self.from as usize].k;
-        self.to = self
+        let node_k = self.from_node.k;
+        let to = self
             .plan
             .successor(self.from, k)
             .or_else(|| self.plan.successor(self.from, node_k))
-            .unwrap_or(self.from);
-        self.shape = PathSegment::new(&self.plan.path, seg);
+            .and_then(|x| Some((x, self.plan.node(x)?)));
+        (self.to, self.to_node) = to.unwrap_or((self.from, self.from_node));
+        self.shape = PathSegment::new(&self.plan.head().path, seg);
         if let Some(m) = &mut self.manifold {
-            if (k - self.plan.nodes[self.from as usize].k).abs() > 1 {
+            if (k - node_k).abs() > 1 {
                 m.lead_weight = 0.0;
             }
         }
@@ -599,7 +609,7 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
             let x = (s - s0).clamp(0.0, d);
             let y = y0 + v0 * x - v0 * x * x / (2.0 * d);
             // Within half a step of the (held) node's grid offset.
-            let g = self.plan.grid.offset_m(self.plan.nodes[self.to as usize].k);
+            let g = self.plan.head().grid.offset_m(self.to_node.k);
             return (y.clamp(g - half, g + half), v0 * (1.0 - x / d));
         }
         let (u2, u3) = (u * u, u * u * u);
@@ -611,7 +621,7 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
             + (3.0 * u2 - 4.0 * u + 1.0) * self.m_from
             + (-6.0 * u2 + 6.0 * u) * self.y_to
             + (3.0 * u2 - 2.0 * u) * self.m_to;
-        let g = &self.plan.grid;
+        let g = &self.plan.head().grid;
         (
             y.clamp(g.offset_min_m - half, g.offset_max_m + half),
             dy_du / g.dt_s,
@@ -627,7 +637,7 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
             return;
         };
         let tau = 1.0 / omega;
-        let q0 = self.node_param(self.plan.start);
+        let q0 = self.param_of(&self.from_node);
         let ahead = self.q7_ahead(3.0 * tau);
         let ahead = self.unwrap_near(q0, ahead);
         let slope = (ahead - q0) / (3.0 * tau);
@@ -641,10 +651,10 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
     /// between nodes, along the chain of successors that keeps the current target's offset;
     /// the last node's q7 beyond the path's end. At most `(s_ahead - s) / dt + 1` look-ups.
     fn q7_ahead(&mut self, s_ahead: f64) -> f64 {
-        let nodes = &self.plan.nodes;
-        let dt = self.plan.grid.dt_s;
-        let (a, b) = (&nodes[self.from as usize], &nodes[self.to as usize]);
-        let x = (s_ahead / dt).clamp(0.0, self.plan.n() as f64);
+        let dt = self.plan.head().grid.dt_s;
+        let n = self.plan.head().n();
+        let (a, b) = (self.from_node, self.to_node);
+        let x = (s_ahead / dt).clamp(0.0, n as f64);
         let seg = a.i as f64;
         if x < seg + 1.0 {
             let u = (x - seg).clamp(0.0, 1.0);
@@ -658,7 +668,7 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
             _ => (self.to, seg + 1.0),
         };
         // Bounded: one step per sampling point up to the path's end.
-        for _ in 0..self.plan.n() {
+        for _ in 0..n {
             let next = match self.plan.successor(cur, k) {
                 Some(nx) => nx,
                 None => return self.node_param(cur),
@@ -673,11 +683,28 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
         self.node_param(cur)
     }
 
-    /// The parameter value of plan node `x` (its grid sample).
+    /// The parameter value of plan node `x` (its grid sample; the current segment's end
+    /// node's for a node outside a streamed plan's window).
     #[inline]
     fn node_param(&self, x: u32) -> f64 {
-        let j = self.plan.nodes[x as usize].j as usize;
-        self.plan.param_values_rad.get(j).copied().unwrap_or(0.0)
+        let node = match x {
+            _ if x == self.from => self.from_node,
+            _ if x == self.to => self.to_node,
+            _ => self.plan.node(x).unwrap_or(self.to_node),
+        };
+        self.param_of(&node)
+    }
+
+    /// The parameter value of `node` (its grid sample).
+    #[inline]
+    fn param_of(&self, node: &PlanNode) -> f64 {
+        let j = node.j as usize;
+        self.plan
+            .head()
+            .param_values_rad
+            .get(j)
+            .copied()
+            .unwrap_or(0.0)
     }
 
     /// The parameter between nodes `a` and `b` at fraction `u` (the short way round for
@@ -705,8 +732,8 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
     /// Advances one cycle. `offset` is consumed when a segment begins (when the path time
     /// passes a sampling point) and ignored otherwise. Never allocates, never panics.
     pub fn step(&mut self, offset: Offset) -> Tick {
-        let n = self.plan.n();
-        let dt = self.plan.grid.dt_s;
+        let n = self.plan.head().n();
+        let dt = self.plan.head().grid.dt_s;
         let (mut new_segment, mut clamped, mut held) = (false, false, false);
         let was_finished = self.finished;
         if !self.started && !self.finished {
@@ -723,12 +750,13 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
         let s_steps = s / dt;
         // Pass the sampling points the path time has reached.
         while !self.finished {
-            let seg = self.plan.nodes[self.from as usize].i as usize;
+            let seg = self.from_node.i as usize;
             let at_end = self.timing.phase() == Phase::Done;
             if s_steps < (seg + 1) as f64 - 1e-9 && !(at_end && seg + 1 >= n) {
                 break;
             }
             self.from = self.to;
+            self.from_node = self.to_node;
             if seg + 1 >= n {
                 self.finished = true;
                 break;
@@ -743,16 +771,17 @@ impl<P: std::ops::Deref<Target = Plan>> Executor<P> {
             // being followed, which is never longer, so it begins no earlier. (Here, after
             // this cycle's advance, so that `point` can foresee the next one.)
             self.end_refined = true;
-            let to = self.plan.nodes[self.to as usize];
+            let to = self.to_node;
             let o = &self.timing_options;
-            let v = chain_speeds(&self.plan, self.to, to.k, n.saturating_sub(to.i as usize));
-            let limits = rate_limits(&v, &self.model_limits, o.ramp_limit_use, o.ramp_max_s);
-            self.timing.refine_end(limits);
+            // (Not refined if the chain leaves a streamed plan's window: the ramp stays the
+            // conservative one.)
+            let segments = n.saturating_sub(to.i as usize);
+            if let Some(v) = chain_speeds(&self.plan, self.to, to.k, segments) {
+                let limits = rate_limits(&v, &self.model_limits, o.ramp_limit_use, o.ramp_max_s);
+                self.timing.refine_end(limits);
+            }
         }
-        let (a, b) = (
-            self.plan.nodes[self.from as usize],
-            self.plan.nodes[self.to as usize],
-        );
+        let (a, b) = (self.from_node, self.to_node);
         let seg = a.i as usize;
         let u = if self.finished {
             1.0

@@ -45,7 +45,7 @@
 //!
 //! Per cycle nothing is allocated and nothing can panic.
 
-use flexpath_core::plan::Plan;
+use flexpath_core::plan::PlanHead;
 use nalgebra::Vector3;
 
 use crate::control::{OffsetSource, StopReason};
@@ -138,7 +138,7 @@ impl ForceConfig {
     /// # Errors
     /// [`SetupError::Option`] naming the flag: a target at or above the ceiling, a non-positive
     /// target, a sign other than +-1, a plan whose offset cannot move (d = 0 or an empty band).
-    pub fn check(&self, plan: &Plan) -> Result<(), SetupError> {
+    pub fn check(&self, plan: &PlanHead) -> Result<(), SetupError> {
         let pos = |v: f64| v.is_finite() && v > 0.0;
         if !pos(self.target_n) {
             return Err(bad(format!(
@@ -358,7 +358,7 @@ impl ForceFollower {
     ///
     /// # Errors
     /// As [`ForceConfig::check`].
-    pub fn new(plan: &Plan, cfg: ForceConfig, tare: [f64; 3]) -> Result<Self, SetupError> {
+    pub fn new(plan: &PlanHead, cfg: ForceConfig, tare: [f64; 3]) -> Result<Self, SetupError> {
         cfg.check(plan)?;
         let g = &plan.grid;
         // A hair under d steps, so that the executor's quantization never sees more than d.

@@ -5,7 +5,7 @@
 
 use std::str::FromStr;
 
-use flexpath_core::plan::Plan;
+use flexpath_core::plan::PlanHead;
 use flexpath_core::robot::JointLimits;
 use flexpath_core::Joints;
 
@@ -257,7 +257,7 @@ impl OffsetKind {
     /// # Errors
     /// [`SetupError::Option`] for a step outside `0..=d`, a negative or non-finite metre step,
     /// a non-finite amplitude or a non-positive period.
-    pub fn sequence(&self, plan: &Plan) -> Result<(Vec<Offset>, String), SetupError> {
+    pub fn sequence(&self, plan: &PlanHead) -> Result<(Vec<Offset>, String), SetupError> {
         Ok(match *self {
             Self::Zero => (offsets::zero(plan), "zero".into()),
             Self::Random { step, seed } => {
@@ -436,8 +436,8 @@ pub const TARE_CYCLES: u32 = 500;
 ///
 /// # Errors
 /// [`SetupError`] for bad options or settings (named), or a plan that cannot be executed.
-pub fn tissue_run(
-    plan: &Plan,
+pub fn tissue_run<S: flexpath_core::plan::PlanSource + ?Sized>(
+    plan: &S,
     model: &flexpath_core::RobotModel,
     exec: &ExecOptions,
     contact: &crate::contact::ContactSim,
@@ -448,13 +448,12 @@ pub fn tissue_run(
     use crate::contact::ContactRobot;
     let limits = model.limits();
     let q0 = plan
-        .nodes
-        .get(plan.start as usize)
+        .node(plan.head().start)
         .ok_or(SetupError::Run(crate::Error::EmptyPlan))?
         .q;
     let (mut comp, interpolation) = exec.compensator(limits, q0)?;
     let timing = exec.timing()?;
-    let mut robot = ContactRobot::new(model, &plan.path, q0, *contact);
+    let mut robot = ContactRobot::new(model, &plan.head().path, q0, *contact);
     let mut run = |src: &mut dyn crate::control::OffsetSource, robot: &mut ContactRobot<'_>| {
         crate::sim::simulate_on(
             plan,
@@ -472,14 +471,14 @@ pub fn tissue_run(
     match source {
         TissueSource::Force(cfg) => {
             let tare = robot.free_air_mean(TARE_CYCLES);
-            let mut follower = crate::force::ForceFollower::new(plan, cfg, tare)?;
+            let mut follower = crate::force::ForceFollower::new(plan.head(), cfg, tare)?;
             let r = run(&mut follower, &mut robot)?;
             Ok((r, Some(follower.counts())))
         }
         TissueSource::Preload { force_n } => {
             let y = contact
                 .preload_m(force_n)
-                .clamp(plan.grid.offset_min_m, plan.grid.offset_max_m);
+                .clamp(plan.head().grid.offset_min_m, plan.head().grid.offset_max_m);
             Ok((run(&mut crate::sim::FixedOffset(y), &mut robot)?, None))
         }
     }

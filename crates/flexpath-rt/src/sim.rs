@@ -3,7 +3,7 @@
 
 use std::sync::atomic::AtomicBool;
 
-use flexpath_core::plan::Plan;
+use flexpath_core::plan::PlanSource;
 use flexpath_core::robot::JointLimits;
 
 use crate::compensation::Compensator;
@@ -54,8 +54,8 @@ pub struct RunResult {
 ///
 /// # Errors
 /// [`Error`] if the plan cannot be executed at all (see [`Executor::new`]).
-pub fn simulate(
-    plan: &Plan,
+pub fn simulate<S: PlanSource + ?Sized>(
+    plan: &S,
     limits: &JointLimits,
     compensator: &mut dyn Compensator,
     offsets: &mut dyn FnMut(u32, u64) -> Offset,
@@ -67,8 +67,8 @@ pub fn simulate(
 ///
 /// # Errors
 /// As [`simulate`].
-pub fn simulate_with(
-    plan: &Plan,
+pub fn simulate_with<S: PlanSource + ?Sized>(
+    plan: &S,
     limits: &JointLimits,
     compensator: &mut dyn Compensator,
     offsets: &mut dyn FnMut(u32, u64) -> Offset,
@@ -90,8 +90,8 @@ pub fn simulate_with(
 ///
 /// # Errors
 /// As [`simulate`].
-pub fn simulate_opts(
-    plan: &Plan,
+pub fn simulate_opts<S: PlanSource + ?Sized>(
+    plan: &S,
     limits: &JointLimits,
     compensator: &mut dyn Compensator,
     offsets: &mut dyn FnMut(u32, u64) -> Offset,
@@ -118,8 +118,8 @@ pub fn simulate_opts(
 /// # Errors
 /// As [`simulate`].
 #[allow(clippy::too_many_arguments)]
-pub fn simulate_until(
-    plan: &Plan,
+pub fn simulate_until<S: PlanSource + ?Sized>(
+    plan: &S,
     limits: &JointLimits,
     compensator: &mut dyn Compensator,
     offsets: &mut dyn FnMut(u32, u64) -> Offset,
@@ -128,10 +128,7 @@ pub fn simulate_until(
     options: &RunOptions,
     stop: &AtomicBool,
 ) -> Result<RunResult, Error> {
-    let q0 = plan
-        .nodes
-        .get(plan.start as usize)
-        .map_or([0.0; 7], |n| n.q);
+    let q0 = plan.node(plan.head().start).map_or([0.0; 7], |n| n.q);
     let mut robot = FollowingRobot::new(q0);
     simulate_on(
         plan,
@@ -187,8 +184,8 @@ pub fn sequence(offsets: &[Offset]) -> impl FnMut(u32, u64) -> Offset + '_ {
 /// # Errors
 /// As [`simulate`].
 #[allow(clippy::too_many_arguments)]
-pub fn simulate_on<R: control::RobotIo>(
-    plan: &Plan,
+pub fn simulate_on<R: control::RobotIo, S: PlanSource + ?Sized>(
+    plan: &S,
     limits: &JointLimits,
     compensator: &mut dyn Compensator,
     offsets: &mut dyn control::OffsetSource,

@@ -420,6 +420,56 @@ impl OffsetSource for Paced<'_> {
 }
 
 #[test]
+fn the_executor_on_a_streamed_plan_does_not_allocate() {
+    use flexpath_core::plan::{StreamOptions, StreamedPlan};
+    // Ten of the file's node blocks, a window of two or three: the window moves on, and its
+    // reader (another thread, whose allocations are its own) reads the blocks ahead.
+    let model = RobotModel::panda();
+    let path = Path::paper_circle(20.0, 0.01).unwrap();
+    let cfg = PlanConfig {
+        grid: GridSpec {
+            dt_s: 0.01,
+            param_samples: 360,
+            ..GridSpec::default()
+        },
+        ..PlanConfig::default()
+    };
+    let p = plan(&model, &path, &cfg, &mut NoProgress).unwrap().0;
+    let file = std::env::temp_dir().join(format!("flexpath-noalloc-{}.fxp", std::process::id()));
+    std::fs::write(&file, p.to_bytes()).unwrap();
+    let options = StreamOptions {
+        read_ahead_s: 1.5,
+        ..StreamOptions::default()
+    };
+    let streamed = StreamedPlan::open_with(&file, options).unwrap();
+    assert!(streamed.window_blocks() < p.nodes.len().div_ceil(65_536));
+    let seq = offsets::random(&p, p.d, 11);
+    let q0 = p.nodes[p.start as usize].q;
+    let manifold = Interpolation::Manifold {
+        q7_time_constant_s: 0.05,
+    };
+    let mut exec = Executor::with_interpolation(&streamed, manifold).unwrap();
+    let mut paper = PaperCompensator::new(model.limits(), q0);
+    let cycles = exec.path_cycles() + 500;
+    let before = count();
+    for _ in 0..cycles {
+        let point = exec.point() as usize;
+        let tick = exec.step(seq.get(point).copied().unwrap_or(Offset::Missing));
+        std::hint::black_box(paper.update(&tick).unwrap());
+        if tick.at_rest() {
+            break;
+        }
+    }
+    assert_eq!(count() - before, 0, "executor on a streamed plan allocated");
+    // The run went on while the reader read ahead (it does not wait for it: if it fell
+    // behind, the executor stopped along the path, also without allocating).
+    assert!(streamed.blocks_read() > streamed.window_blocks() as u64 || exec.window_lost());
+    drop(exec);
+    drop(streamed);
+    std::fs::remove_file(file).unwrap();
+}
+
+#[test]
 fn the_counter_can_fail() {
     let before = count();
     std::hint::black_box(vec![1u8; 8]);

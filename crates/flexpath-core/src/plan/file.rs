@@ -38,18 +38,18 @@ pub const MAGIC: &[u8; 8] = b"FLEXPLAN";
 pub const FORMAT_VERSION: u32 = 2;
 
 /// The oldest version this build reads.
-const OLDEST_VERSION: u32 = 1;
+pub(super) const OLDEST_VERSION: u32 = 1;
 
 /// Points or nodes per compressed block.
-const BLOCK: usize = 1 << 16;
+pub(super) const BLOCK: usize = 1 << 16;
 
 /// Compression level of the blocks (zstd's default: 0.5 s for H's 1.15 M nodes here).
 const ZSTD_LEVEL: i32 = 3;
 
 /// Bytes per node in a block besides its successor row.
-const NODE_COLUMN_BYTES: usize = 4 + 1 + 4 + 1 + 1 + 56;
+pub(super) const NODE_COLUMN_BYTES: usize = 4 + 1 + 4 + 1 + 1 + 56;
 
-const POINT_BYTES: usize = 16 * 8;
+pub(super) const POINT_BYTES: usize = 16 * 8;
 const NODE_BYTES: usize = 72;
 
 /// The JSON header of a plan file.
@@ -114,12 +114,12 @@ pub enum PlanFileError {
     },
 }
 
-fn corrupt(reason: impl Into<String>) -> PlanFileError {
+pub(super) fn corrupt(reason: impl Into<String>) -> PlanFileError {
     PlanFileError::Corrupt(reason.into())
 }
 
-impl Plan {
-    fn header(&self) -> PlanHeader {
+impl super::PlanHead {
+    fn header(&self, n_nodes: u64, n_next: u64) -> PlanHeader {
         PlanHeader {
             robot: self.robot.clone(),
             grid: self.grid.clone(),
@@ -129,13 +129,187 @@ impl Plan {
             d_max: self.d_max,
             start: self.start,
             n_points: self.path.len() as u64,
-            n_nodes: self.nodes.len() as u64,
-            n_next: self.next.len() as u64,
+            n_nodes,
+            n_next,
             param_values_rad: self.param_values_rad.clone(),
             collision: self.collision.clone(),
         }
     }
 
+    /// Writes the file up to the node blocks: magic, version, header, the path's blocks.
+    fn write_head<W: std::io::Write>(
+        &self,
+        w: &mut CrcWriter<W>,
+        n_nodes: u64,
+        n_next: u64,
+    ) -> std::io::Result<()> {
+        let header =
+            serde_json::to_vec(&self.header(n_nodes, n_next)).map_err(std::io::Error::other)?;
+        w.write_all(MAGIC)?;
+        w.write_all(&FORMAT_VERSION.to_le_bytes())?;
+        w.write_all(&(header.len() as u32).to_le_bytes())?;
+        w.write_all(&header)?;
+        let mut raw = Vec::new();
+        for points in self.path.chunks(BLOCK) {
+            raw.clear();
+            for p in points {
+                let m = pose_to_row_major(&p.base_from_target);
+                let vals = [
+                    p.t_s, m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10], m[3], m[7],
+                    m[11], p.normal.x, p.normal.y, p.normal.z,
+                ];
+                for v in vals {
+                    raw.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+            write_block(w, &raw)?;
+        }
+        Ok(())
+    }
+}
+
+/// One node block's raw bytes: the columns of `nodes` (the first of them node `first`), then
+/// the successor rows of those before the last sampling point `last`, which `rows` holds in
+/// order from the block's first node (`width` entries each, absolute indices).
+fn encode_node_block(
+    nodes: &[PlanNode],
+    first: usize,
+    rows: &[u32],
+    last: u32,
+    width: usize,
+    raw: &mut Vec<u8>,
+) {
+    raw.clear();
+    raw.extend(nodes.iter().flat_map(|nd| nd.i.to_le_bytes()));
+    raw.extend(nodes.iter().map(|nd| nd.k as i8 as u8));
+    raw.extend(nodes.iter().flat_map(|nd| nd.j.to_le_bytes()));
+    raw.extend(nodes.iter().map(|nd| nd.branch));
+    raw.extend(nodes.iter().map(|nd| nd.l as u8));
+    for joint in 0..7 {
+        for byte in 0..8 {
+            raw.extend(nodes.iter().map(|nd| nd.q[joint].to_le_bytes()[byte]));
+        }
+    }
+    for (dx, nd) in nodes.iter().enumerate() {
+        if nd.i >= last {
+            continue;
+        }
+        let x = first + dx;
+        for &s in rows.get(dx * width..(dx + 1) * width).unwrap_or(&[]) {
+            let v = if s == NO_NODE {
+                0
+            } else {
+                (s as usize).wrapping_sub(x) as u32
+            };
+            raw.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+}
+
+/// Writes a plan's node blocks as the planner finishes them, to an anonymous temporary file,
+/// and then the whole plan file: the same bytes as [`Plan::write_to`] of the plan held in
+/// memory, with only a block of nodes (and the layer being built) in memory at a time.
+pub(super) struct BlockSink {
+    tmp: std::io::BufWriter<std::fs::File>,
+    raw: Vec<u8>,
+    /// `2d + 1` (the forward pass sets it once it has chosen the start, whose `L` is `d`).
+    pub(super) width: usize,
+    last: u32,
+    /// Nodes written so far (the global index of the first node still held).
+    pub(super) written: usize,
+    next_written: u64,
+}
+
+impl BlockSink {
+    pub(super) fn new(last: u32) -> std::io::Result<Self> {
+        Ok(Self {
+            tmp: std::io::BufWriter::with_capacity(1 << 20, tempfile::tempfile()?),
+            raw: Vec::new(),
+            width: 1,
+            last,
+            written: 0,
+            next_written: 0,
+        })
+    }
+
+    /// Writes every whole block of `nodes` (node `self.written` first) below node `done`,
+    /// whose successor rows `next` holds (from the same first node), and drops them from both;
+    /// with `finish`, the rest too.
+    pub(super) fn flush(
+        &mut self,
+        nodes: &mut Vec<PlanNode>,
+        next: &mut Vec<u32>,
+        done: usize,
+        finish: bool,
+    ) -> std::io::Result<()> {
+        let mut at = 0;
+        loop {
+            let c = (nodes.len() - at).min(BLOCK);
+            let whole = c == BLOCK && self.written + at + BLOCK <= done;
+            if c == 0 || !(whole || finish) {
+                break;
+            }
+            let chunk = &nodes[at..at + c];
+            let rows_at = at * self.width;
+            let with_rows = chunk.iter().filter(|nd| nd.i < self.last).count();
+            let rows = next
+                .get(rows_at..rows_at + with_rows * self.width)
+                .unwrap_or(&[]);
+            encode_node_block(
+                chunk,
+                self.written + at,
+                rows,
+                self.last,
+                self.width,
+                &mut self.raw,
+            );
+            write_raw_block(&mut self.tmp, &self.raw)?;
+            self.next_written += (with_rows * self.width) as u64;
+            at += c;
+        }
+        if at > 0 {
+            nodes.drain(..at);
+            let rows = (at * self.width).min(next.len());
+            next.drain(..rows);
+            self.written += at;
+        }
+        Ok(())
+    }
+
+    /// The whole file into `out` (after the last [`BlockSink::flush`] with `finish`); returns
+    /// the number of nodes and of successor entries.
+    pub(super) fn finish(
+        mut self,
+        head: &super::PlanHead,
+        out: impl std::io::Write,
+    ) -> std::io::Result<(u64, u64)> {
+        use std::io::Write as _;
+        use std::io::{Read, Seek};
+        self.tmp.flush()?;
+        let mut tmp = self.tmp.into_inner().map_err(|e| e.into_error())?;
+        tmp.seek(std::io::SeekFrom::Start(0))?;
+        let mut w = CrcWriter {
+            inner: out,
+            crc: crc32fast::Hasher::new(),
+        };
+        let (n_nodes, n_next) = (self.written as u64, self.next_written);
+        head.write_head(&mut w, n_nodes, n_next)?;
+        let mut buf = vec![0u8; 1 << 20];
+        loop {
+            let got = tmp.read(&mut buf)?;
+            if got == 0 {
+                break;
+            }
+            w.write_all(&buf[..got])?;
+        }
+        let crc = w.crc.clone().finalize();
+        w.inner.write_all(&crc.to_le_bytes())?;
+        w.inner.flush()?;
+        Ok((n_nodes, n_next))
+    }
+}
+
+impl Plan {
     /// The plan in the binary format.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = Vec::with_capacity(self.file_size_hint());
@@ -158,55 +332,15 @@ impl Plan {
             inner: w,
             crc: crc32fast::Hasher::new(),
         };
-        let header = serde_json::to_vec(&self.header()).map_err(std::io::Error::other)?;
-        w.write_all(MAGIC)?;
-        w.write_all(&FORMAT_VERSION.to_le_bytes())?;
-        w.write_all(&(header.len() as u32).to_le_bytes())?;
-        w.write_all(&header)?;
-        let mut raw = Vec::new();
-        for points in self.path.chunks(BLOCK) {
-            raw.clear();
-            for p in points {
-                let m = pose_to_row_major(&p.base_from_target);
-                let vals = [
-                    p.t_s, m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10], m[3], m[7],
-                    m[11], p.normal.x, p.normal.y, p.normal.z,
-                ];
-                for v in vals {
-                    raw.extend_from_slice(&v.to_le_bytes());
-                }
-            }
-            write_block(&mut w, &raw)?;
-        }
-        let n = self.path.len().saturating_sub(1) as u32;
+        self.head
+            .write_head(&mut w, self.nodes.len() as u64, self.next.len() as u64)?;
+        let last = self.path.len().saturating_sub(1) as u32;
         let width = (2 * self.d + 1).max(1) as usize;
+        let mut raw = Vec::new();
         for (c, nodes) in self.nodes.chunks(BLOCK).enumerate() {
             let first = c * BLOCK;
-            raw.clear();
-            raw.extend(nodes.iter().flat_map(|nd| nd.i.to_le_bytes()));
-            raw.extend(nodes.iter().map(|nd| nd.k as i8 as u8));
-            raw.extend(nodes.iter().flat_map(|nd| nd.j.to_le_bytes()));
-            raw.extend(nodes.iter().map(|nd| nd.branch));
-            raw.extend(nodes.iter().map(|nd| nd.l as u8));
-            for joint in 0..7 {
-                for byte in 0..8 {
-                    raw.extend(nodes.iter().map(|nd| nd.q[joint].to_le_bytes()[byte]));
-                }
-            }
-            for (dx, nd) in nodes.iter().enumerate() {
-                if nd.i >= n {
-                    continue;
-                }
-                let x = first + dx;
-                for &s in self.next.get(x * width..(x + 1) * width).unwrap_or(&[]) {
-                    let v = if s == NO_NODE {
-                        0
-                    } else {
-                        (s as usize).wrapping_sub(x) as u32
-                    };
-                    raw.extend_from_slice(&v.to_le_bytes());
-                }
-            }
+            let rows = self.next.get(first * width..).unwrap_or(&[]);
+            encode_node_block(nodes, first, rows, last, width, &mut raw);
             write_block(&mut w, &raw)?;
         }
         let crc = w.crc.clone().finalize();
@@ -259,18 +393,20 @@ impl Plan {
             return Err(corrupt("bytes after the last section"));
         }
         let plan = Self {
-            robot: header.robot,
-            grid: header.grid,
-            policy: header.policy,
-            limits: header.limits,
-            path,
-            param_values_rad: header.param_values_rad,
-            d: header.d,
-            d_max: header.d_max,
-            start: header.start,
+            head: super::PlanHead {
+                robot: header.robot,
+                grid: header.grid,
+                policy: header.policy,
+                limits: header.limits,
+                path,
+                param_values_rad: header.param_values_rad,
+                d: header.d,
+                d_max: header.d_max,
+                start: header.start,
+                collision: header.collision,
+            },
             nodes,
             next,
-            collision: header.collision,
         };
         if let Some(c) = &plan.collision {
             c.setup()
@@ -324,20 +460,6 @@ impl Plan {
         Ok(())
     }
 
-    /// Refuses a plan made for another robot description.
-    ///
-    /// # Errors
-    /// [`PlanFileError::WrongRobot`].
-    pub fn check_robot(&self, model: &RobotModel) -> Result<(), PlanFileError> {
-        if &self.robot != model.spec() {
-            return Err(PlanFileError::WrongRobot {
-                planned: self.robot.name.clone(),
-                given: model.name().to_string(),
-            });
-        }
-        Ok(())
-    }
-
     /// The plan in the documented JSON exchange format.
     pub fn export(&self) -> PlanExport {
         let w = 2 * self.d + 1;
@@ -387,6 +509,22 @@ impl Plan {
             geometry: self.robot.geometry.clone(),
             tool_geometry: self.robot.tool_geometry.clone(),
         }
+    }
+}
+
+impl super::PlanHead {
+    /// Refuses a plan made for another robot description.
+    ///
+    /// # Errors
+    /// [`PlanFileError::WrongRobot`].
+    pub fn check_robot(&self, model: &RobotModel) -> Result<(), PlanFileError> {
+        if &self.robot != model.spec() {
+            return Err(PlanFileError::WrongRobot {
+                planned: self.robot.name.clone(),
+                given: model.name().to_string(),
+            });
+        }
+        Ok(())
     }
 }
 
@@ -486,7 +624,7 @@ impl<'a> Reader<'a> {
 }
 
 /// One point from its 16 values (`t, R row-major, p, normal`).
-fn point_from(v: &[f64]) -> PathPoint {
+pub(super) fn point_from(v: &[f64]) -> PathPoint {
     let rot = Matrix3::new(v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8], v[9]);
     PathPoint {
         t_s: v[0],
@@ -545,6 +683,11 @@ fn read_v1(r: &mut Reader<'_>, header: &PlanHeader) -> Result<Sections, PlanFile
 
 /// Writes one block: raw length, compressed length, the zstd frame.
 fn write_block<W: std::io::Write>(w: &mut CrcWriter<W>, raw: &[u8]) -> std::io::Result<()> {
+    write_raw_block(w, raw)
+}
+
+/// [`write_block`] to any writer.
+fn write_raw_block(w: &mut impl std::io::Write, raw: &[u8]) -> std::io::Result<()> {
     let mut z = zstd::bulk::Compressor::new(ZSTD_LEVEL)?;
     // Each frame carries its own checksum of the raw data too: a block changed under a
     // recomputed file checksum is still refused.
@@ -558,7 +701,6 @@ fn write_block<W: std::io::Write>(w: &mut CrcWriter<W>, raw: &[u8]) -> std::io::
 /// Reads one block that must decompress to `raw_len` bytes exactly (the decoder's output is
 /// cut at that length: a block never makes more memory than its own size says).
 fn read_block(r: &mut Reader<'_>, raw_len: usize, what: &str) -> Result<Vec<u8>, PlanFileError> {
-    use std::io::Read;
     let stored = r.u32()? as usize;
     let comp_len = r.u32()? as usize;
     if stored != raw_len {
@@ -568,10 +710,24 @@ fn read_block(r: &mut Reader<'_>, raw_len: usize, what: &str) -> Result<Vec<u8>,
     }
     let packed = r.take(comp_len)?;
     let mut out = Vec::with_capacity(raw_len.min(64 * comp_len + 1024));
+    unpack(packed, raw_len, what, &mut out)?;
+    Ok(out)
+}
+
+/// Decompresses one block's zstd frame into `out` (cleared first), which must come to exactly
+/// `raw_len` bytes.
+pub(super) fn unpack(
+    packed: &[u8],
+    raw_len: usize,
+    what: &str,
+    out: &mut Vec<u8>,
+) -> Result<(), PlanFileError> {
+    use std::io::Read;
+    out.clear();
     zstd::stream::read::Decoder::with_buffer(packed)
         .map_err(|e| corrupt(format!("{what}: {e}")))?
         .take(raw_len as u64 + 1)
-        .read_to_end(&mut out)
+        .read_to_end(out)
         .map_err(|e| corrupt(format!("{what}: {e}")))?;
     if out.len() != raw_len {
         return Err(corrupt(format!(
@@ -579,10 +735,10 @@ fn read_block(r: &mut Reader<'_>, raw_len: usize, what: &str) -> Result<Vec<u8>,
             out.len()
         )));
     }
-    Ok(out)
+    Ok(())
 }
 
-fn le_u32(b: &[u8]) -> u32 {
+pub(super) fn le_u32(b: &[u8]) -> u32 {
     u32::from_le_bytes([b[0], b[1], b[2], b[3]])
 }
 
@@ -635,67 +791,95 @@ fn read_v2(r: &mut Reader<'_>, header: &PlanHeader) -> Result<Sections, PlanFile
         let save = r.at;
         let stored = r.u32()? as usize;
         r.at = save;
-        let rows_bytes = stored
-            .checked_sub(c * NODE_COLUMN_BYTES)
-            .filter(|b| b % (4 * width) == 0 && b / (4 * width) <= c)
-            .ok_or_else(|| corrupt(format!("node block at node {first}: wrong length")))?;
+        let rows_bytes = node_rows_bytes(stored, first, c, width)?;
         let raw = read_block(r, c * NODE_COLUMN_BYTES + rows_bytes, "node block")?;
-        let (i_col, rest) = raw.split_at(4 * c);
-        let (k_col, rest) = rest.split_at(c);
-        let (j_col, rest) = rest.split_at(4 * c);
-        let (b_col, rest) = rest.split_at(c);
-        let (l_col, rest) = rest.split_at(c);
-        let (q_cols, rows) = rest.split_at(56 * c);
-        let mut with_rows = 0;
-        for x in 0..c {
-            let mut q = [0.0; 7];
-            for (joint, v) in q.iter_mut().enumerate() {
-                let mut b = [0u8; 8];
-                for (byte, out) in b.iter_mut().enumerate() {
-                    *out = q_cols[(joint * 8 + byte) * c + x];
-                }
-                *v = f64::from_le_bytes(b);
-            }
-            let i = le_u32(&i_col[4 * x..]);
-            with_rows += usize::from(i < last);
-            nodes.push(PlanNode {
-                i,
-                k: i32::from(k_col[x] as i8),
-                j: le_u32(&j_col[4 * x..]),
-                branch: b_col[x],
-                l: l_col[x] as i8,
-                q,
-            });
-        }
-        if with_rows * width * 4 != rows.len() {
-            return Err(corrupt(format!(
-                "node block at node {first}: successor rows do not match its nodes"
-            )));
-        }
-        let mut at = 0;
-        for (dx, nd) in nodes[first..].iter().enumerate() {
-            if nd.i >= last {
-                continue;
-            }
-            let x = first + dx;
-            for _ in 0..width {
-                let v = le_u32(&rows[at..]) as usize;
-                at += 4;
-                next.push(if v == 0 {
-                    NO_NODE
-                } else {
-                    x.checked_add(v)
-                        .and_then(|s| u32::try_from(s).ok())
-                        .filter(|&s| s != NO_NODE)
-                        .ok_or_else(|| corrupt(format!("node {x}: successor out of range")))?
-                });
-            }
-        }
+        decode_node_block(&raw, first, c, last, width, &mut nodes, &mut next)?;
     }
     if next.len() != n_next {
         return Err(corrupt("successor table size does not match the header"));
     }
     Ok((path, nodes, next))
+}
+
+/// The bytes of a node block's successor rows, from its raw length (`stored`) and its node
+/// count `c`.
+pub(super) fn node_rows_bytes(
+    stored: usize,
+    first: usize,
+    c: usize,
+    width: usize,
+) -> Result<usize, PlanFileError> {
+    stored
+        .checked_sub(c * NODE_COLUMN_BYTES)
+        .filter(|b| b % (4 * width) == 0 && b / (4 * width) <= c)
+        .ok_or_else(|| corrupt(format!("node block at node {first}: wrong length")))
+}
+
+/// Decodes a node block of `c` nodes, the first of them node `first`, appending its nodes
+/// and its successor rows (absolute indices, [`NO_NODE`] for none) to `nodes` and `next`.
+/// `last` is the last sampling point's index (its nodes have no row), `width` is `2d + 1`.
+pub(super) fn decode_node_block(
+    raw: &[u8],
+    first: usize,
+    c: usize,
+    last: u32,
+    width: usize,
+    nodes: &mut Vec<PlanNode>,
+    next: &mut Vec<u32>,
+) -> Result<(), PlanFileError> {
+    let start = nodes.len();
+    let (i_col, rest) = raw.split_at(4 * c);
+    let (k_col, rest) = rest.split_at(c);
+    let (j_col, rest) = rest.split_at(4 * c);
+    let (b_col, rest) = rest.split_at(c);
+    let (l_col, rest) = rest.split_at(c);
+    let (q_cols, rows) = rest.split_at(56 * c);
+    let mut with_rows = 0;
+    for x in 0..c {
+        let mut q = [0.0; 7];
+        for (joint, v) in q.iter_mut().enumerate() {
+            let mut b = [0u8; 8];
+            for (byte, out) in b.iter_mut().enumerate() {
+                *out = q_cols[(joint * 8 + byte) * c + x];
+            }
+            *v = f64::from_le_bytes(b);
+        }
+        let i = le_u32(&i_col[4 * x..]);
+        with_rows += usize::from(i < last);
+        nodes.push(PlanNode {
+            i,
+            k: i32::from(k_col[x] as i8),
+            j: le_u32(&j_col[4 * x..]),
+            branch: b_col[x],
+            l: l_col[x] as i8,
+            q,
+        });
+    }
+    if with_rows * width * 4 != rows.len() {
+        return Err(corrupt(format!(
+            "node block at node {first}: successor rows do not match its nodes"
+        )));
+    }
+    let mut at = 0;
+    for dx in 0..c {
+        if nodes[start + dx].i >= last {
+            continue;
+        }
+        let x = first + dx;
+        for _ in 0..width {
+            let v = le_u32(&rows[at..]) as usize;
+            at += 4;
+            next.push(if v == 0 {
+                NO_NODE
+            } else {
+                x.checked_add(v)
+                    .and_then(|s| u32::try_from(s).ok())
+                    .filter(|&s| s != NO_NODE)
+                    .ok_or_else(|| corrupt(format!("node {x}: successor out of range")))?
+            });
+        }
+    }
+    Ok(())
 }
 
 /// Forwards writes and keeps a running CRC-32 of them.
@@ -708,5 +892,16 @@ impl<W: std::io::Write> CrcWriter<W> {
     fn write_all(&mut self, b: &[u8]) -> std::io::Result<()> {
         self.crc.update(b);
         self.inner.write_all(b)
+    }
+}
+
+impl<W: std::io::Write> std::io::Write for CrcWriter<W> {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(b)?;
+        self.crc.update(&b[..n]);
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
     }
 }

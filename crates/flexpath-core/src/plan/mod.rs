@@ -23,6 +23,7 @@ mod dp;
 pub mod file;
 mod grid;
 mod policy;
+mod stream;
 
 use std::time::{Duration, Instant};
 
@@ -37,6 +38,7 @@ use crate::{Joints, DOF};
 
 pub use clash::PlanClash;
 pub use file::{ExportNode, PlanExport};
+pub use stream::{PlanSource, StreamOptions, StreamedPlan};
 
 /// Which IK branches become grid nodes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -207,11 +209,12 @@ pub struct PlanConfig {
     pub layer_memory_bytes: Option<u64>,
 }
 
-/// The default memory budget of the backward pass's finished layers: 512 MiB (H, the headline
-/// configuration, has about 400 MiB of them and stays in memory; a 60 s path at the same
+/// The default memory budget of the backward pass's finished layers: 256 MiB (H, the headline
+/// configuration, has about 400 MiB of them and spills 193 MiB; a 60 s path at the same
 /// resolution has about 2.4 GiB). What goes beyond is written once and read once: 0.2-0.4 s
-/// for H's 312 MiB with a 64 MiB budget here.
-pub const DEFAULT_LAYER_MEMORY_BYTES: usize = 512 << 20;
+/// for H's 312 MiB with a 64 MiB budget here. (512 MiB until the plan was written block by
+/// block, when the plan itself made most of a long path's memory.)
+pub const DEFAULT_LAYER_MEMORY_BYTES: usize = 256 << 20;
 
 impl PlanConfig {
     /// The budget of the backward pass's layers in memory, bytes.
@@ -503,9 +506,12 @@ pub struct PlanNode {
 /// Marks a missing successor in [`Plan::next`].
 pub const NO_NODE: u32 = u32::MAX;
 
-/// A computed plan: the path, the grid, `d`, and the policy over the reachable nodes.
+/// Everything about a plan but its nodes: the robot, the grid, the path, `d` and the start.
+/// What an executor, a run's report or a view needs besides the nodes it looks up; a
+/// [`Plan`] dereferences to it, and so does a plan read through a window of layers
+/// ([`StreamedPlan`]).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Plan {
+pub struct PlanHead {
     /// The robot description planned for.
     pub robot: RobotSpec,
     /// The grid.
@@ -516,24 +522,45 @@ pub struct Plan {
     pub limits: EnforcedLimits,
     /// The resampled path, `n + 1` points.
     pub path: Vec<PathPoint>,
-    /// The redundancy parameter's samples, rad (q7 or psi: see [`Plan::parameter`]).
+    /// The redundancy parameter's samples, rad (q7 or psi: see [`PlanHead::parameter`]).
     pub param_values_rad: Vec<f64>,
     /// The guaranteed step bound of this plan (offset indices per sampling step).
     pub d: i32,
     /// The best `L` over all start nodes (equals `d` unless `start_q` chose another start).
     pub d_max: i32,
-    /// Index of the start node in `nodes`.
+    /// Index of the start node in the plan's nodes.
     pub start: u32,
+    /// The collision checking it was made with (none: joint limits only).
+    pub collision: Option<PlanCollision>,
+}
+
+/// A computed plan: the path, the grid, `d` ([`PlanHead`], which it dereferences to), and the
+/// policy over the reachable nodes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// Everything but the nodes.
+    pub head: PlanHead,
     /// The nodes reachable from the start under the policy, layer by layer.
     pub nodes: Vec<PlanNode>,
     /// Successors: node `x` of a layer before the last has `2d + 1` entries starting at
     /// `x * (2d + 1)`, for `k' = k - d ..= k + d`; [`NO_NODE`] where `k'` is outside `-o..=o`.
     pub next: Vec<u32>,
-    /// The collision checking it was made with (none: joint limits only).
-    pub collision: Option<PlanCollision>,
 }
 
-impl Plan {
+impl std::ops::Deref for Plan {
+    type Target = PlanHead;
+    fn deref(&self) -> &PlanHead {
+        &self.head
+    }
+}
+
+impl std::ops::DerefMut for Plan {
+    fn deref_mut(&mut self) -> &mut PlanHead {
+        &mut self.head
+    }
+}
+
+impl PlanHead {
     /// The robot's closed-form IK and its redundancy parameter (`None` for a robot description
     /// no solver fits, which a valid plan never has).
     pub fn ik(&self) -> Option<crate::ik::ArmIk> {
@@ -565,6 +592,14 @@ impl Plan {
         self.grid.offset_steps as i32
     }
 
+    /// `d` in metres per sampling step.
+    pub fn d_m_per_step(&self) -> f64 {
+        f64::from(self.d) * (self.grid.offset_max_m - self.grid.offset_min_m)
+            / (2.0 * self.grid.offset_steps as f64)
+    }
+}
+
+impl Plan {
     /// The successor of node `x` for the next offset index `k_next` (which must lie within
     /// `d` of the node's `k` and inside `-o..=o`); `None` otherwise or at the last layer.
     pub fn successor(&self, x: u32, k_next: i32) -> Option<u32> {
@@ -576,12 +611,6 @@ impl Plan {
         let w = (2 * d + 1) as usize;
         let at = x as usize * w + (k_next - node.k + d) as usize;
         self.next.get(at).copied().filter(|&s| s != NO_NODE)
-    }
-
-    /// `d` in metres per sampling step.
-    pub fn d_m_per_step(&self) -> f64 {
-        f64::from(self.d) * (self.grid.offset_max_m - self.grid.offset_min_m)
-            / (2.0 * self.grid.offset_steps as f64)
     }
 }
 
@@ -613,6 +642,9 @@ pub enum PlanError {
     /// The temporary file of the layers beyond the memory budget failed.
     #[error("cannot use the temporary file for the planner's layers beyond its memory budget (--max-memory): {0}")]
     Spill(String),
+    /// The plan file could not be written ([`plan_to_file`]).
+    #[error("cannot write the plan file: {0}")]
+    Write(String),
     /// [`Progress::cancelled`] asked planning to stop.
     #[error("planning was interrupted")]
     Cancelled,
@@ -812,7 +844,7 @@ pub struct PlanSummary {
     pub saturated: bool,
 }
 
-impl Plan {
+impl PlanHead {
     /// The plan in a few numbers.
     pub fn summary(&self) -> PlanSummary {
         let g = &self.grid;
@@ -849,6 +881,62 @@ pub fn plan(
     config: &PlanConfig,
     progress: &mut dyn Progress,
 ) -> Result<(Plan, PlanStats), PlanError> {
+    plan_with(model, path, config, progress, None)
+}
+
+/// [`plan`] straight into a plan file: the nodes go to `out` block by block as the forward
+/// pass finishes them (through an anonymous temporary file in `$TMPDIR`, since the file's
+/// header, written first, counts them), so the plan is never held in memory. The bytes are
+/// those of [`Plan::write_to`] of [`plan`]'s plan. Returns the plan's head, the statistics
+/// and the file's length in bytes.
+///
+/// # Errors
+/// As [`plan`]; [`PlanError::Write`] if the temporary file or `out` fails.
+pub fn plan_to_file(
+    model: &RobotModel,
+    path: &Path,
+    config: &PlanConfig,
+    progress: &mut dyn Progress,
+    out: impl std::io::Write,
+) -> Result<(PlanHead, PlanStats, u64), PlanError> {
+    let write_error = |e: std::io::Error| PlanError::Write(e.to_string());
+    // `d` is known only after the backward pass: the sink is made there (see `plan_with`).
+    let mut sink = None;
+    let (plan, stats) = plan_with(model, path, config, progress, Some(&mut sink))?;
+    let sink =
+        sink.ok_or_else(|| PlanError::Internal("the plan's block sink was not made".into()))?;
+    let mut counted = CountingWriter {
+        inner: out,
+        bytes: 0,
+    };
+    sink.finish(&plan.head, &mut counted).map_err(write_error)?;
+    Ok((plan.head, stats, counted.bytes))
+}
+
+/// Counts what passes through.
+struct CountingWriter<W> {
+    inner: W,
+    bytes: u64,
+}
+
+impl<W: std::io::Write> std::io::Write for CountingWriter<W> {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(b)?;
+        self.bytes += n as u64;
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+fn plan_with(
+    model: &RobotModel,
+    path: &Path,
+    config: &PlanConfig,
+    progress: &mut dyn Progress,
+    sink: Option<&mut Option<file::BlockSink>>,
+) -> Result<(Plan, PlanStats), PlanError> {
     let t0 = Instant::now();
     config.grid.validate()?;
     if let Some(q) = &config.start_q {
@@ -870,7 +958,20 @@ pub fn plan(
     let backward = dp::backward(&ctx, progress, &mut stats, true, config.layer_budget())?;
     stats.backward_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let plan = policy::forward(&ctx, backward, config, progress, &mut stats)?;
+    let sink = match sink {
+        Some(slot) => {
+            let last = (ctx.n_points - 1) as u32;
+            let made = file::BlockSink::new(last).map_err(|e| {
+                PlanError::Write(format!(
+                    "the temporary file for its node blocks in {} ($TMPDIR): {e}",
+                    std::env::temp_dir().display()
+                ))
+            })?;
+            Some(slot.insert(made))
+        }
+        None => None,
+    };
+    let plan = policy::forward(&ctx, backward, config, progress, &mut stats, sink)?;
     stats.forward_s = t1.elapsed().as_secs_f64();
     {
         use std::sync::atomic::Ordering::Relaxed;

@@ -308,12 +308,16 @@ fn successor(
     best.map(|(x, _)| x)
 }
 
+/// The forward pass: the policy's nodes from the start, layer by layer. With `sink`, every
+/// whole block of finished nodes goes to it as soon as its layers are done, and the plan
+/// returned holds no nodes.
 pub(super) fn forward(
     ctx: &GridContext,
     mut bw: Backward,
     config: &PlanConfig,
     progress: &mut dyn Progress,
     stats: &mut PlanStats,
+    mut sink: Option<&mut super::file::BlockSink>,
 ) -> Result<Plan, PlanError> {
     let slots = ctx.layer_slots();
     let n = ctx.n_points - 1;
@@ -331,6 +335,9 @@ pub(super) fn forward(
         ));
     };
     let d = i32::from(start_l);
+    if let Some(sink) = sink.as_deref_mut() {
+        sink.width = (2 * d + 1) as usize;
+    }
     let start_cell = start_slot / B;
     let rl = ctx.rec_len;
     // Collision records of the plan's nodes (`rl` each), for the edges out of them.
@@ -364,12 +371,14 @@ pub(super) fn forward(
         ),
         _ => Vec::new(),
     };
+    // The global index of `nodes[0]` (the nodes before it went to the sink).
+    let mut base = 0usize;
     progress.start("policy", n as u64);
     for i in 0..n {
         for s in indexed.drain(..) {
             index[s] = NO_NODE;
         }
-        let layer_end = nodes.len();
+        let layer_end = base + nodes.len();
         let next_layer = bw.store.take(i + 1)?;
         cands.fill(ctx, &next_layer, start_l);
         let cands = &cands;
@@ -385,7 +394,7 @@ pub(super) fn forward(
         let t = target.get(i + 1).copied().unwrap_or(0.0);
         choices
             .par_chunks_mut(width)
-            .zip(nodes[layer_begin..layer_end].par_iter())
+            .zip(nodes[layer_begin - base..layer_end - base].par_iter())
             .enumerate()
             .for_each(|(xi, (out, node))| {
                 let at = node_at_ref[xi] as usize;
@@ -417,7 +426,7 @@ pub(super) fn forward(
             });
         let first_missing = missing.into_inner();
         if first_missing != usize::MAX {
-            let node = &nodes[layer_begin + first_missing / width];
+            let node = &nodes[layer_begin - base + first_missing / width];
             let kp = node.k - d + (first_missing % width) as i32;
             return Err(PlanError::Internal(format!(
                 "node at point {i}, offset {}, {} sample {} has L = {} >= d = {d} \
@@ -437,7 +446,7 @@ pub(super) fn forward(
                 let slot = row.slot[x] as usize;
                 if index[slot] == NO_NODE {
                     let cell = slot / B;
-                    index[slot] = nodes.len() as u32;
+                    index[slot] = (base + nodes.len()) as u32;
                     indexed.push(slot);
                     nodes.push(PlanNode {
                         i: (i + 1) as u32,
@@ -453,6 +462,12 @@ pub(super) fn forward(
             }
         }
         layer_begin = layer_end;
+        // Every node before this layer's successors has its row now: whole blocks of them go.
+        if let Some(sink) = sink.as_deref_mut() {
+            sink.flush(&mut nodes, &mut next, layer_begin, false)
+                .map_err(|e| PlanError::Write(e.to_string()))?;
+            base = sink.written;
+        }
         // Layer i is done: its record goes (the next one's is kept for the next step).
         here = next_layer;
         std::mem::swap(&mut node_at, &mut next_at);
@@ -464,19 +479,25 @@ pub(super) fn forward(
         }
     }
     progress.finish();
-    stats.nodes_kept = nodes.len() as u64;
+    stats.nodes_kept = (base + nodes.len()) as u64;
+    if let Some(sink) = sink {
+        sink.flush(&mut nodes, &mut next, usize::MAX, true)
+            .map_err(|e| PlanError::Write(e.to_string()))?;
+    }
     Ok(Plan {
-        robot: ctx.model.spec().clone(),
-        grid: ctx.spec.clone(),
-        policy: config.policy,
-        limits: ctx.limits,
-        path: ctx.points.clone(),
-        param_values_rad: ctx.param_values.clone(),
-        d,
-        d_max: i32::from(bw.d_max),
-        start: 0,
+        head: super::PlanHead {
+            robot: ctx.model.spec().clone(),
+            grid: ctx.spec.clone(),
+            policy: config.policy,
+            limits: ctx.limits,
+            path: ctx.points.clone(),
+            param_values_rad: ctx.param_values.clone(),
+            d,
+            d_max: i32::from(bw.d_max),
+            start: 0,
+            collision: config.collision.as_ref().map(super::CollisionSetup::record),
+        },
         nodes,
         next,
-        collision: config.collision.as_ref().map(super::CollisionSetup::record),
     })
 }

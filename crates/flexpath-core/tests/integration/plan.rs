@@ -722,6 +722,10 @@ fn start_q_picks_the_nearest_start_node() {
     verify(&p).unwrap();
     assert!((p.nodes[0].q[6] - want[6]).abs() < (free.nodes[0].q[6] - want[6]).abs());
     assert!(p.d <= p.d_max);
+    // Written block by block as it is planned: the same file (with this start's own d).
+    let mut file = Vec::new();
+    flexpath_core::plan::plan_to_file(&model, &path, &cfg, &mut NoProgress, &mut file).unwrap();
+    assert!(file == p.to_bytes());
 }
 
 /// Planning with the finished layers spilled to the temporary file (a budget of one byte:
@@ -766,6 +770,22 @@ fn a_small_memory_budget_gives_the_same_plan_byte_for_byte() {
             free.to_bytes() == spilled.to_bytes(),
             "{policy:?}: the plans differ"
         );
+        // Planned straight into the file, block by block (the plan never whole in memory):
+        // the same bytes, with either budget.
+        for c in [&cfg, &tight] {
+            let mut file = Vec::new();
+            let (head, st, bytes) =
+                flexpath_core::plan::plan_to_file(&model, &path, c, &mut NoProgress, &mut file)
+                    .unwrap();
+            assert_eq!(bytes as usize, file.len());
+            assert_eq!(head, free.head);
+            assert_eq!(st.nodes_kept, free.nodes.len() as u64);
+            assert!(
+                file == free.to_bytes(),
+                "{policy:?}: the plan written block by block differs"
+            );
+        }
+        assert!(free.nodes.len() > 4 * 65_536 || policy != PolicyRule::MinMotion);
     }
     let iiwa = RobotModel::iiwa14();
     let path =
@@ -903,4 +923,70 @@ fn the_share_of_the_parameter_velocity_an_edge_can_use_is_reported() {
     assert!(param_velocity_use(&RobotModel::iiwa14(), &spec)
         .unwrap()
         .is_none());
+}
+
+#[test]
+fn a_streamed_plan_file_holds_the_same_nodes_and_refuses_what_from_bytes_refuses() {
+    use flexpath_core::plan::{PlanSource, StreamedPlan};
+    let p = plan_circle(
+        GridSpec {
+            dt_s: 0.02,
+            ..paper_spec(360)
+        },
+        PolicyRule::MinMotion,
+    );
+    let bytes = p.to_bytes();
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("p.fxp");
+    let open = |b: &[u8]| {
+        std::fs::write(&file, b).unwrap();
+        StreamedPlan::open(&file)
+    };
+    let s = open(&bytes).unwrap();
+    assert_eq!(PlanSource::head(&s), &p.head);
+    // Every node and successor, as the plan in memory, the window moved along (five blocks
+    // of 65 536 nodes; it holds the layers of 4 s of the path ahead of the node held).
+    assert!(p.nodes.len() > 4 * 65_536, "{} nodes", p.nodes.len());
+    for x in 0..p.nodes.len() as u32 {
+        if s.node(x).is_none() {
+            s.prepare(x);
+        }
+        assert_eq!(s.node(x), Some(p.nodes[x as usize]));
+        for k in -p.o() - 1..=p.o() + 1 {
+            assert_eq!(s.successor(x, k), p.successor(x, k), "node {x}, k {k}");
+        }
+    }
+    assert_eq!(s.node(p.nodes.len() as u32), None);
+    assert_eq!(s.joint_speeds(3), p.joint_speeds(3));
+    drop(s);
+    // Corrupt files: refused, with or without a recomputed file checksum, never a panic.
+    let with_crc = |mut b: Vec<u8>| {
+        let n = b.len() - 4;
+        let crc = crc32fast::hash(&b[..n]);
+        b[n..].copy_from_slice(&crc.to_le_bytes());
+        b
+    };
+    let h_len = u32::from_le_bytes([bytes[12], bytes[13], bytes[14], bytes[15]]) as usize;
+    let body = 16 + h_len;
+    for at in (body..bytes.len() - 4).step_by((bytes.len() - body) / 31 + 1) {
+        let mut b = bytes.clone();
+        b[at] = b[at].wrapping_add(1);
+        assert!(open(&b).is_err(), "byte {at}");
+        assert!(
+            open(&with_crc(b)).is_err(),
+            "byte {at}, checksum recomputed"
+        );
+    }
+    for cut in [0, 7, 20, body, bytes.len() / 2, bytes.len() - 1] {
+        assert!(open(&bytes[..cut]).is_err(), "cut at {cut}");
+    }
+    assert!(matches!(
+        open(b"not a plan at all"),
+        Err(PlanFileError::NotAPlan)
+    ));
+    // Version 1 files are read whole (`Plan::from_bytes`), not streamed.
+    assert!(matches!(
+        open(&write_v1(&p, &bytes[16..body])),
+        Err(PlanFileError::Version { found: 1 })
+    ));
 }

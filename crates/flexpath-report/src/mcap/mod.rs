@@ -37,7 +37,7 @@ use std::path::{Path, PathBuf};
 use flexpath_core::collision::scene::SceneSpec;
 use flexpath_core::kinematics::{fk_frames, fk_tool};
 use flexpath_core::path::PathSegment;
-use flexpath_core::plan::Plan;
+use flexpath_core::plan::{Plan, PlanHead};
 use flexpath_core::{Joints, Pose, RobotModel, DOF};
 use flexpath_rt::sim::RunResult;
 use nalgebra::{Rotation3, Translation3, Vector3};
@@ -217,7 +217,7 @@ pub struct McapSource<'a> {
     /// The robot (its kinematics give every frame).
     pub model: &'a RobotModel,
     /// The plan: the path, its normal and the offset band.
-    pub plan: &'a Plan,
+    pub plan: &'a PlanHead,
     /// The scene's objects, drawn as markers.
     pub scene: Option<&'a SceneSpec>,
 }
@@ -400,7 +400,7 @@ fn pose_at(r: Rotation3<f64>, p: Vector3<f64>) -> Pose {
 
 /// The expected pose of the target frame: `position` on the offset path, oriented as the path
 /// is at path time `s_s`.
-fn expected_pose(plan: &Plan, s_s: f64, offset_m: f64, position: Option<Vector3<f64>>) -> Pose {
+fn expected_pose(plan: &PlanHead, s_s: f64, offset_m: f64, position: Option<Vector3<f64>>) -> Pose {
     let n_seg = plan.path.len().saturating_sub(1).max(1);
     let x = (s_s / plan.grid.dt_s).clamp(0.0, n_seg as f64);
     let i = (x.floor() as usize).min(n_seg - 1);
@@ -903,7 +903,7 @@ pub fn write_run(
 }
 
 /// The path's unit normal at path time `s_s` (interpolated).
-fn normal_at(plan: &Plan, s_s: f64) -> Vector3<f64> {
+fn normal_at(plan: &PlanHead, s_s: f64) -> Vector3<f64> {
     let n_seg = plan.path.len().saturating_sub(1).max(1);
     let x = (s_s / plan.grid.dt_s).clamp(0.0, n_seg as f64);
     let i = (x.floor() as usize).min(n_seg - 1);
@@ -931,9 +931,8 @@ fn zero_offset_chain(plan: &Plan) -> Vec<u32> {
 ///
 /// # Errors
 /// [`Error::Io`] if the file cannot be written.
-pub fn write_plan(path: &Path, src: &McapSource<'_>) -> Result<McapStats> {
+pub fn write_plan(path: &Path, src: &McapSource<'_>, plan: &Plan) -> Result<McapStats> {
     let names = Names::of(src.model);
-    let plan = src.plan;
     let dt = plan.grid.dt_s;
     let chain = zero_offset_chain(plan);
     let q_of = |k: usize| plan.nodes[chain[k] as usize].q;
