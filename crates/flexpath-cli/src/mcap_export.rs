@@ -56,7 +56,7 @@ pub(crate) fn run_mcap(a: &McapArgs) -> Result<McapStats> {
                 )
             })?;
         let plan_file = crate::view::plan_of_run(&a.input, a.plan.as_deref())?;
-        let plan = crate::planning::load_plan(&plan_file)?;
+        let plan = crate::planning::open_plan_to_walk(&plan_file)?;
         let model = RobotModel::new(plan.robot.clone()).context("the plan's robot description")?;
         let scene = crate::view::scene_for(a.scene.as_deref(), &plan)?;
         let text = std::fs::read_to_string(&log)
@@ -76,7 +76,7 @@ pub(crate) fn run_mcap(a: &McapArgs) -> Result<McapStats> {
         };
         Ok(mcap::write_run(&out, &src, &table, &events, measured)?)
     } else {
-        let plan = crate::planning::load_plan(&a.input)?;
+        let plan = crate::planning::open_plan_to_walk(&a.input)?;
         let model = RobotModel::new(plan.robot.clone()).context("the plan's robot description")?;
         let scene = crate::view::scene_for(a.scene.as_deref(), &plan)?;
         let out = a.out.clone().unwrap_or_else(|| default_plan_out(&a.input));
@@ -85,7 +85,7 @@ pub(crate) fn run_mcap(a: &McapArgs) -> Result<McapStats> {
             plan: &plan,
             scene: scene.as_ref(),
         };
-        Ok(mcap::write_plan(&out, &src, &plan)?)
+        Ok(mcap::write_plan(&out, &src, plan.source())?)
     }
 }
 

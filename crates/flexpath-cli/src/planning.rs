@@ -9,7 +9,7 @@ use flexpath_core::plan::{
     self, Branches, GridSpec, Plan, PlanConfig, PlanHead, PlanStats, PolicyRule, Progress,
     StreamedPlan,
 };
-use flexpath_core::verify::verify;
+use flexpath_core::verify::{verify_blocks, Violation};
 use flexpath_core::RobotModel;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
@@ -403,6 +403,23 @@ pub(crate) fn open_plan(path: &FsPath, robot: bool) -> Result<PlanFile> {
             ..plan::StreamOptions::default()
         }
     };
+    open_plan_with(path, options)
+}
+
+/// [`open_plan`] to follow the zero-offset policy (`view`, `mcap`): a small window, waited for.
+pub(crate) fn open_plan_to_walk(path: &FsPath) -> Result<PlanFile> {
+    open_plan_with(
+        path,
+        plan::StreamOptions {
+            read_ahead_s: 0.2,
+            min_ahead_s: 0.1,
+            wait_for_reader: true,
+            ..plan::StreamOptions::default()
+        },
+    )
+}
+
+fn open_plan_with(path: &FsPath, options: plan::StreamOptions) -> Result<PlanFile> {
     match StreamedPlan::open_with(path, options) {
         Ok(p) => Ok(PlanFile::Streamed(p)),
         Err(plan::file::PlanFileError::Version { found: 1 }) => {
@@ -458,8 +475,26 @@ impl std::ops::Deref for PlanFile {
 }
 
 pub(crate) fn run_verify(a: &VerifyArgs) -> Result<bool> {
-    let plan = load_plan(&a.plan)?;
-    match verify(&plan) {
+    // A version 2 file is checked, then read a block at a time: the memory does not grow
+    // with the plan's nodes. A version 1 file is read whole.
+    let mut bar = Bar::default();
+    let verdict = match plan::PlanBlocks::open(&a.plan) {
+        Ok(mut blocks) => verify_blocks(&mut blocks, &mut bar),
+        Err(plan::file::PlanFileError::Version { found: 1 }) => {
+            verify_blocks(&mut load_plan(&a.plan)?.blocks(), &mut bar)
+        }
+        Err(e) => return Err(e).with_context(|| format!("plan file {}", a.plan.display())),
+    };
+    // (Nothing cancels the bar: the verdict is always there.)
+    let verdict = verdict.and_then(|r| {
+        r.ok_or_else(|| Violation {
+            node: 0,
+            i: 0,
+            k: 0,
+            what: "the check was stopped".into(),
+        })
+    });
+    match verdict {
         Ok(r) => {
             if a.json {
                 println!("{}", serde_json::to_string_pretty(&r)?);

@@ -4,14 +4,14 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use flexpath_core::collision::scene::SceneSpec;
-use flexpath_core::plan::Plan;
+use flexpath_core::plan::PlanHead;
 use flexpath_core::RobotModel;
 use flexpath_report::view::{plan_moments, subsample, write_view, ViewMoment};
 
 use crate::args::ViewArgs;
 
 /// The scene to draw: the given file, else the plan's own.
-pub(crate) fn scene_for(file: Option<&Path>, plan: &Plan) -> Result<Option<SceneSpec>> {
+pub(crate) fn scene_for(file: Option<&Path>, plan: &PlanHead) -> Result<Option<SceneSpec>> {
     match file {
         Some(f) => Ok(Some(crate::planning::load_scene(f)?.spec().clone())),
         None => Ok(plan.collision.as_ref().and_then(|c| c.scene.clone())),
@@ -158,9 +158,10 @@ pub(crate) fn run_view(a: &ViewArgs) -> Result<(PathBuf, u64)> {
             format!("plan {} (zero offset)", a.input.display()),
         )
     };
-    let plan = crate::planning::load_plan(&plan_file)?;
+    // Read through a window of layers: its memory does not grow with the path.
+    let plan = crate::planning::open_plan_to_walk(&plan_file)?;
     let model = RobotModel::new(plan.robot.clone()).context("the plan's robot description")?;
-    let moments = moments.unwrap_or_else(|| plan_moments(&plan));
+    let moments = moments.unwrap_or_else(|| plan_moments(plan.source()));
     let scene = scene_for(a.scene.as_deref(), &plan)?;
     let out = a.out.clone().unwrap_or(default_out);
     let title = format!("flexpath view: {}, {what}", model.name());

@@ -12,7 +12,7 @@ use flexpath_core::collision::geometry::{box_corners, Polytope};
 use flexpath_core::collision::scene::{SceneSpec, ShapeSpec};
 use flexpath_core::kinematics::fk_frames;
 use flexpath_core::path::PathSegment;
-use flexpath_core::plan::{Plan, PlanHead};
+use flexpath_core::plan::{PlanHead, PlanSource};
 use flexpath_core::{Joints, RobotModel};
 use nalgebra::{Rotation3, Vector3};
 use serde::Serialize;
@@ -521,22 +521,15 @@ fn html_escape(s: &str) -> String {
 
 /// The moments of a plan's zero-offset policy: from the start node along the successors for
 /// offset 0, one per sampling point, subsampled to [`VIEW_RATE_HZ`].
-pub fn plan_moments(plan: &Plan) -> Vec<ViewMoment> {
+pub fn plan_moments<P: PlanSource + ?Sized>(plan: &P) -> Vec<ViewMoment> {
+    let chain = flexpath_core::plan::zero_offset_chain(plan);
+    let plan = plan.head();
     let dt = plan.grid.dt_s;
-    let mut chain = vec![plan.start];
-    let mut x = plan.start;
-    while let Some(next) = plan.successor(x, 0) {
-        chain.push(next);
-        x = next;
-        if chain.len() > plan.path.len() {
-            break;
-        }
-    }
     let times: Vec<f64> = (0..chain.len()).map(|i| i as f64 * dt).collect();
     subsample(&times)
         .into_iter()
         .map(|i| {
-            let nd = &plan.nodes[chain[i] as usize];
+            let nd = &chain[i];
             ViewMoment {
                 t_s: times[i],
                 q: nd.q,

@@ -38,7 +38,10 @@ use crate::{Joints, DOF};
 
 pub use clash::PlanClash;
 pub use file::{ExportNode, PlanExport};
-pub use stream::{PlanSource, StreamOptions, StreamedPlan};
+pub use stream::{
+    zero_offset_chain, NodeBlocks, PlanBlocks, PlanInMemory, PlanSource, StreamOptions,
+    StreamedPlan,
+};
 
 /// Which IK branches become grid nodes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

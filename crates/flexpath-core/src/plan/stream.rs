@@ -308,233 +308,18 @@ impl StreamedPlan {
     /// (uncompressed, read whole) is refused as [`PlanFileError::Version`]; the reader's
     /// failure on the first window.
     pub fn open_with(file_path: &Path, options: StreamOptions) -> Result<Self, PlanFileError> {
-        let file = File::open(file_path).map_err(|e| io_error(file_path, &e))?;
-        let len = file.metadata().map_err(|e| io_error(file_path, &e))?.len();
-        let mut r = CheckedReader {
-            inner: std::io::BufReader::with_capacity(1 << 20, file),
-            crc: crc32fast::Hasher::new(),
-            at: 0,
-            len,
-        };
-        let mut buf = Vec::new();
-        if len < 8 {
-            return Err(PlanFileError::NotAPlan);
-        }
-        r.take(8, &mut buf).map_err(|_| PlanFileError::NotAPlan)?;
-        if &buf[..] != MAGIC {
-            return Err(PlanFileError::NotAPlan);
-        }
-        let version = r.u32()?;
-        if !(OLDEST_VERSION..=FORMAT_VERSION).contains(&version) || version < 2 {
-            return Err(PlanFileError::Version { found: version });
-        }
-        let h_len = r.u32()? as usize;
-        if h_len as u64 > len {
-            return Err(corrupt("truncated"));
-        }
-        r.take(h_len, &mut buf)?;
-        let header: PlanHeader =
-            serde_json::from_slice(&buf).map_err(|e| corrupt(format!("header: {e}")))?;
-        RobotModel::new(header.robot.clone()).map_err(|e| corrupt(format!("header robot: {e}")))?;
-        let bad_size = || corrupt("sizes overflow");
-        let n_points = usize::try_from(header.n_points).map_err(|_| bad_size())?;
-        let n_nodes = u32::try_from(header.n_nodes).map_err(|_| bad_size())?;
-        if n_points < 2 {
-            return Err(corrupt("empty path"));
-        }
-        // What the header claims must be plausible for a file of this length (as
-        // `Plan::from_bytes` checks), before anything is sized by it.
-        let plausible = |count: usize, bytes_each: usize| {
-            count
-                .checked_mul(bytes_each)
-                .is_some_and(|b| b as u64 <= 64 * len + (1 << 20))
-        };
-        if !plausible(n_points, POINT_BYTES) || !plausible(n_nodes as usize, NODE_COLUMN_BYTES) {
-            return Err(corrupt(
-                "the header's sizes are not plausible for a file of this length",
-            ));
-        }
-        let n = n_points - 1;
-        let o = header.grid.offset_steps as i32;
-        if header.d < 0 || header.d > 2 * o {
-            return Err(corrupt(format!("d = {} out of range", header.d)));
-        }
-        if n_nodes == 0 || header.start >= n_nodes || n_nodes == NO_NODE {
-            return Err(corrupt("start node out of range"));
-        }
-        let width = (2 * header.d + 1) as usize;
-        // The path.
-        let mut path = Vec::with_capacity(n_points.min(len as usize / 8 + 16));
-        let mut raw = Vec::new();
-        let mut packed = Vec::new();
-        while path.len() < n_points {
-            let c = (n_points - path.len()).min(BLOCK);
-            let (stored, comp) = (r.u32()? as usize, r.u32()? as usize);
-            if stored != c * POINT_BYTES {
-                return Err(corrupt(format!(
-                    "path block: block of {stored} bytes where {} were expected",
-                    c * POINT_BYTES
-                )));
-            }
-            r.take(comp, &mut packed)?;
-            unpack(&packed, stored, "path block", &mut raw)?;
-            let mut v = [0.0; 16];
-            for p in raw.chunks_exact(POINT_BYTES) {
-                for (k, b) in p.chunks_exact(8).enumerate() {
-                    v[k] = f64::from_le_bytes(b.try_into().unwrap_or([0; 8]));
-                }
-                path.push(point_from(&v));
-            }
-        }
-        // The node blocks: each checked, indexed, and its edges' speeds taken (the successors
-        // lie in the next layer, in this block or the following ones).
+        let CheckedFile {
+            head,
+            n_nodes,
+            width,
+            blocks,
+            layer_first,
+            layer_speeds,
+            start_node,
+        } = check_file(file_path)?;
+        let n = head.n();
         let last = n as u32;
-        let mut blocks: Vec<BlockAt> = Vec::new();
-        let mut layer_first: Vec<u32> = Vec::with_capacity(n + 2);
-        let mut layer_speeds: Vec<Joints> = vec![[0.0; 7]; n];
-        let mut decoded: std::collections::VecDeque<(usize, Vec<PlanNode>, Vec<u32>)> =
-            std::collections::VecDeque::new();
-        let mut read = 0usize;
-        let mut prev_i = 0u32;
-        let mut before_last = 0u64;
-        let mut start_node = None;
-        let dt = header.grid.dt_s;
-        let total = n_nodes as usize;
-        let block_count = total.div_ceil(BLOCK);
-        let mut decode_next =
-            |r: &mut CheckedReader,
-             decoded: &mut std::collections::VecDeque<(usize, Vec<PlanNode>, Vec<u32>)>,
-             blocks: &mut Vec<BlockAt>|
-             -> Result<(), PlanFileError> {
-                let b = blocks.len();
-                let first = b * BLOCK;
-                let c = (total - first).min(BLOCK);
-                let offset = r.at;
-                let (stored, comp) = (r.u32()? as usize, r.u32()? as usize);
-                node_rows_bytes(stored, first, c, width)?;
-                r.take(comp, &mut packed)?;
-                unpack(&packed, stored, "node block", &mut raw)?;
-                let (mut nodes, mut next) = (Vec::with_capacity(c), Vec::new());
-                decode_node_block(&raw, first, c, last, width, &mut nodes, &mut next)?;
-                let mut crc = crc32fast::Hasher::new();
-                crc.update(&(stored as u32).to_le_bytes());
-                crc.update(&(comp as u32).to_le_bytes());
-                crc.update(&packed);
-                blocks.push(BlockAt {
-                    offset,
-                    packed_len: comp as u32,
-                    raw_len: stored as u32,
-                    crc: crc.finalize(),
-                });
-                decoded.push_back((b, nodes, next));
-                Ok(())
-            };
-        while read < total {
-            let b = read / BLOCK;
-            while decoded.back().is_none_or(|d| d.0 < b) {
-                decode_next(&mut r, &mut decoded, &mut blocks)?;
-            }
-            while decoded.front().is_some_and(|d| d.0 < b) {
-                decoded.pop_front();
-            }
-            let front_len = decoded.front().map_or(0, |d| d.1.len());
-            for dx in 0..front_len {
-                let x = b * BLOCK + dx;
-                let nd = decoded[0].1[dx];
-                if nd.i > last || nd.i < prev_i || nd.k.abs() > o || nd.branch >= 8 {
-                    return Err(corrupt(format!("node {x} has invalid indices")));
-                }
-                if nd.j as usize >= header.param_values_rad.len() {
-                    return Err(corrupt(format!(
-                        "node {x}: q7 sample {} out of range",
-                        nd.j
-                    )));
-                }
-                while layer_first.len() <= nd.i as usize {
-                    layer_first.push(x as u32);
-                }
-                prev_i = nd.i;
-                if x as u32 == header.start {
-                    start_node = Some(nd);
-                }
-                if nd.i >= last {
-                    continue;
-                }
-                before_last += 1;
-                let mut v = [0.0f64; 7];
-                for e in 0..width {
-                    let s = decoded[0].2[dx * width + e];
-                    if s == NO_NODE {
-                        continue;
-                    }
-                    if s as usize >= total {
-                        return Err(corrupt(format!("successor index {s} out of range")));
-                    }
-                    if s as usize <= x {
-                        return Err(corrupt(format!(
-                            "node {x}: successor {s} is not in the next layer"
-                        )));
-                    }
-                    let sb = s as usize / BLOCK;
-                    while decoded.back().is_none_or(|d| d.0 < sb) {
-                        decode_next(&mut r, &mut decoded, &mut blocks)?;
-                    }
-                    let front = decoded[0].0;
-                    let succ = decoded[sb - front].1[s as usize - sb * BLOCK];
-                    if succ.i != nd.i + 1 {
-                        return Err(corrupt(format!(
-                            "node {x}: successor {s} is not in the next layer"
-                        )));
-                    }
-                    note_edge_speed(&mut v, &nd.q, &succ.q, dt);
-                }
-                let ls = &mut layer_speeds[nd.i as usize];
-                for c in 0..7 {
-                    ls[c] = ls[c].max(v[c]);
-                }
-            }
-            read += front_len.max(1);
-        }
-        drop(decoded);
-        if blocks.len() != block_count {
-            return Err(corrupt("node blocks do not match the header"));
-        }
-        if before_last * width as u64 != header.n_next {
-            return Err(corrupt("successor table size does not match the header"));
-        }
-        if layer_first.len() != n + 1 {
-            return Err(corrupt("a sampling point has no node"));
-        }
-        layer_first.push(n_nodes);
-        if r.at + 4 != len {
-            return Err(corrupt("bytes after the last section"));
-        }
-        let mut tail = [0u8; 4];
-        r.inner
-            .read_exact(&mut tail)
-            .map_err(|e| corrupt(format!("read: {e}")))?;
-        if r.crc.clone().finalize() != u32::from_le_bytes(tail) {
-            return Err(corrupt(
-                "checksum mismatch (the file was modified or truncated)",
-            ));
-        }
-        let head = PlanHead {
-            robot: header.robot,
-            grid: header.grid,
-            policy: header.policy,
-            limits: header.limits,
-            path,
-            param_values_rad: header.param_values_rad,
-            d: header.d,
-            d_max: header.d_max,
-            start: header.start,
-            collision: header.collision,
-        };
-        if let Some(c) = &head.collision {
-            c.setup()
-                .map_err(|e| corrupt(format!("its scene does not validate: {e}")))?;
-        }
-        let start_node = start_node.ok_or_else(|| corrupt("start node out of range"))?;
+        let block_count = blocks.len();
         let per_s = 1.0 / head.grid.dt_s;
         let ahead_layers = (options.read_ahead_s.max(0.0) * per_s).ceil() as usize + 1;
         let min_ahead_layers = (options.min_ahead_s.max(0.0) * per_s).ceil() as u32;
@@ -562,18 +347,21 @@ impl StreamedPlan {
         let file = File::open(file_path).map_err(|e| io_error(file_path, &e))?;
         let layer_first = Arc::new(layer_first);
         let reader = Reader {
-            file,
-            blocks,
+            blocks: BlockReader {
+                file,
+                blocks,
+                n_nodes: n_nodes as usize,
+                last,
+                width,
+                packed: Vec::new(),
+                raw: Vec::new(),
+            },
             layer_first: Arc::clone(&layer_first),
             shared: Arc::clone(&shared),
             ahead_layers,
             n_nodes: n_nodes as usize,
-            last,
-            width,
             delay: options.read_delay,
             scratch: Slot::empty(),
-            packed: Vec::new(),
-            raw: Vec::new(),
         };
         let handle = std::thread::Builder::new()
             .name("flexpath-plan-reader".into())
@@ -614,6 +402,259 @@ impl StreamedPlan {
     pub fn window_blocks(&self) -> usize {
         self.shared.slots.len()
     }
+}
+
+/// A plan file checked from end to end: its head, and where its node blocks lie.
+struct CheckedFile {
+    head: PlanHead,
+    n_nodes: u32,
+    width: usize,
+    blocks: Vec<BlockAt>,
+    /// The first node of each layer, then the number of nodes (`n + 2` entries).
+    layer_first: Vec<u32>,
+    layer_speeds: Vec<Joints>,
+    start_node: PlanNode,
+}
+
+/// The one checking pass of [`StreamedPlan::open_with`] and [`PlanBlocks::open`]: everything
+/// [`Plan::from_bytes`] checks, with a few blocks in memory at a time.
+fn check_file(file_path: &Path) -> Result<CheckedFile, PlanFileError> {
+    let file = File::open(file_path).map_err(|e| io_error(file_path, &e))?;
+    let len = file.metadata().map_err(|e| io_error(file_path, &e))?.len();
+    let mut r = CheckedReader {
+        inner: std::io::BufReader::with_capacity(1 << 20, file),
+        crc: crc32fast::Hasher::new(),
+        at: 0,
+        len,
+    };
+    let mut buf = Vec::new();
+    if len < 8 {
+        return Err(PlanFileError::NotAPlan);
+    }
+    r.take(8, &mut buf).map_err(|_| PlanFileError::NotAPlan)?;
+    if &buf[..] != MAGIC {
+        return Err(PlanFileError::NotAPlan);
+    }
+    let version = r.u32()?;
+    if !(OLDEST_VERSION..=FORMAT_VERSION).contains(&version) || version < 2 {
+        return Err(PlanFileError::Version { found: version });
+    }
+    let h_len = r.u32()? as usize;
+    if h_len as u64 > len {
+        return Err(corrupt("truncated"));
+    }
+    r.take(h_len, &mut buf)?;
+    let header: PlanHeader =
+        serde_json::from_slice(&buf).map_err(|e| corrupt(format!("header: {e}")))?;
+    RobotModel::new(header.robot.clone()).map_err(|e| corrupt(format!("header robot: {e}")))?;
+    let bad_size = || corrupt("sizes overflow");
+    let n_points = usize::try_from(header.n_points).map_err(|_| bad_size())?;
+    let n_nodes = u32::try_from(header.n_nodes).map_err(|_| bad_size())?;
+    if n_points < 2 {
+        return Err(corrupt("empty path"));
+    }
+    // What the header claims must be plausible for a file of this length (as
+    // `Plan::from_bytes` checks), before anything is sized by it.
+    let plausible = |count: usize, bytes_each: usize| {
+        count
+            .checked_mul(bytes_each)
+            .is_some_and(|b| b as u64 <= 64 * len + (1 << 20))
+    };
+    if !plausible(n_points, POINT_BYTES) || !plausible(n_nodes as usize, NODE_COLUMN_BYTES) {
+        return Err(corrupt(
+            "the header's sizes are not plausible for a file of this length",
+        ));
+    }
+    let n = n_points - 1;
+    let o = header.grid.offset_steps as i32;
+    if header.d < 0 || header.d > 2 * o {
+        return Err(corrupt(format!("d = {} out of range", header.d)));
+    }
+    if n_nodes == 0 || header.start >= n_nodes || n_nodes == NO_NODE {
+        return Err(corrupt("start node out of range"));
+    }
+    let width = (2 * header.d + 1) as usize;
+    // The path.
+    let mut path = Vec::with_capacity(n_points.min(len as usize / 8 + 16));
+    let mut raw = Vec::new();
+    let mut packed = Vec::new();
+    while path.len() < n_points {
+        let c = (n_points - path.len()).min(BLOCK);
+        let (stored, comp) = (r.u32()? as usize, r.u32()? as usize);
+        if stored != c * POINT_BYTES {
+            return Err(corrupt(format!(
+                "path block: block of {stored} bytes where {} were expected",
+                c * POINT_BYTES
+            )));
+        }
+        r.take(comp, &mut packed)?;
+        unpack(&packed, stored, "path block", &mut raw)?;
+        let mut v = [0.0; 16];
+        for p in raw.chunks_exact(POINT_BYTES) {
+            for (k, b) in p.chunks_exact(8).enumerate() {
+                v[k] = f64::from_le_bytes(b.try_into().unwrap_or([0; 8]));
+            }
+            path.push(point_from(&v));
+        }
+    }
+    // The node blocks: each checked, indexed, and its edges' speeds taken (the successors
+    // lie in the next layer, in this block or the following ones).
+    let last = n as u32;
+    let mut blocks: Vec<BlockAt> = Vec::new();
+    let mut layer_first: Vec<u32> = Vec::with_capacity(n + 2);
+    let mut layer_speeds: Vec<Joints> = vec![[0.0; 7]; n];
+    let mut decoded: std::collections::VecDeque<(usize, Vec<PlanNode>, Vec<u32>)> =
+        std::collections::VecDeque::new();
+    let mut read = 0usize;
+    let mut prev_i = 0u32;
+    let mut before_last = 0u64;
+    let mut start_node = None;
+    let dt = header.grid.dt_s;
+    let total = n_nodes as usize;
+    let block_count = total.div_ceil(BLOCK);
+    let mut decode_next =
+        |r: &mut CheckedReader,
+         decoded: &mut std::collections::VecDeque<(usize, Vec<PlanNode>, Vec<u32>)>,
+         blocks: &mut Vec<BlockAt>|
+         -> Result<(), PlanFileError> {
+            let b = blocks.len();
+            let first = b * BLOCK;
+            let c = (total - first).min(BLOCK);
+            let offset = r.at;
+            let (stored, comp) = (r.u32()? as usize, r.u32()? as usize);
+            node_rows_bytes(stored, first, c, width)?;
+            r.take(comp, &mut packed)?;
+            unpack(&packed, stored, "node block", &mut raw)?;
+            let (mut nodes, mut next) = (Vec::with_capacity(c), Vec::new());
+            decode_node_block(&raw, first, c, last, width, &mut nodes, &mut next)?;
+            let mut crc = crc32fast::Hasher::new();
+            crc.update(&(stored as u32).to_le_bytes());
+            crc.update(&(comp as u32).to_le_bytes());
+            crc.update(&packed);
+            blocks.push(BlockAt {
+                offset,
+                packed_len: comp as u32,
+                raw_len: stored as u32,
+                crc: crc.finalize(),
+            });
+            decoded.push_back((b, nodes, next));
+            Ok(())
+        };
+    while read < total {
+        let b = read / BLOCK;
+        while decoded.back().is_none_or(|d| d.0 < b) {
+            decode_next(&mut r, &mut decoded, &mut blocks)?;
+        }
+        while decoded.front().is_some_and(|d| d.0 < b) {
+            decoded.pop_front();
+        }
+        let front_len = decoded.front().map_or(0, |d| d.1.len());
+        for dx in 0..front_len {
+            let x = b * BLOCK + dx;
+            let nd = decoded[0].1[dx];
+            if nd.i > last || nd.i < prev_i || nd.k.abs() > o || nd.branch >= 8 {
+                return Err(corrupt(format!("node {x} has invalid indices")));
+            }
+            if nd.j as usize >= header.param_values_rad.len() {
+                return Err(corrupt(format!(
+                    "node {x}: q7 sample {} out of range",
+                    nd.j
+                )));
+            }
+            while layer_first.len() <= nd.i as usize {
+                layer_first.push(x as u32);
+            }
+            prev_i = nd.i;
+            if x as u32 == header.start {
+                start_node = Some(nd);
+            }
+            if nd.i >= last {
+                continue;
+            }
+            before_last += 1;
+            let mut v = [0.0f64; 7];
+            for e in 0..width {
+                let s = decoded[0].2[dx * width + e];
+                if s == NO_NODE {
+                    continue;
+                }
+                if s as usize >= total {
+                    return Err(corrupt(format!("successor index {s} out of range")));
+                }
+                if s as usize <= x {
+                    return Err(corrupt(format!(
+                        "node {x}: successor {s} is not in the next layer"
+                    )));
+                }
+                let sb = s as usize / BLOCK;
+                while decoded.back().is_none_or(|d| d.0 < sb) {
+                    decode_next(&mut r, &mut decoded, &mut blocks)?;
+                }
+                let front = decoded[0].0;
+                let succ = decoded[sb - front].1[s as usize - sb * BLOCK];
+                if succ.i != nd.i + 1 {
+                    return Err(corrupt(format!(
+                        "node {x}: successor {s} is not in the next layer"
+                    )));
+                }
+                note_edge_speed(&mut v, &nd.q, &succ.q, dt);
+            }
+            let ls = &mut layer_speeds[nd.i as usize];
+            for c in 0..7 {
+                ls[c] = ls[c].max(v[c]);
+            }
+        }
+        read += front_len.max(1);
+    }
+    drop(decoded);
+    if blocks.len() != block_count {
+        return Err(corrupt("node blocks do not match the header"));
+    }
+    if before_last * width as u64 != header.n_next {
+        return Err(corrupt("successor table size does not match the header"));
+    }
+    if layer_first.len() != n + 1 {
+        return Err(corrupt("a sampling point has no node"));
+    }
+    layer_first.push(n_nodes);
+    if r.at + 4 != len {
+        return Err(corrupt("bytes after the last section"));
+    }
+    let mut tail = [0u8; 4];
+    r.inner
+        .read_exact(&mut tail)
+        .map_err(|e| corrupt(format!("read: {e}")))?;
+    if r.crc.clone().finalize() != u32::from_le_bytes(tail) {
+        return Err(corrupt(
+            "checksum mismatch (the file was modified or truncated)",
+        ));
+    }
+    let head = PlanHead {
+        robot: header.robot,
+        grid: header.grid,
+        policy: header.policy,
+        limits: header.limits,
+        path,
+        param_values_rad: header.param_values_rad,
+        d: header.d,
+        d_max: header.d_max,
+        start: header.start,
+        collision: header.collision,
+    };
+    if let Some(c) = &head.collision {
+        c.setup()
+            .map_err(|e| corrupt(format!("its scene does not validate: {e}")))?;
+    }
+    let start_node = start_node.ok_or_else(|| corrupt("start node out of range"))?;
+    Ok(CheckedFile {
+        head,
+        n_nodes,
+        width,
+        blocks,
+        layer_first,
+        layer_speeds,
+        start_node,
+    })
 }
 
 impl std::ops::Deref for StreamedPlan {
@@ -746,20 +787,63 @@ impl PlanSource for StreamedPlan {
     }
 }
 
-/// The reader thread's state.
-struct Reader {
+/// Reads a checked file's node blocks again, each refused if its bytes changed.
+struct BlockReader {
     file: File,
     blocks: Vec<BlockAt>,
+    n_nodes: usize,
+    last: u32,
+    width: usize,
+    packed: Vec<u8>,
+    raw: Vec<u8>,
+}
+
+impl BlockReader {
+    /// Node block `b` into `nodes` and `next` (cleared first).
+    fn read(
+        &mut self,
+        b: usize,
+        nodes: &mut Vec<PlanNode>,
+        next: &mut Vec<u32>,
+    ) -> Result<(), String> {
+        let at = self.blocks[b];
+        let total = 8 + at.packed_len as usize;
+        self.packed.resize(total, 0);
+        self.file
+            .seek(SeekFrom::Start(at.offset))
+            .and_then(|_| self.file.read_exact(&mut self.packed))
+            .map_err(|e| format!("the plan file could not be read again at node block {b}: {e}"))?;
+        if crc32fast::hash(&self.packed) != at.crc {
+            return Err(format!(
+                "the plan file changed after it was checked (node block {b}, nodes from {})",
+                b * BLOCK
+            ));
+        }
+        unpack(
+            &self.packed[8..],
+            at.raw_len as usize,
+            "node block",
+            &mut self.raw,
+        )
+        .map_err(|e| e.to_string())?;
+        let first = b * BLOCK;
+        let c = (self.n_nodes - first).min(BLOCK);
+        nodes.clear();
+        next.clear();
+        decode_node_block(&self.raw, first, c, self.last, self.width, nodes, next)
+            .map_err(|e| e.to_string())
+    }
+}
+
+/// The reader thread's state.
+struct Reader {
+    blocks: BlockReader,
     layer_first: Arc<Vec<u32>>,
     shared: Arc<Shared>,
     ahead_layers: usize,
     n_nodes: usize,
-    last: u32,
-    width: usize,
     delay: Duration,
     scratch: Slot,
-    packed: Vec<u8>,
-    raw: Vec<u8>,
 }
 
 impl Reader {
@@ -834,40 +918,8 @@ impl Reader {
             // (Woken early when the plan is dropped.)
             std::thread::park_timeout(self.delay);
         }
-        let at = self.blocks[b];
-        let total = 8 + at.packed_len as usize;
-        self.packed.resize(total, 0);
-        self.file
-            .seek(SeekFrom::Start(at.offset))
-            .and_then(|_| self.file.read_exact(&mut self.packed))
-            .map_err(|e| format!("the plan file could not be read again at node block {b}: {e}"))?;
-        if crc32fast::hash(&self.packed) != at.crc {
-            return Err(format!(
-                "the plan file changed while it was being executed (node block {b}, nodes from {})",
-                b * BLOCK
-            ));
-        }
-        unpack(
-            &self.packed[8..],
-            at.raw_len as usize,
-            "node block",
-            &mut self.raw,
-        )
-        .map_err(|e| e.to_string())?;
-        let first = b * BLOCK;
-        let c = (self.n_nodes - first).min(BLOCK);
-        self.scratch.nodes.clear();
-        self.scratch.next.clear();
-        decode_node_block(
-            &self.raw,
-            first,
-            c,
-            self.last,
-            self.width,
-            &mut self.scratch.nodes,
-            &mut self.scratch.next,
-        )
-        .map_err(|e| e.to_string())?;
+        self.blocks
+            .read(b, &mut self.scratch.nodes, &mut self.scratch.next)?;
         self.scratch.block = b as u32;
         let mut slot = self.shared.slots[b % self.shared.slots.len()]
             .write()
@@ -877,4 +929,165 @@ impl Reader {
         self.shared.loads.fetch_add(1, Ordering::Relaxed);
         Ok(())
     }
+}
+
+/// A plan's nodes read front to back, a block at a time: what [`crate::verify`] reads a plan
+/// through, whole in memory ([`Plan::blocks`]) or from its file ([`PlanBlocks`]).
+pub trait NodeBlocks {
+    /// Everything but the nodes.
+    fn head(&self) -> &PlanHead;
+    /// Number of nodes.
+    fn node_count(&self) -> usize;
+    /// Replaces `nodes` with the next nodes in index order and `next` with the successor
+    /// rows of those of them before the last sampling point (`2d + 1` each, absolute
+    /// indices, in the same order). Returns how many nodes it gave, 0 after the last.
+    ///
+    /// # Errors
+    /// Why the nodes could not be read, in words (the file changed since it was checked).
+    fn read_nodes(
+        &mut self,
+        nodes: &mut Vec<PlanNode>,
+        next: &mut Vec<u32>,
+    ) -> Result<usize, String>;
+}
+
+/// A [`Plan`] in memory, read a block at a time ([`Plan::blocks`]).
+#[derive(Debug)]
+pub struct PlanInMemory<'a> {
+    plan: &'a Plan,
+    at: usize,
+}
+
+impl Plan {
+    /// The plan's nodes as [`NodeBlocks`], from the first.
+    pub fn blocks(&self) -> PlanInMemory<'_> {
+        PlanInMemory { plan: self, at: 0 }
+    }
+}
+
+impl NodeBlocks for PlanInMemory<'_> {
+    fn head(&self) -> &PlanHead {
+        &self.plan.head
+    }
+    fn node_count(&self) -> usize {
+        self.plan.nodes.len()
+    }
+    fn read_nodes(
+        &mut self,
+        nodes: &mut Vec<PlanNode>,
+        next: &mut Vec<u32>,
+    ) -> Result<usize, String> {
+        let all = &self.plan.nodes;
+        let (a, b) = (self.at, (self.at + BLOCK).min(all.len()));
+        let w = (2 * self.plan.d + 1).max(1) as usize;
+        nodes.clear();
+        nodes.extend_from_slice(&all[a..b]);
+        next.clear();
+        let rows = &self.plan.next;
+        next.extend_from_slice(&rows[(a * w).min(rows.len())..(b * w).min(rows.len())]);
+        self.at = b;
+        Ok(b - a)
+    }
+}
+
+/// A plan file's nodes read front to back, a block at a time, after one checking pass (as
+/// [`StreamedPlan::open`] makes): each block is read again and refused if its bytes changed
+/// since. Holds one block of nodes at a time.
+pub struct PlanBlocks {
+    head: PlanHead,
+    reader: BlockReader,
+    block: usize,
+}
+
+impl std::fmt::Debug for PlanBlocks {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PlanBlocks")
+            .field("nodes", &self.reader.n_nodes)
+            .field("block", &self.block)
+            .finish_non_exhaustive()
+    }
+}
+
+impl PlanBlocks {
+    /// Checks the file as [`StreamedPlan::open`] does and gets ready to read its nodes.
+    ///
+    /// # Errors
+    /// As [`StreamedPlan::open_with`] (a version 1 file is [`PlanFileError::Version`]).
+    pub fn open(file_path: &Path) -> Result<Self, PlanFileError> {
+        let checked = check_file(file_path)?;
+        let file = File::open(file_path).map_err(|e| io_error(file_path, &e))?;
+        let last = checked.head.n() as u32;
+        Ok(Self {
+            head: checked.head,
+            reader: BlockReader {
+                file,
+                blocks: checked.blocks,
+                n_nodes: checked.n_nodes as usize,
+                last,
+                width: checked.width,
+                packed: Vec::new(),
+                raw: Vec::new(),
+            },
+            block: 0,
+        })
+    }
+}
+
+impl std::ops::Deref for PlanBlocks {
+    type Target = PlanHead;
+    fn deref(&self) -> &PlanHead {
+        &self.head
+    }
+}
+
+impl NodeBlocks for PlanBlocks {
+    fn head(&self) -> &PlanHead {
+        &self.head
+    }
+    fn node_count(&self) -> usize {
+        self.reader.n_nodes
+    }
+    fn read_nodes(
+        &mut self,
+        nodes: &mut Vec<PlanNode>,
+        next: &mut Vec<u32>,
+    ) -> Result<usize, String> {
+        if self.block >= self.reader.blocks.len() {
+            nodes.clear();
+            next.clear();
+            return Ok(0);
+        }
+        self.reader.read(self.block, nodes, next)?;
+        self.block += 1;
+        Ok(nodes.len())
+    }
+}
+
+/// The nodes of a plan's zero-offset policy: from the start along the successors for
+/// offset 0, one per sampling point. Reads any [`PlanSource`], moving a [`StreamedPlan`]'s
+/// window along as it goes (not for the 1 kHz loop: it waits for the window).
+pub fn zero_offset_chain<P: PlanSource + ?Sized>(plan: &P) -> Vec<PlanNode> {
+    let head = plan.head();
+    let mut chain = Vec::with_capacity(head.path.len());
+    let mut x = head.start;
+    loop {
+        plan.hold_from(x);
+        let node = match plan.node(x) {
+            Some(nd) => nd,
+            None => {
+                plan.prepare(x);
+                match plan.node(x) {
+                    Some(nd) => nd,
+                    None => break,
+                }
+            }
+        };
+        chain.push(node);
+        // With node `x` in the window, its successors are too (they are read from its row).
+        match plan.successor(x, 0) {
+            Some(s) if chain.len() < head.path.len() => x = s,
+            _ => break,
+        }
+    }
+    chain
 }

@@ -1,7 +1,9 @@
 //! An independent check of a plan (written apart from the planner; shares none of its code).
 //!
-//! Walks the closure of the start node under the plan's successor table for every allowed
-//! next offset, and checks for every node reached: its own forward kinematics (a plain 4x4
+//! Goes through the plan's sampling points in order (the nodes as the plan file holds them,
+//! two points at a time, so a plan file is read a block at a time: [`verify_blocks`]), keeps
+//! a bit per node for the closure of the start node under the successor table for every
+//! allowed next offset, and checks for every node reached: its own forward kinematics (a plain 4x4
 //! DH product, not [`crate::kinematics`]) reproduces the adjusted pose `T_i(b_k)` to 1e-9,
 //! it lies inside the enforced position limits, `L >= d`, and for every next offset
 //! `k' in [k - d, k + d]` inside `-o..=o` the successor exists, lies at point `i + 1` and
@@ -18,7 +20,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use nalgebra::{Matrix4, Vector3};
 
-use crate::plan::{Plan, NO_NODE};
+use crate::plan::{NodeBlocks, Plan, PlanHead, PlanNode, Progress, NO_NODE};
 use crate::robot::RobotSpec;
 use crate::Joints;
 
@@ -100,17 +102,46 @@ pub fn verify(plan: &Plan) -> Result<VerifyReport, Violation> {
 }
 
 /// [`verify`] that ends early, with `Ok(None)`, once `stop` is raised (a Ctrl-C handler's
-/// flag): it looks every 4096 nodes and every layer of the collision check.
+/// flag): it looks before every layer.
 ///
 /// # Errors
 /// As [`verify`].
 pub fn verify_until(plan: &Plan, stop: &AtomicBool) -> Result<Option<VerifyReport>, Violation> {
-    let n = plan.path.len() - 1;
-    let o = plan.grid.offset_steps as i32;
-    let d = plan.d;
-    let w = (2 * d + 1) as usize;
-    let lim = &plan.limits;
-    let offsets = plan.grid.offsets_m();
+    verify_blocks(&mut plan.blocks(), &mut StopFlag(stop))
+}
+
+/// A [`Progress`] that only says whether a flag is raised.
+struct StopFlag<'a>(&'a AtomicBool);
+
+impl Progress for StopFlag<'_> {
+    fn start(&mut self, _: &'static str, _: u64) {}
+    fn advance(&mut self, _: u64) {}
+    fn finish(&mut self) {}
+    fn cancelled(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// [`verify_until`] for a plan read front to back a block at a time, such as a plan file
+/// through [`crate::plan::PlanBlocks`]: besides the path it holds two layers of nodes and a
+/// bit per node, so its memory does not grow with the plan's nodes.
+///
+/// The nodes must come in the order of their sampling points (as the planner writes them),
+/// every successor in the next point's nodes: a plan that is not in this order is refused.
+/// `progress` counts the sampling points checked (stage "verifying"); once it is
+/// [`Progress::cancelled`] the check ends with `Ok(None)` (it asks before every point).
+///
+/// # Errors
+/// As [`verify`]; also the nodes' source failing (a file changed since it was checked).
+pub fn verify_blocks<S: NodeBlocks + ?Sized>(
+    src: &mut S,
+    progress: &mut dyn Progress,
+) -> Result<Option<VerifyReport>, Violation> {
+    use rayon::prelude::*;
+    let head = src.head().clone();
+    let total = src.node_count();
+    let n = head.path.len() - 1;
+    let d = head.d;
     let mut report = VerifyReport {
         nodes_checked: 0,
         edges_checked: 0,
@@ -124,55 +155,387 @@ pub fn verify_until(plan: &Plan, stop: &AtomicBool) -> Result<Option<VerifyRepor
         min_self_distance_m: None,
         edges_certified: 0,
     };
-    let fail = |x: usize, what: String| {
-        let nd = plan.nodes.get(x);
-        Violation {
-            node: x,
-            i: nd.map_or(0, |v| v.i),
-            k: nd.map_or(0, |v| v.k),
-            what,
-        }
+    let start = head.start as usize;
+    let bare = |x: usize, what: String| Violation {
+        node: x,
+        i: 0,
+        k: 0,
+        what,
     };
-    let start = plan.start as usize;
-    let Some(s) = plan.nodes.get(start) else {
-        return Err(fail(start, "the start node does not exist".into()));
-    };
-    if s.i != 0 || s.k != 0 {
-        return Err(fail(
-            start,
-            "the start node is not at point 0, offset 0".into(),
-        ));
+    if start >= total {
+        return Err(bare(start, "the start node does not exist".into()));
     }
     if d < 0 {
-        return Err(fail(start, format!("d = {d} is negative")));
+        return Err(bare(start, format!("d = {d} is negative")));
     }
-    let mut seen = vec![false; plan.nodes.len()];
-    let param = plan.parameter();
-    let psi_param = param.name == "psi";
-    // The locked joint of a joint parameter (q7 for the Franka arms).
-    let param_joint = param.joint().unwrap_or(crate::DOF - 1);
-    let mut stack = vec![start];
-    seen[start] = true;
-    while let Some(x) = stack.pop() {
-        if report.nodes_checked % 4096 == 0 && stop.load(Ordering::Relaxed) {
+    let w = (2 * d + 1) as usize;
+    let check = Check::new(&head);
+    let clear = match &head.collision {
+        Some(c) => match clearance::Clearance::new(&head.robot, c.scene.as_ref(), c.options) {
+            Some(c) => Some(c),
+            None => {
+                return Err(bare(
+                    start,
+                    "the plan was made with collision checking but its robot has no collision \
+                     geometry"
+                        .into(),
+                ))
+            }
+        },
+        None => None,
+    };
+    let mut minima = Minima::default();
+    let mut seen = vec![0u64; total.div_ceil(64)];
+    let is_seen = |seen: &[u64], x: usize| seen[x / 64] >> (x % 64) & 1 == 1;
+    seen[start / 64] |= 1 << (start % 64);
+    let mut reached = 0usize;
+    let mut feed = Feed {
+        src,
+        nodes: Vec::new(),
+        rows: Vec::new(),
+        at: 0,
+        row_at: 0,
+        index: 0,
+        n: n as u32,
+        w,
+    };
+    let (mut cur, mut nxt) = (Layer::default(), Layer::default());
+    if !feed.layer(&mut cur)? {
+        return Err(bare(start, "the plan has no nodes".into()));
+    }
+    if let Some(c) = &clear {
+        cur.distances(c, &mut minima)?;
+    }
+    progress.start("verifying", n as u64 + 1);
+    loop {
+        if progress.cancelled() {
+            progress.finish();
             return Ok(None);
         }
-        let nd = &plan.nodes[x];
-        report.nodes_checked += 1;
+        progress.advance(u64::from(cur.nodes[0].i));
+        let more = feed.layer(&mut nxt)?;
+        if more {
+            let (a, b) = (cur.nodes[0].i, nxt.nodes[0].i);
+            if b <= a {
+                return Err(nxt.fail(
+                    0,
+                    format!(
+                        "node {} at point {b} follows the nodes of point {a}: the nodes are not \
+                         in the order of their points",
+                        nxt.begin
+                    ),
+                ));
+            }
+            if let Some(c) = &clear {
+                nxt.distances(c, &mut minima)?;
+            }
+        }
+        let next_layer = more.then_some(&nxt);
+        // Every successor given lies among the next point's nodes.
+        for (p, nd) in cur.nodes.iter().enumerate() {
+            if nd.i as usize >= n {
+                continue;
+            }
+            for (e, &s) in cur.rows[p * w..(p + 1) * w].iter().enumerate() {
+                if s != NO_NODE && next_layer.is_none_or(|l| !l.holds(s as usize)) {
+                    return Err(cur.fail(
+                        p,
+                        format!(
+                            "the successor for offset {} is node {s}, not a node of point {}",
+                            nd.k - d + e as i32,
+                            nd.i + 1
+                        ),
+                    ));
+                }
+            }
+        }
+        // The nodes reached, and their edges, in parallel; the first violation in node order.
+        let reached_here: Vec<usize> = (0..cur.nodes.len())
+            .filter(|&p| is_seen(&seen, cur.begin + p))
+            .collect();
+        let stats: Vec<Result<NodeStats, Violation>> = reached_here
+            .par_iter()
+            .map(|&p| check.node(&cur, p, next_layer))
+            .collect();
+        for st in stats {
+            let st = st?;
+            report.max_position_error_m = report.max_position_error_m.max(st.position_error_m);
+            report.max_rotation_error_rad =
+                report.max_rotation_error_rad.max(st.rotation_error_rad);
+            report.max_velocity_ratio = report.max_velocity_ratio.max(st.velocity_ratio);
+            report.edges_checked += st.edges;
+        }
+        reached += reached_here.len();
+        for &p in &reached_here {
+            if cur.nodes[p].i as usize >= n {
+                continue;
+            }
+            for &s in &cur.rows[p * w..(p + 1) * w] {
+                if s != NO_NODE {
+                    seen[s as usize / 64] |= 1 << (s % 64);
+                }
+            }
+        }
+        if let (Some(c), Some(l)) = (&clear, next_layer) {
+            report.edges_certified += cur.certify_edges(c, l, w)?;
+        }
+        if !more {
+            break;
+        }
+        std::mem::swap(&mut cur, &mut nxt);
+    }
+    progress.finish();
+    report.nodes_checked = reached;
+    report.nodes_unreached = total - reached;
+    if let Some(c) = &clear {
+        if c.env_len() > 0 {
+            report.min_clearance_m = Some(minima.env);
+            report.min_clearance_at = Some(minima.env_at);
+        }
+        if c.len() > c.env_len() {
+            report.min_self_distance_m = Some(minima.self_m);
+        }
+    }
+    Ok(Some(report))
+}
+
+/// The nodes of one sampling point, as they lie in the plan.
+#[derive(Debug, Default)]
+struct Layer {
+    /// Index of the first node.
+    begin: usize,
+    nodes: Vec<PlanNode>,
+    /// `2d + 1` successors per node (`NO_NODE` for the last point's nodes).
+    rows: Vec<u32>,
+    /// With collision checking: every node's distances.
+    dist: Vec<Vec<f64>>,
+}
+
+impl Layer {
+    fn holds(&self, x: usize) -> bool {
+        x >= self.begin && x < self.begin + self.nodes.len()
+    }
+
+    fn fail(&self, p: usize, what: String) -> Violation {
+        let nd = &self.nodes[p];
+        Violation {
+            node: self.begin + p,
+            i: nd.i,
+            k: nd.k,
+            what,
+        }
+    }
+
+    /// Every node's distances (in parallel): each keeps its clearance.
+    fn distances(
+        &mut self,
+        c: &clearance::Clearance,
+        minima: &mut Minima,
+    ) -> Result<(), Violation> {
+        use rayon::prelude::*;
+        self.dist = self.nodes.par_iter().map(|n| c.distances(&n.q)).collect();
+        let ne = c.env_len();
+        for (p, dv) in self.dist.iter().enumerate() {
+            if let Some(e) = c.violated(dv) {
+                return Err(self.fail(
+                    p,
+                    format!(
+                        "{} {:.6} m apart, must keep {:.4} m",
+                        c.name(e),
+                        dv[e],
+                        c.keep(e)
+                    ),
+                ));
+            }
+            for (e, v) in dv.iter().enumerate() {
+                if e < ne {
+                    if *v < minima.env {
+                        minima.env = *v;
+                        minima.env_at = format!("{} at node {}", c.name(e), self.begin + p);
+                    }
+                } else {
+                    minima.self_m = minima.self_m.min(*v);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Certifies every edge into `next` over its tube (in parallel); returns how many.
+    fn certify_edges(
+        &self,
+        c: &clearance::Clearance,
+        next: &Layer,
+        w: usize,
+    ) -> Result<usize, Violation> {
+        use rayon::prelude::*;
+        let bad = (0..self.nodes.len()).into_par_iter().find_map_first(|p| {
+            let a = &self.nodes[p];
+            self.rows[p * w..(p + 1) * w].iter().find_map(|&s| {
+                if s == NO_NODE {
+                    return None;
+                }
+                let sp = s as usize - next.begin;
+                c.edge(&a.q, &self.dist[p], &next.nodes[sp].q, &next.dist[sp])
+                    .map(|entry| (p, s, entry))
+            })
+        });
+        if let Some((p, s, entry)) = bad {
+            return Err(self.fail(
+                p,
+                format!(
+                    "the edge to node {s} cannot be certified collision-free ({}, must keep {:.4} m)",
+                    c.name(entry),
+                    c.keep(entry)
+                ),
+            ));
+        }
+        Ok(self.rows.iter().filter(|&&s| s != NO_NODE).count())
+    }
+}
+
+/// The smallest distances seen.
+#[derive(Debug)]
+struct Minima {
+    env: f64,
+    env_at: String,
+    self_m: f64,
+}
+
+impl Default for Minima {
+    fn default() -> Self {
+        Self {
+            env: f64::INFINITY,
+            env_at: String::new(),
+            self_m: f64::INFINITY,
+        }
+    }
+}
+
+/// Cuts the nodes a source gives into layers.
+struct Feed<'s, S: ?Sized> {
+    src: &'s mut S,
+    nodes: Vec<PlanNode>,
+    rows: Vec<u32>,
+    at: usize,
+    row_at: usize,
+    /// Index of `nodes[at]` in the plan.
+    index: usize,
+    n: u32,
+    w: usize,
+}
+
+impl<S: NodeBlocks + ?Sized> Feed<'_, S> {
+    /// Whether a node is left, reading the next block if needed.
+    fn fill(&mut self) -> Result<bool, Violation> {
+        while self.at >= self.nodes.len() {
+            let got = self
+                .src
+                .read_nodes(&mut self.nodes, &mut self.rows)
+                .map_err(|e| Violation {
+                    node: self.index,
+                    i: 0,
+                    k: 0,
+                    what: format!("the plan's nodes could not be read: {e}"),
+                })?;
+            self.at = 0;
+            self.row_at = 0;
+            if got == 0 {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+
+    /// The next layer into `out`; `false` after the last.
+    fn layer(&mut self, out: &mut Layer) -> Result<bool, Violation> {
+        out.nodes.clear();
+        out.rows.clear();
+        out.dist.clear();
+        out.begin = self.index;
+        let mut point = None;
+        while self.fill()? {
+            let nd = self.nodes[self.at];
+            if point.is_some_and(|i| i != nd.i) {
+                break;
+            }
+            point = Some(nd.i);
+            out.nodes.push(nd);
+            if nd.i < self.n {
+                for e in 0..self.w {
+                    let s = self.rows.get(self.row_at + e).copied();
+                    out.rows.push(s.unwrap_or(NO_NODE));
+                }
+                self.row_at += self.w;
+            } else {
+                out.rows.extend(std::iter::repeat_n(NO_NODE, self.w));
+            }
+            self.at += 1;
+            self.index += 1;
+        }
+        Ok(point.is_some())
+    }
+}
+
+/// What one reached node and its edges showed.
+#[derive(Debug, Clone, Copy)]
+struct NodeStats {
+    position_error_m: f64,
+    rotation_error_rad: f64,
+    velocity_ratio: f64,
+    edges: usize,
+}
+
+/// The per-node checks, with what they need of the plan's head.
+struct Check<'h> {
+    head: &'h PlanHead,
+    offsets: Vec<f64>,
+    psi_param: bool,
+    param_joint: usize,
+    param_name: String,
+}
+
+impl<'h> Check<'h> {
+    fn new(head: &'h PlanHead) -> Self {
+        let param = head.parameter();
+        Self {
+            head,
+            offsets: head.grid.offsets_m(),
+            psi_param: param.name == "psi",
+            // The locked joint of a joint parameter (q7 for the Franka arms).
+            param_joint: param.joint().unwrap_or(crate::DOF - 1),
+            param_name: param.name.to_string(),
+        }
+    }
+
+    /// Checks reached node `p` of `cur` and its edges into `next`.
+    fn node(&self, cur: &Layer, p: usize, next: Option<&Layer>) -> Result<NodeStats, Violation> {
+        let h = self.head;
+        let nd = &cur.nodes[p];
+        let x = cur.begin + p;
+        let fail = |what: String| cur.fail(p, what);
+        let n = h.path.len() - 1;
+        let o = h.grid.offset_steps as i32;
+        let d = h.d;
+        let w = (2 * d + 1) as usize;
+        let lim = &h.limits;
+        if x == h.start as usize && (nd.i != 0 || nd.k != 0) {
+            return Err(fail("the start node is not at point 0, offset 0".into()));
+        }
         let i = nd.i as usize;
         if i > n || nd.k.abs() > o {
-            return Err(fail(x, "indices outside the grid".into()));
+            return Err(fail("indices outside the grid".into()));
         }
         if i32::from(nd.l) < d {
-            return Err(fail(x, format!("L = {} < d = {d}", nd.l)));
+            return Err(fail(format!("L = {} < d = {d}", nd.l)));
         }
         // Forward kinematics against the adjusted pose.
-        let point = &plan.path[i];
-        let t = dh_fk(&plan.robot, &nd.q);
-        let target_p =
-            point.base_from_target.translation.vector + point.normal * offsets[(nd.k + o) as usize];
-        let p = Vector3::new(t[(0, 3)], t[(1, 3)], t[(2, 3)]);
-        let ep = (p - target_p).norm();
+        let point = &h.path[i];
+        let t = dh_fk(&h.robot, &nd.q);
+        let target_p = point.base_from_target.translation.vector
+            + point.normal * self.offsets[(nd.k + o) as usize];
+        let pos = Vector3::new(t[(0, 3)], t[(1, 3)], t[(2, 3)]);
+        let ep = (pos - target_p).norm();
         let r = t.fixed_view::<3, 3>(0, 0).into_owned();
         let m = point.base_from_target.rotation.matrix().transpose() * r;
         let vee = Vector3::new(
@@ -181,95 +544,86 @@ pub fn verify_until(plan: &Plan, stop: &AtomicBool) -> Result<Option<VerifyRepor
             m[(1, 0)] - m[(0, 1)],
         );
         let er = (0.5 * vee.norm()).atan2(0.5 * (m.trace() - 1.0));
-        report.max_position_error_m = report.max_position_error_m.max(ep);
-        report.max_rotation_error_rad = report.max_rotation_error_rad.max(er);
+        let mut st = NodeStats {
+            position_error_m: ep,
+            rotation_error_rad: er,
+            velocity_ratio: 0.0,
+            edges: 0,
+        };
         if !(ep <= POSE_TOLERANCE && er <= POSE_TOLERANCE) {
-            return Err(fail(
-                x,
-                format!("FK misses the adjusted pose by {ep:.3e} m / {er:.3e} rad"),
-            ));
+            return Err(fail(format!(
+                "FK misses the adjusted pose by {ep:.3e} m / {er:.3e} rad"
+            )));
         }
-        let grid_value = plan.param_values_rad[nd.j as usize];
-        if psi_param {
+        let Some(&grid_value) = h.param_values_rad.get(nd.j as usize) else {
+            return Err(fail(format!("parameter sample {} out of range", nd.j)));
+        };
+        if self.psi_param {
             // The arm angle from this verifier's own frames (ARMS.md section 3).
-            let psi = own_psi(&plan.robot, &nd.q);
+            let psi = own_psi(&h.robot, &nd.q);
             let gap = (psi - grid_value + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
                 - std::f64::consts::PI;
             if gap.is_nan() || gap.abs() > POSE_TOLERANCE {
-                return Err(fail(
-                    x,
-                    format!(
-                        "psi = {psi} is not the grid value a_{} = {grid_value}",
-                        nd.j
-                    ),
-                ));
+                return Err(fail(format!(
+                    "psi = {psi} is not the grid value a_{} = {grid_value}",
+                    nd.j
+                )));
             }
-        } else if (nd.q[param_joint] - grid_value).abs() > LIMIT_TOLERANCE {
-            return Err(fail(
-                x,
-                format!(
-                    "{} = {} is not the grid value a_{} = {grid_value}",
-                    param.name, nd.q[param_joint], nd.j
-                ),
-            ));
+        } else if (nd.q[self.param_joint] - grid_value).abs() > LIMIT_TOLERANCE {
+            return Err(fail(format!(
+                "{} = {} is not the grid value a_{} = {grid_value}",
+                self.param_name, nd.q[self.param_joint], nd.j
+            )));
         }
         for c in 0..7 {
             if nd.q[c] < lim.q_min_rad[c] - LIMIT_TOLERANCE
                 || nd.q[c] > lim.q_max_rad[c] + LIMIT_TOLERANCE
             {
-                return Err(fail(
-                    x,
-                    format!(
-                        "joint {} = {} outside [{}, {}]",
-                        c + 1,
-                        nd.q[c],
-                        lim.q_min_rad[c],
-                        lim.q_max_rad[c]
-                    ),
-                ));
+                return Err(fail(format!(
+                    "joint {} = {} outside [{}, {}]",
+                    c + 1,
+                    nd.q[c],
+                    lim.q_min_rad[c],
+                    lim.q_max_rad[c]
+                )));
             }
         }
         if i == n {
-            continue;
+            return Ok(st);
         }
-        let dt = plan.path[i + 1].t_s - point.t_s;
+        let dt = h.path[i + 1].t_s - point.t_s;
         for (e, kp) in (nd.k - d..=nd.k + d).enumerate() {
-            let succ = plan.next.get(x * w + e).copied().unwrap_or(NO_NODE);
+            let succ = cur.rows[p * w + e];
             if kp.abs() > o {
                 if succ != NO_NODE {
-                    return Err(fail(
-                        x,
-                        format!("successor given for offset {kp} outside the range"),
-                    ));
+                    return Err(fail(format!(
+                        "successor given for offset {kp} outside the range"
+                    )));
                 }
                 continue;
             }
-            report.edges_checked += 1;
-            let Some(sn) = plan.nodes.get(succ as usize).filter(|_| succ != NO_NODE) else {
-                return Err(fail(x, format!("no successor for next offset {kp}")));
+            st.edges += 1;
+            let Some(sn) = next
+                .filter(|_| succ != NO_NODE)
+                .and_then(|l| l.nodes.get((succ as usize).wrapping_sub(l.begin)))
+            else {
+                return Err(fail(format!("no successor for next offset {kp}")));
             };
             if sn.i as usize != i + 1 || sn.k != kp {
-                return Err(fail(
-                    x,
-                    format!(
-                        "successor for offset {kp} is node {succ} at point {}, offset {}",
-                        sn.i, sn.k
-                    ),
-                ));
+                return Err(fail(format!(
+                    "successor for offset {kp} is node {succ} at point {}, offset {}",
+                    sn.i, sn.k
+                )));
             }
             for c in 0..7 {
-                let ratio = (sn.q[c] - nd.q[c]).abs() / (lim.qd_max_rad_s[c] * dt);
-                report.max_velocity_ratio = report.max_velocity_ratio.max(ratio);
-                if (sn.q[c] - nd.q[c]).abs() > lim.qd_max_rad_s[c] * dt + LIMIT_TOLERANCE {
-                    return Err(fail(
-                        x,
-                        format!(
-                            "edge to node {succ} (offset {kp}) moves joint {} by {:.6} rad in {dt} s, limit {:.6}",
-                            c + 1,
-                            (sn.q[c] - nd.q[c]).abs(),
-                            lim.qd_max_rad_s[c] * dt
-                        ),
-                    ));
+                let step = (sn.q[c] - nd.q[c]).abs();
+                st.velocity_ratio = st.velocity_ratio.max(step / (lim.qd_max_rad_s[c] * dt));
+                if step > lim.qd_max_rad_s[c] * dt + LIMIT_TOLERANCE {
+                    return Err(fail(format!(
+                        "edge to node {succ} (offset {kp}) moves joint {} by {step:.6} rad in {dt} s, limit {:.6}",
+                        c + 1,
+                        lim.qd_max_rad_s[c] * dt
+                    )));
                 }
             }
             if let Some(pb) = &lim.qd_position_based {
@@ -283,140 +637,16 @@ pub fn verify_until(plan: &Plan, stop: &AtomicBool) -> Result<Option<VerifyRepor
                         .lower_rad_s(f64::INFINITY, nd.q[c])
                         .max(pb[c].lower_rad_s(f64::INFINITY, sn.q[c]));
                     if !(v <= hi + slack && v >= lo - slack) {
-                        return Err(fail(
-                            x,
-                            format!(
-                                "edge to node {succ} (offset {kp}) moves joint {} at {v:.6} rad/s, outside the position-dependent limits [{lo:.6}, {hi:.6}] rad/s",
-                                c + 1
-                            ),
-                        ));
+                        return Err(fail(format!(
+                            "edge to node {succ} (offset {kp}) moves joint {} at {v:.6} rad/s, outside the position-dependent limits [{lo:.6}, {hi:.6}] rad/s",
+                            c + 1
+                        )));
                     }
                 }
             }
-            if !seen[succ as usize] {
-                seen[succ as usize] = true;
-                stack.push(succ as usize);
-            }
         }
+        Ok(st)
     }
-    report.nodes_unreached = seen.iter().filter(|s| !**s).count();
-    if let Some(c) = &plan.collision {
-        if !verify_clearance(plan, c, &mut report, stop)? {
-            return Ok(None);
-        }
-    }
-    Ok(Some(report))
-}
-
-/// The collision part: layer by layer, the distances of every node (in parallel), then every
-/// edge into the layer. `Ok(false)`: stopped by `stop` before the end.
-fn verify_clearance(
-    plan: &Plan,
-    c: &crate::plan::PlanCollision,
-    report: &mut VerifyReport,
-    stop: &AtomicBool,
-) -> Result<bool, Violation> {
-    use rayon::prelude::*;
-    let fail = |x: usize, what: String| {
-        let nd = &plan.nodes[x];
-        Violation {
-            node: x,
-            i: nd.i,
-            k: nd.k,
-            what,
-        }
-    };
-    let Some(check) = clearance::Clearance::new(&plan.robot, c.scene.as_ref(), c.options) else {
-        return Err(fail(
-            plan.start as usize,
-            "the plan was made with collision checking but its robot has no collision geometry"
-                .into(),
-        ));
-    };
-    let d = plan.d;
-    let w = (2 * d + 1) as usize;
-    let ne = check.env_len();
-    let mut prev: Option<(usize, Vec<Vec<f64>>)> = None;
-    let mut begin = 0;
-    let mut min_env = f64::INFINITY;
-    let mut min_env_at = String::new();
-    let mut min_self = f64::INFINITY;
-    while begin < plan.nodes.len() {
-        if stop.load(Ordering::Relaxed) {
-            return Ok(false);
-        }
-        let i = plan.nodes[begin].i;
-        let end = begin + plan.nodes[begin..].iter().take_while(|n| n.i == i).count();
-        let dist: Vec<Vec<f64>> = plan.nodes[begin..end]
-            .par_iter()
-            .map(|n| check.distances(&n.q))
-            .collect();
-        for (x, dv) in dist.iter().enumerate() {
-            if let Some(e) = check.violated(dv) {
-                return Err(fail(
-                    begin + x,
-                    format!(
-                        "{} {:.6} m apart, must keep {:.4} m",
-                        check.name(e),
-                        dv[e],
-                        check.keep(e)
-                    ),
-                ));
-            }
-            for (e, v) in dv.iter().enumerate() {
-                if e < ne {
-                    if *v < min_env {
-                        min_env = *v;
-                        min_env_at = format!("{} at node {}", check.name(e), begin + x);
-                    }
-                } else {
-                    min_self = min_self.min(*v);
-                }
-            }
-        }
-        if let Some((pbegin, pdist)) = &prev {
-            let bad = (0..pdist.len()).into_par_iter().find_map_any(|xi| {
-                let x = pbegin + xi;
-                let a = &plan.nodes[x];
-                for e in 0..w {
-                    let s = plan.next[x * w + e];
-                    if s == NO_NODE {
-                        continue;
-                    }
-                    let s = s as usize;
-                    let b = &plan.nodes[s];
-                    if let Some(entry) = check.edge(&a.q, &pdist[xi], &b.q, &dist[s - begin]) {
-                        return Some((x, s, entry));
-                    }
-                }
-                None
-            });
-            if let Some((x, s, entry)) = bad {
-                return Err(fail(
-                    x,
-                    format!(
-                        "the edge to node {s} cannot be certified collision-free ({}, must keep {:.4} m)",
-                        check.name(entry),
-                        check.keep(entry)
-                    ),
-                ));
-            }
-            report.edges_certified += plan.next[pbegin * w..(pbegin + pdist.len()) * w]
-                .iter()
-                .filter(|&&s| s != NO_NODE)
-                .count();
-        }
-        prev = Some((begin, dist));
-        begin = end;
-    }
-    if ne > 0 {
-        report.min_clearance_m = Some(min_env);
-        report.min_clearance_at = Some(min_env_at);
-    }
-    if check.len() > ne {
-        report.min_self_distance_m = Some(min_self);
-    }
-    Ok(true)
 }
 
 /// The arm angle of a configuration of an SRS arm from the verifier's own DH frames: the

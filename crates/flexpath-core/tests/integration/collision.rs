@@ -493,6 +493,16 @@ fn plans_with_a_mesh_from_a_file_verify_and_a_moved_mesh_does_not() {
     drop(dir);
     let back = flexpath_core::plan::Plan::from_bytes(&bytes).unwrap();
     verify(&back).unwrap();
+    // Read from its file a block at a time, the verifier finds the same.
+    let files = tempfile::tempdir().unwrap();
+    let file = files.path().join("mesh.fxp");
+    std::fs::write(&file, &bytes).unwrap();
+    let mut blocks = flexpath_core::plan::PlanBlocks::open(&file).unwrap();
+    assert_eq!(
+        flexpath_core::verify::verify_blocks(&mut blocks, &mut flexpath_core::plan::NoProgress)
+            .unwrap(),
+        Some(r.clone())
+    );
     // The same mesh moved onto the flange of the start node: the verifier (its own code)
     // rejects the plan.
     let mut moved = back.clone();

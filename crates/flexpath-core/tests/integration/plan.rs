@@ -465,6 +465,23 @@ fn verifier_rejects_corrupted_plans() {
     let e = verify(&bad).unwrap_err();
     assert!(e.what.contains("no successor"), "{e}");
 
+    // A successor that is not in the next point's nodes (here: a node of the point after).
+    let mut bad = good.clone();
+    let x = bad.nodes.iter().position(|n| n.i == 200).unwrap();
+    let two_on = bad.nodes.iter().position(|n| n.i == 202).unwrap();
+    bad.next[x * w] = two_on as u32;
+    let e = verify(&bad).unwrap_err();
+    assert!(e.what.contains("not a node of point 201"), "{e}");
+    assert_eq!(e.node, x);
+
+    // Nodes out of the order of their points.
+    let mut bad = good.clone();
+    let y = bad.nodes.iter().position(|n| n.i == 400).unwrap();
+    bad.nodes[y].i = 398;
+    let e = verify(&bad).unwrap_err();
+    assert!(e.what.contains("not in the order of their points"), "{e}");
+    assert_eq!(e.node, y);
+
     // Limits tighter than the nodes use.
     let mut bad = good.clone();
     bad.limits.qd_max_rad_s[0] *= 0.01;
@@ -944,6 +961,23 @@ fn a_streamed_plan_file_holds_the_same_nodes_and_refuses_what_from_bytes_refuses
     };
     let s = open(&bytes).unwrap();
     assert_eq!(PlanSource::head(&s), &p.head);
+    // The verifier reading the file a block at a time finds what it finds in memory; a file
+    // changed after its checking pass is refused by name.
+    let mut blocks = flexpath_core::plan::PlanBlocks::open(&file).unwrap();
+    assert_eq!(
+        flexpath_core::verify::verify_blocks(&mut blocks, &mut flexpath_core::plan::NoProgress)
+            .unwrap(),
+        Some(verify(&p).unwrap())
+    );
+    let mut blocks = flexpath_core::plan::PlanBlocks::open(&file).unwrap();
+    let mut changed = bytes.clone();
+    let at = bytes.len() - 100;
+    changed[at] = changed[at].wrapping_add(1);
+    std::fs::write(&file, &changed).unwrap();
+    let e = flexpath_core::verify::verify_blocks(&mut blocks, &mut flexpath_core::plan::NoProgress)
+        .unwrap_err();
+    assert!(e.what.contains("changed after it was checked"), "{e}");
+    std::fs::write(&file, &bytes).unwrap();
     // Every node and successor, as the plan in memory, the window moved along (five blocks
     // of 65 536 nodes; it holds the layers of 4 s of the path ahead of the node held).
     assert!(p.nodes.len() > 4 * 65_536, "{} nodes", p.nodes.len());
@@ -958,6 +992,18 @@ fn a_streamed_plan_file_holds_the_same_nodes_and_refuses_what_from_bytes_refuses
     }
     assert_eq!(s.node(p.nodes.len() as u32), None);
     assert_eq!(s.joint_speeds(3), p.joint_speeds(3));
+    drop(s);
+    // The zero-offset policy read through a small window (it moves the window along) is the
+    // one in memory.
+    let small = flexpath_core::plan::StreamOptions {
+        read_ahead_s: 0.5,
+        ..Default::default()
+    };
+    let s = StreamedPlan::open_with(&file, small).unwrap();
+    let chain = flexpath_core::plan::zero_offset_chain(&s);
+    assert_eq!(chain.len(), p.path.len());
+    assert_eq!(chain, flexpath_core::plan::zero_offset_chain(&p));
+    assert!(s.blocks_read() as usize > s.window_blocks());
     drop(s);
     // Corrupt files: refused, with or without a recomputed file checksum, never a panic.
     let with_crc = |mut b: Vec<u8>| {

@@ -37,7 +37,7 @@ use std::path::{Path, PathBuf};
 use flexpath_core::collision::scene::SceneSpec;
 use flexpath_core::kinematics::{fk_frames, fk_tool};
 use flexpath_core::path::PathSegment;
-use flexpath_core::plan::{Plan, PlanHead};
+use flexpath_core::plan::{PlanHead, PlanSource};
 use flexpath_core::{Joints, Pose, RobotModel, DOF};
 use flexpath_rt::sim::RunResult;
 use nalgebra::{Rotation3, Translation3, Vector3};
@@ -912,30 +912,21 @@ fn normal_at(plan: &PlanHead, s_s: f64) -> Vector3<f64> {
         .1
 }
 
-/// The nodes of a plan's zero-offset policy, from the start along the successors for offset 0.
-fn zero_offset_chain(plan: &Plan) -> Vec<u32> {
-    let mut chain = vec![plan.start];
-    let mut x = plan.start;
-    while let Some(next) = plan.successor(x, 0) {
-        chain.push(next);
-        x = next;
-        if chain.len() > plan.path.len() {
-            break;
-        }
-    }
-    chain
-}
-
 /// Writes the MCAP file of a plan: its zero-offset policy as a
 /// `trajectory_msgs/msg/JointTrajectory`, and its frames replayed at the plan's sampling rate.
 ///
 /// # Errors
 /// [`Error::Io`] if the file cannot be written.
-pub fn write_plan(path: &Path, src: &McapSource<'_>, plan: &Plan) -> Result<McapStats> {
+pub fn write_plan<P: PlanSource + ?Sized>(
+    path: &Path,
+    src: &McapSource<'_>,
+    plan: &P,
+) -> Result<McapStats> {
     let names = Names::of(src.model);
+    let chain = flexpath_core::plan::zero_offset_chain(plan);
+    let plan = plan.head();
     let dt = plan.grid.dt_s;
-    let chain = zero_offset_chain(plan);
-    let q_of = |k: usize| plan.nodes[chain[k] as usize].q;
+    let q_of = |k: usize| chain[k].q;
     // Central differences (one-sided at the ends) of the policy's joints.
     let qd_of = |k: usize| -> Joints {
         let (a, b) = (k.saturating_sub(1), (k + 1).min(chain.len() - 1));
@@ -977,7 +968,7 @@ pub fn write_plan(path: &Path, src: &McapSource<'_>, plan: &Plan) -> Result<Mcap
             },
         )?;
         for k in 0..chain.len() {
-            let node = &plan.nodes[chain[k] as usize];
+            let node = &chain[k];
             let m = Moment {
                 t_s: k as f64 * dt,
                 q: node.q,
