@@ -41,7 +41,7 @@ pub(crate) fn run_checker(
     plan: &PlanHead,
     model: &RobotModel,
     a: &crate::args::SceneCheckArgs,
-    whole: &dyn Fn() -> Result<Plan>,
+    plan_file: &FsPath,
 ) -> Result<Option<flexpath_core::collision::Checker>> {
     let own = match &plan.collision {
         Some(c) => Some(c.setup().context("the plan file's scene")?),
@@ -70,7 +70,16 @@ pub(crate) fn run_checker(
     };
     let checker = setup.checker(model)?;
     if !same {
-        if let Err(clash) = whole()?.check_against(&checker) {
+        // Every node and edge against the new scene, the file read a block at a time (a
+        // version 1 file whole).
+        let clash = match plan::PlanBlocks::open(plan_file) {
+            Ok(mut blocks) => plan::check_nodes_against(&mut blocks, &checker),
+            Err(plan::file::PlanFileError::Version { found: 1 }) => {
+                load_plan(plan_file)?.check_against(&checker)
+            }
+            Err(e) => return Err(e).with_context(|| format!("plan file {}", plan_file.display())),
+        };
+        if let Err(clash) = clash {
             bail!(
                 "the plan was not made for scene {} (clearance {:.3} m): {clash}.\n  Plan again with `flexpath plan --scene {}`",
                 file.display(),

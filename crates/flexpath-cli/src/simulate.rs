@@ -99,10 +99,8 @@ pub(crate) fn run_simulate(
         }
     };
     plan.check_robot(model)?;
-    let checker = crate::planning::run_checker(plan, model, &a.scene, &|| {
-        crate::planning::load_plan(&a.plan)
-    })?
-    .map(std::sync::Arc::new);
+    let checker =
+        crate::planning::run_checker(plan, model, &a.scene, &a.plan)?.map(std::sync::Arc::new);
     if a.exec.guard_strict && checker.is_none() {
         bail!(
             "--guard-strict needs a clearance guard: a plan made with collision checking (--scene, \

@@ -1,7 +1,9 @@
 //! A finished plan checked against a collision checker: a scene it was not made with, or
 //! another clearance (`flexpath simulate --scene`, `run --scene`).
 
-use super::{Plan, NO_NODE};
+use rayon::prelude::*;
+
+use super::{Layer, Layers, NodeBlocks, Plan, NO_NODE};
 use crate::collision::Checker;
 
 /// A plan node or edge that a scene rules out.
@@ -16,7 +18,7 @@ pub struct PlanClash {
     pub t_s: f64,
     /// Offset index.
     pub k: i32,
-    /// What collides.
+    /// What collides (or why the nodes could not be read).
     pub what: String,
 }
 
@@ -27,12 +29,54 @@ impl Plan {
     /// # Errors
     /// The first [`PlanClash`].
     pub fn check_against(&self, checker: &Checker) -> Result<usize, PlanClash> {
-        let plan = self;
-        let rl = checker.record_len();
-        let mut recs = vec![0u16; plan.nodes.len() * rl];
-        for (x, n) in plan.nodes.iter().enumerate() {
-            let rec = checker.record(&n.q);
-            if !checker.free(&rec) {
+        check_nodes_against(&mut self.blocks(), checker)
+    }
+}
+
+/// [`Plan::check_against`] for a plan read a block at a time (a plan file through
+/// [`super::PlanBlocks`]): two sampling points' nodes and their collision records in memory.
+/// Returns the number of edges checked.
+///
+/// # Errors
+/// The first [`PlanClash`]; an edge to a node that is not among the next point's, or nodes
+/// the source cannot give, are one too.
+pub fn check_nodes_against<S: NodeBlocks + ?Sized>(
+    src: &mut S,
+    checker: &Checker,
+) -> Result<usize, PlanClash> {
+    let t_of: Vec<f64> = src.head().path.iter().map(|p| p.t_s).collect();
+    let clash = |layer: &Layer, p: usize, what: String| {
+        let n = &layer.nodes[p];
+        PlanClash {
+            node: layer.begin + p,
+            i: n.i,
+            t_s: t_of.get(n.i as usize).copied().unwrap_or(f64::NAN),
+            k: n.k,
+            what,
+        }
+    };
+    let rl = checker.record_len();
+    let w = (2 * src.head().d + 1).max(1) as usize;
+    let mut layers = Layers::new(src);
+    let mut read = |out: &mut (Layer, Vec<u16>)| -> Result<bool, PlanClash> {
+        let at = layers.index();
+        let more = layers.next_into(&mut out.0).map_err(|e| PlanClash {
+            node: at,
+            i: 0,
+            t_s: f64::NAN,
+            k: 0,
+            what: format!("could not be read: {e}"),
+        })?;
+        let (layer, recs) = out;
+        recs.clear();
+        recs.resize(layer.nodes.len() * rl, 0);
+        let records: Vec<_> = layer
+            .nodes
+            .par_iter()
+            .map(|n| checker.record(&n.q))
+            .collect();
+        for (p, (n, rec)) in layer.nodes.iter().zip(&records).enumerate() {
+            if !checker.free(rec) {
                 let c = checker.contacts(&n.q);
                 let what = c.first().map_or_else(
                     || "collides".to_string(),
@@ -43,47 +87,70 @@ impl Plan {
                         )
                     },
                 );
-                return Err(PlanClash {
-                    node: x,
-                    i: n.i,
-                    t_s: plan.path[n.i as usize].t_s,
-                    k: n.k,
-                    what,
-                });
+                return Err(clash(layer, p, what));
             }
-            checker.encode_record(&rec, &mut recs[x * rl..(x + 1) * rl]);
+            checker.encode_record(rec, &mut recs[p * rl..(p + 1) * rl]);
         }
-        let w = (2 * plan.d + 1) as usize;
-        let mut edges = 0;
-        for (x, n) in plan.nodes.iter().enumerate() {
-            for e in 0..w {
-                let Some(&s) = plan.next.get(x * w + e) else {
-                    break;
-                };
+        Ok(more)
+    };
+    // The edges from the nodes of `cur` into `nxt` (`more`: `nxt` holds nodes); the first
+    // that cannot be certified.
+    let edges_into = |cur: &(Layer, Vec<u16>),
+                      nxt: &(Layer, Vec<u16>),
+                      more: bool,
+                      edges: &mut usize|
+     -> Option<PlanClash> {
+        let (layer, recs) = cur;
+        for (p, n) in layer.nodes.iter().enumerate() {
+            for &s in &layer.rows[p * w..(p + 1) * w] {
                 if s == NO_NODE {
                     continue;
                 }
                 let s = s as usize;
-                edges += 1;
-                let b = &plan.nodes[s];
+                if !more || !nxt.0.holds(s) {
+                    return Some(clash(
+                        layer,
+                        p,
+                        format!("has an edge to node {s}, which is not a node of the next point"),
+                    ));
+                }
+                *edges += 1;
+                let sp = s - nxt.0.begin;
                 if !checker.edge_ok(
                     &n.q,
-                    &recs[x * rl..(x + 1) * rl],
-                    &b.q,
-                    &recs[s * rl..(s + 1) * rl],
+                    &recs[p * rl..(p + 1) * rl],
+                    &nxt.0.nodes[sp].q,
+                    &nxt.1[sp * rl..(sp + 1) * rl],
                 ) {
-                    return Err(PlanClash {
-                        node: x,
-                        i: n.i,
-                        t_s: plan.path[n.i as usize].t_s,
-                        k: n.k,
-                        what: format!(
-                            "has an edge to node {s} that cannot be certified collision-free"
-                        ),
-                    });
+                    return Some(clash(
+                        layer,
+                        p,
+                        format!("has an edge to node {s} that cannot be certified collision-free"),
+                    ));
                 }
             }
         }
-        Ok(edges)
+        None
+    };
+    // As for a plan in memory, every node is checked before any edge counts: the first node
+    // that collides is the answer if there is one, else the first edge that cannot be
+    // certified (once one is found, only nodes are checked).
+    let (mut cur, mut nxt) = (
+        (Layer::default(), Vec::new()),
+        (Layer::default(), Vec::new()),
+    );
+    let mut edges = 0;
+    let mut bad_edge = None;
+    let mut more = read(&mut cur)?;
+    while more {
+        more = read(&mut nxt)?;
+        if bad_edge.is_none() {
+            bad_edge = edges_into(&cur, &nxt, more, &mut edges);
+        }
+        std::mem::swap(&mut cur, &mut nxt);
+    }
+    match bad_edge {
+        Some(clash) => Err(clash),
+        None => Ok(edges),
     }
 }

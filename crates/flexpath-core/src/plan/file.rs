@@ -85,6 +85,24 @@ pub struct PlanHeader {
     pub collision: Option<PlanCollision>,
 }
 
+impl PlanHeader {
+    /// The plan's head: this header with its path.
+    pub(super) fn into_head(self, path: Vec<PathPoint>) -> super::PlanHead {
+        super::PlanHead {
+            robot: self.robot,
+            grid: self.grid,
+            policy: self.policy,
+            limits: self.limits,
+            path,
+            param_values_rad: self.param_values_rad,
+            d: self.d,
+            d_max: self.d_max,
+            start: self.start,
+            collision: self.collision,
+        }
+    }
+}
+
 /// Why a plan file cannot be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
@@ -393,18 +411,7 @@ impl Plan {
             return Err(corrupt("bytes after the last section"));
         }
         let plan = Self {
-            head: super::PlanHead {
-                robot: header.robot,
-                grid: header.grid,
-                policy: header.policy,
-                limits: header.limits,
-                path,
-                param_values_rad: header.param_values_rad,
-                d: header.d,
-                d_max: header.d_max,
-                start: header.start,
-                collision: header.collision,
-            },
+            head: header.into_head(path),
             nodes,
             next,
         };

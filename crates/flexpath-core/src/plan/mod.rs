@@ -36,11 +36,11 @@ use crate::path::{Path, PathPoint};
 use crate::robot::{PositionVelocityLimit, RobotModel, RobotSpec};
 use crate::{Joints, DOF};
 
-pub use clash::PlanClash;
+pub use clash::{check_nodes_against, PlanClash};
 pub use file::{ExportNode, PlanExport};
 pub use stream::{
-    zero_offset_chain, NodeBlocks, PlanBlocks, PlanInMemory, PlanSource, StreamOptions,
-    StreamedPlan,
+    zero_offset_chain, Layer, Layers, NodeBlocks, PlanBlocks, PlanInMemory, PlanSource,
+    StreamOptions, StreamedPlan,
 };
 
 /// Which IK branches become grid nodes.

@@ -25,8 +25,8 @@ use std::sync::{Arc, Mutex, RwLock};
 use std::time::Duration;
 
 use super::file::{
-    corrupt, decode_node_block, le_u32, node_rows_bytes, point_from, unpack, PlanFileError,
-    PlanHeader, BLOCK, FORMAT_VERSION, MAGIC, NODE_COLUMN_BYTES, OLDEST_VERSION, POINT_BYTES,
+    corrupt, decode_node_block, node_rows_bytes, point_from, unpack, PlanFileError, PlanHeader,
+    BLOCK, FORMAT_VERSION, MAGIC, NODE_COLUMN_BYTES, OLDEST_VERSION, POINT_BYTES,
 };
 use super::{Plan, PlanHead, PlanNode, NO_NODE};
 use crate::{Joints, RobotModel};
@@ -108,63 +108,41 @@ impl PlanSource for Plan {
     }
 }
 
-impl<T: PlanSource + ?Sized> PlanSource for &T {
-    fn head(&self) -> &PlanHead {
-        (**self).head()
-    }
-    #[inline]
-    fn node(&self, x: u32) -> Option<PlanNode> {
-        (**self).node(x)
-    }
-    #[inline]
-    fn successor(&self, x: u32, k_next: i32) -> Option<u32> {
-        (**self).successor(x, k_next)
-    }
-    fn hold_from(&self, x: u32) {
-        (**self).hold_from(x);
-    }
-    fn prepare(&self, x: u32) {
-        (**self).prepare(x);
-    }
-    fn window_ok(&self, layer: u32) -> bool {
-        (**self).window_ok(layer)
-    }
-    fn window_fault(&self) -> Option<String> {
-        (**self).window_fault()
-    }
-    fn joint_speeds(&self, from_layer: usize) -> (Joints, Joints) {
-        (**self).joint_speeds(from_layer)
-    }
+/// `PlanSource` for a pointer to one: every method forwarded.
+macro_rules! forward_plan_source {
+    ($($ptr:ty),*) => {$(
+        impl<T: PlanSource + ?Sized> PlanSource for $ptr {
+            fn head(&self) -> &PlanHead {
+                (**self).head()
+            }
+            #[inline]
+            fn node(&self, x: u32) -> Option<PlanNode> {
+                (**self).node(x)
+            }
+            #[inline]
+            fn successor(&self, x: u32, k_next: i32) -> Option<u32> {
+                (**self).successor(x, k_next)
+            }
+            fn hold_from(&self, x: u32) {
+                (**self).hold_from(x);
+            }
+            fn prepare(&self, x: u32) {
+                (**self).prepare(x);
+            }
+            fn window_ok(&self, layer: u32) -> bool {
+                (**self).window_ok(layer)
+            }
+            fn window_fault(&self) -> Option<String> {
+                (**self).window_fault()
+            }
+            fn joint_speeds(&self, from_layer: usize) -> (Joints, Joints) {
+                (**self).joint_speeds(from_layer)
+            }
+        }
+    )*};
 }
 
-impl<T: PlanSource + ?Sized> PlanSource for Arc<T> {
-    fn head(&self) -> &PlanHead {
-        (**self).head()
-    }
-    #[inline]
-    fn node(&self, x: u32) -> Option<PlanNode> {
-        (**self).node(x)
-    }
-    #[inline]
-    fn successor(&self, x: u32, k_next: i32) -> Option<u32> {
-        (**self).successor(x, k_next)
-    }
-    fn hold_from(&self, x: u32) {
-        (**self).hold_from(x);
-    }
-    fn prepare(&self, x: u32) {
-        (**self).prepare(x);
-    }
-    fn window_ok(&self, layer: u32) -> bool {
-        (**self).window_ok(layer)
-    }
-    fn window_fault(&self) -> Option<String> {
-        (**self).window_fault()
-    }
-    fn joint_speeds(&self, from_layer: usize) -> (Joints, Joints) {
-        (**self).joint_speeds(from_layer)
-    }
-}
+forward_plan_source!(&T, Arc<T>);
 
 /// How far a [`StreamedPlan`] reads ahead.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -281,9 +259,16 @@ impl CheckedReader {
         Ok(())
     }
     fn u32(&mut self) -> Result<u32, PlanFileError> {
-        let mut b = Vec::with_capacity(4);
-        self.take(4, &mut b)?;
-        Ok(le_u32(&b))
+        if self.at + 4 > self.len.saturating_sub(4) {
+            return Err(corrupt("truncated"));
+        }
+        let mut b = [0u8; 4];
+        self.inner
+            .read_exact(&mut b)
+            .map_err(|e| corrupt(format!("read: {e}")))?;
+        self.crc.update(&b);
+        self.at += 4;
+        Ok(u32::from_le_bytes(b))
     }
 }
 
@@ -308,15 +293,14 @@ impl StreamedPlan {
     /// (uncompressed, read whole) is refused as [`PlanFileError::Version`]; the reader's
     /// failure on the first window.
     pub fn open_with(file_path: &Path, options: StreamOptions) -> Result<Self, PlanFileError> {
-        let CheckedFile {
-            head,
-            n_nodes,
-            width,
-            blocks,
-            layer_first,
-            layer_speeds,
-            start_node,
-        } = check_file(file_path)?;
+        let checked = check_file(file_path)?;
+        let (head, n_nodes, width, blocks) =
+            (checked.head, checked.n_nodes, checked.width, checked.blocks);
+        let (layer_first, layer_speeds, start_node) = (
+            checked.layer_first,
+            checked.layer_speeds,
+            checked.start_node,
+        );
         let n = head.n();
         let last = n as u32;
         let block_count = blocks.len();
@@ -629,18 +613,7 @@ fn check_file(file_path: &Path) -> Result<CheckedFile, PlanFileError> {
             "checksum mismatch (the file was modified or truncated)",
         ));
     }
-    let head = PlanHead {
-        robot: header.robot,
-        grid: header.grid,
-        policy: header.policy,
-        limits: header.limits,
-        path,
-        param_values_rad: header.param_values_rad,
-        d: header.d,
-        d_max: header.d_max,
-        start: header.start,
-        collision: header.collision,
-    };
+    let head = header.into_head(path);
     if let Some(c) = &head.collision {
         c.setup()
             .map_err(|e| corrupt(format!("its scene does not validate: {e}")))?;
@@ -1090,4 +1063,112 @@ pub fn zero_offset_chain<P: PlanSource + ?Sized>(plan: &P) -> Vec<PlanNode> {
         }
     }
     chain
+}
+
+/// The nodes of one sampling point as a plan holds them (from [`Layers`]).
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct Layer {
+    /// Index of the first node in the plan.
+    pub begin: usize,
+    /// The nodes, in the plan's order.
+    pub nodes: Vec<PlanNode>,
+    /// `2d + 1` successors per node, for next offsets `k - d ..= k + d` ([`NO_NODE`] for
+    /// none, and for every entry of the last point's nodes).
+    pub rows: Vec<u32>,
+}
+
+impl Layer {
+    /// Whether node `x` is one of these.
+    pub fn holds(&self, x: usize) -> bool {
+        x >= self.begin && x < self.begin + self.nodes.len()
+    }
+}
+
+/// Cuts the nodes a [`NodeBlocks`] gives into runs of the same sampling point, front to back
+/// (a plan's layers, for a plan whose nodes are in the order of their points, as the
+/// planner writes them; the caller checks that order).
+pub struct Layers<'s, S: ?Sized> {
+    src: &'s mut S,
+    nodes: Vec<PlanNode>,
+    rows: Vec<u32>,
+    at: usize,
+    row_at: usize,
+    index: usize,
+    last: u32,
+    width: usize,
+}
+
+impl<S: ?Sized> std::fmt::Debug for Layers<'_, S> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Layers")
+            .field("index", &self.index)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<'s, S: NodeBlocks + ?Sized> Layers<'s, S> {
+    /// From the first node of `src`.
+    pub fn new(src: &'s mut S) -> Self {
+        let head = src.head();
+        let (last, width) = (head.n() as u32, (2 * head.d + 1).max(1) as usize);
+        Self {
+            src,
+            nodes: Vec::new(),
+            rows: Vec::new(),
+            at: 0,
+            row_at: 0,
+            index: 0,
+            last,
+            width,
+        }
+    }
+
+    /// Index of the next node to be given.
+    pub fn index(&self) -> usize {
+        self.index
+    }
+
+    /// Whether a node is left, reading the next block if needed.
+    fn fill(&mut self) -> Result<bool, String> {
+        while self.at >= self.nodes.len() {
+            let got = self.src.read_nodes(&mut self.nodes, &mut self.rows)?;
+            self.at = 0;
+            self.row_at = 0;
+            if got == 0 {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+
+    /// The next run of nodes of one sampling point into `out`; `false` after the last.
+    ///
+    /// # Errors
+    /// The source's.
+    pub fn next_into(&mut self, out: &mut Layer) -> Result<bool, String> {
+        out.nodes.clear();
+        out.rows.clear();
+        out.begin = self.index;
+        let mut point = None;
+        while self.fill()? {
+            let nd = self.nodes[self.at];
+            if point.is_some_and(|i| i != nd.i) {
+                break;
+            }
+            point = Some(nd.i);
+            out.nodes.push(nd);
+            if nd.i < self.last {
+                for e in 0..self.width {
+                    let s = self.rows.get(self.row_at + e).copied();
+                    out.rows.push(s.unwrap_or(NO_NODE));
+                }
+                self.row_at += self.width;
+            } else {
+                out.rows.extend(std::iter::repeat_n(NO_NODE, self.width));
+            }
+            self.at += 1;
+            self.index += 1;
+        }
+        Ok(point.is_some())
+    }
 }

@@ -20,7 +20,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use nalgebra::{Matrix4, Vector3};
 
-use crate::plan::{NodeBlocks, Plan, PlanHead, PlanNode, Progress, NO_NODE};
+use crate::plan::{Layer, Layers, NodeBlocks, Plan, PlanHead, Progress, NO_NODE};
 use crate::robot::RobotSpec;
 use crate::Joints;
 
@@ -189,18 +189,16 @@ pub fn verify_blocks<S: NodeBlocks + ?Sized>(
     let is_seen = |seen: &[u64], x: usize| seen[x / 64] >> (x % 64) & 1 == 1;
     seen[start / 64] |= 1 << (start % 64);
     let mut reached = 0usize;
-    let mut feed = Feed {
-        src,
-        nodes: Vec::new(),
-        rows: Vec::new(),
-        at: 0,
-        row_at: 0,
-        index: 0,
-        n: n as u32,
-        w,
+    let mut layers = Layers::new(src);
+    let read = |layers: &mut Layers<'_, S>, out: &mut Point| {
+        out.dist.clear();
+        let at = layers.index();
+        layers
+            .next_into(&mut out.layer)
+            .map_err(|e| bare(at, format!("the plan's nodes could not be read: {e}")))
     };
-    let (mut cur, mut nxt) = (Layer::default(), Layer::default());
-    if !feed.layer(&mut cur)? {
+    let (mut cur, mut nxt) = (Point::default(), Point::default());
+    if !read(&mut layers, &mut cur)? {
         return Err(bare(start, "the plan has no nodes".into()));
     }
     if let Some(c) = &clear {
@@ -212,17 +210,18 @@ pub fn verify_blocks<S: NodeBlocks + ?Sized>(
             progress.finish();
             return Ok(None);
         }
-        progress.advance(u64::from(cur.nodes[0].i));
-        let more = feed.layer(&mut nxt)?;
+        let here = &cur.layer;
+        progress.advance(u64::from(here.nodes[0].i));
+        let more = read(&mut layers, &mut nxt)?;
         if more {
-            let (a, b) = (cur.nodes[0].i, nxt.nodes[0].i);
+            let (a, b) = (here.nodes[0].i, nxt.layer.nodes[0].i);
             if b <= a {
                 return Err(nxt.fail(
                     0,
                     format!(
                         "node {} at point {b} follows the nodes of point {a}: the nodes are not \
                          in the order of their points",
-                        nxt.begin
+                        nxt.layer.begin
                     ),
                 ));
             }
@@ -230,13 +229,14 @@ pub fn verify_blocks<S: NodeBlocks + ?Sized>(
                 nxt.distances(c, &mut minima)?;
             }
         }
-        let next_layer = more.then_some(&nxt);
+        let next_point = more.then_some(&nxt);
+        let next_layer = next_point.map(|p| &p.layer);
         // Every successor given lies among the next point's nodes.
-        for (p, nd) in cur.nodes.iter().enumerate() {
+        for (p, nd) in here.nodes.iter().enumerate() {
             if nd.i as usize >= n {
                 continue;
             }
-            for (e, &s) in cur.rows[p * w..(p + 1) * w].iter().enumerate() {
+            for (e, &s) in here.rows[p * w..(p + 1) * w].iter().enumerate() {
                 if s != NO_NODE && next_layer.is_none_or(|l| !l.holds(s as usize)) {
                     return Err(cur.fail(
                         p,
@@ -250,12 +250,12 @@ pub fn verify_blocks<S: NodeBlocks + ?Sized>(
             }
         }
         // The nodes reached, and their edges, in parallel; the first violation in node order.
-        let reached_here: Vec<usize> = (0..cur.nodes.len())
-            .filter(|&p| is_seen(&seen, cur.begin + p))
+        let reached_here: Vec<usize> = (0..here.nodes.len())
+            .filter(|&p| is_seen(&seen, here.begin + p))
             .collect();
         let stats: Vec<Result<NodeStats, Violation>> = reached_here
             .par_iter()
-            .map(|&p| check.node(&cur, p, next_layer))
+            .map(|&p| check.node(here, p, next_layer))
             .collect();
         for st in stats {
             let st = st?;
@@ -267,16 +267,16 @@ pub fn verify_blocks<S: NodeBlocks + ?Sized>(
         }
         reached += reached_here.len();
         for &p in &reached_here {
-            if cur.nodes[p].i as usize >= n {
+            if here.nodes[p].i as usize >= n {
                 continue;
             }
-            for &s in &cur.rows[p * w..(p + 1) * w] {
+            for &s in &here.rows[p * w..(p + 1) * w] {
                 if s != NO_NODE {
                     seen[s as usize / 64] |= 1 << (s % 64);
                 }
             }
         }
-        if let (Some(c), Some(l)) = (&clear, next_layer) {
+        if let (Some(c), Some(l)) = (&clear, next_point) {
             report.edges_certified += cur.certify_edges(c, l, w)?;
         }
         if !more {
@@ -299,31 +299,27 @@ pub fn verify_blocks<S: NodeBlocks + ?Sized>(
     Ok(Some(report))
 }
 
-/// The nodes of one sampling point, as they lie in the plan.
+/// The nodes of one sampling point, with their distances (with collision checking).
 #[derive(Debug, Default)]
-struct Layer {
-    /// Index of the first node.
-    begin: usize,
-    nodes: Vec<PlanNode>,
-    /// `2d + 1` successors per node (`NO_NODE` for the last point's nodes).
-    rows: Vec<u32>,
-    /// With collision checking: every node's distances.
+struct Point {
+    layer: Layer,
     dist: Vec<Vec<f64>>,
 }
 
-impl Layer {
-    fn holds(&self, x: usize) -> bool {
-        x >= self.begin && x < self.begin + self.nodes.len()
+/// A violation at node `p` of `layer`.
+fn violation(layer: &Layer, p: usize, what: String) -> Violation {
+    let nd = &layer.nodes[p];
+    Violation {
+        node: layer.begin + p,
+        i: nd.i,
+        k: nd.k,
+        what,
     }
+}
 
+impl Point {
     fn fail(&self, p: usize, what: String) -> Violation {
-        let nd = &self.nodes[p];
-        Violation {
-            node: self.begin + p,
-            i: nd.i,
-            k: nd.k,
-            what,
-        }
+        violation(&self.layer, p, what)
     }
 
     /// Every node's distances (in parallel): each keeps its clearance.
@@ -333,7 +329,12 @@ impl Layer {
         minima: &mut Minima,
     ) -> Result<(), Violation> {
         use rayon::prelude::*;
-        self.dist = self.nodes.par_iter().map(|n| c.distances(&n.q)).collect();
+        self.dist = self
+            .layer
+            .nodes
+            .par_iter()
+            .map(|n| c.distances(&n.q))
+            .collect();
         let ne = c.env_len();
         for (p, dv) in self.dist.iter().enumerate() {
             if let Some(e) = c.violated(dv) {
@@ -351,7 +352,7 @@ impl Layer {
                 if e < ne {
                     if *v < minima.env {
                         minima.env = *v;
-                        minima.env_at = format!("{} at node {}", c.name(e), self.begin + p);
+                        minima.env_at = format!("{} at node {}", c.name(e), self.layer.begin + p);
                     }
                 } else {
                     minima.self_m = minima.self_m.min(*v);
@@ -365,21 +366,23 @@ impl Layer {
     fn certify_edges(
         &self,
         c: &clearance::Clearance,
-        next: &Layer,
+        next: &Point,
         w: usize,
     ) -> Result<usize, Violation> {
         use rayon::prelude::*;
-        let bad = (0..self.nodes.len()).into_par_iter().find_map_first(|p| {
-            let a = &self.nodes[p];
-            self.rows[p * w..(p + 1) * w].iter().find_map(|&s| {
-                if s == NO_NODE {
-                    return None;
-                }
-                let sp = s as usize - next.begin;
-                c.edge(&a.q, &self.dist[p], &next.nodes[sp].q, &next.dist[sp])
-                    .map(|entry| (p, s, entry))
-            })
-        });
+        let bad = (0..self.layer.nodes.len())
+            .into_par_iter()
+            .find_map_first(|p| {
+                let a = &self.layer.nodes[p];
+                self.layer.rows[p * w..(p + 1) * w].iter().find_map(|&s| {
+                    if s == NO_NODE {
+                        return None;
+                    }
+                    let sp = s as usize - next.layer.begin;
+                    c.edge(&a.q, &self.dist[p], &next.layer.nodes[sp].q, &next.dist[sp])
+                        .map(|entry| (p, s, entry))
+                })
+            });
         if let Some((p, s, entry)) = bad {
             return Err(self.fail(
                 p,
@@ -390,7 +393,7 @@ impl Layer {
                 ),
             ));
         }
-        Ok(self.rows.iter().filter(|&&s| s != NO_NODE).count())
+        Ok(self.layer.rows.iter().filter(|&&s| s != NO_NODE).count())
     }
 }
 
@@ -409,71 +412,6 @@ impl Default for Minima {
             env_at: String::new(),
             self_m: f64::INFINITY,
         }
-    }
-}
-
-/// Cuts the nodes a source gives into layers.
-struct Feed<'s, S: ?Sized> {
-    src: &'s mut S,
-    nodes: Vec<PlanNode>,
-    rows: Vec<u32>,
-    at: usize,
-    row_at: usize,
-    /// Index of `nodes[at]` in the plan.
-    index: usize,
-    n: u32,
-    w: usize,
-}
-
-impl<S: NodeBlocks + ?Sized> Feed<'_, S> {
-    /// Whether a node is left, reading the next block if needed.
-    fn fill(&mut self) -> Result<bool, Violation> {
-        while self.at >= self.nodes.len() {
-            let got = self
-                .src
-                .read_nodes(&mut self.nodes, &mut self.rows)
-                .map_err(|e| Violation {
-                    node: self.index,
-                    i: 0,
-                    k: 0,
-                    what: format!("the plan's nodes could not be read: {e}"),
-                })?;
-            self.at = 0;
-            self.row_at = 0;
-            if got == 0 {
-                return Ok(false);
-            }
-        }
-        Ok(true)
-    }
-
-    /// The next layer into `out`; `false` after the last.
-    fn layer(&mut self, out: &mut Layer) -> Result<bool, Violation> {
-        out.nodes.clear();
-        out.rows.clear();
-        out.dist.clear();
-        out.begin = self.index;
-        let mut point = None;
-        while self.fill()? {
-            let nd = self.nodes[self.at];
-            if point.is_some_and(|i| i != nd.i) {
-                break;
-            }
-            point = Some(nd.i);
-            out.nodes.push(nd);
-            if nd.i < self.n {
-                for e in 0..self.w {
-                    let s = self.rows.get(self.row_at + e).copied();
-                    out.rows.push(s.unwrap_or(NO_NODE));
-                }
-                self.row_at += self.w;
-            } else {
-                out.rows.extend(std::iter::repeat_n(NO_NODE, self.w));
-            }
-            self.at += 1;
-            self.index += 1;
-        }
-        Ok(point.is_some())
     }
 }
 
@@ -513,7 +451,7 @@ impl<'h> Check<'h> {
         let h = self.head;
         let nd = &cur.nodes[p];
         let x = cur.begin + p;
-        let fail = |what: String| cur.fail(p, what);
+        let fail = |what: String| violation(cur, p, what);
         let n = h.path.len() - 1;
         let o = h.grid.offset_steps as i32;
         let d = h.d;

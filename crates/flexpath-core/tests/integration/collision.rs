@@ -520,4 +520,24 @@ fn plans_with_a_mesh_from_a_file_verify_and_a_moved_mesh_does_not() {
     }
     let e = verify(&moved).unwrap_err();
     assert!(e.what.contains("lamp head"), "{}", e.what);
+    // Checked against a scene (`simulate --scene`): the file read a block at a time gives
+    // what the plan in memory gives, for its own scene and for the moved one.
+    for scene_of in [&back, &moved] {
+        let col = scene_of.collision.as_ref().unwrap();
+        let spec = col.scene.clone().unwrap();
+        let checker = CollisionSetup {
+            scene: Some(flexpath_core::collision::scene::Scene::from_spec(spec, "test").unwrap()),
+            options: col.options,
+        }
+        .checker(&model)
+        .unwrap();
+        let mut blocks = flexpath_core::plan::PlanBlocks::open(&file).unwrap();
+        let streamed = flexpath_core::plan::check_nodes_against(&mut blocks, &checker);
+        assert_eq!(streamed, back.check_against(&checker));
+        if std::ptr::eq(scene_of, &back) {
+            assert_eq!(streamed, Ok(r.edges_certified));
+        } else {
+            assert!(streamed.unwrap_err().what.contains("lamp head"));
+        }
+    }
 }
