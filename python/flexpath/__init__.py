@@ -52,6 +52,7 @@ __all__ = [
     "load_plan",
     "plan",
     "simulate",
+    "verify_file",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -162,6 +163,20 @@ def load_plan(file: PathLike) -> Plan:
         OSError: it cannot be read.
     """
     return _core.load_plan(os.fspath(file))
+
+
+def verify_file(file: PathLike) -> dict:
+    """Check a plan file as ``flexpath verify`` does, without loading it: the file is read a
+    block at a time, so its memory does not grow with the plan (``load_plan(file).verify()``
+    holds the whole plan). Returns the report as a dict.
+
+    Raises:
+        FlexpathError: the first violation, or the file is not a plan, is corrupt or of
+            another version.
+        OSError: it cannot be read.
+        KeyboardInterrupt: Ctrl-C stopped the check.
+    """
+    return _core.verify_file(os.fspath(file))
 
 
 def simulate(

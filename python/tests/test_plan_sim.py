@@ -45,6 +45,8 @@ def test_plan_files_round_trip_and_verify(cli_plan, work) -> None:
     assert np.array_equal(nodes["q"][start], plan.start_q)
     assert plan.export()["d"] == plan.d
     assert plan.path.poses.shape == (plan.n_points, 4, 4)
+    # The file checked without loading it: the same report.
+    assert flexpath.verify_file(file) == report
 
 
 def test_corrupt_and_foreign_plan_files_are_refused(cli_plan, work) -> None:
@@ -64,6 +66,15 @@ def test_corrupt_and_foreign_plan_files_are_refused(cli_plan, work) -> None:
         flexpath.load_plan(work / "text.fxp")
     with pytest.raises(OSError, match="cannot read plan file"):
         flexpath.load_plan(work / "missing.fxp")
+    # verify_file refuses the same files by name.
+    with pytest.raises(flexpath.FlexpathError, match="flipped.fxp: corrupt plan file"):
+        flexpath.verify_file(work / "flipped.fxp")
+    with pytest.raises(flexpath.FlexpathError, match="format version 99"):
+        flexpath.verify_file(work / "v99.fxp")
+    with pytest.raises(flexpath.FlexpathError, match="not a flexpath plan file"):
+        flexpath.verify_file(work / "text.fxp")
+    with pytest.raises(OSError, match="cannot read plan file"):
+        flexpath.verify_file(work / "missing.fxp")
 
 
 def test_simulation_equals_the_cli_sim_csv(cli_plan, work) -> None:

@@ -406,6 +406,38 @@ pub(crate) fn load_plan(file: std::path::PathBuf) -> PyResult<Plan> {
     Plan::new(plan, None)
 }
 
+/// Checks a plan file as `flexpath verify` does, reading it a block at a time (its memory
+/// does not grow with the plan; a version 1 file is read whole): returns the report as a
+/// dict, raises `FlexpathError` naming the first violation or what is wrong with the file;
+/// Ctrl-C stops it (`KeyboardInterrupt`).
+#[pyfunction]
+pub(crate) fn verify_file(py: Python<'_>, file: std::path::PathBuf) -> PyResult<Bound<'_, PyAny>> {
+    use flexpath_core::plan::file::PlanFileError;
+    use flexpath_core::verify::{verify_blocks, StopFlag};
+    let name = file.display().to_string();
+    if let Err(e) = std::fs::metadata(&file) {
+        return Err(os_error("read plan file", &name, &e));
+    }
+    let outcome = interruptible(py, move |stop| {
+        let verdict = match flexpath_core::plan::PlanBlocks::open(&file) {
+            Ok(mut blocks) => verify_blocks(&mut blocks, &mut StopFlag(stop)),
+            Err(PlanFileError::Version { found: 1 }) => {
+                let bytes = std::fs::read(&file).map_err(|e| e.to_string())?;
+                let plan = CorePlan::from_bytes(&bytes).map_err(|e| e.to_string())?;
+                flexpath_core::verify::verify_until(&plan, stop)
+            }
+            Err(e) => return Err(e.to_string()),
+        };
+        Ok(verdict)
+    })?;
+    match outcome {
+        Err(e) => Err(error(format!("plan file {name}: {e}"))),
+        Ok(Ok(Some(r))) => to_python(py, &r),
+        Ok(Ok(None)) => Err(error("verification stopped")),
+        Ok(Err(v)) => Err(error(format!("verification failed: {v}"))),
+    }
+}
+
 #[pymethods]
 impl Plan {
     /// The guaranteed step: offset changes of up to `d` offset steps per sampling step can

@@ -110,8 +110,10 @@ pub fn verify_until(plan: &Plan, stop: &AtomicBool) -> Result<Option<VerifyRepor
     verify_blocks(&mut plan.blocks(), &mut StopFlag(stop))
 }
 
-/// A [`Progress`] that only says whether a flag is raised.
-struct StopFlag<'a>(&'a AtomicBool);
+/// A [`Progress`] that only says whether a flag is raised (a Ctrl-C handler's): for
+/// [`verify_blocks`] stopped by a flag, as [`verify_until`] is.
+#[derive(Debug)]
+pub struct StopFlag<'a>(pub &'a AtomicBool);
 
 impl Progress for StopFlag<'_> {
     fn start(&mut self, _: &'static str, _: u64) {}
