@@ -1043,6 +1043,9 @@ pub fn zero_offset_chain<P: PlanSource + ?Sized>(plan: &P) -> Vec<PlanNode> {
     let head = plan.head();
     let mut chain = Vec::with_capacity(head.path.len());
     let mut x = head.start;
+    // The start node is always at hand (a streamed plan keeps it), its successor row is not:
+    // bring the window back to it first.
+    plan.prepare(x);
     loop {
         plan.hold_from(x);
         let node = match plan.node(x) {

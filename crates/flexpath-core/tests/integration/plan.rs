@@ -1004,6 +1004,9 @@ fn a_streamed_plan_file_holds_the_same_nodes_and_refuses_what_from_bytes_refuses
     assert_eq!(chain.len(), p.path.len());
     assert_eq!(chain, flexpath_core::plan::zero_offset_chain(&p));
     assert!(s.blocks_read() as usize > s.window_blocks());
+    // Again with the window left at the plan's end: the walk brings it back to the start.
+    s.prepare(p.nodes.len() as u32 - 1);
+    assert_eq!(flexpath_core::plan::zero_offset_chain(&s), chain);
     drop(s);
     // Corrupt files: refused, with or without a recomputed file checksum, never a panic.
     let with_crc = |mut b: Vec<u8>| {
