@@ -99,8 +99,7 @@ pub(crate) fn simulate_case(
             plan: p,
             scene,
         },
-        &run,
-        &errors,
+        &flexpath_report::rows::InMemory::new(&run.log, &errors),
         &summary,
         false,
     )?;

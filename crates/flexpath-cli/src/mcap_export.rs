@@ -6,24 +6,25 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use flexpath_core::RobotModel;
 use flexpath_report::mcap::{self, events_of_summary, McapSource, McapStats, RunTable};
-use flexpath_report::run::CycleError;
-use flexpath_rt::sim::RunResult;
+use flexpath_report::rows::RunRows;
 
 use crate::args::McapArgs;
 
-/// Writes `dir/run.mcap` for a run in memory (`simulate --mcap`, `run --mcap`, the demo);
+/// Writes `dir/run.mcap` of a run's rows (`simulate --mcap`, `run --mcap`, the demo);
 /// `summary` is what `summary.json` holds (its stop and fault become events), `measured`
 /// adds the measured joints (a run on a robot).
-pub(crate) fn write_run_mcap(
+pub(crate) fn write_run_mcap<R: RunRows + ?Sized>(
     dir: &Path,
     src: &McapSource<'_>,
-    run: &RunResult,
-    errors: &[CycleError],
+    rows: &R,
     summary: &impl serde::Serialize,
     measured: bool,
-) -> Result<McapStats> {
+) -> Result<McapStats>
+where
+    R::Error: Into<flexpath_report::Error>,
+{
     let events = events_of_summary(&serde_json::to_value(summary)?);
-    let table = RunTable::from_run(run, errors);
+    let table = RunTable::from_rows(rows).map_err(Into::into)?;
     Ok(mcap::write_run(
         &dir.join("run.mcap"),
         src,

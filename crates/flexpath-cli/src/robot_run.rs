@@ -443,8 +443,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
                 plan,
                 scene: scene.as_ref(),
             },
-            &result,
-            &errors,
+            &flexpath_report::rows::InMemory::new(&result.log, &errors),
             &summary,
             true,
         )?;

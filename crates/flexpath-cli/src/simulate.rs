@@ -5,7 +5,10 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use flexpath_core::plan::PlanHead;
 use flexpath_core::RobotModel;
-use flexpath_report::run::{analysed, draw_run, summarize, write_csv, RunSummary};
+use flexpath_report::rows::RunRows;
+use flexpath_report::run::{
+    draw_run, draw_run_rows, summarize, summary_of_rows, write_csv, write_csv_rows, RunSummary,
+};
 use flexpath_rt::compensation::Compensator;
 use flexpath_rt::executor::{Interpolation, Offset};
 use flexpath_rt::setup::{self, CompensatorKind, ExecOptions, OffsetKind};
@@ -133,7 +136,7 @@ pub(crate) fn run_simulate(
         ..flexpath_rt::control::RunOptions::default()
     };
     // One run of the offsets sequence with a fresh compensator at rest at the start: each of
-    // the soak's repetitions, and the run written below.
+    // the soak's repetitions before the last, held in memory.
     let sequence_run = || -> Result<sim::RunResult> {
         let (mut comp, interpolation) = compensator_for(&a.exec, model, q0)?;
         let run = sim::simulate_opts(
@@ -147,15 +150,25 @@ pub(crate) fn run_simulate(
         )?;
         Ok(run)
     };
-    // The soak's repetitions before the last (which is the run written below).
     if let Some(soak) = &mut soak {
         for _ in 1..a.repeat {
-            soak.add(&sequence_run()?);
+            let run = sequence_run()?;
+            soak.add(&run, run.log.iter().map(|c| c.compute_ns).collect());
         }
     }
     // The compensator's name for the summary (the runs build their own).
     let (comp, _) = compensator_for(&a.exec, model, q0)?;
-    let (run, label, force, baseline) = if contact {
+    let done = Done {
+        a,
+        model,
+        plan,
+        file: &file,
+        checker: checker.as_deref(),
+        compensator: comp.name(),
+    };
+    if contact {
+        // Force following on simulated tissue: the run (and its position-only baseline) is
+        // held in memory.
         let t = flexpath_report::run::simulate_on_tissue(
             source,
             model,
@@ -166,93 +179,167 @@ pub(crate) fn run_simulate(
             &options,
             &std::sync::atomic::AtomicBool::new(false),
         )?;
-        (t.run, t.label, Some(t.force), t.baseline)
-    } else {
-        (sequence_run()?, label, None, None)
-    };
-    let soak = soak.map(|mut s| {
-        s.add(&run);
-        s
-    });
-    let (errors, mut summary) =
-        analysed(model, plan, &run, comp.name(), &label, checker.as_deref());
-    summary.force = force;
-    summary.plan = Some(flexpath_report::run::PlanFile::of(&a.plan)?);
-    summary.plan_read = Some(file.describe());
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("cannot create {}", a.out.display()))?;
-    write_csv(&a.out.join("sim.csv"), &run, &errors)?;
-    crate::write_summary(&a.out, &summary)?;
-    if !a.no_plots {
-        let scene = crate::planning::scene_spec_for_run(plan, &a.scene)?;
-        flexpath_report::view::write_view(
-            &a.out.join("view.html"),
-            &format!(
-                "flexpath view: {}, {} compensator, {label}",
-                model.name(),
-                comp.name()
-            ),
-            model,
-            plan,
-            scene.as_ref(),
-            &flexpath_report::view::run_moments(&run),
-        )?;
-        draw_run(
-            &a.out,
-            model,
-            &run,
-            &errors,
-            &format!("{}, {label}", comp.name()),
-        )?;
-        if let Some(f) = &summary.force {
-            let mut runs = vec![flexpath_report::force::ForceRun {
-                label: if a.offsets.offsets == "force" {
-                    "force following"
-                } else {
-                    "position only (preload)"
-                },
-                run: &run,
-            }];
-            if let Some((b, _)) = &baseline {
-                runs.push(flexpath_report::force::ForceRun {
-                    label: "position only (preload), same tissue",
-                    run: b,
-                });
+        let errors = flexpath_report::run::analyse(plan, model, &t.run);
+        let rows = flexpath_report::rows::InMemory::new(&t.run.log, &errors);
+        let summary = done.write(&t.run, &rows, &t.label, Some(t.force))?;
+        if !a.no_plots {
+            if let Some(f) = &summary.force {
+                let mut runs = vec![flexpath_report::force::ForceRun {
+                    label: if a.offsets.offsets == "force" {
+                        "force following"
+                    } else {
+                        "position only (preload)"
+                    },
+                    run: &t.run,
+                }];
+                if let Some((b, _)) = &t.baseline {
+                    runs.push(flexpath_report::force::ForceRun {
+                        label: "position only (preload), same tissue",
+                        run: b,
+                    });
+                }
+                flexpath_report::force::draw_force_figure(
+                    &a.out,
+                    "fig_force",
+                    &runs,
+                    f.target_used_n,
+                    f.ceiling_n,
+                    &format!("Contact force: {}", t.label),
+                )?;
             }
-            flexpath_report::force::draw_force_figure(
+        }
+        if let Some((_, b)) = &t.baseline {
+            crate::write_summary(
                 &a.out,
-                "fig_force",
-                &runs,
-                f.target_used_n,
-                f.ceiling_n,
-                &format!("Contact force: {label}"),
+                &flexpath_report::run::summary_with_baseline(&summary, Some(b)),
             )?;
         }
+        return Ok((summary, None));
     }
-    if let Some((_, b)) = &baseline {
-        crate::write_summary(
-            &a.out,
-            &flexpath_report::run::summary_with_baseline(&summary, Some(b)),
-        )?;
+    // The run written out: each cycle's row goes, with its Cartesian errors, to a temporary
+    // file as it is made, so that memory does not grow with the path.
+    let mut spill = flexpath_report::rows::Spill::new()
+        .context("cannot make a temporary file for the run's log (in $TMPDIR)")?;
+    let mut spill_error = None;
+    let mut compute_ns = Vec::new();
+    let run = {
+        let (mut comp, interpolation) = compensator_for(&a.exec, model, q0)?;
+        sim::simulate_on_logged(
+            source,
+            model.limits(),
+            comp.as_mut(),
+            &mut sim::sequence(&seq),
+            &mut flexpath_rt::control::FollowingRobot::new(q0),
+            interpolation,
+            &timing_for(&a.exec)?,
+            &options,
+            &mut |c| {
+                if soak.is_some() {
+                    compute_ns.push(c.compute_ns);
+                }
+                if spill_error.is_none() {
+                    let e = flexpath_report::run::cycle_error(plan, model, c);
+                    spill_error = spill.push(c, &e).err();
+                }
+            },
+        )?
+    };
+    if let Some(e) = spill_error {
+        return Err(e).context("cannot write the run's log to its temporary file (in $TMPDIR)");
     }
-    if a.mcap {
-        let scene = crate::planning::scene_spec_for_run(plan, &a.scene)?;
-        let stats = crate::mcap_export::write_run_mcap(
-            &a.out,
-            &flexpath_report::mcap::McapSource {
+    let rows = spill
+        .finish()
+        .context("cannot write the run's log to its temporary file (in $TMPDIR)")?;
+    let summary = done.write(&run, &rows, &label, None)?;
+    let soak = soak
+        .map(|mut s| {
+            s.add(&run, compute_ns);
+            s.write(&a.out)
+        })
+        .transpose()?;
+    Ok((summary, soak))
+}
+
+/// What `simulate` writes of a run, whatever holds its rows.
+struct Done<'a> {
+    a: &'a SimulateArgs,
+    model: &'a RobotModel,
+    plan: &'a PlanHead,
+    file: &'a crate::planning::PlanFile,
+    checker: Option<&'a flexpath_core::collision::Checker>,
+    compensator: &'a str,
+}
+
+impl Done<'_> {
+    /// Writes `sim.csv`, `summary.json`, the figures and the 3D view (unless `--no-plots`)
+    /// and `run.mcap` (with `--mcap`) of `run`, whose rows are `rows`; returns the summary.
+    fn write<R: RunRows + ?Sized>(
+        &self,
+        run: &sim::RunResult,
+        rows: &R,
+        label: &str,
+        force: Option<flexpath_report::run::ForceSummary>,
+    ) -> Result<RunSummary>
+    where
+        R::Error: Into<flexpath_report::Error>,
+    {
+        let (a, model, plan) = (self.a, self.model, self.plan);
+        let report = |e: R::Error| anyhow::Error::from(e.into());
+        let mut summary = summary_of_rows(
+            model,
+            plan,
+            run,
+            rows,
+            self.compensator,
+            label,
+            self.checker,
+        )
+        .map_err(report)?;
+        summary.force = force;
+        summary.plan = Some(flexpath_report::run::PlanFile::of(&a.plan)?);
+        summary.plan_read = Some(self.file.describe());
+        std::fs::create_dir_all(&a.out)
+            .with_context(|| format!("cannot create {}", a.out.display()))?;
+        write_csv_rows(&a.out.join("sim.csv"), rows)?;
+        crate::write_summary(&a.out, &summary)?;
+        if !a.no_plots {
+            let scene = crate::planning::scene_spec_for_run(plan, &a.scene)?;
+            flexpath_report::view::write_view(
+                &a.out.join("view.html"),
+                &format!(
+                    "flexpath view: {}, {} compensator, {label}",
+                    model.name(),
+                    self.compensator
+                ),
                 model,
                 plan,
-                scene: scene.as_ref(),
-            },
-            &run,
-            &errors,
-            &summary,
-            false,
-        )?;
-        println!("  {}", crate::mcap_export::describe(&stats));
+                scene.as_ref(),
+                &flexpath_report::view::run_moments_rows(rows).map_err(report)?,
+            )?;
+            draw_run_rows(
+                &a.out,
+                model,
+                rows,
+                &format!("{}, {label}", self.compensator),
+            )?;
+        }
+        if a.mcap {
+            let scene = crate::planning::scene_spec_for_run(plan, &a.scene)?;
+            let stats = crate::mcap_export::write_run_mcap(
+                &a.out,
+                &flexpath_report::mcap::McapSource {
+                    model,
+                    plan,
+                    scene: scene.as_ref(),
+                },
+                rows,
+                &summary,
+                false,
+            )?;
+            println!("  {}", crate::mcap_export::describe(&stats));
+        }
+        Ok(summary)
     }
-    let soak = soak.map(|s| s.write(&a.out)).transpose()?;
-    Ok((summary, soak))
 }
 
 /// The simulated contact the flags ask for, checked against the plan's offset band.

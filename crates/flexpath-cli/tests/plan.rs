@@ -230,6 +230,25 @@ fn simulate_writes_csv_summary_and_figures() {
             );
         }
     }
+    // The run's log goes to a temporary file as it runs: without a temporary directory, one
+    // clear error that says so.
+    let out = Command::new(env!("CARGO_BIN_EXE_flexpath"))
+        .args([
+            "simulate",
+            plan.to_str().unwrap(),
+            "--no-plots",
+            "--out",
+            dir.join("no-tmp").to_str().unwrap(),
+        ])
+        .env("TMPDIR", "/nonexistent-flexpath-tmp")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        e.contains("temporary file for the run's log") && e.contains("TMPDIR"),
+        "{e}"
+    );
     // A plan is refused for another robot.
     let out = flexpath(&[
         "simulate",

@@ -33,6 +33,7 @@ pub mod html;
 pub mod map;
 pub mod mcap;
 pub mod overview;
+pub mod rows;
 pub mod run;
 pub mod view;
 
@@ -70,6 +71,10 @@ pub enum Error {
         /// The writer's message.
         message: String,
     },
+    /// A run's log could not be read back from the temporary file it was spilled to
+    /// ([`rows::Spill`]).
+    #[error("cannot read back the run's log from its temporary file: {0}")]
+    Spill(std::io::Error),
     /// An input (a run's log) cannot be read: the message names the line and the column.
     #[error("{path}: {message}")]
     Input {
@@ -78,6 +83,12 @@ pub enum Error {
         /// What is wrong.
         message: String,
     },
+}
+
+impl From<std::convert::Infallible> for Error {
+    fn from(never: std::convert::Infallible) -> Self {
+        match never {}
+    }
 }
 
 /// `Result` with this crate's [`Error`].

@@ -14,6 +14,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde::Serialize;
 
+use crate::rows::{InMemory, RunRows};
 use crate::{ensure_font, Error, Result};
 
 /// Cartesian positions and errors of one cycle.
@@ -93,26 +94,30 @@ pub fn distance_to_offset_path(plan: &PlanHead, x: &Vector3<f64>, s_s: f64, offs
 /// The Cartesian errors of every cycle of `run`: against the offset path at the cycle's path
 /// time (time-indexed) and wherever along the path it is closest.
 pub fn analyse(plan: &PlanHead, model: &RobotModel, run: &RunResult) -> Vec<CycleError> {
-    let mut out = Vec::with_capacity(run.log.len());
-    for c in &run.log {
-        let expected = offset_path_at(plan, c.s_s, c.offset_m);
-        let actual = fk_tool(model, &c.q).translation.vector;
-        let reference = fk_tool(model, &c.q_ref).translation.vector;
-        let error_m = (actual - expected).norm();
-        out.push(CycleError {
-            expected_m: expected,
-            actual_m: actual,
-            error_m,
-            interpolation_m: (reference - expected).norm(),
-            compensation_m: (actual - reference).norm(),
-            path_m: if error_m < 1e-9 {
-                error_m
-            } else {
-                distance_to_offset_path(plan, &actual, c.s_s, c.offset_m)
-            },
-        });
+    run.log
+        .iter()
+        .map(|c| cycle_error(plan, model, c))
+        .collect()
+}
+
+/// The Cartesian errors of one cycle (see [`analyse`]).
+pub fn cycle_error(plan: &PlanHead, model: &RobotModel, c: &CycleLog) -> CycleError {
+    let expected = offset_path_at(plan, c.s_s, c.offset_m);
+    let actual = fk_tool(model, &c.q).translation.vector;
+    let reference = fk_tool(model, &c.q_ref).translation.vector;
+    let error_m = (actual - expected).norm();
+    CycleError {
+        expected_m: expected,
+        actual_m: actual,
+        error_m,
+        interpolation_m: (reference - expected).norm(),
+        compensation_m: (actual - reference).norm(),
+        path_m: if error_m < 1e-9 {
+            error_m
+        } else {
+            distance_to_offset_path(plan, &actual, c.s_s, c.offset_m)
+        },
     }
-    out
 }
 
 /// Per-joint maxima of `|value| / limit` (positions: normalized to `[-1, 1]` over the range).
@@ -145,15 +150,35 @@ impl ErrorStats {
 }
 
 fn stats(v: impl Iterator<Item = f64>) -> ErrorStats {
-    let (mut max, mut sum, mut n) = (0.0f64, 0.0, 0usize);
-    for x in v {
-        max = max.max(x);
-        sum += x * x;
-        n += 1;
+    let mut acc = StatsAcc::default();
+    v.for_each(|x| acc.add(x));
+    acc.stats()
+}
+
+/// [`ErrorStats`] of a series seen one value at a time.
+#[derive(Debug, Clone, Copy, Default)]
+struct StatsAcc {
+    max: f64,
+    sum: f64,
+    n: usize,
+}
+
+impl StatsAcc {
+    fn add(&mut self, x: f64) {
+        self.max = self.max.max(x);
+        self.sum += x * x;
+        self.n += 1;
     }
-    ErrorStats {
-        max_m: max,
-        rms_m: if n > 0 { (sum / n as f64).sqrt() } else { 0.0 },
+
+    fn stats(&self) -> ErrorStats {
+        ErrorStats {
+            max_m: self.max,
+            rms_m: if self.n > 0 {
+                (self.sum / self.n as f64).sqrt()
+            } else {
+                0.0
+            },
+        }
     }
 }
 
@@ -194,49 +219,82 @@ pub struct Smoothness {
 
 /// [`Smoothness`] of a run.
 pub fn smoothness(model: &RobotModel, run: &RunResult) -> Smoothness {
-    let l = model.limits();
-    let ratio = |c: &flexpath_rt::sim::CycleLog, jerk: bool| {
-        (0..7)
-            .map(|j| {
-                if jerk {
-                    c.qddd[j].abs() / l.qddd_max_rad_s3[j]
-                } else {
-                    c.qdd[j].abs() / l.qdd_max_rad_s2[j]
-                }
-            })
-            .fold(0.0, f64::max)
-    };
-    let p99 = |mut v: Vec<f64>| {
-        if v.is_empty() {
-            return 0.0;
+    let mut acc = SmoothnessAcc::new(model);
+    run.log.iter().for_each(|c| acc.add(c));
+    acc.finish()
+}
+
+/// [`Smoothness`] of rows seen one at a time: the per-cycle ratios are kept (32 bytes a
+/// cycle) for the exact percentiles.
+#[derive(Debug, Clone)]
+struct SmoothnessAcc {
+    limits: flexpath_core::robot::JointLimits,
+    qdd: Vec<f64>,
+    qddd: Vec<f64>,
+    steady_qdd: Vec<f64>,
+    steady_qddd: Vec<f64>,
+    last_sign: Joints,
+    changes: [u64; 7],
+}
+
+impl SmoothnessAcc {
+    fn new(model: &RobotModel) -> Self {
+        Self {
+            limits: *model.limits(),
+            qdd: Vec::new(),
+            qddd: Vec::new(),
+            steady_qdd: Vec::new(),
+            steady_qddd: Vec::new(),
+            last_sign: [0.0; 7],
+            changes: [0; 7],
         }
-        v.sort_by(f64::total_cmp);
-        v[((v.len() as f64 - 1.0) * 0.99).round() as usize]
-    };
-    let steady: Vec<&flexpath_rt::sim::CycleLog> =
-        run.log.iter().filter(|c| is_steady(c)).collect();
-    let mut changes = [0.0; 7];
-    for j in 0..7 {
-        let mut last = 0.0f64;
-        let mut n = 0u64;
-        for c in &steady {
-            let v = c.qdd[j];
-            if v.abs() < 1e-3 * l.qdd_max_rad_s2[j] {
+    }
+
+    fn add(&mut self, c: &CycleLog) {
+        let l = &self.limits;
+        let ratio =
+            |v: &Joints, lim: &Joints| (0..7).map(|j| v[j].abs() / lim[j]).fold(0.0, f64::max);
+        let (a, j) = (
+            ratio(&c.qdd, &l.qdd_max_rad_s2),
+            ratio(&c.qddd, &l.qddd_max_rad_s3),
+        );
+        self.qdd.push(a);
+        self.qddd.push(j);
+        if !is_steady(c) {
+            return;
+        }
+        self.steady_qdd.push(a);
+        self.steady_qddd.push(j);
+        for k in 0..7 {
+            let v = c.qdd[k];
+            if v.abs() < 1e-3 * l.qdd_max_rad_s2[k] {
                 continue;
             }
-            if last != 0.0 && v.signum() != last {
-                n += 1;
+            if self.last_sign[k] != 0.0 && v.signum() != self.last_sign[k] {
+                self.changes[k] += 1;
             }
-            last = v.signum();
+            self.last_sign[k] = v.signum();
         }
-        changes[j] = n as f64 / (steady.len().max(1) as f64 * flexpath_rt::CYCLE_S);
     }
-    Smoothness {
-        qdd_p99: p99(run.log.iter().map(|c| ratio(c, false)).collect()),
-        qddd_p99: p99(run.log.iter().map(|c| ratio(c, true)).collect()),
-        steady_qdd_p99: p99(steady.iter().map(|c| ratio(c, false)).collect()),
-        steady_qddd_p99: p99(steady.iter().map(|c| ratio(c, true)).collect()),
-        steady_qdd_sign_changes_per_s: changes,
+
+    fn finish(self) -> Smoothness {
+        let p99 = |mut v: Vec<f64>| {
+            if v.is_empty() {
+                return 0.0;
+            }
+            v.sort_by(f64::total_cmp);
+            v[((v.len() as f64 - 1.0) * 0.99).round() as usize]
+        };
+        let steady_s = self.steady_qdd.len().max(1) as f64 * flexpath_rt::CYCLE_S;
+        Smoothness {
+            steady_qdd_sign_changes_per_s: std::array::from_fn(|k| {
+                self.changes[k] as f64 / steady_s
+            }),
+            qdd_p99: p99(self.qdd),
+            qddd_p99: p99(self.qddd),
+            steady_qdd_p99: p99(self.steady_qdd),
+            steady_qddd_p99: p99(self.steady_qddd),
+        }
     }
 }
 
@@ -571,66 +629,100 @@ pub struct OffsetBound {
 /// [`OffsetBound`] of a run, over the sampling points the run passed in its steady part
 /// (path rate 1).
 pub fn offset_bound(plan: &PlanHead, model: &RobotModel, run: &RunResult) -> OffsetBound {
-    let mut out = OffsetBound {
-        max_m: 0.0,
-        t_s: 0.0,
-        dv_m_s: 0.0,
-        accel_m_s2: f64::INFINITY,
-    };
-    let dt = plan.grid.dt_s;
-    let n = plan.n();
-    // The log entry at which the path time reached each sampling point.
-    let mut reached = vec![None; n + 1];
-    let mut next = 0usize;
-    for (e, c) in run.log.iter().enumerate() {
-        while next <= n && c.s_s >= next as f64 * dt - 1e-9 {
-            reached[next] = Some(e);
-            next += 1;
+    let mut acc = OffsetBoundAcc::new(plan);
+    run.log.iter().for_each(|c| acc.add(c));
+    acc.finish(plan, model)
+}
+
+/// What [`OffsetBound`] needs of the row at which the path time reached a sampling point.
+#[derive(Debug, Clone, Copy)]
+struct Reached {
+    q: Joints,
+    offset_m: f64,
+    steady: bool,
+}
+
+/// [`OffsetBound`] of rows seen one at a time (a row kept per sampling point).
+#[derive(Debug, Clone)]
+struct OffsetBoundAcc {
+    dt: f64,
+    reached: Vec<Option<Reached>>,
+    next: usize,
+}
+
+impl OffsetBoundAcc {
+    fn new(plan: &PlanHead) -> Self {
+        Self {
+            dt: plan.grid.dt_s,
+            reached: vec![None; plan.n() + 1],
+            next: 0,
         }
     }
-    let at = |i: usize| reached.get(i).copied().flatten().map(|e| &run.log[e]);
-    let y = |i: usize| {
-        if i == 0 {
-            at(1).map(|_| 0.0)
-        } else {
-            at(i).map(|c| c.offset_m)
+
+    fn add(&mut self, c: &CycleLog) {
+        while self.next < self.reached.len() && c.s_s >= self.next as f64 * self.dt - 1e-9 {
+            self.reached[self.next] = Some(Reached {
+                q: c.q,
+                offset_m: c.offset_m,
+                steady: is_steady(c),
+            });
+            self.next += 1;
         }
-    };
-    for i in 1..n {
-        let (Some(c), Some(y0), Some(y1), Some(y2)) = (at(i), y(i - 1), y(i), y(i + 1)) else {
-            continue;
+    }
+
+    fn finish(&self, plan: &PlanHead, model: &RobotModel) -> OffsetBound {
+        let mut out = OffsetBound {
+            max_m: 0.0,
+            t_s: 0.0,
+            dv_m_s: 0.0,
+            accel_m_s2: f64::INFINITY,
         };
-        if !is_steady(c) {
-            continue;
-        }
-        let dv = ((y2 - y1) - (y1 - y0)).abs() / dt;
-        // The executor joins offsets that change smoothly by a C1 curve (no velocity step,
-        // nothing unavoidable to first order); only where it joins them linearly does the
-        // offset's velocity step at the point.
-        if dv == 0.0 || dv * dt <= flexpath_rt::executor::SMOOTH_OFFSET_ACCEL_M_S2 * dt * dt {
-            continue;
-        }
-        let a = flexpath_core::kinematics::max_tool_acceleration_along(
-            model,
-            &c.q,
-            &plan.path[i].normal,
-            &model.limits().qdd_max_rad_s2,
-        );
-        let e = if dv / a <= dt {
-            dv * dv / (2.0 * a)
-        } else {
-            dv * dt - a * dt * dt / 2.0
+        let dt = plan.grid.dt_s;
+        let n = plan.n();
+        let at = |i: usize| self.reached.get(i).copied().flatten();
+        let y = |i: usize| {
+            if i == 0 {
+                at(1).map(|_| 0.0)
+            } else {
+                at(i).map(|c| c.offset_m)
+            }
         };
-        if e > out.max_m {
-            out = OffsetBound {
-                max_m: e,
-                t_s: i as f64 * dt,
-                dv_m_s: dv,
-                accel_m_s2: a,
+        for i in 1..n {
+            let (Some(c), Some(y0), Some(y1), Some(y2)) = (at(i), y(i - 1), y(i), y(i + 1)) else {
+                continue;
             };
+            if !c.steady {
+                continue;
+            }
+            let dv = ((y2 - y1) - (y1 - y0)).abs() / dt;
+            // The executor joins offsets that change smoothly by a C1 curve (no velocity step,
+            // nothing unavoidable to first order); only where it joins them linearly does the
+            // offset's velocity step at the point.
+            if dv == 0.0 || dv * dt <= flexpath_rt::executor::SMOOTH_OFFSET_ACCEL_M_S2 * dt * dt {
+                continue;
+            }
+            let a = flexpath_core::kinematics::max_tool_acceleration_along(
+                model,
+                &c.q,
+                &plan.path[i].normal,
+                &model.limits().qdd_max_rad_s2,
+            );
+            let e = if dv / a <= dt {
+                dv * dv / (2.0 * a)
+            } else {
+                dv * dt - a * dt * dt / 2.0
+            };
+            if e > out.max_m {
+                out = OffsetBound {
+                    max_m: e,
+                    t_s: i as f64 * dt,
+                    dv_m_s: dv,
+                    accel_m_s2: a,
+                };
+            }
         }
+        out
     }
-    out
 }
 
 /// A run's per-cycle errors ([`analyse`]) and its summary ([`summarize`]), with the
@@ -644,12 +736,33 @@ pub fn analysed(
     checker: Option<&flexpath_core::collision::Checker>,
 ) -> (Vec<CycleError>, RunSummary) {
     let errors = analyse(plan, model, run);
-    let mut summary = summarize(model, plan, run, &errors, compensator, offsets);
-    if let Some(c) = checker {
-        let q: Vec<Joints> = run.log.iter().map(|c| c.q).collect();
-        summary.clearance = Some(c.sweep_named(&q));
-    }
+    let rows = InMemory::new(&run.log, &errors);
+    let Ok(summary) = summary_of_rows(model, plan, run, &rows, compensator, offsets, checker);
     (errors, summary)
+}
+
+/// The summary of a run whose rows are `rows` ([`summarize_rows`]), with the clearance of
+/// every command when the run was checked against a scene (`checker`; the commands are
+/// gathered for it, 56 bytes a cycle).
+///
+/// # Errors
+/// The rows could not be read.
+pub fn summary_of_rows<R: RunRows + ?Sized>(
+    model: &RobotModel,
+    plan: &PlanHead,
+    run: &RunResult,
+    rows: &R,
+    compensator: &str,
+    offsets: &str,
+    checker: Option<&flexpath_core::collision::Checker>,
+) -> std::result::Result<RunSummary, R::Error> {
+    let mut summary = summarize_rows(model, plan, run, rows, compensator, offsets)?;
+    if let Some(checker) = checker {
+        let mut q: Vec<Joints> = Vec::with_capacity(rows.len());
+        rows.visit(&mut |c, _| q.push(c.q))?;
+        summary.clearance = Some(checker.sweep_named(&q));
+    }
+    Ok(summary)
 }
 
 /// Builds the summary of a run.
@@ -661,6 +774,32 @@ pub fn summarize(
     compensator: &str,
     offsets: &str,
 ) -> RunSummary {
+    let Ok(summary) = summarize_rows(
+        model,
+        plan,
+        run,
+        &InMemory::new(&run.log, errors),
+        compensator,
+        offsets,
+    );
+    summary
+}
+
+/// Builds the summary of a run from its rows, in one pass over them: `run` says how it
+/// ended (its own `log` is not read; a run whose log was spilled has none), `rows` hold
+/// every cycle with its errors. Besides a few numbers it keeps 36 bytes a cycle (for exact
+/// percentiles) and one row's joints per sampling point.
+///
+/// # Errors
+/// The rows could not be read.
+pub fn summarize_rows<R: RunRows + ?Sized>(
+    model: &RobotModel,
+    plan: &PlanHead,
+    run: &RunResult,
+    rows: &R,
+    compensator: &str,
+    offsets: &str,
+) -> std::result::Result<RunSummary, R::Error> {
     let l = model.limits();
     let mut u = LimitUse {
         q: [0.0; 7],
@@ -668,7 +807,18 @@ pub fn summarize(
         qdd: [0.0; 7],
         qddd: [0.0; 7],
     };
-    for c in &run.log {
+    let mut ns: Vec<u32> = Vec::with_capacity(rows.len());
+    let (mut first_t, mut first_move_t, mut last_t) = (None, None, None);
+    let mut path_distance = StatsAcc::default();
+    let mut error = StatsAcc::default();
+    let mut steady_error = StatsAcc::default();
+    let mut interpolation_error = StatsAcc::default();
+    let mut compensation_error = StatsAcc::default();
+    let mut smooth = SmoothnessAcc::new(model);
+    let mut bound = OffsetBoundAcc::new(plan);
+    let during_stop = |t: f64| run.stop_requested_s.is_some_and(|r| t >= r);
+    let mut stop_path_m = 0.0f64;
+    rows.visit(&mut |c, e| {
         for j in 0..7 {
             let range = l.q_max_rad[j] - l.q_min_rad[j];
             u.q[j] = u.q[j].max((2.0 * c.q[j] - (l.q_max_rad[j] + l.q_min_rad[j])).abs() / range);
@@ -676,45 +826,50 @@ pub fn summarize(
             u.qdd[j] = u.qdd[j].max(c.qdd[j].abs() / l.qdd_max_rad_s2[j]);
             u.qddd[j] = u.qddd[j].max(c.qddd[j].abs() / l.qddd_max_rad_s3[j]);
         }
-    }
-    let mut ns: Vec<u32> = run.log.iter().map(|c| c.compute_ns).collect();
+        ns.push(c.compute_ns);
+        first_t.get_or_insert(c.t_s);
+        if first_move_t.is_none() && c.qd.iter().any(|v| v.abs() > 1e-9) {
+            first_move_t = Some(c.t_s);
+        }
+        last_t = Some(c.t_s);
+        path_distance.add(e.path_m);
+        error.add(e.error_m);
+        if is_steady(c) {
+            steady_error.add(e.error_m);
+        }
+        interpolation_error.add(e.interpolation_m);
+        compensation_error.add(e.compensation_m);
+        smooth.add(c);
+        bound.add(c);
+        if during_stop(c.t_s) {
+            stop_path_m = stop_path_m.max(e.path_m);
+        }
+    })?;
     ns.sort_unstable();
     let pick = |f: f64| {
         ns.get(((ns.len() as f64 - 1.0) * f).round() as usize)
             .map_or(0.0, |&v| f64::from(v) / 1e3)
     };
-    let first_move = run
-        .log
-        .iter()
-        .position(|c| c.qd.iter().any(|v| v.abs() > 1e-9))
-        .unwrap_or(0);
-    let run_s = run.log.last().map_or(0.0, |c| c.t_s)
-        - run
-            .log
-            .get(first_move)
-            .map_or(0.0, |c| c.t_s - flexpath_rt::CYCLE_S);
+    // From the cycle before the first that moves (the first cycle if none does).
+    let run_s = last_t.unwrap_or(0.0)
+        - first_move_t
+            .or(first_t)
+            .map_or(0.0, |t| t - flexpath_rt::CYCLE_S);
     let path_s = plan.path[plan.n()].t_s - plan.path[0].t_s;
-    let during_stop = |t: f64| run.stop_requested_s.is_some_and(|r| t >= r);
-    RunSummary {
+    Ok(RunSummary {
         compensator: compensator.into(),
         offsets: offsets.into(),
         finished: run.finished,
-        cycles: run.log.len(),
+        cycles: rows.len(),
         d: plan.d,
         max_ratio: u,
         cycles_over_limit: run.violation_cycles,
-        path_distance: stats(errors.iter().map(|e| e.path_m)),
-        error: stats(errors.iter().map(|e| e.error_m)),
-        steady_error: stats(
-            run.log
-                .iter()
-                .zip(errors)
-                .filter(|(c, _)| is_steady(c))
-                .map(|(_, e)| e.error_m),
-        ),
-        interpolation_error: stats(errors.iter().map(|e| e.interpolation_m)),
-        compensation_error: stats(errors.iter().map(|e| e.compensation_m)),
-        smoothness: smoothness(model, run),
+        path_distance: path_distance.stats(),
+        error: error.stats(),
+        steady_error: steady_error.stats(),
+        interpolation_error: interpolation_error.stats(),
+        compensation_error: compensation_error.stats(),
+        smoothness: smooth.finish(),
         duration: Duration {
             run_s,
             path_s,
@@ -726,14 +881,7 @@ pub fn summarize(
             requested_at_s: run.stop_requested_s,
             at_rest_s: run.at_rest_s,
             time_to_rest_s: run.stop_requested_s.map(|r| run.at_rest_s - r),
-            max_path_distance_m: run.stop_requested_s.map(|_| {
-                run.log
-                    .iter()
-                    .zip(errors)
-                    .filter(|(c, _)| during_stop(c.t_s))
-                    .map(|(_, e)| e.path_m)
-                    .fold(0.0, f64::max)
-            }),
+            max_path_distance_m: run.stop_requested_s.map(|_| stop_path_m),
         },
         clamps: run.clamps,
         holds: run.holds,
@@ -746,12 +894,12 @@ pub fn summarize(
             max_us: pick(1.0),
         },
         fault: run.fault.map(|f| f.to_string()),
-        offset_bound: offset_bound(plan, model, run),
+        offset_bound: bound.finish(plan, model),
         clearance: None,
         force: None,
         plan: None,
         plan_read: None,
-    }
+    })
 }
 
 pub(crate) fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
@@ -776,6 +924,17 @@ pub(crate) fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
 /// # Errors
 /// [`Error::Io`].
 pub fn write_csv(path: &Path, run: &RunResult, errors: &[CycleError]) -> Result<()> {
+    write_csv_rows(path, &InMemory::new(&run.log, errors))
+}
+
+/// [`write_csv`] of a run's rows.
+///
+/// # Errors
+/// [`Error::Io`], or the rows could not be read.
+pub fn write_csv_rows<R: RunRows + ?Sized>(path: &Path, rows: &R) -> Result<()>
+where
+    R::Error: Into<Error>,
+{
     let f = std::fs::File::create(path).map_err(io_err(path))?;
     let mut w = std::io::BufWriter::new(f);
     let columns = csv_columns();
@@ -785,7 +944,11 @@ pub fn write_csv(path: &Path, run: &RunResult, errors: &[CycleError]) -> Result<
         .map_err(io_err(path))?;
     let mut values = Vec::with_capacity(CSV_COLUMNS);
     let mut line = String::new();
-    for (c, e) in run.log.iter().zip(errors) {
+    let mut written = Ok(());
+    rows.visit(&mut |c, e| {
+        if written.is_err() {
+            return;
+        }
         values.clear();
         csv_row(c, e, &mut values);
         line.clear();
@@ -803,8 +966,10 @@ pub fn write_csv(path: &Path, run: &RunResult, errors: &[CycleError]) -> Result<
             };
         }
         line.push('\n');
-        w.write_all(line.as_bytes()).map_err(io_err(path))?;
-    }
+        written = w.write_all(line.as_bytes());
+    })
+    .map_err(Into::into)?;
+    written.map_err(io_err(path))?;
     w.flush().map_err(io_err(path))
 }
 
@@ -885,8 +1050,113 @@ pub fn csv_row(c: &CycleLog, e: &CycleError, out: &mut Vec<f64>) {
 
 /// Every `step`-th index so that a series has at most `max` points.
 fn decimate(len: usize, max: usize) -> impl Iterator<Item = usize> {
-    let step = len.div_ceil(max.max(1)).max(1);
-    (0..len).step_by(step)
+    (0..len).step_by(decimation_step(len, max))
+}
+
+/// The step of [`decimate`].
+fn decimation_step(len: usize, max: usize) -> usize {
+    len.div_ceil(max.max(1)).max(1)
+}
+
+/// Points of Fig. 7 (joints), Figs. 6/12 (path) and Figs. 13-14 (errors).
+const JOINT_POINTS: usize = 2500;
+const PATH_POINTS: usize = 3000;
+const ERROR_POINTS: usize = 4000;
+
+/// The low and high ends of a series.
+#[derive(Debug, Clone, Copy)]
+struct Span {
+    lo: f64,
+    hi: f64,
+}
+
+impl Span {
+    const EMPTY: Self = Self {
+        lo: f64::INFINITY,
+        hi: f64::NEG_INFINITY,
+    };
+
+    fn add(&mut self, v: f64) {
+        self.lo = self.lo.min(v);
+        self.hi = self.hi.max(v);
+    }
+
+    /// The axis range: padded by 5 % (at least 1 mm), `-1..1 mm` for an empty series.
+    fn axis(&self) -> std::ops::Range<f64> {
+        let pad = ((self.hi - self.lo) * 0.05).max(1e-3);
+        let (lo, hi) = if self.lo.is_finite() && self.hi.is_finite() {
+            (self.lo, self.hi)
+        } else {
+            (0.0, 0.0)
+        };
+        (lo - pad)..(hi + pad)
+    }
+}
+
+/// What the run figures draw, gathered in one pass over the rows: each figure's rows thinned
+/// as it thins them, and the ranges over every row.
+#[derive(Debug, Clone)]
+struct PlotRows {
+    t_end: f64,
+    joints: Vec<CycleLog>,
+    path: Vec<(f64, CycleError)>,
+    errors: Vec<(f64, CycleError)>,
+    /// `min(expected, actual)` of x, y and z over every row.
+    x: Span,
+    y: Span,
+    z: Span,
+    /// The lowest commanded z and the highest of either.
+    z_actual_lo: f64,
+    z_hi: f64,
+    /// The largest error of any kind (at least ten times the floor).
+    error_max: f64,
+}
+
+impl PlotRows {
+    fn of<R: RunRows + ?Sized>(rows: &R) -> std::result::Result<Self, R::Error> {
+        let n = rows.len();
+        let steps = [
+            decimation_step(n, JOINT_POINTS),
+            decimation_step(n, PATH_POINTS),
+            decimation_step(n, ERROR_POINTS),
+        ];
+        let mut p = Self {
+            t_end: 1.0,
+            joints: Vec::new(),
+            path: Vec::new(),
+            errors: Vec::new(),
+            x: Span::EMPTY,
+            y: Span::EMPTY,
+            z: Span::EMPTY,
+            z_actual_lo: f64::INFINITY,
+            z_hi: f64::NEG_INFINITY,
+            error_max: ERROR_FLOOR_M * 10.0,
+        };
+        let mut i = 0usize;
+        rows.visit(&mut |c, e| {
+            if i % steps[0] == 0 {
+                p.joints.push(*c);
+            }
+            if i % steps[1] == 0 {
+                p.path.push((c.t_s, *e));
+            }
+            if i % steps[2] == 0 {
+                p.errors.push((c.t_s, *e));
+            }
+            p.t_end = c.t_s;
+            p.x.add(e.expected_m.x.min(e.actual_m.x));
+            p.y.add(e.expected_m.y.min(e.actual_m.y));
+            p.z.add(e.expected_m.z.min(e.actual_m.z));
+            p.z_actual_lo = p.z_actual_lo.min(e.actual_m.z);
+            p.z_hi = p.z_hi.max(e.actual_m.z.max(e.expected_m.z));
+            p.error_max = p
+                .error_max
+                .max(e.error_m.max(e.interpolation_m).max(e.compensation_m));
+            i += 1;
+        })?;
+        p.t_end = p.t_end.max(0.01);
+        Ok(p)
+    }
 }
 
 const JOINT_COLORS: [RGBColor; 7] = [
@@ -906,15 +1176,13 @@ type DrawResult<DB> =
 fn draw_joints<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     model: &RobotModel,
-    run: &RunResult,
+    (t_end, rows): (f64, &[CycleLog]),
     title: &str,
 ) -> DrawResult<DB> {
     root.fill(&WHITE)?;
     let root = root.titled(title, ("sans-serif", 20))?;
     let l = model.limits();
-    let t_end = run.log.last().map_or(1.0, |c| c.t_s).max(0.01);
     let panels = root.split_evenly((4, 1));
-    let idx: Vec<usize> = decimate(run.log.len(), 2500).collect();
     for (p, (name, pick)) in panels.iter().zip([
         ("q normalized", 0usize),
         ("qd / qd_max", 1),
@@ -944,7 +1212,7 @@ fn draw_joints<DB: DrawingBackend>(
                 _ => c.qddd[j] / l.qddd_max_rad_s3[j],
             };
             let s = chart.draw_series(LineSeries::new(
-                idx.iter().map(|&x| (run.log[x].t_s, value(&run.log[x]))),
+                rows.iter().map(|c| (c.t_s, value(c))),
                 JOINT_COLORS[j].stroke_width(1),
             ))?;
             if pick == 0 {
@@ -969,30 +1237,13 @@ fn draw_joints<DB: DrawingBackend>(
 /// position along the normal direction z over time).
 fn draw_path<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
-    run: &RunResult,
-    errors: &[CycleError],
+    p: &PlotRows,
     title: &str,
 ) -> DrawResult<DB> {
     root.fill(&WHITE)?;
     let root = root.titled(title, ("sans-serif", 20))?;
     let (left, right) = root.split_horizontally(520);
-    let idx: Vec<usize> = decimate(errors.len(), 3000).collect();
-    let bounds = |f: &dyn Fn(&CycleError) -> f64| {
-        let (lo, hi) = errors
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), e| {
-                (lo.min(f(e)), hi.max(f(e)))
-            });
-        let pad = ((hi - lo) * 0.05).max(1e-3);
-        let (lo, hi) = if lo.is_finite() && hi.is_finite() {
-            (lo, hi)
-        } else {
-            (0.0, 0.0)
-        };
-        (lo - pad)..(hi + pad)
-    };
-    let xs = bounds(&|e| e.expected_m.x.min(e.actual_m.x));
-    let ys = bounds(&|e| e.expected_m.y.min(e.actual_m.y));
+    let (xs, ys) = (p.x.axis(), p.y.axis());
     let mut chart = ChartBuilder::on(&left)
         .margin(8)
         .x_label_area_size(30)
@@ -1007,16 +1258,14 @@ fn draw_path<DB: DrawingBackend>(
         .draw()?;
     chart
         .draw_series(LineSeries::new(
-            idx.iter()
-                .map(|&i| (errors[i].expected_m.x, errors[i].expected_m.y)),
+            p.path.iter().map(|(_, e)| (e.expected_m.x, e.expected_m.y)),
             BLUE.stroke_width(3),
         ))?
         .label("expected")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLUE));
     chart
         .draw_series(LineSeries::new(
-            idx.iter()
-                .map(|&i| (errors[i].actual_m.x, errors[i].actual_m.y)),
+            p.path.iter().map(|(_, e)| (e.actual_m.x, e.actual_m.y)),
             RED.stroke_width(1),
         ))?
         .label("commanded")
@@ -1027,20 +1276,9 @@ fn draw_path<DB: DrawingBackend>(
         .label_font(("sans-serif", 12))
         .draw()?;
 
-    let t_end = run.log.last().map_or(1.0, |c| c.t_s).max(0.01);
-    let zs = bounds(&|e| e.expected_m.z.min(e.actual_m.z));
-    let zs = zs.start.min(
-        errors
-            .iter()
-            .map(|e| e.actual_m.z)
-            .fold(f64::INFINITY, f64::min),
-    )
-        ..zs.end.max(
-            errors
-                .iter()
-                .map(|e| e.actual_m.z.max(e.expected_m.z))
-                .fold(f64::NEG_INFINITY, f64::max),
-        );
+    let t_end = p.t_end;
+    let zs = p.z.axis();
+    let zs = zs.start.min(p.z_actual_lo)..zs.end.max(p.z_hi);
     let mut chart = ChartBuilder::on(&right)
         .margin(8)
         .x_label_area_size(30)
@@ -1057,12 +1295,11 @@ fn draw_path<DB: DrawingBackend>(
         .label_style(("sans-serif", 12))
         .draw()?;
     chart.draw_series(LineSeries::new(
-        idx.iter()
-            .map(|&i| (run.log[i].t_s, errors[i].expected_m.z)),
+        p.path.iter().map(|(t, e)| (*t, e.expected_m.z)),
         BLUE.stroke_width(3),
     ))?;
     chart.draw_series(LineSeries::new(
-        idx.iter().map(|&i| (run.log[i].t_s, errors[i].actual_m.z)),
+        p.path.iter().map(|(t, e)| (*t, e.actual_m.z)),
         RED.stroke_width(1),
     ))?;
     root.present()
@@ -1075,20 +1312,14 @@ const ERROR_FLOOR_M: f64 = 1e-10;
 /// range from rounding, 1e-15 m, to millimetres).
 fn draw_errors<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
-    run: &RunResult,
-    errors: &[CycleError],
+    p: &PlotRows,
     title: &str,
 ) -> DrawResult<DB> {
     root.fill(&WHITE)?;
     let root = root.titled(title, ("sans-serif", 20))?;
-    let t_end = run.log.last().map_or(1.0, |c| c.t_s).max(0.01);
-    let max = errors
-        .iter()
-        .map(|e| e.error_m.max(e.interpolation_m).max(e.compensation_m))
-        .fold(ERROR_FLOOR_M * 10.0, f64::max);
-    let y = (ERROR_FLOOR_M..max * 3.0).log_scale();
+    let t_end = p.t_end;
+    let y = (ERROR_FLOOR_M..p.error_max * 3.0).log_scale();
     let floor = |v: f64| v.max(ERROR_FLOOR_M);
-    let idx: Vec<usize> = decimate(errors.len(), 4000).collect();
     let panels = root.split_evenly((2, 1));
     let mut top = ChartBuilder::on(&panels[0])
         .margin(8)
@@ -1106,15 +1337,13 @@ fn draw_errors<DB: DrawingBackend>(
         .label_style(("sans-serif", 12))
         .draw()?;
     top.draw_series(LineSeries::new(
-        idx.iter()
-            .map(|&i| (run.log[i].t_s, floor(errors[i].error_m))),
+        p.errors.iter().map(|(t, e)| (*t, floor(e.error_m))),
         BLACK.stroke_width(1),
     ))?
     .label("time-indexed")
     .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK));
     top.draw_series(LineSeries::new(
-        idx.iter()
-            .map(|&i| (run.log[i].t_s, floor(errors[i].path_m))),
+        p.errors.iter().map(|(t, e)| (*t, floor(e.path_m))),
         GREEN.stroke_width(1),
     ))?
     .label("distance from the offset path")
@@ -1141,16 +1370,14 @@ fn draw_errors<DB: DrawingBackend>(
         .draw()?;
     bottom
         .draw_series(LineSeries::new(
-            idx.iter()
-                .map(|&i| (run.log[i].t_s, floor(errors[i].compensation_m))),
+            p.errors.iter().map(|(t, e)| (*t, floor(e.compensation_m))),
             RED.stroke_width(1),
         ))?
         .label("compensation")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], RED));
     bottom
         .draw_series(LineSeries::new(
-            idx.iter()
-                .map(|&i| (run.log[i].t_s, floor(errors[i].interpolation_m))),
+            p.errors.iter().map(|(t, e)| (*t, floor(e.interpolation_m))),
             BLUE.stroke_width(1),
         ))?
         .label("interpolation")
@@ -1177,29 +1404,18 @@ pub fn draw_joints_figure(
     ensure_font();
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let title = format!("Joint motion normalized by the limits ({label})");
-    let png = dir.join("fig7_joints.png");
-    draw_joints(
-        BitMapBackend::new(&png, (1100, 1000)).into_drawing_area(),
+    let t_end = run.log.last().map_or(1.0, |c| c.t_s).max(0.01);
+    let rows: Vec<CycleLog> = decimate(run.log.len(), JOINT_POINTS)
+        .map(|i| run.log[i])
+        .collect();
+    let mut files = Vec::new();
+    png_and_svg!(files, dir, "fig7_joints", (1100, 1000), |a| draw_joints(
+        a,
         model,
-        run,
-        &title,
-    )
-    .map_err(|e| Error::Draw {
-        path: png.clone(),
-        message: format!("{e:?}"),
-    })?;
-    let svg = dir.join("fig7_joints.svg");
-    draw_joints(
-        SVGBackend::new(&svg, (1100, 1000)).into_drawing_area(),
-        model,
-        run,
-        &title,
-    )
-    .map_err(|e| Error::Draw {
-        path: svg.clone(),
-        message: format!("{e:?}"),
-    })?;
-    Ok(vec![png, svg])
+        (t_end, &rows),
+        &title
+    ));
+    Ok(files)
 }
 
 /// Writes `fig7_joints`, `fig12_path` and `fig13_14_errors` as PNG and SVG into `dir`.
@@ -1213,25 +1429,40 @@ pub fn draw_run(
     errors: &[CycleError],
     label: &str,
 ) -> Result<Vec<PathBuf>> {
+    draw_run_rows(dir, model, &InMemory::new(&run.log, errors), label)
+}
+
+/// [`draw_run`] of a run's rows (one pass over them).
+///
+/// # Errors
+/// [`Error::Io`] or [`Error::Draw`] naming the file, or the rows could not be read.
+pub fn draw_run_rows<R: RunRows + ?Sized>(
+    dir: &Path,
+    model: &RobotModel,
+    rows: &R,
+    label: &str,
+) -> Result<Vec<PathBuf>>
+where
+    R::Error: Into<Error>,
+{
     ensure_font();
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let p = PlotRows::of(rows).map_err(Into::into)?;
     let mut files = Vec::new();
     png_and_svg!(files, dir, "fig7_joints", (1100, 1000), |a| draw_joints(
         a,
         model,
-        run,
+        (p.t_end, &p.joints),
         &format!("Joint motion normalized by the limits ({label})")
     ));
     png_and_svg!(files, dir, "fig12_path", (1100, 520), |a| draw_path(
         a,
-        run,
-        errors,
+        &p,
         &format!("Target path: commanded vs expected ({label})")
     ));
     png_and_svg!(files, dir, "fig13_14_errors", (1100, 700), |a| draw_errors(
         a,
-        run,
-        errors,
+        &p,
         &format!("Cartesian error ({label})")
     ));
     Ok(files)

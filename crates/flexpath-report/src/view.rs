@@ -548,22 +548,40 @@ pub fn run_moments(run: &flexpath_rt::sim::RunResult) -> Vec<ViewMoment> {
     let times: Vec<f64> = run.log.iter().map(|c| c.t_s).collect();
     subsample(&times)
         .into_iter()
-        .map(|i| {
-            let c = &run.log[i];
-            ViewMoment {
-                t_s: c.t_s,
-                q: c.q,
-                s_s: c.s_s,
-                offset_m: c.offset_m,
-                force_n: if c.force_true_n.is_finite() {
-                    c.force_true_n
-                } else {
-                    c.force_n
-                },
-                surface_m: c.surface_m,
-            }
-        })
+        .map(|i| moment_of(&run.log[i]))
         .collect()
+}
+
+/// [`run_moments`] of a run's rows: a pass for the times (8 bytes a cycle), then the rows
+/// the view shows.
+///
+/// # Errors
+/// The rows could not be read.
+pub fn run_moments_rows<R: crate::rows::RunRows + ?Sized>(
+    rows: &R,
+) -> std::result::Result<Vec<ViewMoment>, R::Error> {
+    let mut times: Vec<f64> = Vec::with_capacity(rows.len());
+    rows.visit(&mut |c, _| times.push(c.t_s))?;
+    Ok(rows
+        .pick(&subsample(&times))?
+        .iter()
+        .map(|(c, _)| moment_of(c))
+        .collect())
+}
+
+fn moment_of(c: &flexpath_rt::sim::CycleLog) -> ViewMoment {
+    ViewMoment {
+        t_s: c.t_s,
+        q: c.q,
+        s_s: c.s_s,
+        offset_m: c.offset_m,
+        force_n: if c.force_true_n.is_finite() {
+            c.force_true_n
+        } else {
+            c.force_n
+        },
+        surface_m: c.surface_m,
+    }
 }
 
 #[cfg(test)]

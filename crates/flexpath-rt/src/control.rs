@@ -949,7 +949,9 @@ impl Cycler {
     }
 }
 
-/// Runs the plan behind `exec` on `robot`; see the module documentation.
+/// Runs the plan behind `exec` on `robot`; see the module documentation. The outcome holds
+/// every cycle's row ([`RunOutcome::log`], reserved up front); [`run_logged`] hands them on
+/// instead.
 pub fn run<R: RobotIo, P: PlanSource>(
     exec: &mut Executor<P>,
     limits: &JointLimits,
@@ -959,10 +961,44 @@ pub fn run<R: RobotIo, P: PlanSource>(
     stop: &AtomicBool,
     options: &RunOptions,
 ) -> RunOutcome {
+    let capacity = Cycler::new(limits, compensator, options).log_capacity(exec);
+    let mut log = Vec::with_capacity(capacity);
+    let mut out = run_logged(
+        exec,
+        limits,
+        compensator,
+        robot,
+        offsets,
+        stop,
+        options,
+        &mut |row| {
+            if log.len() < log.capacity() {
+                log.push(*row);
+            }
+        },
+    );
+    out.log = log;
+    out
+}
+
+/// [`run`] that hands every cycle's row to `sink` as it is made and keeps none
+/// ([`RunOutcome::log`] is empty): a simulation whose log goes to a file as it runs, so that
+/// its memory does not grow with the path. The loop allocates nothing itself; what `sink`
+/// does is its own (on a real robot it must not wait: use a [`LogTap`] for that).
+#[allow(clippy::too_many_arguments)]
+pub fn run_logged<R: RobotIo, P: PlanSource>(
+    exec: &mut Executor<P>,
+    limits: &JointLimits,
+    compensator: &mut dyn Compensator,
+    robot: &mut R,
+    offsets: &mut dyn OffsetSource,
+    stop: &AtomicBool,
+    options: &RunOptions,
+    sink: &mut dyn FnMut(&CycleLog),
+) -> RunOutcome {
     // The stream continues from the compensator's state (on a robot: its last commanded
     // position, which can differ a little from the plan's start).
     let mut cycler = Cycler::new(limits, compensator, options);
-    let mut log = Vec::with_capacity(cycler.log_capacity(exec));
     let mut lost_cycles = 0u64;
     let mut longest = (0.0f64, 0.0f64);
     let mut hold = START_HOLD_CYCLES;
@@ -1003,9 +1039,7 @@ pub fn run<R: RobotIo, P: PlanSource>(
         let mut last_q = cycler.last_q();
         for _ in 0..state.period_cycles.max(1) {
             let out = cycler.cycle(exec, compensator, offsets, stop, &state);
-            if log.len() < log.capacity() {
-                log.push(out.log);
-            }
+            sink(&out.log);
             if let Some(tap) = &options.tap {
                 tap.push(out.log);
             }
@@ -1022,5 +1056,5 @@ pub fn run<R: RobotIo, P: PlanSource>(
             break 'run cycler.finish_reason();
         }
     };
-    cycler.outcome(exec, log, stop_reason, lost_cycles, longest)
+    cycler.outcome(exec, Vec::new(), stop_reason, lost_cycles, longest)
 }

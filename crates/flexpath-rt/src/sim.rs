@@ -208,6 +208,38 @@ pub fn simulate_on<R: control::RobotIo, S: PlanSource + ?Sized>(
     Ok(RunResult::from(out))
 }
 
+/// [`simulate_on`] that hands every cycle's row to `sink` as it is made and keeps none (the
+/// result's `log` is empty): for long runs whose log is written out as it goes
+/// ([`control::run_logged`]).
+///
+/// # Errors
+/// As [`simulate`].
+#[allow(clippy::too_many_arguments)]
+pub fn simulate_on_logged<R: control::RobotIo, S: PlanSource + ?Sized>(
+    plan: &S,
+    limits: &JointLimits,
+    compensator: &mut dyn Compensator,
+    offsets: &mut dyn control::OffsetSource,
+    robot: &mut R,
+    interpolation: Interpolation,
+    timing: &TimingOptions,
+    options: &RunOptions,
+    sink: &mut dyn FnMut(&CycleLog),
+) -> Result<RunResult, Error> {
+    let mut exec = Executor::with_options(plan, interpolation, timing)?;
+    let out = control::run_logged(
+        &mut exec,
+        limits,
+        compensator,
+        robot,
+        offsets,
+        &AtomicBool::new(false),
+        options,
+        sink,
+    );
+    Ok(RunResult::from(out))
+}
+
 /// A fixed offset, metres (the position-only baseline: a preload, no feedback).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FixedOffset(pub f64);

@@ -99,10 +99,10 @@ impl Soak {
         Self::default()
     }
 
-    /// Adds one repetition (measured while its log is still held, as every one is).
-    pub(crate) fn add(&mut self, run: &RunResult) {
-        let mut ns: Vec<u32> = run.log.iter().map(|c| c.compute_ns).collect();
-        let duration_s = run.log.len() as f64 * flexpath_rt::CYCLE_S;
+    /// Adds one repetition: `run` and the compute time of each of its cycles, ns (its log
+    /// may have been spilled).
+    pub(crate) fn add(&mut self, run: &RunResult, mut ns: Vec<u32>) {
+        let duration_s = ns.len() as f64 * flexpath_rt::CYCLE_S;
         // The first minute's cycles.
         if self.simulated_s < MINUTE_S {
             let want = ((MINUTE_S - self.simulated_s) / flexpath_rt::CYCLE_S).round() as usize;
@@ -127,7 +127,7 @@ impl Soak {
         );
         self.rows.push(Row {
             end_s: self.simulated_s,
-            cycles: run.log.len(),
+            cycles: ns.len(),
             over_limit: run.violation_cycles,
             finished: run.finished,
             fault: run.fault.is_some(),

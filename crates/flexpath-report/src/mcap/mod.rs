@@ -66,12 +66,21 @@ pub struct RunTable {
 impl RunTable {
     /// The table of a run in memory (the values of `sim.csv`, unrounded).
     pub fn from_run(run: &RunResult, errors: &[CycleError]) -> Self {
+        let Ok(table) = Self::from_rows(&crate::rows::InMemory::new(&run.log, errors));
+        table
+    }
+
+    /// The table of a run's rows (held whole: 528 bytes a cycle).
+    ///
+    /// # Errors
+    /// The rows could not be read.
+    pub fn from_rows<R: crate::rows::RunRows + ?Sized>(
+        rows: &R,
+    ) -> std::result::Result<Self, R::Error> {
         let columns = csv_columns().into_iter().map(|(n, _)| n).collect();
-        let mut values = Vec::with_capacity(run.log.len() * crate::run::CSV_COLUMNS);
-        for (c, e) in run.log.iter().zip(errors) {
-            csv_row(c, e, &mut values);
-        }
-        Self { columns, values }
+        let mut values = Vec::with_capacity(rows.len() * crate::run::CSV_COLUMNS);
+        rows.visit(&mut |c, e| csv_row(c, e, &mut values))?;
+        Ok(Self { columns, values })
     }
 
     /// Parses a run's CSV log (`file` names it in errors). Every row must have every column,

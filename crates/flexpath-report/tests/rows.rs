@@ -1,0 +1,148 @@
+//! A run's rows spilled to a temporary file give the same summary, `sim.csv`, figures and 3D
+//! view moments as the run held in memory, and a run whose rows are handed on as they are
+//! made (`sim::simulate_on_logged`, as `flexpath simulate` runs) makes the same rows.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use flexpath_core::path::Path;
+use flexpath_core::plan::{plan, GridSpec, NoProgress, PlanConfig, PlanSource};
+use flexpath_core::RobotModel;
+use flexpath_report::rows::{InMemory, RunRows, Spill};
+use flexpath_report::run::{
+    analyse, cycle_error, draw_run, draw_run_rows, summarize, summarize_rows, write_csv,
+    write_csv_rows,
+};
+use flexpath_report::view::{run_moments, run_moments_rows};
+use flexpath_rt::compensation::PaperCompensator;
+use flexpath_rt::control::{FollowingRobot, RunOptions};
+use flexpath_rt::executor::{Interpolation, TimingOptions};
+use flexpath_rt::setup::OffsetKind;
+use flexpath_rt::sim::{self, CycleLog};
+
+fn json(v: &impl serde::Serialize) -> String {
+    serde_json::to_string(v).unwrap()
+}
+
+#[test]
+fn spilled_rows_report_exactly_what_the_run_in_memory_reports() {
+    let model = RobotModel::panda();
+    let path = Path::paper_circle(4.0, 0.02).unwrap();
+    let cfg = PlanConfig {
+        grid: GridSpec {
+            dt_s: 0.02,
+            param_samples: 240,
+            ..GridSpec::default()
+        },
+        ..PlanConfig::default()
+    };
+    let p = plan(&model, &path, &cfg, &mut NoProgress).unwrap().0;
+    let (seq, _) = OffsetKind::from_name("random", None, 1.0, 0.005, 2.0, 3)
+        .unwrap()
+        .sequence(p.head())
+        .unwrap();
+    let q0 = p.nodes[p.start as usize].q;
+    // A stop along the path part way, so that the stop's own figures are in the summary.
+    let options = RunOptions {
+        stop_at_s: Some(3.0),
+        ..RunOptions::default()
+    };
+    let timing = TimingOptions::default();
+    let mut comp = PaperCompensator::new(model.limits(), q0);
+    let run = sim::simulate_opts(
+        &p,
+        model.limits(),
+        &mut comp,
+        &mut sim::sequence(&seq),
+        Interpolation::Joint,
+        &timing,
+        &options,
+    )
+    .unwrap();
+    assert!(run.stop_requested_s.is_some() && run.log.len() > 2000);
+    let errors = analyse(p.head(), &model, &run);
+
+    // The same run with its rows handed on as they are made: the same rows, none kept.
+    let mut comp = PaperCompensator::new(model.limits(), q0);
+    let mut handed: Vec<CycleLog> = Vec::new();
+    let streamed = sim::simulate_on_logged(
+        &p,
+        model.limits(),
+        &mut comp,
+        &mut sim::sequence(&seq),
+        &mut FollowingRobot::new(q0),
+        Interpolation::Joint,
+        &timing,
+        &options,
+        &mut |c| handed.push(*c),
+    )
+    .unwrap();
+    assert!(streamed.log.is_empty());
+    assert_eq!(handed.len(), run.log.len());
+    for (a, b) in handed.iter().zip(&run.log) {
+        // Everything but the time the cycle took to compute (NaN where no force is
+        // measured: compared as printed).
+        assert_eq!(
+            format!(
+                "{:?}",
+                CycleLog {
+                    compute_ns: 0,
+                    ..*a
+                }
+            ),
+            format!(
+                "{:?}",
+                CycleLog {
+                    compute_ns: 0,
+                    ..*b
+                }
+            )
+        );
+    }
+    assert_eq!(
+        (streamed.stop_reason.as_str(), streamed.at_rest_s),
+        (run.stop_reason.as_str(), run.at_rest_s)
+    );
+
+    // The in-memory run's rows spilled and read back.
+    let mut spill = Spill::new().unwrap();
+    for c in &run.log {
+        spill.push(c, &cycle_error(p.head(), &model, c)).unwrap();
+    }
+    let rows = spill.finish().unwrap();
+    assert_eq!(rows.len(), run.log.len());
+    let comp = "paper";
+    let in_memory = summarize(&model, p.head(), &run, &errors, comp, "random");
+    let spilled = summarize_rows(&model, p.head(), &run, &rows, comp, "random").unwrap();
+    assert_eq!(json(&in_memory), json(&spilled));
+    assert!(in_memory.stop.max_path_distance_m.is_some());
+
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    write_csv(&a.with_extension("csv"), &run, &errors).unwrap();
+    write_csv_rows(&b.with_extension("csv"), &rows).unwrap();
+    assert!(
+        std::fs::read(a.with_extension("csv")).unwrap()
+            == std::fs::read(b.with_extension("csv")).unwrap()
+    );
+    draw_run(&a, &model, &run, &errors, "x").unwrap();
+    draw_run_rows(&b, &model, &rows, "x").unwrap();
+    for f in ["fig7_joints.svg", "fig12_path.svg", "fig13_14_errors.svg"] {
+        let (fa, fb) = (
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+        );
+        assert!(fa.len() > 1000 && fa == fb, "{f}");
+    }
+    let (ma, mb) = (run_moments(&run), run_moments_rows(&rows).unwrap());
+    assert!(ma.len() > 100);
+    assert_eq!(format!("{ma:?}"), format!("{mb:?}"));
+    // The rows in memory agree with themselves through the same interface.
+    let Ok(again) = summarize_rows(
+        &model,
+        p.head(),
+        &run,
+        &InMemory::new(&run.log, &errors),
+        comp,
+        "random",
+    );
+    assert_eq!(json(&again), json(&in_memory));
+}
