@@ -170,14 +170,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             batch::BatchStats { ok: 1, failed: 0 }
         }
         Command::Baseline(a) => {
-            let model = match (&a.robot, &a.plan) {
-                (Some(r), _) => load_robot(r)?,
-                (None, Some(p)) => RobotModel::new(planning::load_plan(p)?.head.robot)
-                    .context("the plan's robot description")?,
-                (None, None) => RobotModel::panda(),
-            };
+            // Without --robot: the plan's robot, or the Panda.
+            let model = a.robot.as_deref().map(load_robot).transpose()?;
             // Stopping is the baseline's expected outcome, not a failure of the command.
-            simulate::run_baseline(&a, &model)?;
+            simulate::run_baseline(&a, model)?;
             batch::BatchStats { ok: 1, failed: 0 }
         }
         Command::Verify(a) => {

@@ -482,11 +482,31 @@ pub(crate) fn wrote(out: &Path, csv: &str, plots: &str) -> String {
     }
 }
 
-pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) -> Result<bool> {
-    use flexpath_rt::baseline::{run_baseline, BaselineConfig, NullSpace};
-    let plan = match &a.plan {
-        Some(f) => crate::planning::load_plan(f)?,
+/// Runs `baseline` on `model` (without one: the plan's robot, or the Panda).
+pub(crate) fn run_baseline(
+    a: &crate::args::BaselineArgs,
+    model: Option<RobotModel>,
+) -> Result<bool> {
+    use flexpath_rt::baseline::{run_baseline_from, BaselineConfig, NullSpace};
+    // The follower needs the plan's path, grid and start configuration, not its nodes: a plan
+    // file is checked in one pass and only its start node read.
+    let (head, q0, model) = match &a.plan {
+        Some(f) => {
+            let file = crate::planning::open_plan_to_walk(f)?;
+            let source = file.source();
+            let q0 = source
+                .node(source.head().start)
+                .context("the plan's start node")?
+                .q;
+            let model = match model {
+                Some(m) => m,
+                None => RobotModel::new(source.head().robot.clone())
+                    .context("the plan's robot description")?,
+            };
+            (source.head().clone(), q0, model)
+        }
         None => {
+            let model = model.unwrap_or_else(RobotModel::panda);
             let grid = crate::planning::grid_spec(&a.grid)?;
             let path = crate::planning::load_path(&a.path, grid.dt_s)?;
             let cfg = flexpath_core::plan::PlanConfig {
@@ -494,7 +514,7 @@ pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) ->
                 ..flexpath_core::plan::PlanConfig::default()
             };
             let (p, _) = flexpath_core::plan::plan(
-                model,
+                &model,
                 &path,
                 &cfg,
                 &mut crate::planning::Bar::default(),
@@ -503,11 +523,13 @@ pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) ->
                 "planned the path for its start configuration and offset grid (d = {})",
                 p.d
             );
-            p
+            let q0 = p.nodes[p.start as usize].q;
+            (p.head, q0, model)
         }
     };
+    let (plan, model) = (&head, &model);
     plan.check_robot(model)?;
-    let (seq, label) = offsets_for(&a.offsets, &plan)?;
+    let (seq, label) = offsets_for(&a.offsets, plan)?;
     if !(a.time_scale >= 1.0 && a.time_scale.is_finite()) {
         bail!("--time-scale must be at least 1");
     }
@@ -520,7 +542,7 @@ pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) ->
         },
         ..BaselineConfig::default()
     };
-    let result = run_baseline(model, &plan, &seq, &cfg);
+    let result = run_baseline_from(model, plan, q0, &seq, &cfg);
     let run = result.to_run();
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
@@ -539,7 +561,7 @@ pub(crate) fn run_baseline(a: &crate::args::BaselineArgs, model: &RobotModel) ->
     );
     let mut summary = serde_json::to_value(summarize(
         model,
-        &plan,
+        plan,
         &run,
         &errors,
         "baseline (damped least squares)",

@@ -453,6 +453,38 @@ fn a_plan_runs_on_its_own_robot_and_is_refused_for_another() {
         "{said}"
     );
     assert!(!sim.join("view.html").exists() && !sim.join("fig_tracking.png").exists());
+    // The baseline from the plan file also runs the plan's robot (its start configuration
+    // read from the file), and refuses another.
+    let base = dir.join("base");
+    let out = flexpath(&[
+        "baseline",
+        plan.to_str().unwrap(),
+        "--time-scale",
+        "2",
+        "--out",
+        base.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let b: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(base.join("summary.json")).unwrap()).unwrap();
+    assert!(
+        b["time_scale"] == 2.0 && b["stop"]["limit"].is_string(),
+        "{b}"
+    );
+    let out = flexpath(&[
+        "baseline",
+        plan.to_str().unwrap(),
+        "--robot",
+        "panda",
+        "--out",
+        base.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("made for robot `fr3`"));
     // A limit fraction outside (0, 1] is refused.
     let out = flexpath(&[
         "simulate",

@@ -9,7 +9,7 @@
 
 use flexpath_core::kinematics::{tool_jacobian, Jacobian};
 use flexpath_core::nalgebra::{Matrix6, SVector, UnitQuaternion, Vector3, Vector6};
-use flexpath_core::plan::{Plan, PlanHead};
+use flexpath_core::plan::{Plan, PlanHead, PlanSource};
 use flexpath_core::{Joints, RobotModel};
 
 use crate::control::CycleLog;
@@ -190,8 +190,26 @@ pub fn run_baseline(
     offsets: &[Offset],
     cfg: &BaselineConfig,
 ) -> BaselineResult {
+    run_baseline_from(
+        model,
+        plan.head(),
+        plan.nodes[plan.start as usize].q,
+        offsets,
+        cfg,
+    )
+}
+
+/// [`run_baseline`] from `q0` (the plan's start configuration) with only the plan's head:
+/// the follower needs the path and the offset grid, not the nodes (a plan file read through a
+/// window needs only its start node).
+pub fn run_baseline_from(
+    model: &RobotModel,
+    plan: &PlanHead,
+    q0: flexpath_core::Joints,
+    offsets: &[Offset],
+    cfg: &BaselineConfig,
+) -> BaselineResult {
     let limits = model.limits();
-    let q0 = plan.nodes[plan.start as usize].q;
     let ys = offsets_in_metres(plan, offsets);
     let duration = plan.path[plan.n()].t_s;
     let scale = cfg.time_scale.max(1.0);
