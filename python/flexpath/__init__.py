@@ -53,6 +53,7 @@ __all__ = [
     "plan",
     "simulate",
     "verify_file",
+    "open_plan",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -163,6 +164,22 @@ def load_plan(file: PathLike) -> Plan:
         OSError: it cannot be read.
     """
     return _core.load_plan(os.fspath(file))
+
+
+def open_plan(file: PathLike) -> Plan:
+    """Open a plan file to be read through a window of layers, as ``flexpath simulate`` reads
+    it: the file is checked once (as :func:`load_plan` checks it), then :func:`simulate` and
+    :meth:`Plan.executor` read its nodes a few seconds of path ahead of the executor, so the
+    plan's memory does not grow with its length. Everything but :meth:`Plan.nodes`,
+    :meth:`Plan.export` and :meth:`Plan.save` (which need the whole plan: use
+    :func:`load_plan`) works as for a loaded plan, and :meth:`Plan.verify` reads the file a
+    block at a time. The window follows one executor at a time.
+
+    Raises:
+        FlexpathError: the file is not a plan, is corrupt (checksum) or of another version.
+        OSError: it cannot be read.
+    """
+    return _core.open_plan(os.fspath(file))
 
 
 def verify_file(file: PathLike) -> dict:

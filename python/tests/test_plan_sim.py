@@ -103,6 +103,44 @@ def test_simulation_equals_the_cli_sim_csv(cli_plan, work) -> None:
         assert run.summary[key] == cli_summary[key], key
 
 
+def test_a_plan_read_through_a_window_simulates_and_verifies_as_the_loaded_one(
+    cli_plan, work
+) -> None:
+    file, summary = cli_plan
+    whole = flexpath.load_plan(file)
+    opened = flexpath.open_plan(file)
+    assert (opened.d, opened.n_points, opened.robot.name) == (whole.d, whole.n_points, "panda")
+    assert np.array_equal(opened.start_q, whole.start_q)
+    assert opened.summary == whole.summary
+    seq = whole.offsets("random", seed=4)
+    assert np.array_equal(opened.offsets("random", seed=4), seq)
+    a, b = flexpath.simulate(whole, seq), flexpath.simulate(opened, seq)
+    assert a.finished and len(a) == len(b)
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.error, b.error)
+    # The executor over the window: the same commands as simulate.
+    ex = opened.executor()
+    q = []
+    while not ex.done:
+        q.append(ex.step(offset_index=int(seq[ex.point]) if ex.point < len(seq) else None).q)
+    assert np.array_equal(np.array(q), a.q)
+    assert opened.verify() == whole.verify()
+    opened.to_mcap(str(work / "opened.mcap"))
+    whole.to_mcap(str(work / "whole.mcap"))
+    assert (work / "opened.mcap").read_bytes() == (work / "whole.mcap").read_bytes()
+    # What needs the whole plan says so, and names load_plan.
+    for call in [opened.nodes, opened.export, lambda: opened.save(str(work / "x.fxp"))]:
+        with pytest.raises(flexpath.FlexpathError, match="load_plan reads it whole"):
+            call()
+    # Bad files are refused as load_plan refuses them.
+    data = bytearray(file.read_bytes())
+    data[len(data) // 2] ^= 0x40
+    (work / "flipped2.fxp").write_bytes(data)
+    with pytest.raises(flexpath.FlexpathError, match="flipped2.fxp: corrupt plan file"):
+        flexpath.open_plan(work / "flipped2.fxp")
+    with pytest.raises(OSError, match="cannot read plan file"):
+        flexpath.open_plan(work / "missing.fxp")
+
+
 def test_the_executor_reproduces_simulate_cycle_for_cycle(py_plan) -> None:
     seq = py_plan.offsets("sine", amplitude=0.01, period=2.0)
     run = flexpath.simulate(py_plan, seq)

@@ -109,6 +109,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<run::Command>()?;
     m.add_function(wrap_pyfunction!(planning::plan, m)?)?;
     m.add_function(wrap_pyfunction!(planning::load_plan, m)?)?;
+    m.add_function(wrap_pyfunction!(planning::open_plan, m)?)?;
     m.add_function(wrap_pyfunction!(planning::verify_file, m)?)?;
     m.add_function(wrap_pyfunction!(run::simulate, m)?)?;
     Ok(())

@@ -217,22 +217,86 @@ impl Progress for CallbackProgress<'_> {
     }
 }
 
+/// Where a Python plan's nodes are: in memory (`plan()`, `load_plan()`), or read from its
+/// file through a window of layers (`open_plan()`).
+#[derive(Debug, Clone)]
+pub(crate) enum PlanData {
+    /// The whole plan.
+    Whole(Arc<CorePlan>),
+    /// The plan file, checked once and read a few seconds of path ahead of the executor.
+    Streamed {
+        plan: Arc<core_plan::StreamedPlan>,
+        file: std::path::PathBuf,
+    },
+}
+
+impl std::ops::Deref for PlanData {
+    type Target = core_plan::PlanHead;
+
+    fn deref(&self) -> &core_plan::PlanHead {
+        self.head()
+    }
+}
+
+impl PlanData {
+    /// Everything but the nodes.
+    pub(crate) fn head(&self) -> &core_plan::PlanHead {
+        match self {
+            Self::Whole(p) => p,
+            Self::Streamed { plan, .. } => plan,
+        }
+    }
+
+    /// Where an executor looks the nodes up.
+    pub(crate) fn source(&self) -> Arc<dyn core_plan::PlanSource + Send + Sync> {
+        match self {
+            Self::Whole(p) => p.clone(),
+            Self::Streamed { plan, .. } => plan.clone(),
+        }
+    }
+
+    /// The whole plan, for `what` (an error naming it for a plan read through a window).
+    pub(crate) fn whole(&self, what: &str) -> PyResult<&CorePlan> {
+        match self {
+            Self::Whole(p) => Ok(p),
+            Self::Streamed { file, .. } => Err(error(format!(
+                "{what} needs the whole plan, and {} was opened with open_plan (read through a \
+                 window of layers): load_plan reads it whole",
+                file.display()
+            ))),
+        }
+    }
+
+    /// The start configuration.
+    pub(crate) fn start_q(&self) -> PyResult<flexpath_core::Joints> {
+        use core_plan::PlanSource as _;
+        let src = self.source();
+        src.node(src.head().start)
+            .map(|n| n.q)
+            .ok_or_else(|| error("the plan's start node cannot be read"))
+    }
+}
+
 /// A plan: the guaranteed step `d` and the policy over its nodes.
 #[pyclass(module = "flexpath._core", frozen)]
 #[derive(Debug, Clone)]
 pub(crate) struct Plan {
-    pub(crate) plan: Arc<CorePlan>,
+    pub(crate) plan: PlanData,
     pub(crate) robot: Robot,
     stats: Option<PlanStats>,
 }
 
 impl Plan {
     fn new(plan: CorePlan, stats: Option<PlanStats>) -> PyResult<Self> {
+        Self::of(PlanData::Whole(Arc::new(plan)), stats)
+    }
+
+    fn of(plan: PlanData, stats: Option<PlanStats>) -> PyResult<Self> {
         let model = RobotModel::new(plan.robot.clone())
             .map_err(|e| error(format!("the plan's robot description: {e}")))?;
         Ok(Self {
             robot: Robot::from_model(model),
-            plan: Arc::new(plan),
+            plan,
             stats,
         })
     }
@@ -406,6 +470,37 @@ pub(crate) fn load_plan(file: std::path::PathBuf) -> PyResult<Plan> {
     Plan::new(plan, None)
 }
 
+/// Opens a plan file to be read through a window of layers, as `flexpath simulate` reads it:
+/// the file is checked once from end to end (as `load_plan` checks it), then `simulate` and
+/// `Plan.executor` read its nodes a few seconds of path ahead of the executor, so memory does
+/// not grow with the plan (a version 1 file is read whole). Everything but `nodes()`,
+/// `export()` and `save()`, which need the whole plan, works as for a loaded plan; `verify()`
+/// reads the file a block at a time. One executor at a time: the window follows it.
+#[pyfunction]
+pub(crate) fn open_plan(file: std::path::PathBuf) -> PyResult<Plan> {
+    use core_plan::file::PlanFileError;
+    let name = file.display().to_string();
+    if let Err(e) = std::fs::metadata(&file) {
+        return Err(os_error("read plan file", &name, &e));
+    }
+    let options = core_plan::StreamOptions {
+        read_ahead_s: 2.0,
+        wait_for_reader: true,
+        ..core_plan::StreamOptions::default()
+    };
+    match core_plan::StreamedPlan::open_with(&file, options) {
+        Ok(p) => Plan::of(
+            PlanData::Streamed {
+                plan: Arc::new(p),
+                file,
+            },
+            None,
+        ),
+        Err(PlanFileError::Version { found: 1 }) => load_plan(file),
+        Err(e) => Err(error(format!("plan file {name}: {e}"))),
+    }
+}
+
 /// Checks a plan file as `flexpath verify` does, reading it a block at a time (its memory
 /// does not grow with the plan; a version 1 file is read whole): returns the report as a
 /// dict, raises `FlexpathError` naming the first violation or what is wrong with the file;
@@ -493,8 +588,8 @@ impl Plan {
 
     /// The configuration the robot must be at before the run starts.
     #[getter]
-    fn start_q<'py>(&self, py: Python<'py>) -> Bound<'py, numpy::PyArray1<f64>> {
-        vector(py, &self.plan.nodes[self.plan.start as usize].q)
+    fn start_q<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, numpy::PyArray1<f64>>> {
+        Ok(vector(py, &self.plan.start_q()?))
     }
 
     /// The plan in a few numbers (the keys of `flexpath plan --json`); with `stats` (time,
@@ -513,7 +608,7 @@ impl Plan {
     /// `branch`, `l` `(K,)`, and `next` `(K, 2d + 1)` (the successor for each next offset
     /// index `k - d ..= k + d`, -1 where none).
     fn nodes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
-        let p = &self.plan;
+        let p = self.plan.whole("nodes()")?;
         let d = pyo3::types::PyDict::new(py);
         let k = p.nodes.len();
         let q: Vec<f64> = p.nodes.iter().flat_map(|n| n.q).collect();
@@ -562,6 +657,7 @@ impl Plan {
         let name = file.display().to_string();
         let f = std::fs::File::create(&file).map_err(|e| os_error("write", &name, &e))?;
         self.plan
+            .whole("save()")?
             .write_to(std::io::BufWriter::new(f))
             .map_err(|e| os_error("write", &name, &e))
     }
@@ -576,21 +672,24 @@ impl Plan {
             plan: &self.plan,
             scene,
         };
-        flexpath_report::mcap::write_plan(&file, &src, &self.plan)
+        flexpath_report::mcap::write_plan(&file, &src, &*self.plan.source())
             .map(|_| ())
             .map_err(error)
     }
 
     /// The plan as the JSON export of `flexpath plan --export-json` (a dict).
     fn export<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        to_python(py, &self.plan.export())
+        to_python(py, &self.plan.whole("export()")?.export())
     }
 
     /// Checks the plan independently of the planner (`flexpath verify`): returns the report
     /// as a dict, raises `FlexpathError` naming the first violation; Ctrl-C stops it
     /// (`KeyboardInterrupt`).
     fn verify<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let plan = self.plan.clone();
+        let plan = match &self.plan {
+            PlanData::Whole(p) => p.clone(),
+            PlanData::Streamed { file, .. } => return verify_file(py, file.clone()),
+        };
         // Ctrl-C stops the check (KeyboardInterrupt), as it stops planning.
         let report = interruptible(py, move |stop| {
             flexpath_core::verify::verify_until(&plan, stop)

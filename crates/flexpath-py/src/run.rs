@@ -4,7 +4,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use flexpath_core::collision::Checker;
-use flexpath_core::plan::Plan as CorePlan;
+use flexpath_core::plan::{PlanHead, PlanSource};
 use flexpath_core::{Joints, RobotModel};
 use flexpath_report::run::{
     analysed, csv_columns, csv_row, write_csv, CycleError, RunSummary, CSV_COLUMNS,
@@ -19,7 +19,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyAny;
 
 use crate::arrays::{joints, out, values, vector, ArrayIn};
-use crate::planning::Plan;
+use crate::planning::{Plan, PlanData};
 use crate::{error, interruptible, os_error, to_python};
 
 /// The execution options of `simulate` and `Plan.executor`.
@@ -58,7 +58,7 @@ pub(crate) fn exec_options(
 
 /// An offset sequence by kind name or offsets file, and its label.
 pub(crate) fn offset_sequence(
-    plan: &CorePlan,
+    plan: &PlanHead,
     kind: &str,
     amplitude: f64,
     period: f64,
@@ -90,7 +90,7 @@ pub(crate) fn offset_sequence(
 /// (NaN where nothing was given).
 pub(crate) fn offsets_to_array<'py>(
     py: Python<'py>,
-    plan: &CorePlan,
+    plan: &PlanHead,
     seq: &[Offset],
 ) -> PyResult<Bound<'py, PyAny>> {
     if seq.iter().all(|o| matches!(o, Offset::Index(_))) {
@@ -112,7 +112,7 @@ pub(crate) fn offsets_to_array<'py>(
 }
 
 /// An array of offsets: integers are offset indices, floats metres.
-fn offsets_from_array(plan: &CorePlan, a: &Bound<'_, PyAny>) -> PyResult<Vec<Offset>> {
+fn offsets_from_array(plan: &PlanHead, a: &Bound<'_, PyAny>) -> PyResult<Vec<Offset>> {
     let n = plan.path.len() - 1;
     let seq: Vec<Offset> = if let Ok(k) = a.cast::<PyArray1<i32>>() {
         k.readonly()
@@ -145,7 +145,7 @@ fn offsets_from_array(plan: &CorePlan, a: &Bound<'_, PyAny>) -> PyResult<Vec<Off
 }
 
 /// The clearance guard of a run: the plan's own scene and self-collision pairs.
-fn plan_checker(plan: &CorePlan, model: &RobotModel) -> PyResult<Option<Arc<Checker>>> {
+fn plan_checker(plan: &PlanHead, model: &RobotModel) -> PyResult<Option<Arc<Checker>>> {
     match &plan.collision {
         None => Ok(None),
         Some(c) => {
@@ -167,7 +167,7 @@ pub(crate) struct Run {
     /// On simulated tissue with force following: the position-only baseline's force.
     baseline: Option<flexpath_report::run::ForceSummary>,
     /// The plan and the robot it ran (for `to_mcap`).
-    plan: Arc<CorePlan>,
+    plan: PlanData,
     model: Arc<RobotModel>,
 }
 
@@ -207,7 +207,7 @@ pub(crate) fn force_config(
 
 /// The simulated tissue from a dict of `simulate`'s tissue keywords.
 fn contact_sim(
-    plan: &CorePlan,
+    plan: &PlanHead,
     d: &Bound<'_, pyo3::types::PyDict>,
     seed: u64,
 ) -> PyResult<flexpath_rt::contact::ContactSim> {
@@ -276,7 +276,9 @@ pub(crate) fn simulate(
     force: Option<&Bound<'_, pyo3::types::PyDict>>,
     guard_strict: bool,
 ) -> PyResult<Run> {
-    let core = plan.plan.clone();
+    let data = plan.plan.clone();
+    let src = data.source();
+    let core: &PlanHead = data.head();
     let model = plan.robot.model.clone();
     let kind = offsets.and_then(|o| o.extract::<String>().ok());
     if let Some(k @ ("force" | "preload")) = kind.as_deref() {
@@ -290,10 +292,10 @@ pub(crate) fn simulate(
             guard_strict,
         )?;
         let empty = pyo3::types::PyDict::new(py);
-        let contact = contact_sim(&core, tissue.unwrap_or(&empty), seed)?;
+        let contact = contact_sim(core, tissue.unwrap_or(&empty), seed)?;
         let cfg = force_config(force)?;
-        cfg.check(&core).map_err(error)?;
-        let checker = plan_checker(&core, &model)?;
+        cfg.check(core).map_err(error)?;
+        let checker = plan_checker(core, &model)?;
         if options.guard_strict && checker.is_none() {
             return Err(error("guard_strict needs a clearance guard: a plan made with collision checking (scene, clearance, or self-collision on an arm with capsules)"));
         }
@@ -306,7 +308,7 @@ pub(crate) fn simulate(
                 ..RunOptions::default()
             };
             let t = flexpath_report::run::simulate_on_tissue(
-                &core,
+                &*src,
                 &model,
                 &options,
                 &contact,
@@ -318,14 +320,14 @@ pub(crate) fn simulate(
             .map_err(|e| e.to_string())?;
             let name = options.compensator.name();
             let (errors, mut summary) =
-                analysed(&model, &core, &t.run, name, &t.label, checker.as_deref());
+                analysed(&model, core, &t.run, name, &t.label, checker.as_deref());
             summary.force = Some(t.force);
             Ok(Run {
                 run: t.run,
                 errors,
                 summary,
                 baseline: t.baseline.map(|b| b.1),
-                plan: core.clone(),
+                plan: data.clone(),
                 model: model.clone(),
             })
         })?;
@@ -337,10 +339,10 @@ pub(crate) fn simulate(
         ));
     }
     let (seq, label) = match offsets {
-        None => offset_sequence(&core, "zero", amplitude, period, step, step_mm, seed)?,
+        None => offset_sequence(core, "zero", amplitude, period, step, step_mm, seed)?,
         Some(o) => match o.extract::<String>() {
-            Ok(kind) => offset_sequence(&core, &kind, amplitude, period, step, step_mm, seed)?,
-            Err(_) => (offsets_from_array(&core, o)?, "array".to_string()),
+            Ok(kind) => offset_sequence(core, &kind, amplitude, period, step, step_mm, seed)?,
+            Err(_) => (offsets_from_array(core, o)?, "array".to_string()),
         },
     };
     let options = exec_options(
@@ -359,12 +361,12 @@ pub(crate) fn simulate(
             )));
         }
     }
-    let checker = plan_checker(&core, &model)?;
+    let checker = plan_checker(core, &model)?;
     if options.guard_strict && checker.is_none() {
         return Err(error("guard_strict needs a clearance guard: a plan made with collision checking (scene, clearance, or self-collision on an arm with capsules)"));
     }
+    let q0 = data.start_q()?;
     let result = interruptible(py, |stop| -> Result<Run, String> {
-        let q0 = core.nodes[core.start as usize].q;
         let (mut comp, interpolation) = options
             .compensator(model.limits(), q0)
             .map_err(|e| e.to_string())?;
@@ -376,7 +378,7 @@ pub(crate) fn simulate(
             ..RunOptions::default()
         };
         let run = sim::simulate_until(
-            &core,
+            &*src,
             model.limits(),
             comp.as_mut(),
             &mut sim::sequence(&seq),
@@ -387,13 +389,13 @@ pub(crate) fn simulate(
         )
         .map_err(|e| e.to_string())?;
         let (errors, summary) =
-            analysed(&model, &core, &run, comp.name(), &label, checker.as_deref());
+            analysed(&model, core, &run, comp.name(), &label, checker.as_deref());
         Ok(Run {
             run,
             errors,
             summary,
             baseline: None,
-            plan: core.clone(),
+            plan: data.clone(),
             model: model.clone(),
         })
     })?;
@@ -648,7 +650,7 @@ impl Run {
 /// first step the robot must be at `start_q`, at rest.
 #[pyclass(module = "flexpath._core", unsendable)]
 pub(crate) struct Executor {
-    exec: RtExecutor<Arc<CorePlan>>,
+    exec: RtExecutor<Arc<dyn PlanSource + Send + Sync>>,
     compensator: Box<dyn Compensator>,
     cycler: Cycler,
     stop: AtomicBool,
@@ -701,20 +703,20 @@ impl Executor {
         guard: bool,
         force: Option<flexpath_rt::force::ForceConfig>,
     ) -> PyResult<Self> {
-        let core = plan.plan.clone();
+        let core = plan.plan.head();
         let follower = match force {
             Some(cfg) => {
-                Some(flexpath_rt::force::ForceFollower::new(&core, cfg, [0.0; 3]).map_err(error)?)
+                Some(flexpath_rt::force::ForceFollower::new(core, cfg, [0.0; 3]).map_err(error)?)
             }
             None => None,
         };
         let model = &plan.robot.model;
-        let q0 = core.nodes[core.start as usize].q;
+        let q0 = plan.plan.start_q()?;
         let (mut compensator, interpolation) =
             options.compensator(model.limits(), q0).map_err(error)?;
         let timing = options.timing().map_err(error)?;
         let checker = if guard {
-            plan_checker(&core, model)?
+            plan_checker(core, model)?
         } else {
             None
         };
@@ -726,7 +728,8 @@ impl Executor {
             guard_strict: options.guard_strict,
             ..RunOptions::default()
         };
-        let exec = RtExecutor::with_options(core, interpolation, &timing).map_err(error)?;
+        let exec =
+            RtExecutor::with_options(plan.plan.source(), interpolation, &timing).map_err(error)?;
         let mut cycler = Cycler::new(model.limits(), compensator.as_ref(), &run_options);
         let start = exec.start_q();
         cycler.begin(compensator.as_mut(), start);
