@@ -158,13 +158,12 @@ pub(crate) fn run_simulate(
     }
     // The compensator's name for the summary (the runs build their own).
     let (comp, _) = compensator_for(&a.exec, model, q0)?;
-    let done = Done {
-        a,
-        model,
-        plan,
-        file: &file,
-        checker: checker.as_deref(),
-        compensator: comp.name(),
+    // After the run, the plan's window of decoded blocks goes: what is written needs only
+    // the plan's head.
+    let release = |file: crate::planning::PlanFile| {
+        let read = file.describe();
+        let head: PlanHead = PlanHead::clone(&file);
+        (head, read)
     };
     if contact {
         // Force following on simulated tissue: the run (and its position-only baseline) is
@@ -179,6 +178,16 @@ pub(crate) fn run_simulate(
             &options,
             &std::sync::atomic::AtomicBool::new(false),
         )?;
+        let (head, plan_read) = release(file);
+        let plan = &head;
+        let done = Done {
+            a,
+            model,
+            plan,
+            plan_read,
+            checker: checker.as_deref(),
+            compensator: comp.name(),
+        };
         let errors = flexpath_report::run::analyse(plan, model, &t.run);
         let rows = flexpath_report::rows::InMemory::new(&t.run.log, &errors);
         let summary = done.write(&t.run, &rows, &t.label, Some(t.force))?;
@@ -250,6 +259,15 @@ pub(crate) fn run_simulate(
     let rows = spill
         .finish()
         .context("cannot write the run's log to its temporary file (in $TMPDIR)")?;
+    let (head, plan_read) = release(file);
+    let done = Done {
+        a,
+        model,
+        plan: &head,
+        plan_read,
+        checker: checker.as_deref(),
+        compensator: comp.name(),
+    };
     let summary = done.write(&run, &rows, &label, None)?;
     let soak = soak
         .map(|mut s| {
@@ -265,7 +283,8 @@ struct Done<'a> {
     a: &'a SimulateArgs,
     model: &'a RobotModel,
     plan: &'a PlanHead,
-    file: &'a crate::planning::PlanFile,
+    /// How the plan was read (`summary.json` `plan_read`).
+    plan_read: String,
     checker: Option<&'a flexpath_core::collision::Checker>,
     compensator: &'a str,
 }
@@ -297,7 +316,7 @@ impl Done<'_> {
         .map_err(report)?;
         summary.force = force;
         summary.plan = Some(flexpath_report::run::PlanFile::of(&a.plan)?);
-        summary.plan_read = Some(self.file.describe());
+        summary.plan_read = Some(self.plan_read.clone());
         std::fs::create_dir_all(&a.out)
             .with_context(|| format!("cannot create {}", a.out.display()))?;
         write_csv_rows(&a.out.join("sim.csv"), rows)?;

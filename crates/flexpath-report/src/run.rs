@@ -742,8 +742,8 @@ pub fn analysed(
 }
 
 /// The summary of a run whose rows are `rows` ([`summarize_rows`]), with the clearance of
-/// every command when the run was checked against a scene (`checker`; the commands are
-/// gathered for it, 56 bytes a cycle).
+/// every command when the run was checked against a scene (`checker`; a second pass over the
+/// rows).
 ///
 /// # Errors
 /// The rows could not be read.
@@ -758,9 +758,9 @@ pub fn summary_of_rows<R: RunRows + ?Sized>(
 ) -> std::result::Result<RunSummary, R::Error> {
     let mut summary = summarize_rows(model, plan, run, rows, compensator, offsets)?;
     if let Some(checker) = checker {
-        let mut q: Vec<Joints> = Vec::with_capacity(rows.len());
-        rows.visit(&mut |c, _| q.push(c.q))?;
-        summary.clearance = Some(checker.sweep_named(&q));
+        let mut sweep = flexpath_core::collision::SweepAcc::default();
+        rows.visit(&mut |c, _| sweep.add(checker, &c.q))?;
+        summary.clearance = Some(sweep.finish(checker, true));
     }
     Ok(summary)
 }

@@ -882,49 +882,89 @@ pub struct Sweep {
 impl Checker {
     /// The closest approach over `configs`.
     pub fn sweep<'a>(&self, configs: impl IntoIterator<Item = &'a Joints>) -> Sweep {
-        let ne = self.env.len();
-        let (mut min_scene, mut min_self) = (f64::INFINITY, f64::INFINITY);
-        let (mut worst_margin, mut worst_index, mut below) = (f64::INFINITY, 0, 0);
-        let mut certified = f64::INFINITY;
-        let mut prev: Option<(Joints, f64)> = None;
-        for (x, q) in configs.into_iter().enumerate() {
-            let rec = self.record(q);
-            let v = rec.values();
-            let mut margin = f64::INFINITY;
-            for (e, (d, entry)) in v.iter().zip(&self.entries).enumerate() {
-                if e < ne {
-                    min_scene = min_scene.min(*d);
-                } else {
-                    min_self = min_self.min(*d);
-                }
-                margin = margin.min(d - entry.keep);
-            }
-            if margin < 0.0 {
-                below += 1;
-            }
-            if margin < worst_margin {
-                (worst_margin, worst_index) = (margin, x);
-            }
-            if let Some((pq, pm)) = &prev {
-                certified = certified.min(self.segment_margin(pq, *pm, q, margin));
-            }
-            prev = Some((*q, margin));
-        }
-        Sweep {
-            min_scene_m: (ne > 0 && min_scene.is_finite()).then_some(min_scene),
-            min_self_m: (!self.pairs.is_empty() && min_self.is_finite()).then_some(min_self),
-            worst_index,
-            worst: Vec::new(),
-            below,
-            certified_margin_m: certified.is_finite().then_some(certified),
-        }
+        let mut acc = SweepAcc::default();
+        configs.into_iter().for_each(|q| acc.add(self, q));
+        acc.finish(self, false)
     }
 
     /// [`Checker::sweep`] with the closest entries at the worst configuration named.
     pub fn sweep_named(&self, configs: &[Joints]) -> Sweep {
-        let mut s = self.sweep(configs);
-        if let Some(q) = configs.get(s.worst_index) {
-            s.worst = self
+        let mut acc = SweepAcc::default();
+        configs.iter().for_each(|q| acc.add(self, q));
+        acc.finish(self, true)
+    }
+}
+
+/// [`Checker::sweep`] over configurations seen one at a time (a run's commands read back
+/// from a file): a few numbers and the worst configuration so far.
+#[derive(Debug, Clone)]
+pub struct SweepAcc {
+    min_scene: f64,
+    min_self: f64,
+    worst_margin: f64,
+    worst_index: usize,
+    worst_q: Option<Joints>,
+    below: usize,
+    certified: f64,
+    prev: Option<(Joints, f64)>,
+    seen: usize,
+}
+
+impl Default for SweepAcc {
+    fn default() -> Self {
+        Self {
+            min_scene: f64::INFINITY,
+            min_self: f64::INFINITY,
+            worst_margin: f64::INFINITY,
+            worst_index: 0,
+            worst_q: None,
+            below: 0,
+            certified: f64::INFINITY,
+            prev: None,
+            seen: 0,
+        }
+    }
+}
+
+impl SweepAcc {
+    /// The next configuration, checked with `checker` (the same checker for every one).
+    pub fn add(&mut self, checker: &Checker, q: &Joints) {
+        let ne = checker.env.len();
+        let rec = checker.record(q);
+        let v = rec.values();
+        let mut margin = f64::INFINITY;
+        for (e, (d, entry)) in v.iter().zip(&checker.entries).enumerate() {
+            if e < ne {
+                self.min_scene = self.min_scene.min(*d);
+            } else {
+                self.min_self = self.min_self.min(*d);
+            }
+            margin = margin.min(d - entry.keep);
+        }
+        if margin < 0.0 {
+            self.below += 1;
+        }
+        if margin < self.worst_margin {
+            (self.worst_margin, self.worst_index) = (margin, self.seen);
+            self.worst_q = Some(*q);
+        } else if self.worst_q.is_none() {
+            // Index 0 until a margin is smaller, as `worst_index` says.
+            self.worst_q = Some(*q);
+        }
+        if let Some((pq, pm)) = &self.prev {
+            self.certified = self
+                .certified
+                .min(checker.segment_margin(pq, *pm, q, margin));
+        }
+        self.prev = Some((*q, margin));
+        self.seen += 1;
+    }
+
+    /// The sweep so far; `named`: with the closest entries at the worst configuration.
+    pub fn finish(&self, checker: &Checker, named: bool) -> Sweep {
+        let ne = checker.env.len();
+        let worst = match (&self.worst_q, named) {
+            (Some(q), true) => checker
                 .contacts(q)
                 .iter()
                 .map(|c| {
@@ -933,9 +973,18 @@ impl Checker {
                         c.what, c.distance_m, c.keep_m
                     )
                 })
-                .collect();
+                .collect(),
+            _ => Vec::new(),
+        };
+        Sweep {
+            min_scene_m: (ne > 0 && self.min_scene.is_finite()).then_some(self.min_scene),
+            min_self_m: (!checker.pairs.is_empty() && self.min_self.is_finite())
+                .then_some(self.min_self),
+            worst_index: self.worst_index,
+            worst,
+            below: self.below,
+            certified_margin_m: self.certified.is_finite().then_some(self.certified),
         }
-        s
     }
 }
 
@@ -1149,5 +1198,43 @@ mod tests {
                 "{d}"
             );
         }
+    }
+
+    #[test]
+    fn a_sweep_names_the_configuration_that_comes_closest_wherever_it_is() {
+        // The Panda against a box in front of it: the arm stretched towards the box comes
+        // closer than required, the others do not.
+        let m = RobotModel::panda();
+        let text = "[[object]]\nname = \"block\"\nshape = \"box\"\ncenter = [0.75, 0.0, 0.35]\n\
+                    half_extents = [0.08, 0.3, 0.08]\n";
+        let scene = Scene::parse(text, "block.toml").unwrap();
+        let checker = Checker::new(&m, Some(&scene), CollisionOptions::default()).unwrap();
+        let far = [0.0, -0.6, 0.0, -2.4, 0.0, 1.8, 0.7];
+        let near = [0.0, 0.6, 0.0, -1.2, 0.0, 1.8, 0.7];
+        let mid: Joints = std::array::from_fn(|j| 0.5 * (far[j] + near[j]));
+        let configs = [far, mid, near, mid, far];
+        let s = checker.sweep_named(&configs);
+        assert_eq!(s.worst_index, 2, "{s:?}");
+        assert!(s.below >= 1 && !s.worst.is_empty(), "{s:?}");
+        assert!(s.worst.iter().any(|w| w.contains("block")), "{s:?}");
+        // The same configurations in another order: the same closest approach, named at its
+        // new place; the unnamed sweep agrees on every number.
+        let turned = [near, far, mid, far, mid];
+        let t = checker.sweep_named(&turned);
+        assert_eq!(t.worst_index, 0);
+        assert_eq!(
+            (t.worst.clone(), t.below, t.min_scene_m),
+            (s.worst.clone(), s.below, s.min_scene_m)
+        );
+        let u = checker.sweep(&configs);
+        assert!(u.worst.is_empty());
+        assert_eq!(
+            (u.worst_index, u.below, u.min_scene_m, u.certified_margin_m),
+            (s.worst_index, s.below, s.min_scene_m, s.certified_margin_m)
+        );
+        // Every configuration clear: the first is named (with nothing closer than required).
+        let clear = checker.sweep_named(&[far, far]);
+        assert_eq!((clear.worst_index, clear.below), (0, 0));
+        assert!(clear.worst.is_empty(), "{clear:?}");
     }
 }
