@@ -476,7 +476,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
                 "fig_force",
                 &[flexpath_report::force::ForceRun {
                     label: "force following (measured)",
-                    run: &result,
+                    trace: &flexpath_report::force::ForceTrace::of_log(&result.log),
                 }],
                 f.target_used_n,
                 f.ceiling_n,

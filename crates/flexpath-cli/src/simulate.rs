@@ -166,9 +166,9 @@ pub(crate) fn run_simulate(
         (head, read)
     };
     if contact {
-        // Force following on simulated tissue: the run (and its position-only baseline) is
-        // held in memory.
-        let t = flexpath_report::run::simulate_on_tissue(
+        // Force following on simulated tissue: the run's rows (and its position-only
+        // baseline's) go to temporary files as they are made.
+        let t = flexpath_report::run::simulate_on_tissue_rows(
             source,
             model,
             &exec_options(&a.exec),
@@ -188,23 +188,28 @@ pub(crate) fn run_simulate(
             checker: checker.as_deref(),
             compensator: comp.name(),
         };
-        let errors = flexpath_report::run::analyse(plan, model, &t.run);
-        let rows = flexpath_report::rows::InMemory::new(&t.run.log, &errors);
-        let summary = done.write(&t.run, &rows, &t.label, Some(t.force))?;
+        let summary = done.write(&t.run, &t.rows, &t.label, Some(t.force.clone()))?;
         if !a.no_plots {
             if let Some(f) = &summary.force {
-                let mut runs = vec![flexpath_report::force::ForceRun {
+                use flexpath_report::force::{ForceRun, ForceTrace};
+                let trace = ForceTrace::of_rows(&t.rows)?;
+                let baseline = t
+                    .baseline
+                    .as_ref()
+                    .map(|b| ForceTrace::of_rows(&b.rows))
+                    .transpose()?;
+                let mut runs = vec![ForceRun {
                     label: if a.offsets.offsets == "force" {
                         "force following"
                     } else {
                         "position only (preload)"
                     },
-                    run: &t.run,
+                    trace: &trace,
                 }];
-                if let Some((b, _)) = &t.baseline {
-                    runs.push(flexpath_report::force::ForceRun {
+                if let Some(b) = &baseline {
+                    runs.push(ForceRun {
                         label: "position only (preload), same tissue",
-                        run: b,
+                        trace: b,
                     });
                 }
                 flexpath_report::force::draw_force_figure(
@@ -217,10 +222,10 @@ pub(crate) fn run_simulate(
                 )?;
             }
         }
-        if let Some((_, b)) = &t.baseline {
+        if let Some(b) = &t.baseline {
             crate::write_summary(
                 &a.out,
-                &flexpath_report::run::summary_with_baseline(&summary, Some(b)),
+                &flexpath_report::run::summary_with_baseline(&summary, Some(&b.force)),
             )?;
         }
         return Ok((summary, None));
@@ -242,6 +247,7 @@ pub(crate) fn run_simulate(
             interpolation,
             &timing_for(&a.exec)?,
             &options,
+            &std::sync::atomic::AtomicBool::new(false),
             &mut |c| {
                 if soak.is_some() {
                     compute_ns.push(c.compute_ns);

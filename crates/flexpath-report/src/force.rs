@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use flexpath_rt::sim::RunResult;
+use flexpath_rt::sim::CycleLog;
 
 use crate::run::io_err;
 use crate::{ensure_font, Result};
@@ -16,22 +16,79 @@ use crate::{ensure_font, Result};
 pub struct ForceRun<'a> {
     /// The legend's words.
     pub label: &'a str,
-    /// The run.
-    pub run: &'a RunResult,
+    /// What of the run the figure draws ([`ForceTrace::of_log`], [`ForceTrace::of_rows`]).
+    pub trace: &'a ForceTrace,
 }
 
-fn series(run: &RunResult, pick: impl Fn(&flexpath_rt::sim::CycleLog) -> f64) -> Vec<(f64, f64)> {
-    let step = run.log.len().div_ceil(3000).max(1);
-    run.log
-        .iter()
-        .step_by(step)
-        .map(|c| (c.t_s, pick(c)))
-        .filter(|(_, v)| v.is_finite())
-        .collect()
+/// What the force figure draws of a run, gathered in one pass over its rows: the force, the
+/// offset and the skin thinned to about 3000 points, and their ranges over every cycle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ForceTrace {
+    t_end_s: Option<f64>,
+    force: Vec<(f64, f64)>,
+    offset_mm: Vec<(f64, f64)>,
+    surface_mm: Vec<(f64, f64)>,
+    /// The largest finite force, N.
+    force_max_n: f64,
+    /// The range of the finite offsets and skin positions, mm.
+    lo_mm: f64,
+    hi_mm: f64,
+}
+
+impl ForceTrace {
+    /// The trace of a run's log in memory.
+    pub fn of_log(log: &[CycleLog]) -> Self {
+        let Ok(t) = Self::of_rows(&crate::rows::InMemory::log(log));
+        t
+    }
+
+    /// The trace of a run's rows.
+    ///
+    /// # Errors
+    /// The rows could not be read.
+    pub fn of_rows<R: crate::rows::RunRows + ?Sized>(
+        rows: &R,
+    ) -> std::result::Result<Self, R::Error> {
+        let step = rows.len().div_ceil(3000).max(1);
+        let mut t = Self {
+            t_end_s: None,
+            force: Vec::new(),
+            offset_mm: Vec::new(),
+            surface_mm: Vec::new(),
+            force_max_n: f64::NEG_INFINITY,
+            lo_mm: f64::INFINITY,
+            hi_mm: f64::NEG_INFINITY,
+        };
+        let mut i = 0usize;
+        rows.visit(&mut |c, _| {
+            let (f, y, s) = (force_of(c), c.offset_m * 1e3, c.surface_m * 1e3);
+            if i % step == 0 {
+                for (series, v) in [
+                    (&mut t.force, f),
+                    (&mut t.offset_mm, y),
+                    (&mut t.surface_mm, s),
+                ] {
+                    if v.is_finite() {
+                        series.push((c.t_s, v));
+                    }
+                }
+            }
+            if f.is_finite() {
+                t.force_max_n = t.force_max_n.max(f);
+            }
+            for v in [y, s].into_iter().filter(|v| v.is_finite()) {
+                t.lo_mm = t.lo_mm.min(v);
+                t.hi_mm = t.hi_mm.max(v);
+            }
+            t.t_end_s = Some(c.t_s);
+            i += 1;
+        })?;
+        Ok(t)
+    }
 }
 
 /// The force the figure shows: the tissue law's in simulation, else the measured one.
-fn force_of(c: &flexpath_rt::sim::CycleLog) -> f64 {
+fn force_of(c: &CycleLog) -> f64 {
     if c.force_true_n.is_finite() {
         c.force_true_n
     } else {
@@ -57,12 +114,11 @@ fn draw<DB: DrawingBackend>(
     let (top, bottom) = root.split_vertically(430);
     let t_end = runs
         .iter()
-        .filter_map(|r| r.run.log.last().map(|c| c.t_s))
+        .filter_map(|r| r.trace.t_end_s)
         .fold(0.1, f64::max);
     let f_max = runs
         .iter()
-        .flat_map(|r| r.run.log.iter().map(force_of))
-        .filter(|v| v.is_finite())
+        .map(|r| r.trace.force_max_n)
         .fold(ceiling_n, f64::max)
         * 1.08;
     let mut chart = ChartBuilder::on(&top)
@@ -102,7 +158,7 @@ fn draw<DB: DrawingBackend>(
         let color = COLORS[i % COLORS.len()];
         chart
             .draw_series(LineSeries::new(
-                series(r.run, force_of),
+                r.trace.force.iter().copied(),
                 color.stroke_width(2),
             ))?
             .label(r.label)
@@ -115,20 +171,14 @@ fn draw<DB: DrawingBackend>(
         .position(SeriesLabelPosition::UpperRight)
         .draw()?;
     // The offsets and the skin.
-    let all: Vec<f64> = runs
+    let lo = runs
         .iter()
-        .flat_map(|r| {
-            r.run
-                .log
-                .iter()
-                .flat_map(|c| [c.offset_m * 1e3, c.surface_m * 1e3])
-        })
-        .filter(|v| v.is_finite())
-        .collect();
-    let lo = all.iter().copied().fold(f64::INFINITY, f64::min).min(-1.0);
-    let hi = all
+        .map(|r| r.trace.lo_mm)
+        .fold(f64::INFINITY, f64::min)
+        .min(-1.0);
+    let hi = runs
         .iter()
-        .copied()
+        .map(|r| r.trace.hi_mm)
         .fold(f64::NEG_INFINITY, f64::max)
         .max(1.0);
     let pad = 0.08 * (hi - lo);
@@ -149,7 +199,7 @@ fn draw<DB: DrawingBackend>(
     if let Some(r) = runs.first() {
         chart
             .draw_series(LineSeries::new(
-                series(r.run, |c| c.surface_m * 1e3),
+                r.trace.surface_mm.iter().copied(),
                 RGBColor(120, 120, 120).stroke_width(2),
             ))?
             .label("skin (undeformed)")
@@ -159,7 +209,7 @@ fn draw<DB: DrawingBackend>(
         let color = COLORS[i % COLORS.len()];
         chart
             .draw_series(LineSeries::new(
-                series(r.run, |c| c.offset_m * 1e3),
+                r.trace.offset_mm.iter().copied(),
                 color.stroke_width(1),
             ))?
             .label(format!("offset: {}", r.label))

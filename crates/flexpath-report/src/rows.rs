@@ -43,11 +43,12 @@ pub trait RunRows {
 }
 
 /// A run's log and its errors in memory (as [`flexpath_rt::sim::RunResult::log`] and
-/// [`crate::run::analyse`] hold them); rows beyond the shorter of the two are left out.
+/// [`crate::run::analyse`] hold them); rows beyond the shorter of the two are left out. A log
+/// without errors ([`InMemory::log`]) gives zero errors.
 #[derive(Debug, Clone, Copy)]
 pub struct InMemory<'a> {
     log: &'a [CycleLog],
-    errors: &'a [CycleError],
+    errors: Option<&'a [CycleError]>,
 }
 
 impl<'a> InMemory<'a> {
@@ -56,8 +57,20 @@ impl<'a> InMemory<'a> {
         let n = log.len().min(errors.len());
         Self {
             log: &log[..n],
-            errors: &errors[..n],
+            errors: Some(&errors[..n]),
         }
+    }
+
+    /// The rows of `log`, for what reads no Cartesian error (the force's statistics and
+    /// figure).
+    pub fn log(log: &'a [CycleLog]) -> Self {
+        Self { log, errors: None }
+    }
+
+    fn error(&self, i: usize) -> CycleError {
+        self.errors
+            .and_then(|e| e.get(i).copied())
+            .unwrap_or_default()
     }
 }
 
@@ -69,8 +82,8 @@ impl RunRows for InMemory<'_> {
     }
 
     fn visit(&self, f: &mut dyn FnMut(&CycleLog, &CycleError)) -> Result<(), Infallible> {
-        for (c, e) in self.log.iter().zip(self.errors) {
-            f(c, e);
+        for (i, c) in self.log.iter().enumerate() {
+            f(c, &self.error(i));
         }
         Ok(())
     }
@@ -78,7 +91,7 @@ impl RunRows for InMemory<'_> {
     fn pick(&self, indices: &[usize]) -> Result<Vec<(CycleLog, CycleError)>, Infallible> {
         Ok(indices
             .iter()
-            .filter_map(|&i| Some((*self.log.get(i)?, *self.errors.get(i)?)))
+            .filter_map(|&i| Some((*self.log.get(i)?, self.error(i))))
             .collect())
     }
 }

@@ -547,10 +547,28 @@ pub fn force_summary(
     contact_n: f64,
     ceiling_n: f64,
 ) -> Option<ForceSummary> {
-    let simulated = run.log.iter().any(|c| c.force_true_n.is_finite());
-    let measured = run.log.iter().any(|c| c.force_n.is_finite());
+    let Ok(s) = force_summary_rows(&InMemory::log(&run.log), target_n, contact_n, ceiling_n);
+    s
+}
+
+/// [`force_summary`] of a run's rows: two passes, keeping the force and a flag of every cycle
+/// from the first contact on (9 bytes a cycle).
+///
+/// # Errors
+/// The rows could not be read.
+pub fn force_summary_rows<R: RunRows + ?Sized>(
+    rows: &R,
+    target_n: f64,
+    contact_n: f64,
+    ceiling_n: f64,
+) -> std::result::Result<Option<ForceSummary>, R::Error> {
+    let (mut simulated, mut measured) = (false, false);
+    rows.visit(&mut |c, _| {
+        simulated |= c.force_true_n.is_finite();
+        measured |= c.force_n.is_finite();
+    })?;
     if !simulated && !measured {
-        return None;
+        return Ok(None);
     }
     let force = |c: &CycleLog| {
         if simulated {
@@ -560,16 +578,23 @@ pub fn force_summary(
         }
     };
     let target = if target_n.is_finite() { target_n } else { 5.0 };
-    let first = run.log.iter().position(|c| force(c) >= target);
-    let after = &run.log[first.unwrap_or(run.log.len())..];
-    let whole = ForceStats::of(after.iter().map(force), target, contact_n);
-    let steady = ForceStats::of(
-        after.iter().filter(|c| is_steady(c)).map(force),
-        target,
-        contact_n,
-    );
+    // From the first cycle that reaches the target on: each cycle's force and whether it is
+    // in the steady part.
+    let mut first_contact_s = None;
+    let mut after: Vec<(f64, bool)> = Vec::new();
+    rows.visit(&mut |c, _| {
+        let f = force(c);
+        if first_contact_s.is_none() && f >= target {
+            first_contact_s = Some(c.t_s);
+        }
+        if first_contact_s.is_some() {
+            after.push((f, is_steady(c)));
+        }
+    })?;
+    let whole = ForceStats::of(after.iter().map(|a| a.0), target, contact_n);
+    let steady = ForceStats::of(after.iter().filter(|a| a.1).map(|a| a.0), target, contact_n);
     let (mut outside, mut events, mut above) = (0usize, 0u64, false);
-    for f in after.iter().map(force).filter(|f| f.is_finite()) {
+    for &(f, _) in after.iter().filter(|a| a.0.is_finite()) {
         outside += usize::from((f - target).abs() > 1.0);
         if f > ceiling_n && !above {
             events += 1;
@@ -577,7 +602,7 @@ pub fn force_summary(
         above = f > ceiling_n;
     }
     let ms = |k: usize| k as f64 * flexpath_rt::CYCLE_S;
-    Some(ForceSummary {
+    Ok(Some(ForceSummary {
         source: if simulated {
             "tissue model"
         } else {
@@ -586,7 +611,7 @@ pub fn force_summary(
         .into(),
         target_n,
         target_used_n: target,
-        first_contact_s: first.map(|i| run.log[i].t_s),
+        first_contact_s,
         rms_error_n: whole.map_or(f64::NAN, |w| w.rms_error_n),
         max_n: whole.map_or(f64::NAN, |w| w.max_n),
         min_n: whole.map_or(f64::NAN, |w| w.min_n),
@@ -599,7 +624,7 @@ pub fn force_summary(
         follower: None,
         tissue: None,
         surface: None,
-    })
+    }))
 }
 
 /// An estimate of the position error that no controller which follows the offsets as they
@@ -1578,7 +1603,8 @@ pub struct TissueRun {
 /// `flexpath simulate --offsets force|preload` (and the Python `simulate(plan, "force")`):
 /// `plan` on simulated tissue `contact` with force following `force` (or, with `preload_only`,
 /// the position-only baseline alone), and the baseline beside force following. `stop`
-/// raised stops the run along the path.
+/// raised stops the run along the path. The runs are held in memory ([`simulate_on_tissue_rows`]
+/// spills them).
 ///
 /// # Errors
 /// [`Error::Setup`] for bad settings or a plan that cannot be executed.
@@ -1593,11 +1619,107 @@ pub fn simulate_on_tissue<S: flexpath_core::plan::PlanSource + ?Sized>(
     options: &flexpath_rt::control::RunOptions,
     stop: &std::sync::atomic::AtomicBool,
 ) -> Result<TissueRun> {
-    use flexpath_rt::setup::{tissue_run, TissueSource};
+    let t = simulate_on_tissue_rows(
+        plan,
+        model,
+        exec,
+        contact,
+        force,
+        preload_only,
+        options,
+        stop,
+    )?;
+    let held = |mut run: RunResult, rows: &crate::rows::SpilledRows| -> Result<RunResult> {
+        run.log = Vec::with_capacity(rows.len());
+        rows.visit(&mut |c, _| run.log.push(*c))?;
+        Ok(run)
+    };
+    Ok(TissueRun {
+        run: held(t.run, &t.rows)?,
+        label: t.label,
+        force: t.force,
+        baseline: match t.baseline {
+            Some(b) => Some((held(b.run, &b.rows)?, b.force)),
+            None => None,
+        },
+    })
+}
+
+/// A run on simulated tissue whose rows were spilled ([`simulate_on_tissue_rows`]): the
+/// run's `log` is empty, its rows (with their Cartesian errors) are in `rows`.
+#[derive(Debug)]
+pub struct TissueRows {
+    /// How the run ended (no log).
+    pub run: RunResult,
+    /// Its rows.
+    pub rows: crate::rows::SpilledRows,
+    /// What it is, in words (the summary's `offsets`).
+    pub label: String,
+    /// Its contact force.
+    pub force: ForceSummary,
+    /// The position-only baseline beside force following (its rows have zero errors: only
+    /// its force is reported).
+    pub baseline: Option<Box<TissueRows>>,
+}
+
+/// [`simulate_on_tissue`] with each run's rows written to a temporary file as it goes
+/// ([`crate::rows::Spill`]): memory does not grow with the path.
+///
+/// # Errors
+/// [`Error::Setup`] for bad settings or a plan that cannot be executed, [`Error::Spill`] when
+/// a temporary file cannot be made or written.
+#[allow(clippy::too_many_arguments)]
+pub fn simulate_on_tissue_rows<S: flexpath_core::plan::PlanSource + ?Sized>(
+    plan: &S,
+    model: &RobotModel,
+    exec: &flexpath_rt::setup::ExecOptions,
+    contact: &flexpath_rt::contact::ContactSim,
+    force: &flexpath_rt::force::ForceConfig,
+    preload_only: bool,
+    options: &flexpath_rt::control::RunOptions,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<TissueRows> {
+    use flexpath_rt::setup::{tissue_run_logged, TissueSource};
     force.check(plan.head())?;
-    let summary = |run: &RunResult, target_n: f64| -> Result<ForceSummary> {
+    let head = plan.head();
+    // One run with its rows spilled; `errors`: with their Cartesian errors.
+    let spilled = |source: TissueSource,
+                   options: &flexpath_rt::control::RunOptions,
+                   errors: bool|
+     -> Result<(
+        RunResult,
+        Option<flexpath_rt::force::ForceCounts>,
+        crate::rows::SpilledRows,
+    )> {
+        let mut spill = crate::rows::Spill::new().map_err(Error::Spill)?;
+        let mut failed = None;
+        let (run, counts) = tissue_run_logged(
+            plan,
+            model,
+            exec,
+            contact,
+            source,
+            options,
+            stop,
+            &mut |c| {
+                if failed.is_none() {
+                    let e = if errors {
+                        cycle_error(head, model, c)
+                    } else {
+                        CycleError::default()
+                    };
+                    failed = spill.push(c, &e).err();
+                }
+            },
+        )?;
+        if let Some(e) = failed {
+            return Err(Error::Spill(e));
+        }
+        Ok((run, counts, spill.finish().map_err(Error::Spill)?))
+    };
+    let summary = |rows: &crate::rows::SpilledRows, target_n: f64| -> Result<ForceSummary> {
         let mut s =
-            force_summary(run, target_n, force.contact_n, force.max_n).ok_or_else(|| {
+            force_summary_rows(rows, target_n, force.contact_n, force.max_n)?.ok_or_else(|| {
                 flexpath_rt::setup::SetupError::Option("the simulated tissue gave no force".into())
             })?;
         s.tissue = Some(contact.tissue.label());
@@ -1613,10 +1735,11 @@ pub fn simulate_on_tissue<S: flexpath_core::plan::PlanSource + ?Sized>(
         contact.surface.label()
     );
     if preload_only {
-        let (run, _) = tissue_run(plan, model, exec, contact, preload, options, stop)?;
-        let force = summary(&run, f64::NAN)?;
-        return Ok(TissueRun {
+        let (run, _, rows) = spilled(preload, options, true)?;
+        let force = summary(&rows, f64::NAN)?;
+        return Ok(TissueRows {
             run,
+            rows,
             label: format!(
                 "position only, preload {:.1} mm, {what}",
                 contact.preload_m(force.target_used_n) * 1e3
@@ -1625,22 +1748,28 @@ pub fn simulate_on_tissue<S: flexpath_core::plan::PlanSource + ?Sized>(
             baseline: None,
         });
     }
-    let source = TissueSource::Force(*force);
-    let (run, counts) = tissue_run(plan, model, exec, contact, source, options, stop)?;
-    let mut s = summary(&run, force.target_n)?;
+    let (run, counts, rows) = spilled(TissueSource::Force(*force), options, true)?;
+    let mut s = summary(&rows, force.target_n)?;
     s.follower = counts;
     // The baseline beside it, without the clearance guard's stop (it is for the force only).
     let no_guard = flexpath_rt::control::RunOptions {
         guard: None,
         ..options.clone()
     };
-    let (b, _) = tissue_run(plan, model, exec, contact, preload, &no_guard, stop)?;
-    let bs = summary(&b, f64::NAN)?;
-    Ok(TissueRun {
+    let (b, _, b_rows) = spilled(preload, &no_guard, false)?;
+    let bs = summary(&b_rows, f64::NAN)?;
+    Ok(TissueRows {
         run,
+        rows,
         label: format!("force following {} N, {what}", force.target_n),
         force: s,
-        baseline: Some((b, bs)),
+        baseline: Some(Box::new(TissueRows {
+            run: b,
+            rows: b_rows,
+            label: String::new(),
+            force: bs,
+            baseline: None,
+        })),
     })
 }
 

@@ -72,6 +72,7 @@ fn spilled_rows_report_exactly_what_the_run_in_memory_reports() {
         Interpolation::Joint,
         &timing,
         &options,
+        &std::sync::atomic::AtomicBool::new(false),
         &mut |c| handed.push(*c),
     )
     .unwrap();
@@ -145,4 +146,98 @@ fn spilled_rows_report_exactly_what_the_run_in_memory_reports() {
         "random",
     );
     assert_eq!(json(&again), json(&in_memory));
+}
+
+#[test]
+fn force_following_on_tissue_spilled_reports_what_the_run_in_memory_reports() {
+    use flexpath_report::force::ForceTrace;
+    use flexpath_report::run::{force_summary, force_summary_rows};
+    use flexpath_rt::contact::ContactSim;
+    use flexpath_rt::force::ForceConfig;
+    use flexpath_rt::setup::{tissue_run, tissue_run_logged, ExecOptions, TissueSource};
+    let model = RobotModel::panda();
+    let path = Path::paper_circle(3.0, 0.02).unwrap();
+    let cfg = PlanConfig {
+        grid: GridSpec {
+            dt_s: 0.02,
+            param_samples: 240,
+            offset_min_m: -0.04,
+            offset_max_m: 0.04,
+            ..GridSpec::default()
+        },
+        ..PlanConfig::default()
+    };
+    let p = plan(&model, &path, &cfg, &mut NoProgress).unwrap().0;
+    let d0 = ContactSim::default();
+    let contact = ContactSim::from_settings(
+        p.head(),
+        "k=1000,b=10",
+        "sine:0.005,1.5",
+        0.05,
+        &[0.0; 3],
+        d0.servo_lag_s,
+        d0.arm_stiffness_n_m,
+        3,
+    )
+    .unwrap();
+    let force = ForceConfig::default();
+    let (exec, options) = (ExecOptions::default(), RunOptions::default());
+    let never = std::sync::atomic::AtomicBool::new(false);
+    let source = TissueSource::Force(force);
+    let (run, counts) = tissue_run(&p, &model, &exec, &contact, source, &options, &never).unwrap();
+    assert!(run.log.len() > 2000);
+    // The same run with its rows handed on: the same rows (but the compute times) and counts.
+    let mut spill = Spill::new().unwrap();
+    let (streamed, streamed_counts) = tissue_run_logged(
+        &p,
+        &model,
+        &exec,
+        &contact,
+        source,
+        &options,
+        &never,
+        &mut |c| {
+            spill
+                .push(
+                    &CycleLog {
+                        compute_ns: 0,
+                        ..*c
+                    },
+                    &Default::default(),
+                )
+                .unwrap();
+        },
+    )
+    .unwrap();
+    assert!(streamed.log.is_empty());
+    assert_eq!(format!("{counts:?}"), format!("{streamed_counts:?}"));
+    let rows = spill.finish().unwrap();
+    assert_eq!(rows.len(), run.log.len());
+    let mut k = 0;
+    rows.visit(&mut |c, _| {
+        assert_eq!(
+            format!("{c:?}"),
+            format!(
+                "{:?}",
+                CycleLog {
+                    compute_ns: 0,
+                    ..run.log[k]
+                }
+            )
+        );
+        k += 1;
+    })
+    .unwrap();
+    // The force's statistics and the figure's trace from the rows: the same as in memory.
+    let (target, contact_n, ceiling) = (force.target_n, force.contact_n, force.max_n);
+    let a = force_summary(&run, target, contact_n, ceiling).unwrap();
+    let b = force_summary_rows(&rows, target, contact_n, ceiling)
+        .unwrap()
+        .unwrap();
+    assert!(a.first_contact_s.is_some() && a.rms_error_n.is_finite());
+    assert_eq!(json(&a), json(&b));
+    assert_eq!(
+        ForceTrace::of_log(&run.log),
+        ForceTrace::of_rows(&rows).unwrap()
+    );
 }

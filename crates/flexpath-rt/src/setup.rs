@@ -445,6 +445,48 @@ pub fn tissue_run<S: flexpath_core::plan::PlanSource + ?Sized>(
     options: &crate::control::RunOptions,
     stop: &std::sync::atomic::AtomicBool,
 ) -> Result<(crate::sim::RunResult, Option<crate::force::ForceCounts>), SetupError> {
+    tissue_run_with(plan, model, exec, contact, source, options, stop, None)
+}
+
+/// [`tissue_run`] that hands every cycle's row to `sink` as it is made and keeps none (the
+/// result's `log` is empty; [`crate::sim::simulate_on_logged`]).
+///
+/// # Errors
+/// As [`tissue_run`].
+#[allow(clippy::too_many_arguments)]
+pub fn tissue_run_logged<S: flexpath_core::plan::PlanSource + ?Sized>(
+    plan: &S,
+    model: &flexpath_core::RobotModel,
+    exec: &ExecOptions,
+    contact: &crate::contact::ContactSim,
+    source: TissueSource,
+    options: &crate::control::RunOptions,
+    stop: &std::sync::atomic::AtomicBool,
+    sink: &mut dyn FnMut(&crate::control::CycleLog),
+) -> Result<(crate::sim::RunResult, Option<crate::force::ForceCounts>), SetupError> {
+    tissue_run_with(
+        plan,
+        model,
+        exec,
+        contact,
+        source,
+        options,
+        stop,
+        Some(sink),
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+fn tissue_run_with<S: flexpath_core::plan::PlanSource + ?Sized>(
+    plan: &S,
+    model: &flexpath_core::RobotModel,
+    exec: &ExecOptions,
+    contact: &crate::contact::ContactSim,
+    source: TissueSource,
+    options: &crate::control::RunOptions,
+    stop: &std::sync::atomic::AtomicBool,
+    mut sink: Option<&mut dyn FnMut(&crate::control::CycleLog)>,
+) -> Result<(crate::sim::RunResult, Option<crate::force::ForceCounts>), SetupError> {
     use crate::contact::ContactRobot;
     let limits = model.limits();
     let q0 = plan
@@ -455,17 +497,31 @@ pub fn tissue_run<S: flexpath_core::plan::PlanSource + ?Sized>(
     let timing = exec.timing()?;
     let mut robot = ContactRobot::new(model, &plan.head().path, q0, *contact);
     let mut run = |src: &mut dyn crate::control::OffsetSource, robot: &mut ContactRobot<'_>| {
-        crate::sim::simulate_on(
-            plan,
-            limits,
-            comp.as_mut(),
-            src,
-            robot,
-            interpolation,
-            &timing,
-            options,
-            stop,
-        )
+        match sink.as_mut() {
+            None => crate::sim::simulate_on(
+                plan,
+                limits,
+                comp.as_mut(),
+                src,
+                robot,
+                interpolation,
+                &timing,
+                options,
+                stop,
+            ),
+            Some(sink) => crate::sim::simulate_on_logged(
+                plan,
+                limits,
+                comp.as_mut(),
+                src,
+                robot,
+                interpolation,
+                &timing,
+                options,
+                stop,
+                &mut **sink,
+            ),
+        }
         .map_err(SetupError::Run)
     };
     match source {

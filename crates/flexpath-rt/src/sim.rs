@@ -210,7 +210,7 @@ pub fn simulate_on<R: control::RobotIo, S: PlanSource + ?Sized>(
 
 /// [`simulate_on`] that hands every cycle's row to `sink` as it is made and keeps none (the
 /// result's `log` is empty): for long runs whose log is written out as it goes
-/// ([`control::run_logged`]).
+/// ([`control::run_logged`]). `stop` raised stops the run along the path.
 ///
 /// # Errors
 /// As [`simulate`].
@@ -224,6 +224,7 @@ pub fn simulate_on_logged<R: control::RobotIo, S: PlanSource + ?Sized>(
     interpolation: Interpolation,
     timing: &TimingOptions,
     options: &RunOptions,
+    stop: &AtomicBool,
     sink: &mut dyn FnMut(&CycleLog),
 ) -> Result<RunResult, Error> {
     let mut exec = Executor::with_options(plan, interpolation, timing)?;
@@ -233,7 +234,7 @@ pub fn simulate_on_logged<R: control::RobotIo, S: PlanSource + ?Sized>(
         compensator,
         robot,
         offsets,
-        &AtomicBool::new(false),
+        stop,
         options,
         sink,
     );
