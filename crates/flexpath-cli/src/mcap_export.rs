@@ -24,11 +24,10 @@ where
     R::Error: Into<flexpath_report::Error>,
 {
     let events = events_of_summary(&serde_json::to_value(summary)?);
-    let table = RunTable::from_rows(rows).map_err(Into::into)?;
-    Ok(mcap::write_run(
+    Ok(mcap::write_run_rows(
         &dir.join("run.mcap"),
         src,
-        &table,
+        rows,
         &events,
         measured,
     )?)

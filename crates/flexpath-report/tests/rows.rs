@@ -136,6 +136,20 @@ fn spilled_rows_report_exactly_what_the_run_in_memory_reports() {
     let (ma, mb) = (run_moments(&run), run_moments_rows(&rows).unwrap());
     assert!(ma.len() > 100);
     assert_eq!(format!("{ma:?}"), format!("{mb:?}"));
+    // The MCAP file written a row at a time from the spill: the one of the whole table.
+    let src = flexpath_report::mcap::McapSource {
+        model: &model,
+        plan: p.head(),
+        scene: None,
+    };
+    let events =
+        flexpath_report::mcap::events_of_summary(&serde_json::to_value(&in_memory).unwrap());
+    let table = flexpath_report::mcap::RunTable::from_run(&run, &errors);
+    let (fa, fb) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
+    flexpath_report::mcap::write_run(&fa, &src, &table, &events, false).unwrap();
+    flexpath_report::mcap::write_run_rows(&fb, &src, &rows, &events, false).unwrap();
+    let (ma_bytes, mb_bytes) = (std::fs::read(&fa).unwrap(), std::fs::read(&fb).unwrap());
+    assert!(ma_bytes.len() > 100_000 && ma_bytes == mb_bytes);
     // The rows in memory agree with themselves through the same interface.
     let Ok(again) = summarize_rows(
         &model,

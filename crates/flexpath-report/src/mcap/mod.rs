@@ -153,22 +153,6 @@ impl RunTable {
     fn column(&self, name: &str) -> Option<usize> {
         self.columns.iter().position(|c| c == name)
     }
-
-    fn get(&self, row: usize, col: usize) -> f64 {
-        self.values[row * self.columns.len() + col]
-    }
-
-    fn joints(&self, row: usize, cols: &[usize; DOF]) -> Joints {
-        std::array::from_fn(|j| self.get(row, cols[j]))
-    }
-
-    fn joint_columns(&self, prefix: &str) -> Option<[usize; DOF]> {
-        let mut out = [0; DOF];
-        for (j, o) in out.iter_mut().enumerate() {
-            *o = self.column(&format!("{prefix}{}", j + 1))?;
-        }
-        Some(out)
-    }
 }
 
 /// Something that happened in a run, for `/flexpath/events`.
@@ -778,37 +762,90 @@ pub fn write_run(
     events: &[Event],
     measured: bool,
 ) -> Result<McapStats> {
+    let width = table.columns.len().max(1);
+    write_run_with(path, src, &table.columns, events, measured, &mut |each| {
+        table.values.chunks(width).try_for_each(&mut *each)
+    })
+}
+
+/// [`write_run`] of a run's rows, one row at a time (the table is never whole: a run spilled
+/// to a file writes its MCAP in bounded memory). The same file as [`write_run`] of
+/// [`RunTable::from_rows`].
+///
+/// # Errors
+/// As [`write_run`], or the rows could not be read.
+pub fn write_run_rows<R: crate::rows::RunRows + ?Sized>(
+    path: &Path,
+    src: &McapSource<'_>,
+    rows: &R,
+    events: &[Event],
+    measured: bool,
+) -> Result<McapStats>
+where
+    R::Error: Into<Error>,
+{
+    let columns: Vec<String> = csv_columns().into_iter().map(|(n, _)| n).collect();
+    write_run_with(path, src, &columns, events, measured, &mut |each| {
+        let mut row = Vec::with_capacity(crate::run::CSV_COLUMNS);
+        let mut failed = None;
+        rows.visit(&mut |c, e| {
+            if failed.is_none() {
+                row.clear();
+                csv_row(c, e, &mut row);
+                failed = each(&row).err();
+            }
+        })
+        .map_err(Into::into)?;
+        failed.map_or(Ok(()), Err)
+    })
+}
+
+/// Hands each row (the values of `columns`, in order) to the writer of one row.
+type EachRow<'a> = dyn FnMut(&mut dyn FnMut(&[f64]) -> Result<()>) -> Result<()> + 'a;
+
+fn write_run_with(
+    path: &Path,
+    src: &McapSource<'_>,
+    columns: &[String],
+    events: &[Event],
+    measured: bool,
+    rows: &mut EachRow<'_>,
+) -> Result<McapStats> {
     let names = Names::of(src.model);
     let bad = |m: String| Error::Input {
         path: path.to_path_buf(),
         message: m,
     };
-    let col = |n: &str| {
-        table
-            .column(n)
-            .ok_or_else(|| bad(format!("no column `{n}`")))
+    let column = |n: &str| columns.iter().position(|c| c == n);
+    let joint_columns = |prefix: &str| -> Option<[usize; DOF]> {
+        let mut out = [0; DOF];
+        for (j, o) in out.iter_mut().enumerate() {
+            *o = column(&format!("{prefix}{}", j + 1))?;
+        }
+        Some(out)
     };
-    let qc = table
-        .joint_columns("q")
-        .ok_or_else(|| bad("no columns q1..q7".into()))?;
-    let qdc = table.joint_columns("qd");
+    let col = |n: &str| column(n).ok_or_else(|| bad(format!("no column `{n}`")));
+    let qc = joint_columns("q").ok_or_else(|| bad("no columns q1..q7".into()))?;
+    let qdc = joint_columns("qd");
     let qmc = if measured {
-        table.joint_columns("qmeas")
+        joint_columns("qmeas")
     } else {
         None
     };
     let (tc, sc, oc) = (col("t")?, col("s")?, col("offset_m")?);
-    let ex = match (table.column("ex"), table.column("ey"), table.column("ez")) {
+    let ex = match (column("ex"), column("ey"), column("ez")) {
         (Some(a), Some(b), Some(c)) => Some([a, b, c]),
         _ => None,
     };
     let (fc, ftc, ftruec, skc, cc) = (
-        table.column("force_n"),
-        table.column("force_target_n"),
-        table.column("force_true_n"),
-        table.column("surface_m"),
-        table.column("contact"),
+        column("force_n"),
+        column("force_target_n"),
+        column("force_true_n"),
+        column("surface_m"),
+        column("contact"),
     );
+    let joints =
+        |row: &[f64], cols: &[usize; DOF]| -> Joints { std::array::from_fn(|j| row[cols[j]]) };
     let mut pending: Vec<&Event> = events.iter().collect();
     pending.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
     let mut pending = pending.into_iter().peekable();
@@ -829,25 +866,23 @@ pub fn write_run(
             },
         )?;
         let mut contact: Option<bool> = None;
-        for r in 0..table.rows() {
-            let t_s = table.get(r, tc);
+        rows(&mut |row: &[f64]| -> Result<()> {
+            let t_s = row[tc];
             while let Some(e) = pending.next_if(|e| e.t_s <= t_s) {
                 write_event(out, e)?;
             }
             let m = Moment {
                 t_s,
-                q: table.joints(r, &qc),
-                qd: qdc.map(|c| table.joints(r, &c)),
-                s_s: table.get(r, sc),
-                offset_m: table.get(r, oc),
-                expected: ex.map(|c| {
-                    Vector3::new(table.get(r, c[0]), table.get(r, c[1]), table.get(r, c[2]))
-                }),
+                q: joints(row, &qc),
+                qd: qdc.map(|c| joints(row, &c)),
+                s_s: row[sc],
+                offset_m: row[oc],
+                expected: ex.map(|c| Vector3::new(row[c[0]], row[c[1]], row[c[2]])),
             };
             write_moment(out, src, &names, &m)?;
             let t = ns(t_s);
             if let Some(c) = &qmc {
-                let q = table.joints(r, c);
+                let q = joints(row, c);
                 out.cdr
                     .start()
                     .header(t, "")
@@ -859,9 +894,9 @@ pub fn write_run(
             }
             // Force following: the measured force (the tissue's in simulation, noise free, is
             // the one drawn; both are in the CSV).
-            let measured_f = fc.map_or(f64::NAN, |c| table.get(r, c));
+            let measured_f = fc.map_or(f64::NAN, |c| row[c]);
             let shown_f = ftruec
-                .map(|c| table.get(r, c))
+                .map(|c| row[c])
                 .filter(|v| v.is_finite())
                 .unwrap_or(measured_f);
             if measured_f.is_finite() || shown_f.is_finite() {
@@ -880,12 +915,12 @@ pub fn write_run(
                 out.send("/flexpath/force", &schema::WRENCH_STAMPED, false, t)?;
                 out.cdr.start().f64(f);
                 out.send("/flexpath/force/normal", &schema::FLOAT64, false, t)?;
-                if let Some(v) = ftc.map(|c| table.get(r, c)).filter(|v| v.is_finite()) {
+                if let Some(v) = ftc.map(|c| row[c]).filter(|v| v.is_finite()) {
                     out.cdr.start().f64(v);
                     out.send("/flexpath/force/target", &schema::FLOAT64, false, t)?;
                 }
                 if let Some(c) = cc {
-                    let now = table.get(r, c) > 0.5;
+                    let now = row[c] > 0.5;
                     if contact.is_some_and(|was| was != now) {
                         let text = if now { "contact" } else { "contact lost" };
                         write_event(
@@ -899,11 +934,12 @@ pub fn write_run(
                     contact = Some(now);
                 }
             }
-            if let Some(v) = skc.map(|c| table.get(r, c)).filter(|v| v.is_finite()) {
+            if let Some(v) = skc.map(|c| row[c]).filter(|v| v.is_finite()) {
                 out.cdr.start().f64(v);
                 out.send("/flexpath/surface", &schema::FLOAT64, false, t)?;
             }
-        }
+            Ok(())
+        })?;
         for e in pending.by_ref() {
             write_event(out, e)?;
         }
