@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use flexpath_core::RobotModel;
-use flexpath_report::mcap::{self, events_of_summary, McapSource, McapStats, RunTable};
+use flexpath_report::mcap::{self, events_of_summary, McapSource, McapStats};
 use flexpath_report::rows::RunRows;
 
 use crate::args::McapArgs;
@@ -59,9 +59,6 @@ pub(crate) fn run_mcap(a: &McapArgs) -> Result<McapStats> {
         let plan = crate::planning::open_plan_to_walk(&plan_file)?;
         let model = RobotModel::new(plan.robot.clone()).context("the plan's robot description")?;
         let scene = crate::view::scene_for(a.scene.as_deref(), &plan)?;
-        let text = std::fs::read_to_string(&log)
-            .with_context(|| format!("cannot read the run log {}", log.display()))?;
-        let table = RunTable::from_csv_str(&text, &log)?;
         let events = std::fs::read_to_string(a.input.join("summary.json"))
             .ok()
             .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
@@ -74,7 +71,8 @@ pub(crate) fn run_mcap(a: &McapArgs) -> Result<McapStats> {
             plan: &plan,
             scene: scene.as_ref(),
         };
-        Ok(mcap::write_run(&out, &src, &table, &events, measured)?)
+        // The log is read a line at a time as the file is written.
+        Ok(mcap::write_run_csv(&out, &src, &log, &events, measured)?)
     } else {
         let plan = crate::planning::open_plan_to_walk(&a.input)?;
         let model = RobotModel::new(plan.robot.clone()).context("the plan's robot description")?;

@@ -89,70 +89,87 @@ impl RunTable {
     /// # Errors
     /// [`Error::Input`] naming the line and the column.
     pub fn from_csv_str(text: &str, file: &Path) -> Result<Self> {
-        let bad = |message: String| Error::Input {
-            path: file.to_path_buf(),
-            message,
-        };
         let mut lines = text.lines();
-        let columns: Vec<String> = lines
-            .next()
-            .unwrap_or("")
-            .split(',')
-            .map(|s| s.trim().to_string())
-            .collect();
-        let table = Self {
-            columns,
-            values: Vec::new(),
-        };
-        for need in ["t", "s", "offset_m", "x", "y", "z"] {
-            if table.column(need).is_none() {
-                return Err(bad(format!("no column `{need}` in the header")));
-            }
-        }
-        for j in 1..=DOF {
-            if table.column(&format!("q{j}")).is_none() {
-                return Err(bad(format!("no column `q{j}` in the header")));
-            }
-        }
-        let width = table.columns.len();
+        let columns = csv_header(lines.next().unwrap_or(""), file)?;
         let mut values = Vec::new();
+        let mut row = Vec::with_capacity(columns.len());
         for (n, line) in lines.enumerate() {
-            if line.trim().is_empty() {
-                continue;
-            }
-            let before = values.len();
-            for (c, field) in line.split(',').enumerate() {
-                let v: f64 = field.trim().parse().map_err(|_| {
-                    bad(format!(
-                        "line {}: column `{}` is not a number: {field:?}",
-                        n + 2,
-                        table.columns.get(c).map_or("?", String::as_str)
-                    ))
-                })?;
-                values.push(v);
-            }
-            if values.len() - before != width {
-                return Err(bad(format!(
-                    "line {}: {} values, the header has {width} columns",
-                    n + 2,
-                    values.len() - before
-                )));
+            if csv_line(line, n + 2, &columns, file, &mut row)? {
+                values.extend_from_slice(&row);
             }
         }
         if values.is_empty() {
-            return Err(bad("no rows".into()));
+            return Err(csv_error(file, "no rows".into()));
         }
-        Ok(Self { values, ..table })
+        Ok(Self { columns, values })
     }
 
     /// Rows (cycles).
     pub fn rows(&self) -> usize {
         self.values.len() / self.columns.len().max(1)
     }
+}
 
-    fn column(&self, name: &str) -> Option<usize> {
-        self.columns.iter().position(|c| c == name)
+fn csv_error(file: &Path, message: String) -> Error {
+    Error::Input {
+        path: file.to_path_buf(),
+        message,
     }
+}
+
+/// The columns of a run log's header line, with the ones the MCAP file needs checked.
+fn csv_header(line: &str, file: &Path) -> Result<Vec<String>> {
+    let columns: Vec<String> = line.split(',').map(|s| s.trim().to_string()).collect();
+    let has = |n: &str| columns.iter().any(|c| c == n);
+    for need in ["t", "s", "offset_m", "x", "y", "z"] {
+        if !has(need) {
+            return Err(csv_error(file, format!("no column `{need}` in the header")));
+        }
+    }
+    for j in 1..=DOF {
+        if !has(&format!("q{j}")) {
+            return Err(csv_error(file, format!("no column `q{j}` in the header")));
+        }
+    }
+    Ok(columns)
+}
+
+/// Parses line `number` of a run log into `row` (one value per column); `false` for a blank
+/// line.
+fn csv_line(
+    line: &str,
+    number: usize,
+    columns: &[String],
+    file: &Path,
+    row: &mut Vec<f64>,
+) -> Result<bool> {
+    if line.trim().is_empty() {
+        return Ok(false);
+    }
+    row.clear();
+    for (c, field) in line.split(',').enumerate() {
+        let v: f64 = field.trim().parse().map_err(|_| {
+            csv_error(
+                file,
+                format!(
+                    "line {number}: column `{}` is not a number: {field:?}",
+                    columns.get(c).map_or("?", String::as_str)
+                ),
+            )
+        })?;
+        row.push(v);
+    }
+    if row.len() != columns.len() {
+        return Err(csv_error(
+            file,
+            format!(
+                "line {number}: {} values, the header has {} columns",
+                row.len(),
+                columns.len()
+            ),
+        ));
+    }
+    Ok(true)
 }
 
 /// Something that happened in a run, for `/flexpath/events`.
@@ -797,6 +814,49 @@ where
         })
         .map_err(Into::into)?;
         failed.map_or(Ok(()), Err)
+    })
+}
+
+/// [`write_run`] of a run's CSV log (`sim.csv` or `run.csv`), read a line at a time (the
+/// same file as [`write_run`] of [`RunTable::from_csv_str`]; a bad line leaves no file).
+///
+/// # Errors
+/// As [`write_run`]; [`Error::Input`] naming the line and the column of a bad value, or
+/// [`Error::Io`] if the log cannot be read.
+pub fn write_run_csv(
+    path: &Path,
+    src: &McapSource<'_>,
+    log: &Path,
+    events: &[Event],
+    measured: bool,
+) -> Result<McapStats> {
+    use std::io::BufRead;
+    let read_error = |source: std::io::Error| Error::Io {
+        path: log.to_path_buf(),
+        source,
+    };
+    let file = std::fs::File::open(log).map_err(read_error)?;
+    let mut lines = std::io::BufReader::with_capacity(1 << 20, file).lines();
+    let header = lines
+        .next()
+        .transpose()
+        .map_err(read_error)?
+        .unwrap_or_default();
+    let columns = csv_header(&header, log)?;
+    write_run_with(path, src, &columns, events, measured, &mut |each| {
+        let mut row = Vec::with_capacity(columns.len());
+        let mut rows = 0usize;
+        for (n, line) in lines.by_ref().enumerate() {
+            let line = line.map_err(read_error)?;
+            if csv_line(&line, n + 2, &columns, log, &mut row)? {
+                each(&row)?;
+                rows += 1;
+            }
+        }
+        if rows == 0 {
+            return Err(csv_error(log, "no rows".into()));
+        }
+        Ok(())
     })
 }
 
