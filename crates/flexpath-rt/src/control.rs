@@ -632,7 +632,7 @@ impl Cycler {
 
     /// Cycles reserved for a run's log: the path, settling and braking.
     pub fn log_capacity<P: PlanSource>(&self, exec: &Executor<P>) -> usize {
-        (exec.path_cycles() + 2 * self.settle_cycles + BRAKE_RESERVE) as usize
+        log_capacity(exec, self.settle_cycles)
     }
 
     /// One 1 ms cycle: takes the newest offset from `offsets`, steps the executor and the
@@ -949,6 +949,11 @@ impl Cycler {
     }
 }
 
+/// Cycles reserved for a run's log: the path, settling (`settle_cycles`, twice) and braking.
+fn log_capacity<P: PlanSource>(exec: &Executor<P>, settle_cycles: u64) -> usize {
+    (exec.path_cycles() + 2 * settle_cycles + BRAKE_RESERVE) as usize
+}
+
 /// Runs the plan behind `exec` on `robot`; see the module documentation. The outcome holds
 /// every cycle's row ([`RunOutcome::log`], reserved up front); [`run_logged`] hands them on
 /// instead.
@@ -961,8 +966,8 @@ pub fn run<R: RobotIo, P: PlanSource>(
     stop: &AtomicBool,
     options: &RunOptions,
 ) -> RunOutcome {
-    let capacity = Cycler::new(limits, compensator, options).log_capacity(exec);
-    let mut log = Vec::with_capacity(capacity);
+    let settle_cycles = (options.max_settle_s / CYCLE_S) as u64;
+    let mut log = Vec::with_capacity(log_capacity(exec, settle_cycles));
     let mut out = run_logged(
         exec,
         limits,
