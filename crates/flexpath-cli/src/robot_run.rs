@@ -8,9 +8,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use flexpath_core::kinematics::fk_tool;
+use flexpath_core::plan::PlanHead;
 use flexpath_core::RobotModel;
 use flexpath_franka::Arm;
-use flexpath_report::run::{analyse, draw_run, summarize, write_csv, ErrorStats, RunSummary};
+use flexpath_report::rows::RunRows;
+use flexpath_report::run::{
+    draw_run_rows, summary_of_rows, write_csv_rows, ErrorStats, RunSummary, StatsAcc,
+};
 use flexpath_rt::control::{OffsetSource, RunOptions, StopReason};
 use flexpath_rt::executor::{Executor, Offset};
 use flexpath_rt::sim::{self, RunResult};
@@ -38,6 +42,9 @@ struct RobotRunSummary {
     /// run if there was none) and from the request to rest.
     measured_error: ErrorStats,
     measured_error_stopping: Option<ErrorStats>,
+    /// Rows of the run's log dropped because its writer was not scheduled in time (0: the
+    /// log is whole; otherwise `run.csv` and the statistics lack them).
+    log_rows_dropped: u64,
     /// Live-offset counters (for `udp://` offsets).
     udp: Option<UdpStats>,
     /// Cycles the robot reported lost (states more than 1 ms apart).
@@ -275,9 +282,11 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         crate::simulate::compensator_for(&a.exec, &model, arm.state()?.q_d)?;
     let timing = crate::simulate::timing_for(&a.exec)?;
     let mut exec = Executor::with_options(source, interpolation, &timing)?;
-    // The log on disk as the run goes (run.live.csv), for a process that does not live to
-    // write run.csv.
-    let (tap, live) = crate::live_log::LiveLog::start(&a.out)?;
+    // The log on disk as the run goes: run.live.csv, for a process that does not live to
+    // write run.csv, and every row with its errors in a temporary file, from which run.csv
+    // and the rest are made (memory does not grow with the scan).
+    let (tap, live) =
+        crate::live_log::LiveLog::start(&a.out, model.clone(), PlanHead::clone(plan))?;
     let options = RunOptions {
         offset_timeout_s: a.offset_timeout_ms * 1e-3,
         guard: checker.clone(),
@@ -355,58 +364,81 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
 
     // The log is written whatever happened.
     let live_path = live.path().to_path_buf();
-    let live_rows = live.finish()?;
+    let recorded = live.finish()?;
+    let rows = recorded.rows;
+    let dropped = tap.dropped();
+    // What is written from here on needs only the plan's head: the window goes.
+    drop(exec);
+    let plan_read = file.describe();
+    let head = PlanHead::clone(plan);
+    drop(file);
+    let plan = &head;
     let stop_reason = outcome.stop.clone();
     let stop_from_s = outcome.braking_from_s.unwrap_or(f64::INFINITY);
     let lost_cycles = outcome.lost_cycles;
     let longest_link_gap_ms = outcome.longest_gap_s * 1e3;
     let longest_state_interval_ms = outcome.longest_state_interval_s * 1e3;
     let result = RunResult::from(outcome);
-    let errors = analyse(plan, &model, &result);
+    // The measured joints against the command of the cycle before.
     let mut tracking = [0.0f64; 7];
-    let (mut measured, mut measured_stopping) = (Vec::new(), Vec::new());
-    for (k, c) in result.log.iter().enumerate().skip(1) {
-        let prev = &result.log[k - 1];
-        for j in 0..7 {
-            tracking[j] = tracking[j].max((c.q_measured[j] - prev.q[j]).abs());
+    let (mut measured, mut measured_stopping) = (StatsAcc::default(), StatsAcc::default());
+    let mut any_stopping = false;
+    let mut prev: Option<([f64; 7], flexpath_core::nalgebra::Vector3<f64>)> = None;
+    rows.visit(&mut |c, e| {
+        if let Some((q, expected)) = &prev {
+            for j in 0..7 {
+                tracking[j] = tracking[j].max((c.q_measured[j] - q[j]).abs());
+            }
+            let p = fk_tool(&model, &c.q_measured).translation.vector;
+            let err = (p - expected).norm();
+            if c.t_s >= stop_from_s {
+                measured_stopping.add(err);
+                any_stopping = true;
+            } else {
+                measured.add(err);
+            }
         }
-        let p = fk_tool(&model, &c.q_measured).translation.vector;
-        let e = (p - errors[k - 1].expected_m).norm();
-        if c.t_s >= stop_from_s {
-            measured_stopping.push(e);
-        } else {
-            measured.push(e);
-        }
-    }
+        prev = Some((c.q, e.expected_m));
+    })?;
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
-    write_csv(&a.out.join("run.csv"), &result, &errors)?;
+    write_csv_rows(&a.out.join("run.csv"), &rows)?;
+    if dropped > 0 {
+        eprintln!(
+            "flexpath run: WARNING: {dropped} of the run's log rows were dropped (its writer was              not scheduled for {} s): run.csv, the figures and summary.json lack them              (summary.json log_rows_dropped)",
+            crate::live_log::RING_ROWS as f64 * 1e-3
+        );
+    }
     // The full log is on disk: the live one has done its work.
-    if tap.dropped() == 0 && live_rows == result.log.len() as u64 {
+    if recorded.live_rows == rows.len() as u64 {
         let _ = std::fs::remove_file(&live_path);
     } else {
         eprintln!(
-            "flexpath run: the live log {} kept {live_rows} of {} rows ({} dropped: its writer fell behind); run.csv has them all",
+            "flexpath run: the live log {} kept {} of {} rows; run.csv has them all",
             live_path.display(),
-            result.log.len(),
-            tap.dropped()
+            recorded.live_rows,
+            rows.len(),
         );
     }
     let scene = crate::planning::scene_spec_for_run(plan, &a.scene)?;
-    let mut run_summary = summarize(&model, plan, &result, &errors, comp.name(), &label);
+    let mut run_summary = summary_of_rows(
+        &model,
+        plan,
+        &result,
+        &rows,
+        comp.name(),
+        &label,
+        checker.as_deref(),
+    )?;
     run_summary.plan = Some(flexpath_report::run::PlanFile::of(&a.plan)?);
-    run_summary.plan_read = Some(file.describe());
-    if let Some(c) = &checker {
-        let q: Vec<[f64; 7]> = result.log.iter().map(|c| c.q).collect();
-        run_summary.clearance = Some(c.sweep_named(&q));
-    }
+    run_summary.plan_read = Some(plan_read);
     if force {
-        run_summary.force = flexpath_report::run::force_summary(
-            &result,
+        run_summary.force = flexpath_report::run::force_summary_rows(
+            &rows,
             force_cfg.target_n,
             force_cfg.contact_n,
             force_cfg.max_n,
-        )
+        )?
         .map(|mut f| {
             f.follower = counts;
             f
@@ -421,9 +453,9 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
         robot_ip: a.robot_ip.clone(),
         robot: arm.model_name().to_string(),
         tracking_max_rad: tracking,
-        measured_error: ErrorStats::of(measured.into_iter()),
-        measured_error_stopping: (!measured_stopping.is_empty())
-            .then(|| ErrorStats::of(measured_stopping.into_iter())),
+        measured_error: measured.stats(),
+        measured_error_stopping: any_stopping.then(|| measured_stopping.stats()),
+        log_rows_dropped: dropped,
         udp: udp
             .as_ref()
             .map(UdpOffsets::stats)
@@ -443,7 +475,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
                 plan,
                 scene: scene.as_ref(),
             },
-            &flexpath_report::rows::InMemory::new(&result.log, &errors),
+            &rows,
             &summary,
             true,
         )?;
@@ -461,13 +493,12 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
             &model,
             plan,
             scene.as_ref(),
-            &flexpath_report::view::run_moments(&result),
+            &flexpath_report::view::run_moments_rows(&rows)?,
         )?;
-        draw_run(
+        draw_run_rows(
             &a.out,
             &model,
-            &result,
-            &errors,
+            &rows,
             &format!("{} on {}, {label}", comp.name(), arm.model_name()),
         )?;
         if let Some(f) = &summary.summary.force {
@@ -476,7 +507,7 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
                 "fig_force",
                 &[flexpath_report::force::ForceRun {
                     label: "force following (measured)",
-                    trace: &flexpath_report::force::ForceTrace::of_log(&result.log),
+                    trace: &flexpath_report::force::ForceTrace::of_rows(&rows)?,
                 }],
                 f.target_used_n,
                 f.ceiling_n,

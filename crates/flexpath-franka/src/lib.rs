@@ -248,9 +248,13 @@ impl Arm {
     }
 
     /// Runs a plan (its executor and compensator built by the caller, at the plan's start)
-    /// in one FCI joint-position motion: [`flexpath_rt::control::run`] with this arm as the
-    /// robot. A fault of the robot ends the run with its error in words
+    /// in one FCI joint-position motion: [`flexpath_rt::control::run_logged`] with this arm as
+    /// the robot. A fault of the robot ends the run with its error in words
     /// ([`flexpath_rt::control::StopReason::Robot`]).
+    ///
+    /// The outcome keeps no log ([`RunOutcome::log`] is empty), so that memory does not grow
+    /// with the scan: every cycle's row goes to [`RunOptions::tap`], without waiting, for a
+    /// writer thread to keep.
     ///
     /// # Errors
     /// [`Error::Franka`] if the motion cannot be started.
@@ -270,7 +274,7 @@ impl Arm {
             motion,
             last_read: None,
         };
-        Ok(control::run(
+        Ok(control::run_logged(
             exec,
             limits,
             compensator,
@@ -278,6 +282,7 @@ impl Arm {
             offsets,
             stop,
             options,
+            &mut |_| {},
         ))
     }
 }

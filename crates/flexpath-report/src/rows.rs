@@ -115,10 +115,24 @@ impl Spill {
     /// # Errors
     /// The temporary file could not be made.
     pub fn new() -> std::io::Result<Self> {
-        Ok(Self {
-            file: BufWriter::with_capacity(1 << 20, tempfile::tempfile()?),
+        Ok(Self::over(tempfile::tempfile()?))
+    }
+
+    /// An empty spill in a new anonymous temporary file in `dir` (a run's own directory: on
+    /// the same file system as what the run writes, and gone with the process whatever
+    /// happens).
+    ///
+    /// # Errors
+    /// The temporary file could not be made there.
+    pub fn new_in(dir: &std::path::Path) -> std::io::Result<Self> {
+        Ok(Self::over(tempfile::tempfile_in(dir)?))
+    }
+
+    fn over(file: std::fs::File) -> Self {
+        Self {
+            file: BufWriter::with_capacity(1 << 20, file),
             rows: 0,
-        })
+        }
     }
 
     /// Appends a row.

@@ -157,20 +157,22 @@ fn stats(v: impl Iterator<Item = f64>) -> ErrorStats {
 
 /// [`ErrorStats`] of a series seen one value at a time.
 #[derive(Debug, Clone, Copy, Default)]
-struct StatsAcc {
+pub struct StatsAcc {
     max: f64,
     sum: f64,
     n: usize,
 }
 
 impl StatsAcc {
-    fn add(&mut self, x: f64) {
+    /// Adds a value.
+    pub fn add(&mut self, x: f64) {
         self.max = self.max.max(x);
         self.sum += x * x;
         self.n += 1;
     }
 
-    fn stats(&self) -> ErrorStats {
+    /// The largest and the RMS of the values added (zeros for none).
+    pub fn stats(&self) -> ErrorStats {
         ErrorStats {
             max_m: self.max,
             rms_m: if self.n > 0 {
