@@ -166,7 +166,10 @@ class Plan:
         """A precomputed offset sequence, entry ``i`` for sampling point ``i + 1``."""
 
 class Run:
-    """What a simulation did: every 1 ms cycle (the rows of ``sim.csv``) and its summary."""
+    """What a simulation did: every 1 ms cycle (the rows of ``sim.csv``) and its summary.
+
+    The rows live in a temporary file (about 500 bytes a cycle), not in memory: each array
+    is read from it when asked for (keep the array rather than asking again in a loop)."""
 
     def __len__(self) -> int: ...
     @property

@@ -6,8 +6,9 @@ use std::sync::Arc;
 use flexpath_core::collision::Checker;
 use flexpath_core::plan::{PlanHead, PlanSource};
 use flexpath_core::{Joints, RobotModel};
+use flexpath_report::rows::{RunRows, Spill, SpilledRows};
 use flexpath_report::run::{
-    analysed, csv_columns, csv_row, write_csv, CycleError, RunSummary, CSV_COLUMNS,
+    csv_columns, csv_row, summary_of_rows, write_csv_rows, CycleError, RunSummary, CSV_COLUMNS,
 };
 use flexpath_rt::compensation::Compensator;
 use flexpath_rt::control::{Cycler, RunOptions};
@@ -157,12 +158,16 @@ fn plan_checker(plan: &PlanHead, model: &RobotModel) -> PyResult<Option<Arc<Chec
     }
 }
 
-/// What a simulation did: every 1 ms cycle (the rows of `sim.csv`) and its summary.
+/// What a simulation did: every 1 ms cycle (the rows of `sim.csv`, in a temporary file, each
+/// array read from it when asked) and its summary.
 #[pyclass(module = "flexpath._core", frozen)]
 #[derive(Debug)]
 pub(crate) struct Run {
+    /// How the run ended (its log is in `rows`).
     run: RunResult,
-    errors: Vec<CycleError>,
+    /// Every cycle with its Cartesian errors, in a temporary file: the arrays are read from
+    /// it when asked for, so a long run does not hold its log (about 500 bytes a cycle).
+    rows: SpilledRows,
     summary: RunSummary,
     /// On simulated tissue with force following: the position-only baseline's force.
     baseline: Option<flexpath_report::run::ForceSummary>,
@@ -307,7 +312,7 @@ pub(crate) fn simulate(
                 guard_strict: options.guard_strict,
                 ..RunOptions::default()
             };
-            let t = flexpath_report::run::simulate_on_tissue(
+            let t = flexpath_report::run::simulate_on_tissue_rows(
                 &*src,
                 &model,
                 &options,
@@ -319,14 +324,22 @@ pub(crate) fn simulate(
             )
             .map_err(|e| e.to_string())?;
             let name = options.compensator.name();
-            let (errors, mut summary) =
-                analysed(&model, core, &t.run, name, &t.label, checker.as_deref());
+            let mut summary = summary_of_rows(
+                &model,
+                core,
+                &t.run,
+                &t.rows,
+                name,
+                &t.label,
+                checker.as_deref(),
+            )
+            .map_err(|e| e.to_string())?;
             summary.force = Some(t.force);
             Ok(Run {
                 run: t.run,
-                errors,
+                rows: t.rows,
                 summary,
-                baseline: t.baseline.map(|b| b.1),
+                baseline: t.baseline.map(|b| b.force),
                 plan: data.clone(),
                 model: model.clone(),
             })
@@ -377,22 +390,47 @@ pub(crate) fn simulate(
             guard_strict: options.guard_strict,
             ..RunOptions::default()
         };
-        let run = sim::simulate_until(
+        // Each cycle's row goes, with its Cartesian errors, to a temporary file as it is
+        // made (as in `flexpath simulate`).
+        let spill_failed =
+            |e: std::io::Error| format!("cannot write the run's log to a temporary file: {e}");
+        let mut spill = Spill::new().map_err(spill_failed)?;
+        let mut failed = None;
+        let run = sim::simulate_on_logged(
             &*src,
             model.limits(),
             comp.as_mut(),
             &mut sim::sequence(&seq),
+            &mut flexpath_rt::control::FollowingRobot::new(q0),
             interpolation,
             &timing,
             &run_options,
             stop,
+            &mut |c| {
+                if failed.is_none() {
+                    let e = flexpath_report::run::cycle_error(core, &model, c);
+                    failed = spill.push(c, &e).err();
+                }
+            },
         )
         .map_err(|e| e.to_string())?;
-        let (errors, summary) =
-            analysed(&model, core, &run, comp.name(), &label, checker.as_deref());
+        if let Some(e) = failed {
+            return Err(spill_failed(e));
+        }
+        let rows = spill.finish().map_err(spill_failed)?;
+        let summary = summary_of_rows(
+            &model,
+            core,
+            &run,
+            &rows,
+            comp.name(),
+            &label,
+            checker.as_deref(),
+        )
+        .map_err(|e| e.to_string())?;
         Ok(Run {
             run,
-            errors,
+            rows,
             summary,
             baseline: None,
             plan: data.clone(),
@@ -403,56 +441,73 @@ pub(crate) fn simulate(
 }
 
 impl Run {
+    /// One pass over the rows, in order.
+    fn each(&self, f: &mut dyn FnMut(&CycleLog, &CycleError)) -> PyResult<()> {
+        self.rows.visit(f).map_err(error)
+    }
+
     fn joints<'py>(
         &self,
         py: Python<'py>,
         f: impl Fn(&CycleLog) -> Joints,
     ) -> PyResult<Bound<'py, PyAny>> {
-        let v: Vec<f64> = self.run.log.iter().flat_map(f).collect();
-        out(py, v, [self.run.log.len(), 7])
+        self.vectors(py, |c, _| f(c))
+    }
+
+    fn vectors<'py, const N: usize>(
+        &self,
+        py: Python<'py>,
+        f: impl Fn(&CycleLog, &CycleError) -> [f64; N],
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let mut v = Vec::with_capacity(self.rows.len() * N);
+        self.each(&mut |c, e| v.extend(f(c, e)))?;
+        out(py, v, [self.rows.len(), N])
+    }
+
+    fn column<'py, T: numpy::Element>(
+        &self,
+        py: Python<'py>,
+        f: impl Fn(&CycleLog, &CycleError) -> T,
+    ) -> PyResult<Bound<'py, PyArray1<T>>> {
+        let mut v = Vec::with_capacity(self.rows.len());
+        self.each(&mut |c, e| v.push(f(c, e)))?;
+        Ok(PyArray1::from_vec(py, v))
     }
 
     fn scalars<'py>(
         &self,
         py: Python<'py>,
         f: impl Fn(&CycleLog, &CycleError) -> f64,
-    ) -> Bound<'py, PyArray1<f64>> {
-        let v: Vec<f64> = self
-            .run
-            .log
-            .iter()
-            .zip(&self.errors)
-            .map(|(c, e)| f(c, e))
-            .collect();
-        PyArray1::from_vec(py, v)
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        self.column(py, f)
     }
 
     fn ints<'py>(
         &self,
         py: Python<'py>,
         f: impl Fn(&CycleLog) -> i64,
-    ) -> Bound<'py, PyArray1<i64>> {
-        PyArray1::from_vec(py, self.run.log.iter().map(f).collect())
+    ) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        self.column(py, |c, _| f(c))
     }
 
     fn flags<'py>(
         &self,
         py: Python<'py>,
         f: impl Fn(&CycleLog) -> bool,
-    ) -> Bound<'py, PyArray1<bool>> {
-        PyArray1::from_vec(py, self.run.log.iter().map(f).collect())
+    ) -> PyResult<Bound<'py, PyArray1<bool>>> {
+        self.column(py, |c, _| f(c))
     }
 }
 
 #[pymethods]
 impl Run {
     fn __len__(&self) -> usize {
-        self.run.log.len()
+        self.rows.len()
     }
 
     /// Time of each cycle, seconds, `(N,)`.
     #[getter]
-    fn t<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+    fn t<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         self.scalars(py, |c, _| c.t_s)
     }
     /// Commanded joint positions, rad, `(N, 7)`.
@@ -487,97 +542,87 @@ impl Run {
     }
     /// Distance of the commanded target from where it should be, metres, `(N,)`.
     #[getter]
-    fn error<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+    fn error<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         self.scalars(py, |_, e| e.error_m)
     }
     /// Distance of the commanded target from the offset path, metres, `(N,)`.
     #[getter]
-    fn path_distance<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+    fn path_distance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         self.scalars(py, |_, e| e.path_m)
     }
     /// Commanded target positions (FK of `q`), metres, `(N, 3)`.
     #[getter]
     fn position<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let v: Vec<f64> = self
-            .errors
-            .iter()
-            .flat_map(|e| e.actual_m.iter().copied())
-            .collect();
-        out(py, v, [self.errors.len(), 3])
+        self.vectors(py, |_, e| e.actual_m.into())
     }
     /// Expected target positions, metres, `(N, 3)`.
     #[getter]
     fn expected<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let v: Vec<f64> = self
-            .errors
-            .iter()
-            .flat_map(|e| e.expected_m.iter().copied())
-            .collect();
-        out(py, v, [self.errors.len(), 3])
+        self.vectors(py, |_, e| e.expected_m.into())
     }
     /// Path time of the reference, seconds, `(N,)`.
     #[getter]
-    fn s<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+    fn s<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         self.scalars(py, |c, _| c.s_s)
     }
     /// Path rate, `(N,)`.
     #[getter]
-    fn rate<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+    fn rate<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         self.scalars(py, |c, _| c.rate)
     }
     /// Requested offset, metres, `(N,)`.
     #[getter]
-    fn offset_m<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+    fn offset_m<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         self.scalars(py, |c, _| c.offset_m)
     }
     /// Force following: the measured normal force (tared), N, `(N,)` (NaN otherwise).
     #[getter]
-    fn force_n<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+    fn force_n<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         self.scalars(py, |c, _| c.force_n)
     }
     /// Simulated tissue: the tissue law's force (no noise), N, `(N,)` (NaN otherwise).
     #[getter]
-    fn force_true_n<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+    fn force_true_n<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         self.scalars(py, |c, _| c.force_true_n)
     }
     /// Force following: the target, N, `(N,)` (NaN otherwise).
     #[getter]
-    fn force_target_n<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+    fn force_target_n<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         self.scalars(py, |c, _| c.force_target_n)
     }
     /// Simulated tissue: where the undeformed skin lies along the normal, m, `(N,)`.
     #[getter]
-    fn surface_m<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+    fn surface_m<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         self.scalars(py, |c, _| c.surface_m)
     }
     /// Force following: the probe is in contact, `(N,)`.
     #[getter]
-    fn contact<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+    fn contact<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
         self.flags(py, |c| c.contact)
     }
     /// Sampling point of each cycle's segment, `(N,)`.
     #[getter]
-    fn point<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<i64>> {
+    fn point<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<i64>>> {
         self.ints(py, |c| i64::from(c.point))
     }
     /// Offset index of each cycle's target, `(N,)`.
     #[getter]
-    fn offset_index<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<i64>> {
+    fn offset_index<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<i64>>> {
         self.ints(py, |c| i64::from(c.offset_index))
     }
     /// The offset read was clamped, `(N,)`.
     #[getter]
-    fn clamped<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+    fn clamped<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
         self.flags(py, |c| c.clamped)
     }
     /// No valid offset arrived, `(N,)`.
     #[getter]
-    fn held<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+    fn held<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
         self.flags(py, |c| c.held)
     }
     /// The command broke a limit, `(N,)`.
     #[getter]
-    fn violation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+    fn violation<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
         self.flags(py, |c| c.violation)
     }
     /// The names of `table`'s columns (the header of `sim.csv`).
@@ -588,11 +633,9 @@ impl Run {
     /// Every column of `sim.csv`, unrounded, `(N, 66)`.
     #[getter]
     fn table<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let mut v = Vec::with_capacity(self.run.log.len() * CSV_COLUMNS);
-        for (c, e) in self.run.log.iter().zip(&self.errors) {
-            csv_row(c, e, &mut v);
-        }
-        out(py, v, [self.run.log.len(), CSV_COLUMNS])
+        let mut v = Vec::with_capacity(self.rows.len() * CSV_COLUMNS);
+        self.each(&mut |c, e| csv_row(c, e, &mut v))?;
+        out(py, v, [self.rows.len(), CSV_COLUMNS])
     }
     /// The path's end was reached and the motion came to rest.
     #[getter]
@@ -614,7 +657,7 @@ impl Run {
     }
     /// Writes `sim.csv` (byte for byte what `flexpath simulate` writes).
     fn to_csv(&self, file: std::path::PathBuf) -> PyResult<()> {
-        write_csv(&file, &self.run, &self.errors).map_err(error)
+        write_csv_rows(&file, &self.rows).map_err(error)
     }
 
     /// Writes the run as an MCAP file with ROS 2 messages (what `flexpath simulate --mcap`
@@ -629,8 +672,7 @@ impl Run {
         };
         let summary = serde_json::to_value(&self.summary).map_err(error)?;
         let events = flexpath_report::mcap::events_of_summary(&summary);
-        let table = flexpath_report::mcap::RunTable::from_run(&self.run, &self.errors);
-        flexpath_report::mcap::write_run(&file, &src, &table, &events, false)
+        flexpath_report::mcap::write_run_rows(&file, &src, &self.rows, &events, false)
             .map(|_| ())
             .map_err(error)
     }
@@ -638,7 +680,7 @@ impl Run {
     fn __repr__(&self) -> String {
         format!(
             "Run({} cycles, {}, {} over a limit)",
-            self.run.log.len(),
+            self.rows.len(),
             self.run.stop_reason,
             self.run.violation_cycles
         )

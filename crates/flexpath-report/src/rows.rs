@@ -164,22 +164,33 @@ impl Spill {
     pub fn finish(self) -> std::io::Result<SpilledRows> {
         let file = self.file.into_inner().map_err(|e| e.into_error())?;
         Ok(SpilledRows {
-            file,
+            file: std::sync::Mutex::new(file),
             rows: self.rows,
         })
     }
 }
 
 /// The rows of a [`Spill`], read back from its temporary file (which goes when this does).
+/// Reads from several threads take turns (each read seeks the one file), so a callback of
+/// [`RunRows::visit`] must not read the same rows again.
 #[derive(Debug)]
 pub struct SpilledRows {
-    file: std::fs::File,
+    file: std::sync::Mutex<std::fs::File>,
     rows: usize,
 }
 
 impl SpilledRows {
+    fn file(&self) -> std::sync::MutexGuard<'_, std::fs::File> {
+        // A reader that panicked left no state behind but the file's offset, which every
+        // read sets first.
+        self.file
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
     fn read_all(&self, f: &mut dyn FnMut(&CycleLog, &CycleError)) -> std::io::Result<()> {
-        let mut file = &self.file;
+        let guard = self.file();
+        let mut file: &std::fs::File = &guard;
         file.seek(SeekFrom::Start(0))?;
         let mut reader = BufReader::with_capacity(1 << 20, file);
         let mut buf = [0u8; ROW_BYTES];
@@ -192,7 +203,8 @@ impl SpilledRows {
     }
 
     fn read_some(&self, indices: &[usize]) -> std::io::Result<Vec<(CycleLog, CycleError)>> {
-        let mut file = &self.file;
+        let guard = self.file();
+        let mut file: &std::fs::File = &guard;
         let mut buf = [0u8; ROW_BYTES];
         let mut out = Vec::with_capacity(indices.len());
         for &i in indices.iter().filter(|&&i| i < self.rows) {

@@ -1588,65 +1588,6 @@ fn draw_compare<DB: DrawingBackend>(
     root.present()
 }
 
-/// A run on simulated tissue ([`simulate_on_tissue`]) and, for force following, the
-/// position-only baseline on the same tissue beside it.
-#[derive(Debug, Clone)]
-pub struct TissueRun {
-    /// The run.
-    pub run: RunResult,
-    /// What it is, in words (the summary's `offsets`).
-    pub label: String,
-    /// Its contact force (the baseline's inside, as `baseline` in `summary.json`).
-    pub force: ForceSummary,
-    /// The position-only baseline and its force (force following only).
-    pub baseline: Option<(RunResult, ForceSummary)>,
-}
-
-/// `flexpath simulate --offsets force|preload` (and the Python `simulate(plan, "force")`):
-/// `plan` on simulated tissue `contact` with force following `force` (or, with `preload_only`,
-/// the position-only baseline alone), and the baseline beside force following. `stop`
-/// raised stops the run along the path. The runs are held in memory ([`simulate_on_tissue_rows`]
-/// spills them).
-///
-/// # Errors
-/// [`Error::Setup`] for bad settings or a plan that cannot be executed.
-#[allow(clippy::too_many_arguments)]
-pub fn simulate_on_tissue<S: flexpath_core::plan::PlanSource + ?Sized>(
-    plan: &S,
-    model: &RobotModel,
-    exec: &flexpath_rt::setup::ExecOptions,
-    contact: &flexpath_rt::contact::ContactSim,
-    force: &flexpath_rt::force::ForceConfig,
-    preload_only: bool,
-    options: &flexpath_rt::control::RunOptions,
-    stop: &std::sync::atomic::AtomicBool,
-) -> Result<TissueRun> {
-    let t = simulate_on_tissue_rows(
-        plan,
-        model,
-        exec,
-        contact,
-        force,
-        preload_only,
-        options,
-        stop,
-    )?;
-    let held = |mut run: RunResult, rows: &crate::rows::SpilledRows| -> Result<RunResult> {
-        run.log = Vec::with_capacity(rows.len());
-        rows.visit(&mut |c, _| run.log.push(*c))?;
-        Ok(run)
-    };
-    Ok(TissueRun {
-        run: held(t.run, &t.rows)?,
-        label: t.label,
-        force: t.force,
-        baseline: match t.baseline {
-            Some(b) => Some((held(b.run, &b.rows)?, b.force)),
-            None => None,
-        },
-    })
-}
-
 /// A run on simulated tissue whose rows were spilled ([`simulate_on_tissue_rows`]): the
 /// run's `log` is empty, its rows (with their Cartesian errors) are in `rows`.
 #[derive(Debug)]
@@ -1664,8 +1605,11 @@ pub struct TissueRows {
     pub baseline: Option<Box<TissueRows>>,
 }
 
-/// [`simulate_on_tissue`] with each run's rows written to a temporary file as it goes
-/// ([`crate::rows::Spill`]): memory does not grow with the path.
+/// `flexpath simulate --offsets force|preload` (and the Python `simulate(plan, "force")`):
+/// `plan` on simulated tissue `contact` with force following `force` (or, with `preload_only`,
+/// the position-only baseline alone), and the baseline beside force following. `stop`
+/// raised stops the run along the path. Each run's rows are written to a temporary file as
+/// it goes ([`crate::rows::Spill`]): memory does not grow with the path.
 ///
 /// # Errors
 /// [`Error::Setup`] for bad settings or a plan that cannot be executed, [`Error::Spill`] when
