@@ -6,7 +6,7 @@ use anyhow::{bail, Context, Result};
 use flexpath_core::collision::scene::SceneSpec;
 use flexpath_core::plan::PlanHead;
 use flexpath_core::RobotModel;
-use flexpath_report::view::{plan_moments, subsample, write_view, ViewMoment};
+use flexpath_report::view::{plan_moments, write_view, Subsampler, ViewMoment};
 
 use crate::args::ViewArgs;
 
@@ -65,12 +65,21 @@ pub(crate) fn plan_of_run(dir: &Path, given: Option<&Path>) -> Result<PathBuf> {
 
 /// The moments of a run's CSV log (`sim.csv` of `simulate`, `run.csv` of `run`): the
 /// columns `t`, `q1..q7`, `s` and `offset_m` (and, where present, the force and the skin),
-/// subsampled for the page.
+/// subsampled for the page as the file is read, a line at a time (a long run's log is not
+/// held).
 fn csv_moments(file: &Path) -> Result<Vec<ViewMoment>> {
-    let text = std::fs::read_to_string(file)
-        .with_context(|| format!("cannot read the run log {}", file.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    use std::io::BufRead as _;
+    let reader = std::io::BufReader::new(
+        std::fs::File::open(file)
+            .with_context(|| format!("cannot read the run log {}", file.display()))?,
+    );
+    let mut lines = reader.lines();
+    let first = lines
+        .next()
+        .transpose()
+        .with_context(|| format!("cannot read the run log {}", file.display()))?
+        .unwrap_or_default();
+    let header: Vec<&str> = first.split(',').collect();
     let col = |name: &str| {
         header
             .iter()
@@ -88,8 +97,12 @@ fn csv_moments(file: &Path) -> Result<Vec<ViewMoment>> {
         header.iter().position(|h| *h == "force_true_n"),
         header.iter().position(|h| *h == "surface_m"),
     );
-    let mut rows = Vec::new();
+    let mut kept = Vec::new();
+    let mut pick = Subsampler::default();
+    // The last row read, and whether it was kept.
+    let mut last: Option<(ViewMoment, bool)> = None;
     for (n, line) in lines.enumerate() {
+        let line = line.with_context(|| format!("{} line {}", file.display(), n + 2))?;
         let v: Vec<&str> = line.split(',').collect();
         let num = |c: usize| -> Result<f64> {
             let x: f64 = v
@@ -111,20 +124,26 @@ fn csv_moments(file: &Path) -> Result<Vec<ViewMoment>> {
                 .unwrap_or(f64::NAN)
         };
         let truth = opt(ft);
-        rows.push(ViewMoment {
+        let m = ViewMoment {
             t_s: num(t)?,
             q: joints,
             s_s: num(s)?,
             offset_m: num(y)?,
             force_n: if truth.is_finite() { truth } else { opt(fm) },
             surface_m: opt(sk),
-        });
+        };
+        let keep = pick.keep(m.t_s);
+        if keep {
+            kept.push(m);
+        }
+        last = Some((m, keep));
     }
-    if rows.is_empty() {
-        bail!("{} has no rows", file.display());
+    match last {
+        None => bail!("{} has no rows", file.display()),
+        Some((m, false)) => kept.push(m),
+        Some((_, true)) => {}
     }
-    let times: Vec<f64> = rows.iter().map(|r| r.t_s).collect();
-    Ok(subsample(&times).into_iter().map(|i| rows[i]).collect())
+    Ok(kept)
 }
 
 /// Writes the page; returns its path and size.
@@ -167,4 +186,59 @@ pub(crate) fn run_view(a: &ViewArgs) -> Result<(PathBuf, u64)> {
     let title = format!("flexpath view: {}, {what}", model.name());
     let bytes = write_view(&out, &title, &model, &plan, scene.as_ref(), &moments)?;
     Ok((out, bytes))
+}
+
+#[cfg(test)]
+mod tests {
+    use flexpath_report::view::subsample;
+
+    fn log(rows: usize) -> String {
+        let mut s = String::from("t,q1,q2,q3,q4,q5,q6,q7,s,offset_m\n");
+        for k in 0..rows {
+            let t = k as f64 * 1e-3;
+            s.push_str(&format!(
+                "{t:.3},{t},0,0,-1,0,1,0.5,{},{}\n",
+                0.9 * t,
+                1e-4 * t
+            ));
+        }
+        s
+    }
+
+    /// Read a line at a time, the moments are those `subsample` picks from the whole log;
+    /// a log with no rows, a cut row or a value that is not finite names the file and line.
+    #[test]
+    fn csv_moments_subsample_as_the_whole_log_does() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("sim.csv");
+        for rows in [1, 2, 37, 1234] {
+            std::fs::write(&file, log(rows)).unwrap();
+            let m = super::csv_moments(&file).unwrap();
+            let times: Vec<f64> = (0..rows)
+                .map(|k| format!("{:.3}", k as f64 * 1e-3).parse().unwrap())
+                .collect();
+            let want = subsample(&times);
+            assert_eq!(m.len(), want.len(), "{rows} rows");
+            for (got, &i) in m.iter().zip(&want) {
+                assert_eq!(got.t_s, times[i]);
+                assert_eq!(got.q[0], i as f64 * 1e-3);
+                assert!(got.force_n.is_nan() && got.surface_m.is_nan());
+            }
+        }
+        let fails = |text: &str, says: &str| {
+            std::fs::write(&file, text).unwrap();
+            let e = format!("{:#}", super::csv_moments(&file).unwrap_err());
+            assert!(e.contains("sim.csv") && e.contains(says), "{e}");
+        };
+        fails("t,q1,q2,q3,q4,q5,q6,q7,s,offset_m\n", "has no rows");
+        let whole = log(10);
+        // The last row cut after its first few columns.
+        let cut = whole.trim_end().rfind('\n').unwrap() + 14;
+        fails(&whole[..cut], "line 11");
+        fails(
+            &whole.replace("0.005,", "NaN,"),
+            "line 7: a value is not finite",
+        );
+        fails("t,q1,s,offset_m\n0,0,0,0\n", "no column `q2`");
+    }
 }

@@ -362,11 +362,10 @@ pub(crate) fn scene_objects(spec: &SceneSpec) -> Vec<SceneObject> {
 /// moment at least `1 / rate` after the previous kept one, and the last.
 pub fn subsample(times: &[f64]) -> Vec<usize> {
     let mut keep = Vec::new();
-    let mut next = f64::NEG_INFINITY;
+    let mut pick = Subsampler::default();
     for (i, &t) in times.iter().enumerate() {
-        if t >= next {
+        if pick.keep(t) {
             keep.push(i);
-            next = t + 1.0 / VIEW_RATE_HZ - 1e-9;
         }
     }
     if let (Some(&last), Some(n)) = (keep.last(), times.len().checked_sub(1)) {
@@ -375,6 +374,32 @@ pub fn subsample(times: &[f64]) -> Vec<usize> {
         }
     }
     keep
+}
+
+/// [`subsample`] one moment at a time, for a log read as it goes: whether the moment at `t`
+/// is kept (the last moment is kept too: the caller adds it if this did not).
+#[derive(Debug, Clone, Copy)]
+pub struct Subsampler {
+    next: f64,
+}
+
+impl Default for Subsampler {
+    fn default() -> Self {
+        Self {
+            next: f64::NEG_INFINITY,
+        }
+    }
+}
+
+impl Subsampler {
+    /// Whether the moment at `t` (seconds, not before the previous one) is kept.
+    pub fn keep(&mut self, t: f64) -> bool {
+        let kept = t >= self.next;
+        if kept {
+            self.next = t + 1.0 / VIEW_RATE_HZ - 1e-9;
+        }
+        kept
+    }
 }
 
 /// Writes `view.html` for `moments` of a motion along `plan`'s path (already subsampled:
