@@ -674,7 +674,7 @@ pub(crate) struct PlanArgs {
     /// Memory for the backward pass's finished layers, MiB (the rest goes to a temporary
     /// file and is read back; the plan is the same whatever the budget). Two layers of IK and
     /// the forward pass's current layer come on top (the plan goes to the file block by
-    /// block, except with --export-json, which holds it whole).
+    /// block, and --export-json reads it back a block at a time).
     #[arg(long, value_name = "MIB", default_value_t = 256)]
     pub(crate) max_memory: u64,
     /// Where to write the plan file.

@@ -352,27 +352,27 @@ pub(crate) fn run_plan(a: &PlanArgs, robot: &RobotModel) -> Result<()> {
     let tmp = builder
         .tempfile_in(&dir)
         .with_context(|| format!("cannot write {} (in {})", a.out.display(), dir.display()))?;
-    let (head, stats, bytes) = if let Some(p) = &a.export_json {
-        // The JSON export needs the whole plan in memory.
-        let (plan, stats) = plan::plan(robot, &path, &config, &mut bar)?;
-        plan.write_to(std::io::BufWriter::new(tmp.as_file()))
-            .with_context(|| format!("cannot write {}", a.out.display()))?;
+    // Block by block as the forward pass finishes them: the plan is never whole in memory.
+    let (head, stats, bytes) = plan::plan_to_file(
+        robot,
+        &path,
+        &config,
+        &mut bar,
+        std::io::BufWriter::new(tmp.as_file()),
+    )
+    .with_context(|| format!("cannot write {}", a.out.display()))?;
+    if let Some(p) = &a.export_json {
+        // The JSON export from the file just written, a block of nodes at a time.
+        let mut blocks = plan::PlanBlocks::open(tmp.path())
+            .with_context(|| format!("cannot read back {}", a.out.display()))?;
         let f =
             std::fs::File::create(p).with_context(|| format!("cannot write {}", p.display()))?;
-        serde_json::to_writer(std::io::BufWriter::new(f), &plan.export())?;
-        let bytes = tmp.as_file().metadata().map(|m| m.len()).unwrap_or(0);
-        (plan.head, stats, bytes)
-    } else {
-        // Block by block as the forward pass finishes them: the plan is never whole in memory.
-        plan::plan_to_file(
-            robot,
-            &path,
-            &config,
-            &mut bar,
-            std::io::BufWriter::new(tmp.as_file()),
-        )
-        .with_context(|| format!("cannot write {}", a.out.display()))?
-    };
+        let mut out = std::io::BufWriter::new(f);
+        plan::write_export(&mut blocks, &mut out)
+            .and_then(|()| std::io::Write::flush(&mut out).map_err(|e| e.to_string()))
+            .map_err(anyhow::Error::msg)
+            .with_context(|| format!("cannot write {}", p.display()))?;
+    }
     tmp.persist(&a.out)
         .with_context(|| format!("cannot write {}", a.out.display()))?;
     let plan = head;

@@ -514,22 +514,12 @@ pub(crate) fn run_baseline(
 ) -> Result<bool> {
     use flexpath_rt::baseline::{run_baseline_from, BaselineConfig, NullSpace};
     // The follower needs the plan's path, grid and start configuration, not its nodes: a plan
-    // file is checked in one pass and only its start node read.
-    let (head, q0, model) = match &a.plan {
-        Some(f) => {
-            let file = crate::planning::open_plan_to_walk(f)?;
-            let source = file.source();
-            let q0 = source
-                .node(source.head().start)
-                .context("the plan's start node")?
-                .q;
-            let model = match model {
-                Some(m) => m,
-                None => RobotModel::new(source.head().robot.clone())
-                    .context("the plan's robot description")?,
-            };
-            (source.head().clone(), q0, model)
-        }
+    // file is checked in one pass and only its start node read. Without one, the path is
+    // planned into a temporary plan file, block by block as `flexpath plan` writes one (so
+    // the plan is never whole in memory), and read the same way.
+    let mut planned = None;
+    let (plan_file, model) = match &a.plan {
+        Some(f) => (f.as_path(), model),
         None => {
             let model = model.unwrap_or_else(RobotModel::panda);
             let grid = crate::planning::grid_spec(&a.grid)?;
@@ -538,19 +528,40 @@ pub(crate) fn run_baseline(
                 grid,
                 ..flexpath_core::plan::PlanConfig::default()
             };
-            let (p, _) = flexpath_core::plan::plan(
-                &model,
-                &path,
-                &cfg,
-                &mut crate::planning::Bar::default(),
-            )?;
+            let temp_error = || "cannot write the temporary plan file (in $TMPDIR)";
+            let mut temp = tempfile::NamedTempFile::new().with_context(temp_error)?;
+            let (head, _, _) = {
+                let mut out = std::io::BufWriter::new(temp.as_file_mut());
+                let written = flexpath_core::plan::plan_to_file(
+                    &model,
+                    &path,
+                    &cfg,
+                    &mut crate::planning::Bar::default(),
+                    &mut out,
+                )?;
+                std::io::Write::flush(&mut out).with_context(temp_error)?;
+                written
+            };
             println!(
                 "planned the path for its start configuration and offset grid (d = {})",
-                p.d
+                head.d
             );
-            let q0 = p.nodes[p.start as usize].q;
-            (p.head, q0, model)
+            (planned.insert(temp).path(), Some(model))
         }
+    };
+    let (head, q0, model) = {
+        let file = crate::planning::open_plan_to_walk(plan_file)?;
+        let source = file.source();
+        let q0 = source
+            .node(source.head().start)
+            .context("the plan's start node")?
+            .q;
+        let model = match model {
+            Some(m) => m,
+            None => RobotModel::new(source.head().robot.clone())
+                .context("the plan's robot description")?,
+        };
+        (source.head().clone(), q0, model)
     };
     let (plan, model) = (&head, &model);
     plan.check_robot(model)?;

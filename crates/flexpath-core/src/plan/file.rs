@@ -467,10 +467,89 @@ impl Plan {
         Ok(())
     }
 
-    /// The plan in the documented JSON exchange format.
+    /// The plan in the documented JSON exchange format (held whole: [`write_export`] writes
+    /// it a block of nodes at a time).
     pub fn export(&self) -> PlanExport {
-        let w = 2 * self.d + 1;
+        let w = 2 * self.d as usize + 1;
         let n = self.n();
+        let mut e = self.head.export_head();
+        e.nodes = self
+            .nodes
+            .iter()
+            .enumerate()
+            .map(|(x, nd)| {
+                let row = if (nd.i as usize) < n {
+                    &self.next[x * w..(x + 1) * w]
+                } else {
+                    &[]
+                };
+                export_node(nd, row)
+            })
+            .collect();
+        e
+    }
+}
+
+/// A node of the export, with its successor row (empty at the last point).
+fn export_node(nd: &super::PlanNode, row: &[u32]) -> ExportNode {
+    ExportNode {
+        i: i64::from(nd.i),
+        k: i64::from(nd.k),
+        j: i64::from(nd.j),
+        branch: i64::from(nd.branch),
+        q: nd.q,
+        l: i64::from(nd.l),
+        next: row
+            .iter()
+            .map(|&s| if s == NO_NODE { -1 } else { i64::from(s) })
+            .collect(),
+    }
+}
+
+/// Writes the JSON export of the plan whose nodes `blocks` reads ([`Plan::export`], the same
+/// bytes as `serde_json::to_writer` of it), a block of nodes at a time: a plan file's export
+/// without the plan in memory ([`super::PlanBlocks`]).
+///
+/// # Errors
+/// Why the nodes could not be read or the export written, in words.
+pub fn write_export(
+    blocks: &mut dyn super::NodeBlocks,
+    out: &mut dyn std::io::Write,
+) -> Result<(), String> {
+    let head = blocks.head();
+    let (w, n) = (2 * head.d as usize + 1, head.n());
+    // The fields around the nodes, as serde writes them: the nodes go between the halves.
+    let fields = serde_json::to_string(&head.export_head()).map_err(|e| e.to_string())?;
+    let marker = ",\"nodes\":[]";
+    let at = fields.find(marker).ok_or("the export has no node list")? + marker.len() - 1;
+    let written = |e: std::io::Error| format!("cannot write the export: {e}");
+    out.write_all(&fields.as_bytes()[..at]).map_err(written)?;
+    let (mut nodes, mut next) = (Vec::new(), Vec::new());
+    let mut first = true;
+    while blocks.read_nodes(&mut nodes, &mut next)? > 0 {
+        let mut r = 0;
+        for nd in &nodes {
+            let row = if (nd.i as usize) < n {
+                r += w;
+                next.get(r - w..r)
+                    .ok_or("a block's successor rows are fewer than its nodes")?
+            } else {
+                &[]
+            };
+            if !first {
+                out.write_all(b",").map_err(written)?;
+            }
+            first = false;
+            serde_json::to_writer(&mut *out, &export_node(nd, row)).map_err(|e| e.to_string())?;
+        }
+    }
+    out.write_all(&fields.as_bytes()[at..]).map_err(written)?;
+    Ok(())
+}
+
+impl super::PlanHead {
+    /// The export's fields but its nodes (none).
+    fn export_head(&self) -> PlanExport {
         let param = self.parameter().name;
         PlanExport {
             format: "flexpath-plan-export".into(),
@@ -491,27 +570,7 @@ impl Plan {
             q_max: self.limits.q_max_rad,
             qd_max: self.limits.qd_max_rad_s,
             start: i64::from(self.start),
-            nodes: self
-                .nodes
-                .iter()
-                .enumerate()
-                .map(|(x, nd)| ExportNode {
-                    i: i64::from(nd.i),
-                    k: i64::from(nd.k),
-                    j: i64::from(nd.j),
-                    branch: i64::from(nd.branch),
-                    q: nd.q,
-                    l: i64::from(nd.l),
-                    next: if (nd.i as usize) < n {
-                        self.next[x * w as usize..(x + 1) * w as usize]
-                            .iter()
-                            .map(|&s| if s == NO_NODE { -1 } else { i64::from(s) })
-                            .collect()
-                    } else {
-                        Vec::new()
-                    },
-                })
-                .collect(),
+            nodes: Vec::new(),
             collision: self.collision.clone(),
             geometry: self.robot.geometry.clone(),
             tool_geometry: self.robot.tool_geometry.clone(),

@@ -37,7 +37,7 @@ use crate::robot::{PositionVelocityLimit, RobotModel, RobotSpec};
 use crate::{Joints, DOF};
 
 pub use clash::{check_nodes_against, PlanClash};
-pub use file::{ExportNode, PlanExport};
+pub use file::{write_export, ExportNode, PlanExport};
 pub use stream::{
     zero_offset_chain, Layer, Layers, NodeBlocks, PlanBlocks, PlanInMemory, PlanSource,
     StreamOptions, StreamedPlan,

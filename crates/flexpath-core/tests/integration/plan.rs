@@ -620,6 +620,26 @@ fn export_json_has_the_documented_schema() {
         },
         PolicyRule::MinMotion,
     );
+    // Written a block of nodes at a time, from the plan in memory and from its file: the
+    // same bytes as the whole export.
+    let whole = serde_json::to_string(&p.export()).unwrap();
+    let mut streamed = Vec::new();
+    flexpath_core::plan::write_export(&mut p.blocks(), &mut streamed).unwrap();
+    assert!(
+        streamed == whole.as_bytes(),
+        "export from the plan's blocks differs"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("p.fxp");
+    std::fs::write(&file, p.to_bytes()).unwrap();
+    let mut blocks = flexpath_core::plan::PlanBlocks::open(&file).unwrap();
+    assert!(flexpath_core::plan::NodeBlocks::node_count(&blocks) > 65_536);
+    let mut streamed = Vec::new();
+    flexpath_core::plan::write_export(&mut blocks, &mut streamed).unwrap();
+    assert!(
+        streamed == whole.as_bytes(),
+        "export from the plan file differs"
+    );
     let v = serde_json::to_value(p.export()).unwrap();
     let keys: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
     let mut want = vec![
