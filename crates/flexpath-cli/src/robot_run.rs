@@ -364,7 +364,13 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
 
     // The log is written whatever happened.
     let live_path = live.path().to_path_buf();
-    let recorded = live.finish()?;
+    let recorded = live.finish().with_context(|| {
+        format!(
+            "the arm is at rest ({}), but the run's log could not be kept, so no run.csv or \
+             summary.json was written (what run.live.csv holds is kept)",
+            outcome.stop
+        )
+    })?;
     let rows = recorded.rows;
     let dropped = tap.dropped();
     // What is written from here on needs only the plan's head: the window goes.
