@@ -229,6 +229,8 @@ def simulate(
     force_probe: Optional[float] = None,
     force_timeout_ms: Optional[float] = None,
     guard_strict: bool = False,
+    scene: Union[str, "os.PathLike[str]", None] = None,
+    clearance: Optional[float] = None,
 ) -> Run:
     """Simulate ``plan`` at 1 kHz against a robot that follows the commands exactly
     (``flexpath simulate`` with the same options and defaults).
@@ -251,9 +253,15 @@ def simulate(
         guard_strict: the strict clearance guard (``--guard-strict``) for a plan made with a
             scene or self-collision: every command keeps a certified joint brake, the stops'
             included; ``summary["guard_margin_m"]`` is the smallest margin it certified.
+        scene: guard the run among this scene file instead of the plan's own
+            (``--scene``), at the plan's clearance or ``clearance`` (metres); every node and
+            edge of the plan is checked against it first, and a plan that was not made for
+            it is refused by name.
 
     Raises:
-        FlexpathError: bad options or offsets (named as the command-line flags).
+        FlexpathError: bad options or offsets (named as the command-line flags), or a plan
+            not made for ``scene``.
+        OSError: ``scene`` cannot be read.
         KeyboardInterrupt: Ctrl-C (the simulated arm stops along the path first).
     """
     contact = None
@@ -301,4 +309,6 @@ def simulate(
         tissue=contact,
         force=force,
         guard_strict=guard_strict,
+        scene=None if scene is None else os.fspath(scene),
+        clearance=clearance,
     )

@@ -148,11 +148,15 @@ class Plan:
         guard: bool = True,
         force: Union[bool, Dict[str, float], None] = None,
         guard_strict: bool = False,
+        scene: Optional[str] = None,
+        clearance: Optional[float] = None,
     ) -> "Executor":
         """A step-by-step executor. ``force``: True, or a dict of ``force_*`` settings (the
         keywords of :func:`flexpath.simulate`), makes it follow a contact force given to each
         :meth:`Executor.step` instead of offsets. ``guard``: the clearance guard of a plan made
-        with a scene or self-collision; ``guard_strict``: its strict form (``--guard-strict``)."""
+        with a scene or self-collision; ``guard_strict``: its strict form (``--guard-strict``).
+        ``scene``: guard the run among another scene file (at the plan's clearance, or
+        ``clearance`` in metres), every node and edge of the plan checked against it first."""
     def offsets(
         self,
         kind: str = "zero",

@@ -397,3 +397,34 @@ def test_the_strict_guard_certifies_every_command_of_a_run(work) -> None:
         flexpath.simulate(bare, "sine", guard_strict=True)
     with pytest.raises(flexpath.FlexpathError, match="guard_strict needs a clearance guard"):
         bare.executor(guard_strict=True)
+
+
+def test_a_run_among_another_scene_checks_the_plan_against_it_first(work) -> None:
+    # A plan made without collision checking, run among a scene (as `simulate --scene`): far
+    # from the arm, every node and edge passes and the run is guarded; across the path, the
+    # plan is refused by name before anything runs, by simulate and by the executor.
+    bare = flexpath.plan("panda", dt=0.02, q7_samples=240, self_collision=False)
+    far = work / "far_scene.toml"
+    far.write_text(
+        '[[object]]\nname = "far box"\nshape = "box"\ncenter = [3.0, 0.0, 0.0]\n'
+        "half_extents = [0.1, 0.1, 0.1]\n"
+    )
+    run = flexpath.simulate(bare, "sine", scene=str(far))
+    assert run.finished
+    assert run.summary["clearance"]["below"] == 0
+    # (Distances beyond the clearance plus 5 cm are reported as that: a lower bound.)
+    assert run.summary["clearance"]["min_scene_m"] >= 0.05
+    ex = bare.executor(scene=str(far))
+    while not ex.done:
+        ex.step(offset_m=0.0)
+    across = work / "across_scene.toml"
+    across.write_text(
+        '[[object]]\nname = "slab"\nshape = "box"\ncenter = [0.5, 0.0, 0.3]\n'
+        "half_extents = [0.4, 0.4, 0.3]\n"
+    )
+    with pytest.raises(flexpath.FlexpathError, match="not made for scene .*across_scene"):
+        flexpath.simulate(bare, "sine", scene=str(across))
+    with pytest.raises(flexpath.FlexpathError, match="not made for scene"):
+        bare.executor(scene=str(across))
+    with pytest.raises(OSError, match="no_such_scene"):
+        flexpath.simulate(bare, "sine", scene=str(work / "no_such_scene.toml"))

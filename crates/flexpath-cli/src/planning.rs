@@ -19,7 +19,6 @@ use crate::args::{
     VerifyArgs,
 };
 use flexpath_core::collision::scene::Scene;
-use flexpath_core::collision::CollisionOptions;
 use flexpath_core::plan::CollisionSetup;
 
 /// The collision checker of a run: `--scene` (the plan must keep it: checked here unless the
@@ -43,33 +42,15 @@ pub(crate) fn run_checker(
     a: &crate::args::SceneCheckArgs,
     plan_file: &FsPath,
 ) -> Result<Option<flexpath_core::collision::Checker>> {
-    let own = match &plan.collision {
-        Some(c) => Some(c.setup().context("the plan file's scene")?),
-        None => None,
-    };
-    let Some(file) = &a.scene else {
-        return Ok(match own {
-            Some(setup) => Some(setup.checker(model)?),
-            None => None,
-        });
-    };
-    let scene = load_scene(file)?;
-    let mut options = own
-        .as_ref()
-        .map_or_else(CollisionOptions::default, |o| o.options);
-    if let Some(c) = a.clearance {
-        options.clearance_m = c;
-    }
-    let same = own.as_ref().is_some_and(|o| {
-        o.scene.as_ref().map(Scene::checksum) == Some(scene.checksum())
-            && o.options.clearance_m >= options.clearance_m
-    });
-    let setup = CollisionSetup {
-        scene: Some(scene),
-        options,
+    let scene = a.scene.as_deref().map(load_scene).transpose()?;
+    let Some((setup, new)) =
+        plan::PlanCollision::for_run(plan.collision.as_ref(), scene, a.clearance)
+            .context("the plan file's scene")?
+    else {
+        return Ok(None);
     };
     let checker = setup.checker(model)?;
-    if !same {
+    if let (true, Some(file)) = (new, &a.scene) {
         // Every node and edge against the new scene, the file read a block at a time (a
         // version 1 file whole).
         let clash = match plan::PlanBlocks::open(plan_file) {
@@ -83,7 +64,7 @@ pub(crate) fn run_checker(
             bail!(
                 "the plan was not made for scene {} (clearance {:.3} m): {clash}.\n  Plan again with `flexpath plan --scene {}`",
                 file.display(),
-                options.clearance_m,
+                setup.options.clearance_m,
                 file.display()
             );
         }

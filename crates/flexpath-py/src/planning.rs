@@ -702,11 +702,12 @@ impl Plan {
     }
 
     /// A step-by-step executor of this plan (see `Executor`); the options are those of
-    /// `simulate`.
+    /// `simulate` (`scene`: guard the run among another scene file, every node of the plan
+    /// checked against it first).
     #[pyo3(signature = (
         compensator="paper", interpolation="manifold", q7_filter=flexpath_rt::setup::Q7_FILTER_S,
         limit_use=0.9, ramp_limit_use=0.04, ramp_max_s=0.95, guard=true, force=None,
-        guard_strict=false
+        guard_strict=false, scene=None, clearance=None
     ))]
     #[allow(clippy::too_many_arguments)]
     fn executor(
@@ -720,6 +721,8 @@ impl Plan {
         guard: bool,
         force: Option<&Bound<'_, PyAny>>,
         guard_strict: bool,
+        scene: Option<std::path::PathBuf>,
+        clearance: Option<f64>,
     ) -> PyResult<crate::run::Executor> {
         // force: True (the defaults) or a dict of `force_*` settings; None or False: offsets.
         let force = match force {
@@ -739,7 +742,13 @@ impl Plan {
             ramp_max_s,
             guard_strict,
         )?;
-        crate::run::Executor::new(self, &options, guard, force)
+        crate::run::Executor::new(
+            self,
+            &options,
+            guard,
+            force,
+            &crate::run::RunScene { scene, clearance },
+        )
     }
 
     /// A precomputed offset sequence for this plan, one entry per sampling point after the

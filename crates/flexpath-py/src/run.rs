@@ -145,17 +145,57 @@ fn offsets_from_array(plan: &PlanHead, a: &Bound<'_, PyAny>) -> PyResult<Vec<Off
     Ok(seq)
 }
 
-/// The clearance guard of a run: the plan's own scene and self-collision pairs.
-fn plan_checker(plan: &PlanHead, model: &RobotModel) -> PyResult<Option<Arc<Checker>>> {
-    match &plan.collision {
-        None => Ok(None),
-        Some(c) => {
-            let setup = c
-                .setup()
-                .map_err(|e| error(format!("the plan file's scene: {e}")))?;
-            Ok(Some(Arc::new(setup.checker(model).map_err(error)?)))
+/// A run's guard among another scene: the scene file and the clearance asked for.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct RunScene {
+    pub(crate) scene: Option<std::path::PathBuf>,
+    pub(crate) clearance: Option<f64>,
+}
+
+/// The clearance guard of a run: the plan's own scene and self-collision pairs, or, with
+/// `among.scene`, another scene (at the plan's clearance, or `among.clearance`), every node
+/// and edge of the plan checked against it first (as `flexpath simulate --scene`).
+pub(crate) fn plan_checker(
+    plan: &PlanData,
+    model: &RobotModel,
+    among: &RunScene,
+) -> PyResult<Option<Arc<Checker>>> {
+    let scene = match &among.scene {
+        None => None,
+        Some(f) => {
+            let name = f.display().to_string();
+            let text =
+                std::fs::read_to_string(f).map_err(|e| os_error("read scene file", &name, &e))?;
+            Some(flexpath_core::collision::scene::Scene::parse(&text, &name).map_err(error)?)
+        }
+    };
+    let Some((setup, new)) = flexpath_core::plan::PlanCollision::for_run(
+        plan.collision.as_ref(),
+        scene,
+        among.clearance,
+    )
+    .map_err(|e| error(format!("the plan file's scene: {e}")))?
+    else {
+        return Ok(None);
+    };
+    let checker = setup.checker(model).map_err(error)?;
+    if new {
+        let clash = match plan {
+            PlanData::Whole(p) => p.check_against(&checker),
+            PlanData::Streamed { file, .. } => {
+                let mut blocks = flexpath_core::plan::PlanBlocks::open(file).map_err(error)?;
+                flexpath_core::plan::check_nodes_against(&mut blocks, &checker)
+            }
+        };
+        if let Err(clash) = clash {
+            return Err(error(format!(
+                "the plan was not made for scene {} (clearance {:.3} m): {clash}; plan again with that scene",
+                among.scene.as_deref().unwrap_or(std::path::Path::new("?")).display(),
+                setup.options.clearance_m
+            )));
         }
     }
+    Ok(Some(Arc::new(checker)))
 }
 
 /// What a simulation did: every 1 ms cycle (the rows of `sim.csv`, in a temporary file, each
@@ -252,13 +292,15 @@ fn contact_sim(
 /// Simulates `plan` against a robot that follows the commands exactly (`flexpath simulate`,
 /// with its defaults). `offsets` is a kind (`zero`, `random`, `random-m`, `sine`, `bang`,
 /// `zigzag`), an offsets file, or an array with one entry per sampling point after the first
-/// (floats: metres, integers: offset indices).
+/// (floats: metres, integers: offset indices). `scene` (a scene file) guards the run among
+/// another scene than the plan's, at the plan's clearance or `clearance` (m), every node and
+/// edge of the plan checked against it first (`flexpath simulate --scene`).
 #[pyfunction]
 #[pyo3(signature = (
     plan, offsets=None, *, amplitude=0.01, period=4.0, step=None, step_mm=0.5, seed=1,
     compensator="paper", interpolation="manifold", q7_filter=flexpath_rt::setup::Q7_FILTER_S,
     limit_use=0.9, ramp_limit_use=0.04, ramp_max_s=0.95, stop_at=None, tissue=None, force=None,
-    guard_strict=false
+    guard_strict=false, scene=None, clearance=None
 ))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn simulate(
@@ -280,7 +322,10 @@ pub(crate) fn simulate(
     tissue: Option<&Bound<'_, pyo3::types::PyDict>>,
     force: Option<&Bound<'_, pyo3::types::PyDict>>,
     guard_strict: bool,
+    scene: Option<std::path::PathBuf>,
+    clearance: Option<f64>,
 ) -> PyResult<Run> {
+    let among = RunScene { scene, clearance };
     let data = plan.plan.clone();
     let src = data.source();
     let core: &PlanHead = data.head();
@@ -300,7 +345,7 @@ pub(crate) fn simulate(
         let contact = contact_sim(core, tissue.unwrap_or(&empty), seed)?;
         let cfg = force_config(force)?;
         cfg.check(core).map_err(error)?;
-        let checker = plan_checker(core, &model)?;
+        let checker = plan_checker(&data, &model, &among)?;
         if options.guard_strict && checker.is_none() {
             return Err(error("guard_strict needs a clearance guard: a plan made with collision checking (scene, clearance, or self-collision on an arm with capsules)"));
         }
@@ -374,7 +419,7 @@ pub(crate) fn simulate(
             )));
         }
     }
-    let checker = plan_checker(core, &model)?;
+    let checker = plan_checker(&data, &model, &among)?;
     if options.guard_strict && checker.is_none() {
         return Err(error("guard_strict needs a clearance guard: a plan made with collision checking (scene, clearance, or self-collision on an arm with capsules)"));
     }
@@ -744,6 +789,7 @@ impl Executor {
         options: &ExecOptions,
         guard: bool,
         force: Option<flexpath_rt::force::ForceConfig>,
+        among: &RunScene,
     ) -> PyResult<Self> {
         let core = plan.plan.head();
         let follower = match force {
@@ -758,7 +804,7 @@ impl Executor {
             options.compensator(model.limits(), q0).map_err(error)?;
         let timing = options.timing().map_err(error)?;
         let checker = if guard {
-            plan_checker(core, model)?
+            plan_checker(&plan.plan, model, among)?
         } else {
             None
         };

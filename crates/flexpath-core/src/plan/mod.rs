@@ -309,6 +309,43 @@ pub struct PlanCollision {
 }
 
 impl PlanCollision {
+    /// What a run of a plan made with this collision checking (`own`; `None` for a plan
+    /// without) is guarded by when run among `scene` (`None`: the plan's own) with at least
+    /// `clearance_m` (`None`: the plan's): the setup, and whether it is new to the plan, so
+    /// that every node and edge of the plan must be checked against it first
+    /// ([`check_nodes_against`], [`Plan::check_against`]). The same scene with no larger a
+    /// clearance is not new. `None` when nothing is checked.
+    ///
+    /// # Errors
+    /// The plan's own scene does not validate.
+    pub fn for_run(
+        own: Option<&Self>,
+        scene: Option<Scene>,
+        clearance_m: Option<f64>,
+    ) -> Result<Option<(CollisionSetup, bool)>, SceneError> {
+        let own = own.map(Self::setup).transpose()?;
+        let Some(scene) = scene else {
+            return Ok(own.map(|setup| (setup, false)));
+        };
+        let mut options = own
+            .as_ref()
+            .map_or_else(CollisionOptions::default, |o| o.options);
+        if let Some(c) = clearance_m {
+            options.clearance_m = c;
+        }
+        let same = own.as_ref().is_some_and(|o| {
+            o.scene.as_ref().map(Scene::checksum) == Some(scene.checksum())
+                && o.options.clearance_m >= options.clearance_m
+        });
+        Ok(Some((
+            CollisionSetup {
+                scene: Some(scene),
+                options,
+            },
+            !same,
+        )))
+    }
+
     /// The setup again (the scene re-validated).
     ///
     /// # Errors
