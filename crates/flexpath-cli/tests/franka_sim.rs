@@ -199,6 +199,11 @@ fn spawn_run(plan: &Path, extra: &[&str], out: &Path) -> (Child, mpsc::Receiver<
 /// extrapolates, as a real one does, and a late command may differ from the extrapolation) is
 /// only reported, not failed: that is the machine's real-time behaviour, not flexpath's.
 fn check_sim_reports(sim: &Sim, seen: &mut usize, summary: &serde_json::Value, run: &str) {
+    // The run's log is whole: the loop's ring to its writer never overflowed.
+    assert_eq!(
+        summary["log_rows_dropped"], 0,
+        "{run}: rows of the run's log were dropped"
+    );
     // Give the simulator's stderr a moment to arrive.
     std::thread::sleep(Duration::from_millis(300));
     let all = sim.violations.lock().unwrap().clone();
