@@ -45,13 +45,11 @@ pub(crate) struct LiveLog {
     path: PathBuf,
 }
 
-/// What the writer kept of a run.
+/// What the writer kept of a run: every row handed to it, with its Cartesian errors (the
+/// same rows as in `run.live.csv`).
 #[derive(Debug)]
 pub(crate) struct Recorded {
-    /// Every row handed to it, with its Cartesian errors.
     pub rows: SpilledRows,
-    /// Rows written to `run.live.csv`.
-    pub live_rows: u64,
 }
 
 fn header() -> String {
@@ -127,7 +125,7 @@ impl LiveLog {
                 // Rows gather here and go to run.live.csv whole (never a row cut by a full
                 // buffer), at least every FLUSH_EVERY.
                 let mut out: Vec<u8> = Vec::with_capacity(1 << 17);
-                let mut live_rows = 0u64;
+                let mut kept = 0u64;
                 let mut lost = 0u64;
                 let mut failed: Option<anyhow::Error> = None;
                 let mut flushed = Instant::now();
@@ -143,7 +141,7 @@ impl LiveLog {
                         Ok(c) => {
                             if failed.is_none() {
                                 match record(&c, &mut out) {
-                                    Ok(()) => live_rows += 1,
+                                    Ok(()) => kept += 1,
                                     Err(e) => failed = Some(e),
                                 }
                             } else {
@@ -172,13 +170,13 @@ impl LiveLog {
                 }
                 if let Some(e) = failed {
                     return Err(e.context(format!(
-                        "the run's log lost its last {lost} rows after {live_rows}"
+                        "the run's log lost its last {lost} rows after {kept}"
                     )));
                 }
                 let rows = spill.finish().with_context(|| {
                     format!("writing the run's log to its temporary file in {shown}")
                 })?;
-                Ok(Recorded { rows, live_rows })
+                Ok(Recorded { rows })
             })
             .context("cannot start the log writer")?;
         Ok((
@@ -291,7 +289,6 @@ mod tests {
         let recorded = live.finish().unwrap();
         assert_eq!(tap.dropped(), 0);
         assert_eq!(recorded.rows.len(), out.log.len());
-        assert_eq!(recorded.live_rows, out.log.len() as u64);
         let mut k = 0;
         recorded
             .rows

@@ -411,21 +411,15 @@ fn run_robot_inner(a: &RunArgs) -> Result<bool> {
     write_csv_rows(&a.out.join("run.csv"), &rows)?;
     if dropped > 0 {
         eprintln!(
-            "flexpath run: WARNING: {dropped} of the run's log rows were dropped (its writer was              not scheduled for {} s): run.csv, the figures and summary.json lack them              (summary.json log_rows_dropped)",
+            "flexpath run: WARNING: {dropped} of the run's log rows were dropped (its writer was \
+             not scheduled for {} s): run.csv, the figures and summary.json lack them \
+             (summary.json log_rows_dropped)",
             crate::live_log::RING_ROWS as f64 * 1e-3
         );
     }
-    // The full log is on disk: the live one has done its work.
-    if recorded.live_rows == rows.len() as u64 {
-        let _ = std::fs::remove_file(&live_path);
-    } else {
-        eprintln!(
-            "flexpath run: the live log {} kept {} of {} rows; run.csv has them all",
-            live_path.display(),
-            recorded.live_rows,
-            rows.len(),
-        );
-    }
+    // The full log is on disk (the writer puts every row in both files): the live one has
+    // done its work.
+    let _ = std::fs::remove_file(&live_path);
     let scene = crate::planning::scene_spec_for_run(plan, &a.scene)?;
     let mut run_summary = summary_of_rows(
         &model,
