@@ -45,6 +45,7 @@ pub use locked::{
     LockedFamily, LockedIk, INTERSECT_TOLERANCE_M, POLISH_TOLERANCE, SNAP_ANGLE_RAD, SNAP_LENGTH_M,
 };
 pub use numeric::{NumericIk, NUMERIC_ITERATIONS, NUMERIC_SEEDS};
+pub(crate) use srs::{PsiPick, PsiStep, ShoulderTurn};
 pub use srs::{SrsIk, REFERENCE_SINGULAR_EPS};
 
 /// Tolerance on joint limits: a solution within 1e-9 rad outside a limit is kept and clamped.

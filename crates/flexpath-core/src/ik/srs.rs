@@ -348,6 +348,27 @@ impl SrsIk {
         out
     }
 
+    /// The branches (a mask over [`Branch::id`]) that a configuration within `step` of `q`
+    /// (per joint, `|q'_i - q_i| <= step_i`) can be on, where `q` is on `own`. A branch's
+    /// sign fixes the sign of a joint (A: `q4`, B: `q6`, C: `q2`; [`SrsIk::solve_near`]), so
+    /// a successor with the other sign is more than `|q_i|` away: the sign can change only
+    /// where `|q_i| <= step_i` (plus a margin for the limits' tolerance in the clamp).
+    #[inline]
+    pub(crate) fn successor_branches(q: &Joints, own: u8, step: &Joints) -> u8 {
+        const MARGIN: f64 = 1e-6;
+        // Bit 2: elbow (q4), bit 1: wrist (q6), bit 0: shoulder (q2).
+        let free = (u8::from(q[3].abs() <= step[3] + MARGIN) << 2)
+            | (u8::from(q[5].abs() <= step[5] + MARGIN) << 1)
+            | u8::from(q[1].abs() <= step[1] + MARGIN);
+        let mut mask = 0u8;
+        for id in 0..8u8 {
+            if (id ^ own) & !free == 0 {
+                mask |= 1 << id;
+            }
+        }
+        mask
+    }
+
     /// The feasible arcs of psi for a target pose on one branch: sorted, disjoint
     /// `(lo, hi)` with `-pi <= lo < hi`, where an arc through psi = +-pi is one arc with
     /// `hi > pi`; `[(-pi, pi)]` is the whole circle. Empty when the pose is out of reach.
@@ -450,6 +471,146 @@ impl SrsIk {
             }
         }
         Ok(arcs)
+    }
+}
+
+/// How joints 1-3 must move for psi to move, at one configuration: the planner's per-node
+/// psi window (`plan/grid.rs`), [`PsiStep::bound`].
+///
+/// With `J = [a1 a2 a3]` the shoulder's joint axes at `q` and `u` the unit shoulder-wrist
+/// vector, a turn of the elbow by `dpsi` about `u` at a fixed pose needs `dq = J^-1 u dpsi`.
+/// Row `j` of `adj J` gives `det J * dq_j = adj_j . u * dpsi`, so `g[j] = |det J|` (scaled
+/// so that `|adj_j| = 1`) and `n[j] = |adj_j . u|`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct ShoulderTurn {
+    g: [f64; 3],
+    n: [f64; 3],
+}
+
+impl ShoulderTurn {
+    /// For configuration `q` and the unit vector `u` from the shoulder to the wrist point
+    /// (the DH base frame). For the SRS geometry `a1 = z`, `a2 = (-s1, c1, 0)`,
+    /// `a3 = (c1 s2, s1 s2, c2)`, `det J = -s2`; `adj_1 = a2 x a3` and `adj_3 = a1 x a2` are
+    /// unit vectors, `adj_2 = a3 x a1` has length `|s2|` and is taken divided by it.
+    #[inline]
+    pub(crate) fn new(q: &Joints, u: &V3) -> Self {
+        let (s1, c1) = q[0].sin_cos();
+        let (s2, c2) = q[1].sin_cos();
+        let n1 = c1 * c2 * u.x + s1 * c2 * u.y - s2 * u.z;
+        let n2 = c1 * u.y - s1 * u.x;
+        let n3 = c1 * u.x + s1 * u.y;
+        Self {
+            g: [s2.abs(), 1.0, s2.abs()],
+            n: [n1.abs(), n2.abs(), n3.abs()],
+        }
+    }
+}
+
+/// The bound on `|dpsi|` of an edge for one offset-row difference, from the shoulder's
+/// velocity steps `h_j` (joints 1-3), the circle frame's motion `e` (the largest
+/// `angle(F' F^T) + |d beta|` over the path for that difference) and the bound `w` that
+/// holds for every node, `h_1 + h_2 + h_3 + e` (see `plan/grid.rs` `srs_param_steps`).
+///
+/// **Why it holds.** Write frame 3 as `R03 = F Rx(psi) G` (the circle frame `F`, the shoulder
+/// angle's rotation `G`). For an edge from `q` (psi) to `q'` (psi'),
+/// `R03' = Rot(u', dpsi) E R03` with `E = F' Rx(psi) G' G^T Rx(-psi) F^T`, whose angle is at
+/// most `e`; and `R03' = Rot(a1, dq1) Rot(a2, dq2) Rot(a3, dq3) R03` exactly (the axes at
+/// `q`). Take the sine vector `s(R) = vee((R - R^T) / 2)`, which is `sin(angle) axis`: with
+/// `R = I + S + Q` (Rodrigues; `Q` symmetric), the product of rotations `A B C` has
+/// `s(ABC) = s(A) + s(B) + s(C) + vee(skew(cross terms))`, and every cross term is bounded
+/// by the product of the factors' `|R - I| = 2 sin(angle / 2) <= angle`. So
+/// `J sin(dq) = sin(dpsi) u' + s(E) + r` with `|s(E)| <= e` and
+/// `|r| <= |dpsi| e + h1 h2 + h1 h3 + h2 h3 + h1 h2 h3`. Row `j` of `adj J`, with
+/// `|u' - u| <= e` and `|sin dq_j| <= sin h_j`, gives
+/// `|sin dpsi| (n_j - e) <= g_j sin h_j + e (1 + w) + sigma`, and `|dpsi| <= w` gives
+/// `|dpsi| <= |sin dpsi| w / sin w`. The bound is the smallest over the joints with
+/// `n_j > e`, and never more than `w`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct PsiStep {
+    sin_h: [f64; 3],
+    /// `e (1 + w) + sigma`.
+    rest: f64,
+    e: f64,
+    /// `w / sin w`.
+    gain: f64,
+    w: f64,
+}
+
+impl PsiStep {
+    /// `h`: the velocity steps of joints 1-3; `e`, `w` as above (`w` below pi/2, or the
+    /// bound is `w` itself).
+    pub(crate) fn new(h: [f64; 3], e: f64, w: f64) -> Self {
+        let sigma = h[0] * h[1] + h[0] * h[2] + h[1] * h[2] + h[0] * h[1] * h[2];
+        let gain = if w > 0.0 && w < std::f64::consts::FRAC_PI_2 {
+            w / w.sin()
+        } else {
+            f64::INFINITY
+        };
+        Self {
+            sin_h: h.map(f64::sin),
+            rest: e * (1.0 + w) + sigma,
+            e,
+            gain,
+            w,
+        }
+    }
+
+    /// The largest `|dpsi|` an edge from a node with shoulder `turn` can have: the smallest
+    /// of the three joints' bounds.
+    #[cfg(test)]
+    pub(crate) fn bound(&self, turn: &ShoulderTurn) -> f64 {
+        (0..3)
+            .map(|j| self.bound_of(&PsiPick::of(turn, j, &self.sin_h)))
+            .fold(self.w, f64::min)
+    }
+
+    /// The joint whose bound is the smallest for this row difference; its bound is valid for
+    /// every other row difference too ([`PsiStep::bound_of`]), if not always the smallest.
+    #[inline]
+    pub(crate) fn pick(&self, turn: &ShoulderTurn) -> PsiPick {
+        let mut best = (self.w, PsiPick::of(turn, 0, &self.sin_h));
+        for j in 0..3 {
+            let p = PsiPick::of(turn, j, &self.sin_h);
+            let b = self.bound_of(&p);
+            if b < best.0 {
+                best = (b, p);
+            }
+        }
+        best.1
+    }
+
+    /// The largest `|dpsi|` an edge from a node can have, by the bound of one of its
+    /// shoulder's joints (`w` where that bound says nothing). Without a division (the
+    /// planner asks for it for every successor scan): `1 / (n - e) = (1 / n) / (1 - x)` with
+    /// `x = e / n`, and `1 / (1 - x) <= 1 + x + 2 x^2` for `x <= 1/2`.
+    #[inline]
+    pub(crate) fn bound_of(&self, p: &PsiPick) -> f64 {
+        let x = self.e * p.inv_n;
+        if x <= 0.5 && self.gain.is_finite() {
+            let inv_den = p.inv_n * (1.0 + x * (1.0 + 2.0 * x));
+            self.w.min(self.gain * (p.gs + self.rest) * inv_den)
+        } else {
+            self.w
+        }
+    }
+}
+
+/// One joint's share of a [`ShoulderTurn`]: `g_j sin h_j` and `1 / n_j`
+/// ([`PsiStep::pick`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct PsiPick {
+    gs: f64,
+    /// `1 / n_j` (infinite for `n_j = 0`, where the joint bounds nothing).
+    inv_n: f64,
+}
+
+impl PsiPick {
+    #[inline]
+    fn of(turn: &ShoulderTurn, j: usize, sin_h: &[f64; 3]) -> Self {
+        Self {
+            gs: turn.g[j] * sin_h[j],
+            inv_n: 1.0 / turn.n[j],
+        }
     }
 }
 
@@ -610,6 +771,200 @@ mod tests {
         assert!(checked > 30_000, "{checked}");
         // The bound is not vacuous: some motions come close to it.
         assert!(tightest < 1e-3, "{tightest}");
+    }
+
+    /// A xorshift generator of uniform numbers in `[0, 1)`.
+    fn uniform_source(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// A configuration uniform in the limits.
+    fn random_q(lim: &crate::robot::JointLimits, uniform: &mut impl FnMut() -> f64) -> Joints {
+        std::array::from_fn(|i| {
+            lim.q_min_rad[i] + uniform() * (lim.q_max_rad[i] - lim.q_min_rad[i])
+        })
+    }
+
+    /// The shoulder's velocity steps at 10 ms and all seven.
+    fn steps_of(m: &RobotModel) -> ([f64; 3], Joints) {
+        let step: Joints = std::array::from_fn(|i| m.limits().qd_max_rad_s[i] * 0.01);
+        ([step[0], step[1], step[2]], step)
+    }
+
+    #[test]
+    fn the_per_node_psi_bound_holds_for_every_motion_within_the_velocity_steps() {
+        // `PsiStep::bound`, which narrows the planner's psi window per node (plan/grid.rs),
+        // against random motions that change the pose, near the shoulder singularity too.
+        let m = RobotModel::iiwa14();
+        let ik = SrsIk::new(&m).unwrap();
+        let mut uniform = uniform_source(0x9e37_79b9_7f4a_7c15);
+        let lim = *m.limits();
+        let (h, step) = steps_of(&m);
+        let (mut checked, mut tightest, mut sum_new, mut sum_old) = (0, 0.0f64, 0.0, 0.0);
+        for n in 0..60_000 {
+            let mut q = random_q(&lim, &mut uniform);
+            if n % 4 == 0 {
+                // Next to q2 = 0, where J is nearly singular.
+                q[1] = 0.1 * (2.0 * uniform() - 1.0);
+            }
+            let scale = [1.0, 0.5, 0.1][n % 3];
+            let dq: Joints = std::array::from_fn(|i| scale * step[i] * (2.0 * uniform() - 1.0));
+            let q2: Joints = std::array::from_fn(|i| q[i] + dq[i]);
+            if factors(&q).elbow < 0.05 || factors(&q2).elbow < 0.05 {
+                continue;
+            }
+            let (a, b) = (fk(&m, &q), fk(&m, &q2));
+            let (Some(fa), Some(fb)) = (ik.circle_frame(&a), ik.circle_frame(&b)) else {
+                continue;
+            };
+            let rel = fa.0.transpose() * fb.0;
+            let turn = ((rel.trace() - 1.0) * 0.5).clamp(-1.0, 1.0).acos();
+            let e = turn + (fa.1 - fb.1).abs();
+            let w = h.iter().sum::<f64>() + e;
+            let u = fa.0.column(0).into_owned();
+            let bound = PsiStep::new(h, e, w).bound(&ShoulderTurn::new(&q, &u));
+            let dpsi = ik.parameter().diff(ik.param_of(&q), ik.param_of(&q2)).abs();
+            assert!(dpsi <= bound + 1e-12, "{q:?} + {dq:?}: {dpsi} > {bound}");
+            assert!(bound <= w);
+            tightest = tightest.max(dpsi / bound);
+            sum_new += bound;
+            sum_old += w;
+            checked += 1;
+        }
+        assert!(checked > 40_000, "{checked}");
+        // Not vacuous: some motions come near it, and it is much tighter than the old one.
+        assert!(tightest > 0.7, "{tightest}");
+        assert!(sum_new < 0.7 * sum_old, "{sum_new} vs {sum_old}");
+    }
+
+    #[test]
+    fn no_self_motion_within_the_velocity_steps_turns_psi_further_than_the_bound() {
+        // At a fixed pose (the circle frame does not move: e = 0) the solution on the same
+        // branch just beyond the bound must move some joint by more than its step; and the
+        // bound is near the largest turn that stays within the steps.
+        let m = RobotModel::iiwa14();
+        let ik = SrsIk::new(&m).unwrap();
+        let mut uniform = uniform_source(0x2545_f491_4f6c_dd1d);
+        let lim = *m.limits();
+        let (h, step) = steps_of(&m);
+        let within = |a: &Joints, b: &Joints| (0..7).all(|i| (a[i] - b[i]).abs() <= step[i]);
+        let (mut checked, mut reached) = (0, 0);
+        for n in 0..20_000 {
+            let mut q = random_q(&lim, &mut uniform);
+            if n % 4 == 0 {
+                q[1] = 0.1 * (2.0 * uniform() - 1.0);
+            }
+            if factors(&q).min() < 0.02 {
+                continue;
+            }
+            let pose = fk(&m, &q);
+            let Some(f) = ik.circle_frame(&pose) else {
+                continue;
+            };
+            let psi = ik.param_of(&q);
+            let branch = ik.branch_of(&q);
+            let w = h.iter().sum::<f64>();
+            let bound =
+                PsiStep::new(h, 0.0, w).bound(&ShoulderTurn::new(&q, &f.0.column(0).into_owned()));
+            let own_at = |p: f64| {
+                ik.solve_unchecked(&pose, p, q[0])
+                    .iter()
+                    .find(|s| s.branch == branch)
+                    .map(|s| s.q)
+            };
+            for sign in [-1.0, 1.0] {
+                if let Some(q2) = own_at(psi + sign * bound * (1.0 + 1e-6)) {
+                    assert!(
+                        !within(&q, &q2),
+                        "{q:?}: psi + {} within the steps",
+                        sign * bound
+                    );
+                }
+                if let Some(q2) = own_at(psi + sign * bound * 0.5) {
+                    reached += usize::from(within(&q, &q2));
+                }
+            }
+            checked += 2;
+        }
+        assert!(checked > 20_000, "{checked}");
+        // Half the bound is within the steps for most nodes: the bound is at most about
+        // twice the largest turn.
+        assert!(reached * 10 > checked * 7, "{reached} of {checked}");
+    }
+
+    #[test]
+    fn every_branch_of_a_cell_shares_its_shoulder_turn() {
+        // The planner computes the shoulder's turn once per cell (plan/dp.rs).
+        let m = RobotModel::iiwa14();
+        let ik = SrsIk::new(&m).unwrap();
+        let mut uniform = uniform_source(0x1234_5678_9abc_def1);
+        let lim = *m.limits();
+        let mut cells = 0;
+        for _ in 0..5_000 {
+            let q = random_q(&lim, &mut uniform);
+            let pose = fk(&m, &q);
+            let Some(f) = ik.circle_frame(&pose) else {
+                continue;
+            };
+            let u = f.0.column(0).into_owned();
+            let sols = ik.solve_unchecked(&pose, ik.param_of(&q), q[0]);
+            let first = ShoulderTurn::new(&sols[0].q, &u);
+            for s in sols.iter().skip(1) {
+                let t = ShoulderTurn::new(&s.q, &u);
+                for j in 0..3 {
+                    assert!(
+                        (t.g[j] - first.g[j]).abs() < 1e-12,
+                        "{:?} vs {:?}",
+                        t,
+                        first
+                    );
+                    assert!(
+                        (t.n[j] - first.n[j]).abs() < 1e-12,
+                        "{:?} vs {:?}",
+                        t,
+                        first
+                    );
+                }
+            }
+            cells += usize::from(sols.len() > 1);
+        }
+        assert!(cells > 1_000, "{cells}");
+    }
+
+    #[test]
+    fn a_successor_within_the_steps_is_on_a_branch_the_mask_allows() {
+        let m = RobotModel::iiwa14();
+        let ik = SrsIk::new(&m).unwrap();
+        let mut uniform = uniform_source(0x0bad_cafe_f00d_1234);
+        let lim = *m.limits();
+        let (_, step) = steps_of(&m);
+        let (mut crossings, mut pruned) = (0, 0);
+        for n in 0..200_000 {
+            let mut q = random_q(&lim, &mut uniform);
+            // Often next to a sign change of q2, q4 or q6.
+            let near = [1, 3, 5][n % 3];
+            if n % 2 == 0 {
+                q[near] = 3.0 * step[near] * (2.0 * uniform() - 1.0);
+            }
+            let dq: Joints = std::array::from_fn(|i| step[i] * (2.0 * uniform() - 1.0));
+            let q2: Joints = std::array::from_fn(|i| q[i] + dq[i]);
+            let (own, next) = (ik.branch_of(&q).id(), ik.branch_of(&q2).id());
+            let mask = SrsIk::successor_branches(&q, own, &step);
+            assert!(mask & (1 << own) != 0);
+            assert!(
+                mask & (1 << next) != 0,
+                "{q:?} -> {q2:?}: {next} not in {mask:#010b}"
+            );
+            crossings += usize::from(own != next);
+            pruned += usize::from(mask.count_ones() == 1);
+        }
+        assert!(crossings > 5_000, "{crossings}");
+        assert!(pruned > 50_000, "{pruned}");
     }
 
     #[test]

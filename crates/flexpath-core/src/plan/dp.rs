@@ -6,7 +6,7 @@ use rayon::prelude::*;
 
 use super::grid::{CellClass, GridContext, Layer, B};
 use super::{PlanError, PlanStats, Progress};
-use crate::ik::RedundantIk;
+use crate::ik::{PsiPick, RedundantIk};
 use crate::Joints;
 
 /// What the backward pass leaves for the forward pass.
@@ -262,6 +262,16 @@ fn cell_best_of(l: &[i8]) -> Vec<i8> {
         .collect()
 }
 
+/// What narrows a node's successor scan without changing its result: its psi window
+/// ([`GridContext::node_window`]) and the other branches a successor within the velocity
+/// steps can be on ([`GridContext::successor_branches`]).
+struct NodeScan {
+    pick: Option<PsiPick>,
+    other_branches: u8,
+    /// Successors tested against the velocity limits (the DP's work; [`PlanStats`]).
+    tested: std::cell::Cell<u64>,
+}
+
 /// `min(cap, max L')` over the velocity-feasible successors of `q` (at offset row `kk`, cell
 /// `j`, branch `own`) among the nodes of offset row `kp` of the next layer; `-1` if there is
 /// none. Successors on the node's own branch are tried first (a branch change moves some joint
@@ -274,6 +284,7 @@ fn best_successor(
     ctx: &GridContext,
     q: &Joints,
     rq: &[u16],
+    scan: &NodeScan,
     own: usize,
     kk: usize,
     kp: usize,
@@ -288,8 +299,10 @@ fn best_successor(
     } = *l_next;
     let mut best = -1i8;
     // Nearest `j` first: the result does not depend on the order (the largest `L` among the
-    // good successors, capped), but the scan stops at the cap sooner.
-    let window = ctx.window_near(j, kp.abs_diff(kk));
+    // good successors, capped), but the scan stops at the cap sooner. For psi the window is
+    // the node's own (every successor within the velocity limits lies inside it).
+    let dk = kp.abs_diff(kk);
+    let window = ctx.window_near_width(j, ctx.node_window(dk, scan.pick.as_ref()));
     for jp in window.clone() {
         let cell = kp * ctx.m + jp;
         if next.mask[cell] & (1 << own) == 0 {
@@ -297,12 +310,19 @@ fn best_successor(
         }
         let slot = cell * B + own;
         let lp = l_next[slot];
-        if lp > best && ctx.edge_ok(q, rq, &next.q[slot], ctx.rec(&next.rec, slot)) {
+        if lp <= best {
+            continue;
+        }
+        scan.tested.set(scan.tested.get() + 1);
+        if ctx.edge_ok(q, rq, &next.q[slot], ctx.rec(&next.rec, slot)) {
             best = lp;
             if best >= cap {
                 return cap;
             }
         }
+    }
+    if scan.other_branches == 0 {
+        return best;
     }
     for jp in window {
         let cell = kp * ctx.m + jp;
@@ -310,13 +330,17 @@ fn best_successor(
         if cell_best[cell] <= best {
             continue;
         }
-        let mut mask = next.mask[cell] & !(1u8 << own);
+        let mut mask = next.mask[cell] & scan.other_branches;
         while mask != 0 {
             let b = mask.trailing_zeros() as usize;
             mask &= mask - 1;
             let slot = cell * B + b;
             let lp = l_next[slot];
-            if lp > best && ctx.edge_ok(q, rq, &next.q[slot], ctx.rec(&next.rec, slot)) {
+            if lp <= best {
+                continue;
+            }
+            scan.tested.set(scan.tested.get() + 1);
+            if ctx.edge_ok(q, rq, &next.q[slot], ctx.rec(&next.rec, slot)) {
                 best = lp;
                 if best >= cap {
                     return cap;
@@ -335,13 +359,14 @@ fn node_l(
     ctx: &GridContext,
     q: &Joints,
     rq: &[u16],
+    scan: &NodeScan,
     own: usize,
     kk: usize,
     j: usize,
     next: &Layer,
     l_next: &NextL,
 ) -> i8 {
-    let b0 = best_successor(ctx, q, rq, own, kk, kk, j, next, l_next, ctx.d_sat);
+    let b0 = best_successor(ctx, q, rq, scan, own, kk, kk, j, next, l_next, ctx.d_sat);
     if b0 < 0 {
         return -1;
     }
@@ -355,6 +380,7 @@ fn node_l(
                 ctx,
                 q,
                 rq,
+                scan,
                 own,
                 kk,
                 kk - step,
@@ -372,6 +398,7 @@ fn node_l(
                 ctx,
                 q,
                 rq,
+                scan,
                 own,
                 kk,
                 kk + step,
@@ -559,17 +586,38 @@ pub(super) fn backward(
             cell_best: &cell_best,
         };
         let (cur_ref, next_ref) = (&cur, &next);
-        l_cur.par_chunks_mut(B).enumerate().for_each(|(cell, out)| {
-            let mut mask = cur_ref.mask[cell];
-            let (kk, j) = (cell / ctx.m, cell % ctx.m);
-            while mask != 0 {
-                let b = mask.trailing_zeros() as usize;
-                mask &= mask - 1;
-                let slot = cell * B + b;
-                let rq = ctx.rec(&cur_ref.rec, slot);
-                out[b] = node_l(ctx, &cur_ref.q[slot], rq, b, kk, j, next_ref, l_next_ref);
-            }
-        });
+        let dirs = ctx.shoulder_wrist_dirs(i);
+        let tested: u64 = l_cur
+            .par_chunks_mut(B)
+            .enumerate()
+            .map(|(cell, out)| {
+                let mut mask = cur_ref.mask[cell];
+                let (kk, j) = (cell / ctx.m, cell % ctx.m);
+                if mask == 0 {
+                    return 0;
+                }
+                let mut tested = 0;
+                // The branches of a cell share their shoulder's turn.
+                let first = cell * B + mask.trailing_zeros() as usize;
+                let turn = ctx.shoulder_pick(&dirs, kk, &cur_ref.q[first]);
+                while mask != 0 {
+                    let b = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    let slot = cell * B + b;
+                    let rq = ctx.rec(&cur_ref.rec, slot);
+                    let q = &cur_ref.q[slot];
+                    let scan = NodeScan {
+                        pick: turn,
+                        other_branches: ctx.successor_branches(q, b) & !(1u8 << b),
+                        tested: std::cell::Cell::new(0),
+                    };
+                    out[b] = node_l(ctx, q, rq, &scan, b, kk, j, next_ref, l_next_ref);
+                    tested += scan.tested.get();
+                }
+                tested
+            })
+            .sum();
+        stats.edges_tested += tested;
         dp_time += t_dp.elapsed().as_secs_f64();
         nodes_live += l_cur.iter().filter(|&&v| v >= 0).count() as u64;
         row0[i] = l_cur[row_range(kk0)].to_vec();

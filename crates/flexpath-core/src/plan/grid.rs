@@ -7,7 +7,7 @@ use rayon::prelude::*;
 
 use super::{Branches, EnforcedLimits, GridSpec, NoNodeReason, PlanError};
 use crate::collision::Checker;
-use crate::ik::{ArmIk, Parameter, RedundantIk};
+use crate::ik::{ArmIk, Parameter, PsiPick, PsiStep, RedundantIk, ShoulderTurn};
 use crate::path::{Path, PathPoint};
 use crate::robot::RobotModel;
 use crate::Joints;
@@ -34,6 +34,12 @@ pub(super) struct GridContext {
     /// Parameter window half-width in samples: how far the parameter can move in one step,
     /// per offset-row difference `|k' - k|` of the edge (`0..=2o`; all equal for q7).
     pub(super) windows: Vec<usize>,
+    /// For psi (the SRS arms), per offset-row difference: the bound that narrows
+    /// [`GridContext::windows`] per node from its shoulder's joints ([`PsiStep`]); empty
+    /// for the other parameters.
+    psi_steps: Vec<PsiStep>,
+    /// One over the parameter's sample spacing.
+    inv_spacing: f64,
     pub(super) n_points: usize,
     pub(super) n_offsets: usize,
     pub(super) m: usize,
@@ -98,10 +104,20 @@ impl GridContext {
                 });
             }
         }
+        let mut psi_steps = Vec::new();
         let param_steps = match &ik {
             // q7 is joint 7: it moves at most its own velocity step.
             ArmIk::Franka(_) => vec![step_max[6]; 2 * spec.offset_steps + 1],
-            ArmIk::Srs(srs) => srs_param_steps(srs, path, spec, &step_max),
+            ArmIk::Srs(srs) => {
+                let (steps, frame) = srs_param_steps(srs, path, spec, &step_max);
+                let h = [step_max[0], step_max[1], step_max[2]];
+                psi_steps = steps
+                    .iter()
+                    .zip(&frame)
+                    .map(|(&w, &e)| PsiStep::new(h, e, w))
+                    .collect();
+                steps
+            }
             // A locked joint likewise.
             ArmIk::Locked(ik) => vec![step_max[ik.locked_joint()]; 2 * spec.offset_steps + 1],
             ArmIk::Numeric(ik) => vec![step_max[ik.locked_joint()]; 2 * spec.offset_steps + 1],
@@ -125,6 +141,8 @@ impl GridContext {
             points: path.points().to_vec(),
             offsets_m: spec.offsets_m(),
             windows,
+            psi_steps,
+            inv_spacing: 1.0 / spacing,
             motion_weight: std::array::from_fn(|c| 1.0 / (step_max[c] * step_max[c])),
             step_max,
             n_points: path.len(),
@@ -237,12 +255,80 @@ impl GridContext {
     /// within the velocity limits is likeliest, so that a scan that stops at its first
     /// good enough successor stops sooner.
     #[inline]
+    #[cfg(test)]
     pub(super) fn window_near(&self, j: usize, dk: usize) -> NearWindow {
+        self.window_near_width(j, self.windows[dk])
+    }
+
+    /// The unit shoulder-wrist vectors of every offset row at sampling point `i`, for
+    /// [`GridContext::shoulder_turn`]; empty unless the parameter is psi.
+    pub(super) fn shoulder_wrist_dirs(&self, i: usize) -> Vec<Option<nalgebra::Vector3<f64>>> {
+        let ArmIk::Srs(srs) = &self.ik else {
+            return Vec::new();
+        };
+        if self.psi_steps.is_empty() {
+            return Vec::new();
+        }
+        self.offsets_m
+            .iter()
+            .map(|&y| {
+                srs.circle_frame(&self.points[i].adjusted(y))
+                    .map(|(f, _)| f.column(0).into_owned())
+            })
+            .collect()
+    }
+
+    /// How the shoulder of the nodes of cell row `kk` with joints `q` turns with psi (`dirs`
+    /// from [`GridContext::shoulder_wrist_dirs`] of their sampling point), as the joint whose
+    /// bound is the tightest ([`PsiStep::pick`]); `None` for the other parameters. The eight
+    /// branches of a cell share it (a branch flips `(q1, q2)` to `(q1 + pi, -q2)` or keeps
+    /// them, which changes no `|n_j|`, `g_j`; tested), so one node per cell is enough.
+    #[inline]
+    pub(super) fn shoulder_pick(
+        &self,
+        dirs: &[Option<nalgebra::Vector3<f64>>],
+        kk: usize,
+        q: &Joints,
+    ) -> Option<PsiPick> {
+        let u = dirs.get(kk)?.as_ref()?;
+        Some(self.psi_steps[0].pick(&ShoulderTurn::new(q, u)))
+    }
+
+    /// The half-width of the window of a node whose shoulder is `pick`, for an edge between
+    /// offset rows `dk` apart: [`GridContext::windows`]`[dk]`, narrowed for psi by the node's
+    /// own bound ([`PsiStep::bound_of`]); every successor within the velocity limits lies
+    /// inside it.
+    #[inline]
+    pub(super) fn node_window(&self, dk: usize, pick: Option<&PsiPick>) -> usize {
+        let w = self.windows[dk];
+        match pick {
+            Some(p) => {
+                let b = self.psi_steps[dk].bound_of(p) * (1.0 + 1e-9) + 1e-12;
+                w.min((b * self.inv_spacing * (1.0 + 1e-12)) as usize)
+            }
+            None => w,
+        }
+    }
+
+    /// The branches a successor of node `q` on branch `own` within the velocity steps can
+    /// be on (a mask; every branch unless the solver can say, the SRS arms so far:
+    /// [`crate::ik::SrsIk::successor_branches`]).
+    #[inline]
+    pub(super) fn successor_branches(&self, q: &Joints, own: usize) -> u8 {
+        match &self.ik {
+            ArmIk::Srs(_) => crate::ik::SrsIk::successor_branches(q, own as u8, &self.step_max),
+            _ => u8::MAX,
+        }
+    }
+
+    /// [`GridContext::window_near`] with half-width `w` ([`GridContext::node_window`]).
+    #[inline]
+    pub(super) fn window_near_width(&self, j: usize, w: usize) -> NearWindow {
         NearWindow {
             j,
             t: 0,
             side: 0,
-            w: self.windows[dk],
+            w,
             m: self.m,
             wraps: self.param.wraps,
         }
@@ -408,12 +494,14 @@ impl Iterator for NearWindow {
 /// of rotation angles `|dpsi| <= sum of the three velocity steps + angle(F' F^T) + |d beta|`,
 /// the last two taken as their largest over every pair of offset rows `dk` apart at every
 /// pair of consecutive points.
+///
+/// Returns the bounds and, per `dk`, the frame term alone (for [`PsiStep`]).
 fn srs_param_steps(
     srs: &crate::ik::SrsIk,
     path: &Path,
     spec: &GridSpec,
     step_max: &Joints,
-) -> Vec<f64> {
+) -> (Vec<f64>, Vec<f64>) {
     let offsets = spec.offsets_m();
     let rows = offsets.len();
     type CircleFrame = Option<(nalgebra::Matrix3<f64>, f64)>;
@@ -453,9 +541,12 @@ fn srs_param_steps(
         .iter()
         .map(|e| {
             run = run.max(*e);
-            step_max[0] + step_max[1] + step_max[2] + run * (1.0 + 1e-9) + 1e-12
+            (
+                step_max[0] + step_max[1] + step_max[2] + run * (1.0 + 1e-9) + 1e-12,
+                run * (1.0 + 1e-9) + 1e-12,
+            )
         })
-        .collect()
+        .unzip()
 }
 
 /// The best that happened in a cell (ordered: a later class overrides an earlier one).

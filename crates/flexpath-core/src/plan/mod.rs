@@ -835,6 +835,11 @@ pub struct PlanStats {
     /// at most this many samples away (q7: joint 7's velocity step; psi: a bound from the
     /// shoulder's velocity steps and the motion of the wrist point, per offset change).
     pub param_window: u64,
+    /// Edges the dynamic program tested against the velocity limits (with collision
+    /// checking, then certified): the successors it visited. Each node's scan stops at the
+    /// first successor good enough and skips what cannot pass (psi: outside the node's own
+    /// window; the SRS arms: a branch whose joint sign no step can change).
+    pub edges_tested: u64,
     /// Bytes of finished layers written to the temporary file (beyond the memory budget).
     pub spilled_bytes: u64,
 }
