@@ -475,7 +475,7 @@ impl SrsIk {
 }
 
 /// How joints 1-3 must move for psi to move, at one configuration: the planner's per-node
-/// psi window (`plan/grid.rs`), [`PsiStep::bound`].
+/// psi window (`plan/grid.rs`), [`PsiStep::bound_of`].
 ///
 /// With `J = [a1 a2 a3]` the shoulder's joint axes at `q` and `u` the unit shoulder-wrist
 /// vector, a turn of the elbow by `dpsi` about `u` at a fixed pose needs `dq = J^-1 u dpsi`.

@@ -261,7 +261,7 @@ impl GridContext {
     }
 
     /// The unit shoulder-wrist vectors of every offset row at sampling point `i`, for
-    /// [`GridContext::shoulder_turn`]; empty unless the parameter is psi.
+    /// [`GridContext::shoulder_pick`]; empty unless the parameter is psi.
     pub(super) fn shoulder_wrist_dirs(&self, i: usize) -> Vec<Option<nalgebra::Vector3<f64>>> {
         let ArmIk::Srs(srs) = &self.ik else {
             return Vec::new();
@@ -321,7 +321,8 @@ impl GridContext {
         }
     }
 
-    /// [`GridContext::window_near`] with half-width `w` ([`GridContext::node_window`]).
+    /// The samples within `w` of `j`, nearest `j` first (`j`, then `j - 1`, `j + 1`,
+    /// `j - 2`, ...; around the circle for psi), `w` from [`GridContext::node_window`].
     #[inline]
     pub(super) fn window_near_width(&self, j: usize, w: usize) -> NearWindow {
         NearWindow {
@@ -437,7 +438,7 @@ impl Iterator for Window {
     }
 }
 
-/// The samples of a window, nearest its centre first ([`GridContext::window_near`]).
+/// The samples of a window, nearest its centre first ([`GridContext::window_near_width`]).
 #[derive(Debug, Clone)]
 pub(super) struct NearWindow {
     j: usize,
