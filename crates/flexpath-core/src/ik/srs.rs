@@ -731,25 +731,56 @@ mod tests {
         assert!(own.distance_to(&q) < 1e-10, "{:?} vs {q:?}", own.q);
     }
 
-    #[test]
-    fn psi_moves_at_most_the_shoulder_rotation_plus_the_circle_frame_motion() {
-        // The bound the planner's psi window rests on (plan/grid.rs `srs_param_steps`):
-        // |dpsi| <= |dq1| + |dq2| + |dq3| + angle(F' F^T) + |d beta|, over random motions.
-        let m = RobotModel::iiwa14();
-        let ik = SrsIk::new(&m).unwrap();
-        let mut seed = 0x2545_f491_4f6c_dd1du64;
-        let mut uniform = move || {
+    /// A xorshift generator of uniform numbers in `[0, 1)`.
+    fn uniform_source(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
             seed ^= seed << 13;
             seed ^= seed >> 7;
             seed ^= seed << 17;
             (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        }
+    }
+
+    /// A configuration uniform in the limits.
+    fn random_q(lim: &crate::robot::JointLimits, uniform: &mut impl FnMut() -> f64) -> Joints {
+        std::array::from_fn(|i| {
+            lim.q_min_rad[i] + uniform() * (lim.q_max_rad[i] - lim.q_min_rad[i])
+        })
+    }
+
+    /// The iiwa 14, its solver, its limits and its velocity steps at 10 ms (the shoulder's
+    /// three, and all seven).
+    struct Iiwa {
+        m: RobotModel,
+        ik: SrsIk,
+        lim: crate::robot::JointLimits,
+        h: [f64; 3],
+        step: Joints,
+    }
+
+    fn iiwa14() -> Iiwa {
+        let m = RobotModel::iiwa14();
+        let ik = SrsIk::new(&m).unwrap();
         let lim = *m.limits();
+        let step: Joints = std::array::from_fn(|i| lim.qd_max_rad_s[i] * 0.01);
+        Iiwa {
+            m,
+            ik,
+            lim,
+            h: [step[0], step[1], step[2]],
+            step,
+        }
+    }
+
+    #[test]
+    fn psi_moves_at_most_the_shoulder_rotation_plus_the_circle_frame_motion() {
+        // The bound the planner's psi window rests on (plan/grid.rs `srs_param_steps`):
+        // |dpsi| <= |dq1| + |dq2| + |dq3| + angle(F' F^T) + |d beta|, over random motions.
+        let Iiwa { m, ik, lim, .. } = iiwa14();
+        let mut uniform = uniform_source(0x2545_f491_4f6c_dd1d);
         let (mut checked, mut tightest) = (0, f64::INFINITY);
         for _ in 0..50_000 {
-            let q: Joints = std::array::from_fn(|i| {
-                lim.q_min_rad[i] + uniform() * (lim.q_max_rad[i] - lim.q_min_rad[i])
-            });
+            let q = random_q(&lim, &mut uniform);
             let size = [0.001, 0.01, 0.05][checked % 3];
             let dq: Joints = std::array::from_fn(|_| size * (2.0 * uniform() - 1.0));
             let q2: Joints = std::array::from_fn(|i| q[i] + dq[i]);
@@ -773,38 +804,18 @@ mod tests {
         assert!(tightest < 1e-3, "{tightest}");
     }
 
-    /// A xorshift generator of uniform numbers in `[0, 1)`.
-    fn uniform_source(mut seed: u64) -> impl FnMut() -> f64 {
-        move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
-
-    /// A configuration uniform in the limits.
-    fn random_q(lim: &crate::robot::JointLimits, uniform: &mut impl FnMut() -> f64) -> Joints {
-        std::array::from_fn(|i| {
-            lim.q_min_rad[i] + uniform() * (lim.q_max_rad[i] - lim.q_min_rad[i])
-        })
-    }
-
-    /// The shoulder's velocity steps at 10 ms and all seven.
-    fn steps_of(m: &RobotModel) -> ([f64; 3], Joints) {
-        let step: Joints = std::array::from_fn(|i| m.limits().qd_max_rad_s[i] * 0.01);
-        ([step[0], step[1], step[2]], step)
-    }
-
     #[test]
     fn the_per_node_psi_bound_holds_for_every_motion_within_the_velocity_steps() {
         // `PsiStep::bound`, which narrows the planner's psi window per node (plan/grid.rs),
         // against random motions that change the pose, near the shoulder singularity too.
-        let m = RobotModel::iiwa14();
-        let ik = SrsIk::new(&m).unwrap();
+        let Iiwa {
+            m,
+            ik,
+            lim,
+            h,
+            step,
+        } = iiwa14();
         let mut uniform = uniform_source(0x9e37_79b9_7f4a_7c15);
-        let lim = *m.limits();
-        let (h, step) = steps_of(&m);
         let (mut checked, mut tightest, mut sum_new, mut sum_old) = (0, 0.0f64, 0.0, 0.0);
         for n in 0..60_000 {
             let mut q = random_q(&lim, &mut uniform);
@@ -847,11 +858,14 @@ mod tests {
         // At a fixed pose (the circle frame does not move: e = 0) the solution on the same
         // branch just beyond the bound must move some joint by more than its step; and the
         // bound is near the largest turn that stays within the steps.
-        let m = RobotModel::iiwa14();
-        let ik = SrsIk::new(&m).unwrap();
+        let Iiwa {
+            m,
+            ik,
+            lim,
+            h,
+            step,
+        } = iiwa14();
         let mut uniform = uniform_source(0x2545_f491_4f6c_dd1d);
-        let lim = *m.limits();
-        let (h, step) = steps_of(&m);
         let within = |a: &Joints, b: &Joints| (0..7).all(|i| (a[i] - b[i]).abs() <= step[i]);
         let (mut checked, mut reached) = (0, 0);
         for n in 0..20_000 {
@@ -900,10 +914,8 @@ mod tests {
     #[test]
     fn every_branch_of_a_cell_shares_its_shoulder_turn() {
         // The planner computes the shoulder's turn once per cell (plan/dp.rs).
-        let m = RobotModel::iiwa14();
-        let ik = SrsIk::new(&m).unwrap();
+        let Iiwa { m, ik, lim, .. } = iiwa14();
         let mut uniform = uniform_source(0x1234_5678_9abc_def1);
-        let lim = *m.limits();
         let mut cells = 0;
         for _ in 0..5_000 {
             let q = random_q(&lim, &mut uniform);
@@ -938,11 +950,8 @@ mod tests {
 
     #[test]
     fn a_successor_within_the_steps_is_on_a_branch_the_mask_allows() {
-        let m = RobotModel::iiwa14();
-        let ik = SrsIk::new(&m).unwrap();
+        let Iiwa { ik, lim, step, .. } = iiwa14();
         let mut uniform = uniform_source(0x0bad_cafe_f00d_1234);
-        let lim = *m.limits();
-        let (_, step) = steps_of(&m);
         let (mut crossings, mut pruned) = (0, 0);
         for n in 0..200_000 {
             let mut q = random_q(&lim, &mut uniform);
