@@ -32,13 +32,19 @@
 //! the group at the base and `B` (wrist) that of the group at the tip; each sign is that of
 //! `sin(angle - phase)` in its subproblem, so it changes only where its two roots meet
 //! (there the matching [`SingularityFactors`] entry, `|sin(angle - phase)|`, is 0).
+//!
+//! **Cost.** The subproblems hand each other (cos, sin) pairs ([`Turn`]), the spherical
+//! group's subproblem 1 for its first angle is taken on terms computed once per solve, and
+//! the joint angles of all solutions are taken at the end by one eight-lane `atan2`
+//! ([`crate::trig::atan2_8`]); what is left of libm is one `sin_cos` for the locked joint.
 
 use std::f64::consts::TAU;
 
-use nalgebra::{Matrix3, Vector3};
+use arrayvec::ArrayVec;
+use nalgebra::Vector3;
 
 use super::subproblem::{
-    rot, rotate, rotate_sc, sp1, sp2_second, sp3_slack, sp4_phase, sp4_slack, Roots,
+    self, rot, rotate, sp1, sp2_second, sp3_slack, sp4_phase, sp4_slack, Roots, Turn,
 };
 use super::{
     Branch, IkFlags, IkSolution, IkSolutions, Parameter, RedundantIk, LIMIT_TOLERANCE_RAD,
@@ -46,6 +52,7 @@ use super::{
 use crate::kinematics::{fk_frames, SingularityFactors};
 use crate::pose::{check_pose, Pose};
 use crate::robot::RobotModel;
+use crate::trig::atan2_8;
 use crate::{Error, Joints, Result, DOF};
 
 type V3 = Vector3<f64>;
@@ -451,11 +458,13 @@ impl LockedIk {
         let theta = theta.clamp(self.q_min[self.lock], self.q_max[self.lock]);
         let six = self.six(theta);
         let motion = target * six.home.inverse();
-        let mut out = IkSolutions::new();
+        let mut found = Found::new();
         match self.family {
             LockedFamily::Forward => {
                 let w_t = motion * nalgebra::Point3::from(six.o[5]);
                 let r_m = *motion.rotation.matrix();
+                let group = Group::new(six.h[3], six.h[4], six.h[5]);
+                let (mc, muc) = (r_m * group.c, r_m * group.uc);
                 self.position(
                     &six,
                     [0, 1, 2],
@@ -464,27 +473,24 @@ impl LockedIk {
                     w_t.coords,
                     q1_ref_rad,
                     |pos| {
-                        let r3 = rot(&six.h[0], pos.angles[0])
-                            * rot(&six.h[1], pos.angles[1])
-                            * rot(&six.h[2], pos.angles[2]);
-                        let rw = r3.transpose() * r_m;
+                        // The wrist's rotation (R_1 R_2 R_3)^T R_M, applied to a vector.
+                        let [t1, t2, t3] = pos.turns;
+                        let back = |v: &V3| {
+                            let v = t1.inverse().apply(&six.h[0], v);
+                            let v = t2.inverse().apply(&six.h[1], &v);
+                            t3.inverse().apply(&six.h[2], &v)
+                        };
                         spherical(
-                            &six.h[3],
-                            &six.h[4],
-                            &six.h[5],
-                            &rw,
+                            &group,
+                            back(&mc),
+                            back(&muc),
+                            |v| back(&(r_m * v)),
                             0.0,
                             self.slack,
                             |sph| {
-                                let q6 = [
-                                    pos.angles[0],
-                                    pos.angles[1],
-                                    pos.angles[2],
-                                    sph.angles[0],
-                                    sph.angles[1],
-                                    sph.angles[2],
-                                ];
-                                self.emit(theta, q6, &pos, &sph, &mut out);
+                                let [a, b, c] = pos.turns;
+                                let [d, e, f] = sph.turns;
+                                found.push([a, b, c, d, e, f], pos.meta, sph.meta);
                             },
                         );
                     },
@@ -494,6 +500,7 @@ impl LockedIk {
                 let inv = motion.inverse();
                 let s_t = inv * nalgebra::Point3::from(six.o[0]);
                 let r_m = *motion.rotation.matrix();
+                let group = Group::new(six.h[0], six.h[1], six.h[2]);
                 self.position(
                     &six,
                     [5, 4, 3],
@@ -502,25 +509,38 @@ impl LockedIk {
                     s_t.coords,
                     0.0,
                     |pos| {
-                        // Joints 6, 5, 4 turned by minus their angles.
-                        let (q4, q5, q6) = (-pos.angles[2], -pos.angles[1], -pos.angles[0]);
-                        let r456 = rot(&six.h[3], q4) * rot(&six.h[4], q5) * rot(&six.h[5], q6);
-                        let rs = r_m * r456.transpose();
+                        // Joints 6, 5, 4 turned by minus their angles, so the shoulder's
+                        // rotation R_M (R_4 R_5 R_6)^T applies R(h_6, alpha) R(h_5, beta)
+                        // R(h_4, gamma) and then R_M.
+                        let [t6, t5, t4] = pos.turns;
+                        let rs = |v: &V3| {
+                            let v = t4.apply(&six.h[3], v);
+                            let v = t5.apply(&six.h[4], &v);
+                            r_m * t6.apply(&six.h[5], &v)
+                        };
                         spherical(
-                            &six.h[0],
-                            &six.h[1],
-                            &six.h[2],
-                            &rs,
+                            &group,
+                            rs(&group.c),
+                            rs(&group.uc),
+                            rs,
                             q1_ref_rad,
                             self.slack,
                             |sph| {
-                                let q6v = [sph.angles[0], sph.angles[1], sph.angles[2], q4, q5, q6];
-                                self.emit(theta, q6v, &pos, &sph, &mut out);
+                                let [a, b, c] = sph.turns;
+                                let q6 = [a, b, c, t4.inverse(), t5.inverse(), t6.inverse()];
+                                found.push(q6, pos.meta, sph.meta);
                             },
                         );
                     },
                 );
             }
+        }
+        // The angles of every solution at once.
+        let angles: [[f64; 8]; 6] = std::array::from_fn(|k| atan2_8(&found.sin[k], &found.cos[k]));
+        let mut out = IkSolutions::new();
+        for (n, (pos, sph)) in found.meta.iter().enumerate() {
+            let q6 = std::array::from_fn(|k| angles[k][n]);
+            self.emit(theta, q6, pos, sph, &mut out);
         }
         out
     }
@@ -544,27 +564,29 @@ impl LockedIk {
         let yp = y - p;
         let elbow = sp3_slack(&kc, &(x - oc), &(p - oc), yp.norm(), self.slack);
         let elbow_factor = elbow.sin_half();
-        for (gamma, elbow_sign) in elbow.each() {
-            let v = oc - p + rotate(&kc, gamma, &(x - oc));
+        for (g, elbow_sign) in elbow.each() {
+            let v = oc - p + g.apply(&kc, &(x - oc));
             // R(-ka, alpha) (y - p) = R(kb, beta) v.
             let nka = -ka;
             let pair = sp4_slack(&kb, &nka, &yp, kb.dot(&v), self.slack);
             let pair_factor = pair.sin_half();
-            let mut emit = |alpha: f64, pair_sign: bool, free: bool| {
-                if let Some(beta) = sp2_second(&nka, &yp, &kb, &v, alpha) {
+            let mut emit = |a: Turn, pair_sign: bool, free: bool| {
+                if let Some(b) = sp2_second(&nka, &yp, &kb, &v, a) {
                     each(Part {
-                        angles: [alpha, beta, gamma],
-                        signs: [pair_sign, elbow_sign],
-                        factors: [pair_factor, elbow_factor],
-                        free,
+                        turns: [a, b, g],
+                        meta: Meta {
+                            signs: [pair_sign, elbow_sign],
+                            factors: [pair_factor, elbow_factor],
+                            free,
+                        },
                     });
                 }
             };
             match pair {
-                Roots::Any => emit(alpha_ref, true, true),
+                Roots::Any => emit(Turn::of(alpha_ref), true, true),
                 roots => {
-                    for (alpha, s) in roots.each() {
-                        emit(alpha, s, false);
+                    for (a, s) in roots.each() {
+                        emit(a, s, false);
                     }
                 }
             }
@@ -572,7 +594,7 @@ impl LockedIk {
     }
 
     #[inline]
-    fn emit(&self, theta: f64, q6: [f64; 6], pos: &Part, sph: &Part, out: &mut IkSolutions) {
+    fn emit(&self, theta: f64, q6: [f64; 6], pos: &Meta, sph: &Meta, out: &mut IkSolutions) {
         let mut q = [0.0; DOF];
         q[self.lock] = theta;
         let mut clamped = false;
@@ -680,51 +702,142 @@ impl LockedIk {
     }
 }
 
-/// One root of a group: its angles, the signs of its subproblem roots (the pair or triple
-/// first, then the elbow's), their factors, and whether an angle was free.
+/// One root of a group: its three angles (as pairs) and what labels it.
 struct Part {
-    angles: [f64; 3],
+    turns: [Turn; 3],
+    meta: Meta,
+}
+
+/// The signs of a group's subproblem roots (the pair or triple first, then the elbow's),
+/// their factors, and whether an angle was free.
+#[derive(Clone, Copy)]
+struct Meta {
     signs: [bool; 2],
     factors: [f64; 2],
     free: bool,
 }
 
+/// The solutions of the 6R chain before their angles are taken: the pairs of their six
+/// angles, joint by joint (lane `n` is solution `n`; unused lanes hold angle 0), and the
+/// labels of their two groups.
+struct Found {
+    sin: [[f64; 8]; 6],
+    cos: [[f64; 8]; 6],
+    meta: ArrayVec<(Meta, Meta), 8>,
+}
+
+impl Found {
+    #[inline]
+    fn new() -> Self {
+        Self {
+            sin: [[0.0; 8]; 6],
+            cos: [[1.0; 8]; 6],
+            meta: ArrayVec::new(),
+        }
+    }
+
+    /// Adds a solution (none beyond the eighth, which the family cannot have).
+    #[inline]
+    fn push(&mut self, q6: [Turn; 6], pos: Meta, sph: Meta) {
+        let n = self.meta.len();
+        if n == 8 {
+            return;
+        }
+        for k in 0..6 {
+            self.sin[k][n] = q6[k].sin;
+            self.cos[k][n] = q6[k].cos;
+        }
+        self.meta.push((pos, sph));
+    }
+}
+
+/// The axes `a`, `b`, `c` of a spherical group and what its solution needs of them alone
+/// (built once per solve).
+struct Group {
+    a: V3,
+    b: V3,
+    c: V3,
+    /// Unit vectors across `b` and across `c`.
+    ub: V3,
+    uc: V3,
+    /// `c x uc`: with `uc` and `c` an orthonormal frame.
+    c_uc: V3,
+    /// `R(b, y) c = c cos y + (b x c) sin y + b (b . c)(1 - cos y)`: the three terms with
+    /// their parts along `a` removed, and `a x` each of them.
+    terms: [V3; 3],
+    a_terms: [V3; 3],
+}
+
+impl Group {
+    #[inline]
+    fn new(a: V3, b: V3, c: V3) -> Self {
+        let across = |k: &V3| {
+            if k.x.abs() < 0.9 {
+                k.cross(&V3::x()).normalize()
+            } else {
+                k.cross(&V3::y()).normalize()
+            }
+        };
+        let uc = across(&c);
+        let off_a = |v: V3| v - a * a.dot(&v);
+        let terms = [off_a(c), off_a(b.cross(&c)), off_a(b * b.dot(&c))];
+        Self {
+            ub: across(&b),
+            c_uc: c.cross(&uc),
+            a_terms: terms.map(|t| a.cross(&t)),
+            terms,
+            uc,
+            a,
+            b,
+            c,
+        }
+    }
+}
+
 /// `r = R(a, x) R(b, y) R(c, z)` for three axes through one point: `y` by subproblem 4
 /// (`a . r c = a . R(b, y) c`), `x` and `z` by subproblem 1 (`x = x_ref` where axes `a` and
-/// `R(b, y) c` line up and only `x +- z` is defined).
+/// `R(b, y) c` line up and only `x +- z` is defined). `r` is given as what it does to a
+/// vector, with `rc = r c` and `ruc = r uc` already applied.
 #[inline]
 fn spherical(
-    a: &V3,
-    b: &V3,
-    c: &V3,
-    r: &Matrix3<f64>,
+    g: &Group,
+    rc: V3,
+    ruc: V3,
+    r: impl Fn(&V3) -> V3,
     x_ref: f64,
     slack: f64,
     mut each: impl FnMut(Part),
 ) {
-    let rc = r * c;
+    let Group {
+        a, b, c, ub, uc, ..
+    } = g;
     let roots = sp4_slack(a, b, c, a.dot(&rc), slack);
     let factor = roots.sin_half();
-    let across = |k: &V3| {
-        if k.x.abs() < 0.9 {
-            k.cross(&V3::x()).normalize()
-        } else {
-            k.cross(&V3::y()).normalize()
-        }
-    };
-    let (uc, ub) = (across(c), across(b));
-    let ruc = r * uc;
+    // Subproblem 1 for x (R(a, x) R(b, y) c = r c) on the terms of R(b, y) c: the dot and
+    // cross products with r c across a, for every y at once.
+    let rc_off = rc - a * a.dot(&rc);
+    let rc_sq = rc_off.norm_squared();
+    let dots = g.terms.map(|t| t.dot(&rc_off));
+    let crosses = g.a_terms.map(|t| t.dot(&rc_off));
+    let tiny = subproblem::DEGENERATE * subproblem::DEGENERATE;
     // x from y, then z from what is left: R(c, z) uc = R(b, -y) R(a, -x) r uc.
-    let split = |y: f64| -> Option<(f64, f64, bool)> {
-        let (sy, cy) = y.sin_cos();
-        let (x, free) = match sp1(a, &rotate_sc(b, sy, cy, c), &rc) {
-            Some(x) => (x, false),
-            None => (x_ref, true),
+    let split = |y: Turn| -> Option<(Turn, Turn, bool)> {
+        let w = [y.cos, y.sin, 1.0 - y.cos];
+        let cos_x = dots[0] * w[0] + dots[1] * w[1] + dots[2] * w[2];
+        let sin_x = crosses[0] * w[0] + crosses[1] * w[1] + crosses[2] * w[2];
+        // (cos_x, sin_x) is |R(b, y) c across a| |r c across a| (cos x, sin x).
+        let (x, free) = if rc_sq < tiny || cos_x * cos_x + sin_x * sin_x < tiny * rc_sq {
+            (Turn::of(x_ref), true)
+        } else {
+            (Turn::from_scaled(cos_x, sin_x), false)
         };
-        let (sx, cx) = x.sin_cos();
-        let w = rotate_sc(b, -sy, cy, &rotate_sc(a, -sx, cx, &ruc));
-        let z = sp1(c, &uc, &w)?;
-        Some((x, z, free))
+        let w = y.inverse().apply(b, &x.inverse().apply(a, &ruc));
+        // uc is across c and of unit length: z from w's parts along uc and c x uc.
+        let (cos_z, sin_z) = (uc.dot(&w), g.c_uc.dot(&w));
+        if cos_z * cos_z + sin_z * sin_z < tiny {
+            return None;
+        }
+        Some((x, Turn::from_scaled(cos_z, sin_z), free))
     };
     for (y0, s) in roots.each() {
         let Some((x0, z0, free0)) = split(y0) else {
@@ -734,8 +847,8 @@ fn spherical(
         // 1e-16 / |sin(y - phi)|); the whole rotation fixes it to first order: there y again
         // from R(b, y) ub = R(a, -x) r R(c, -z) ub, then x and z from it.
         let (x, y, z, free) = if factor < REFINE_BELOW {
-            let t = rotate(a, -x0, &(r * rotate(c, -z0, &ub)));
-            let y = sp1(b, &ub, &t).unwrap_or(y0);
+            let t = x0.inverse().apply(a, &r(&z0.inverse().apply(c, ub)));
+            let y = sp1(b, ub, &t).unwrap_or(y0);
             let Some((x, z, free)) = split(y) else {
                 continue;
             };
@@ -744,10 +857,12 @@ fn spherical(
             (x0, y0, z0, free0)
         };
         each(Part {
-            angles: [x, y, z],
-            signs: [s, true],
-            factors: [factor, 1.0],
-            free,
+            turns: [x, y, z],
+            meta: Meta {
+                signs: [s, true],
+                factors: [factor, 1.0],
+                free,
+            },
         });
     }
 }

@@ -3,6 +3,10 @@
 //! using subproblem decomposition", Mechanism and Machine Theory 209, 2025; arXiv
 //! 2211.05737). Each returns the exact solutions only (an unreachable case gives none), as
 //! the planner needs; every function is pure and allocation-free. Axes `k` are unit vectors.
+//! Angles come and go as their (cos, sin) pairs ([`Turn`]): a root of [`sp4`] is the phase's
+//! pair turned by `(x, sqrt(1 - x^2))`, [`sp1`]'s is its two products normalized, so no
+//! subproblem calls `atan2`, `acos` or `sin_cos`, and the rotations that follow are built from
+//! the pairs directly.
 //!
 //! | subproblem | find | solutions |
 //! |---|---|---|
@@ -52,38 +56,100 @@ pub fn rot(k: &V3, theta: f64) -> Matrix3<f64> {
     )
 }
 
+/// An angle as its unit pair `(cos, sin)`. The subproblems hand these on to each other, so
+/// the rotations that follow are built without `sin_cos`, and `atan2` is taken only where the
+/// angle itself is an answer ([`Turn::angle`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Turn {
+    /// `cos theta`.
+    pub cos: f64,
+    /// `sin theta`.
+    pub sin: f64,
+}
+
+impl Turn {
+    /// The pair of `theta` (radians).
+    #[inline]
+    pub fn of(theta: f64) -> Self {
+        let (sin, cos) = theta.sin_cos();
+        Self { cos, sin }
+    }
+
+    /// The angle, in `(-pi, pi]`.
+    #[inline]
+    pub fn angle(self) -> f64 {
+        self.sin.atan2(self.cos)
+    }
+
+    /// The pair of `-theta`.
+    #[inline]
+    pub fn inverse(self) -> Self {
+        Self {
+            cos: self.cos,
+            sin: -self.sin,
+        }
+    }
+
+    /// The pair of `(r cos theta, r sin theta)` for any `r > 0` (not too small to square).
+    #[inline(always)]
+    pub fn from_scaled(c: f64, s: f64) -> Self {
+        let inv = 1.0 / (c * c + s * s).sqrt();
+        Self {
+            cos: c * inv,
+            sin: s * inv,
+        }
+    }
+
+    /// `R(k, theta) p`.
+    #[inline(always)]
+    pub fn apply(self, k: &V3, p: &V3) -> V3 {
+        rotate_sc(k, self.sin, self.cos, p)
+    }
+}
+
 /// Subproblem 1: the `theta` that turns `p1` about `k` onto `p2` (in the least-squares sense
 /// if their heights along `k` or their distances from it differ); `None` if either lies on
 /// the axis (every `theta` then does).
 #[inline]
-pub fn sp1(k: &V3, p1: &V3, p2: &V3) -> Option<f64> {
+pub fn sp1(k: &V3, p1: &V3, p2: &V3) -> Option<Turn> {
     let a = p1 - k * k.dot(p1);
     let b = p2 - k * k.dot(p2);
     if a.norm_squared() < DEGENERATE * DEGENERATE || b.norm_squared() < DEGENERATE * DEGENERATE {
         return None;
     }
-    Some(k.dot(&a.cross(&b)).atan2(a.dot(&b)))
+    // Both lie across k, so (a . b, k . (a x b)) is |a| |b| (cos theta, sin theta); |a| |b| is
+    // at least 1e-24 here, so its square neither underflows nor (at a robot's scale)
+    // overflows.
+    Some(Turn::from_scaled(a.dot(&b), k.dot(&a.cross(&b))))
 }
 
+/// `cos(DOUBLE_ROOT_RAD / 2)` (its series to the fourth power, exact to rounding at this
+/// size): a cosine above it puts the two roots of [`sp4`] within [`DOUBLE_ROOT_RAD`].
+const COS_DOUBLE: f64 = {
+    let h = 0.5 * DOUBLE_ROOT_RAD;
+    1.0 - h * h / 2.0 + h * h * h * h / 24.0
+};
+
 /// The roots of [`sp4`]: `theta = phi + half` (the `+` root) and `phi - half` (the `-`
-/// root), `half` in `[0, pi]`.
+/// root), `half` in `[0, pi]`, as [`Turn`]s.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Roots {
     /// No real root: the case is out of reach.
     None,
-    /// The two roots are one (within [`DOUBLE_ROOT_RAD`]): `theta = phi + half` only.
+    /// The two roots are one (within [`DOUBLE_ROOT_RAD`]): `theta = phi` (`half = 0`) or
+    /// `phi + pi` (`half = pi`) only.
     Double {
-        /// The phase.
-        phi: f64,
-        /// `0` or `pi`.
-        half: f64,
+        /// The root.
+        root: Turn,
     },
     /// Two distinct roots.
     Two {
-        /// The phase, `atan2` of the sine and cosine coefficients.
-        phi: f64,
-        /// Half their difference, in `(0, pi)`.
-        half: f64,
+        /// The phase `phi`, from the sine and cosine coefficients.
+        phase: Turn,
+        /// `cos half`, in `(-1, 1)`.
+        cos_half: f64,
+        /// `sin half`, in `(0, 1]`.
+        sin_half: f64,
     },
     /// Every `theta` is a root (the equation does not depend on `theta`).
     Any,
@@ -95,39 +161,56 @@ impl Roots {
     #[inline]
     pub fn sin_half(&self) -> f64 {
         match *self {
-            Roots::Two { half, .. } => half.sin(),
+            Roots::Two { sin_half, .. } => sin_half,
             Roots::Double { .. } | Roots::Any => 0.0,
             Roots::None => 1.0,
         }
     }
 
-    /// The phase `phi` where there are roots (`None` for [`Roots::None`] and [`Roots::Any`]).
-    #[inline]
-    pub fn phase(&self) -> Option<f64> {
-        match *self {
-            Roots::Double { phi, .. } | Roots::Two { phi, .. } => Some(phi),
-            Roots::None | Roots::Any => None,
-        }
-    }
-
     /// The roots, `+` first, with their sign (`true` for `+`); at most two.
-    pub fn each(&self) -> impl Iterator<Item = (f64, bool)> {
+    #[inline]
+    pub fn each(&self) -> impl Iterator<Item = (Turn, bool)> {
         let (a, b) = match *self {
             Roots::None | Roots::Any => (None, None),
-            Roots::Double { phi, half } => (Some((phi + half, true)), None),
-            Roots::Two { phi, half } => (Some((phi + half, true)), Some((phi - half, false))),
+            Roots::Double { root } => (Some((root, true)), None),
+            Roots::Two {
+                phase: p,
+                cos_half: x,
+                sin_half: h,
+            } => (
+                Some((
+                    Turn {
+                        cos: p.cos * x - p.sin * h,
+                        sin: p.sin * x + p.cos * h,
+                    },
+                    true,
+                )),
+                Some((
+                    Turn {
+                        cos: p.cos * x + p.sin * h,
+                        sin: p.sin * x - p.cos * h,
+                    },
+                    false,
+                )),
+            ),
         };
         a.into_iter().chain(b)
     }
+}
+
+/// The coefficients of `h . R(k, theta) p = A cos theta + B sin theta + C`: `(A, B)`.
+#[inline(always)]
+fn sp4_coefficients(h: &V3, k: &V3, p: &V3) -> (f64, f64) {
+    let a = h.dot(&(p - k * k.dot(p)));
+    let b = h.dot(&k.cross(p));
+    (a, b)
 }
 
 /// The phase `phi` of `h . R(k, theta) p = A cos theta + B sin theta + C`, `atan2(B, A)`,
 /// and `rho = hypot(A, B)`.
 #[inline(always)]
 pub fn sp4_phase(h: &V3, k: &V3, p: &V3) -> (f64, f64) {
-    let kp = k.dot(p);
-    let a = h.dot(&(p - k * kp));
-    let b = h.dot(&k.cross(p));
+    let (a, b) = sp4_coefficients(h, k, p);
     (b.atan2(a), a.hypot(b))
 }
 
@@ -145,7 +228,8 @@ pub fn sp4(h: &V3, k: &V3, p: &V3, d: f64) -> Roots {
 /// still in the arm's.
 #[inline]
 pub fn sp4_slack(h: &V3, k: &V3, p: &V3, d: f64, slack: f64) -> Roots {
-    let (phi, rho) = sp4_phase(h, k, p);
+    let (a, b) = sp4_coefficients(h, k, p);
+    let rho = (a * a + b * b).sqrt();
     let c = d - k.dot(p) * h.dot(k);
     if rho < DEGENERATE {
         return if c.abs() < DEGENERATE {
@@ -154,21 +238,33 @@ pub fn sp4_slack(h: &V3, k: &V3, p: &V3, d: f64, slack: f64) -> Roots {
             Roots::None
         };
     }
-    let x = c / rho;
+    let inv = 1.0 / rho;
+    let x = c * inv;
     if x.abs() > 1.0 + slack {
         return Roots::None;
     }
-    let half = x.clamp(-1.0, 1.0).acos();
-    // The roots phi + half and phi - half are 2 half apart (2 (pi - half) across pi).
-    if 2.0 * half < DOUBLE_ROOT_RAD {
-        Roots::Double { phi, half: 0.0 }
-    } else if 2.0 * (std::f64::consts::PI - half) < DOUBLE_ROOT_RAD {
+    let x = x.clamp(-1.0, 1.0);
+    let phase = Turn {
+        cos: a * inv,
+        sin: b * inv,
+    };
+    // The roots phi + half and phi - half are 2 half apart (2 (pi - half) across pi); half
+    // below DOUBLE_ROOT_RAD / 2 is x above its cosine.
+    if x > COS_DOUBLE {
+        Roots::Double { root: phase }
+    } else if x < -COS_DOUBLE {
         Roots::Double {
-            phi,
-            half: std::f64::consts::PI,
+            root: Turn {
+                cos: -phase.cos,
+                sin: -phase.sin,
+            },
         }
     } else {
-        Roots::Two { phi, half }
+        Roots::Two {
+            phase,
+            cos_half: x,
+            sin_half: ((1.0 - x) * (1.0 + x)).sqrt(),
+        }
     }
 }
 
@@ -195,8 +291,8 @@ pub fn sp3_slack(k: &V3, p1: &V3, p2: &V3, d: f64, slack: f64) -> Roots {
 /// `sp4(k2, k1, p1, k2 . p2)`, the `theta2` with `R(k2, theta2) p2 = R(k1, theta1) p1`
 /// (`None` if `p2` lies on `k2`).
 #[inline]
-pub fn sp2_second(k1: &V3, p1: &V3, k2: &V3, p2: &V3, theta1: f64) -> Option<f64> {
-    sp1(k2, p2, &rotate(k1, theta1, p1))
+pub fn sp2_second(k1: &V3, p1: &V3, k2: &V3, p2: &V3, theta1: Turn) -> Option<Turn> {
+    sp1(k2, p2, &theta1.apply(k1, p1))
 }
 
 #[cfg(test)]
@@ -225,7 +321,8 @@ mod tests {
         let p1 = V3::new(0.4, -0.1, 0.9);
         for theta in [-3.0, -1.0, 0.2, 2.5] {
             let got = sp1(&k, &p1, &rotate(&k, theta, &p1)).unwrap();
-            assert!((got - theta).abs() < 1e-13, "{got} {theta}");
+            assert!((got.angle() - theta).abs() < 1e-13, "{got:?} {theta}");
+            assert!((got.cos.hypot(got.sin) - 1.0).abs() < 1e-15, "{got:?}");
         }
         assert_eq!(sp1(&k, &(k * 0.7), &(k * 0.7)), None);
     }
@@ -243,7 +340,10 @@ mod tests {
             assert!(matches!(roots, Roots::Two { .. }), "{roots:?}");
             let mut found = false;
             for (t, _) in roots.each() {
-                assert!((h.dot(&rotate(&k, t, &p)) - d).abs() < 1e-14);
+                assert!((t.cos.hypot(t.sin) - 1.0).abs() < 1e-15, "{t:?}");
+                assert!((h.dot(&t.apply(&k, &p)) - d).abs() < 1e-14);
+                assert!((h.dot(&rotate(&k, t.angle(), &p)) - d).abs() < 1e-14);
+                let t = t.angle();
                 found |= (t - theta).sin().abs() < 1e-12 && (t - theta).cos() > 0.0;
             }
             assert!(found, "{theta}: {roots:?}");
@@ -255,7 +355,31 @@ mod tests {
         let roots = sp3(&k, &p, &p2, d);
         assert_eq!(roots.each().count(), 2);
         for (t, _) in roots.each() {
-            assert!(((rotate(&k, t, &p) - p2).norm() - d).abs() < 1e-14);
+            assert!(((t.apply(&k, &p) - p2).norm() - d).abs() < 1e-14);
+        }
+        // The roots' signs: the + root is phi + half.
+        let (phi, _) = sp4_phase(&h, &k, &p);
+        let d = h.dot(&rotate(&k, 0.4, &p));
+        let mut signs = 0;
+        for (t, plus) in sp4(&h, &k, &p, d).each() {
+            assert_eq!((t.angle() - phi).sin() > 0.0, plus, "{t:?}");
+            signs += 1;
+        }
+        assert_eq!(signs, 2);
+        // A double root, on either side of the phase.
+        let rho = sp4_phase(&h, &k, &p).1;
+        let top = k.dot(&p) * h.dot(&k);
+        for (x, want) in [
+            (1.0 - 1e-15, phi),
+            (-1.0 + 1e-15, phi + std::f64::consts::PI),
+        ] {
+            match sp4(&h, &k, &p, top + x * rho) {
+                Roots::Double { root } => {
+                    assert!((root.angle() - want).sin().abs() < 1e-7, "{root:?}");
+                    assert!((root.angle() - want).cos() > 0.0, "{root:?}");
+                }
+                other => panic!("{x}: {other:?}"),
+            }
         }
     }
 
@@ -270,8 +394,8 @@ mod tests {
         let mut found = false;
         for (a, _) in roots.each() {
             let b = sp2_second(&k1, &p1, &k2, &p2, a).unwrap();
-            assert!((rotate(&k1, a, &p1) - rotate(&k2, b, &p2)).norm() < 1e-14);
-            found |= (a - t1).abs() < 1e-12 && (b - t2).abs() < 1e-12;
+            assert!((a.apply(&k1, &p1) - b.apply(&k2, &p2)).norm() < 1e-14);
+            found |= (a.angle() - t1).abs() < 1e-12 && (b.angle() - t2).abs() < 1e-12;
         }
         assert!(found);
     }

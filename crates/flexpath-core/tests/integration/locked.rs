@@ -171,6 +171,40 @@ fn locked_solver_recovers_every_configuration_on_its_branch() {
     }
 }
 
+/// Where a spherical group's outer axes line up, only the sum of their angles is defined: the
+/// Panda's shoulder (joints 1-3, q7 locked) at q2 = 0, the Gen3's wrist (joints 5-7, q3
+/// locked) at q6 = 0. The solver takes the group's first angle from the reference it is
+/// given (q1_ref for the shoulder, 0 for the wrist), flags the solution, and every solution
+/// still reproduces the pose.
+#[test]
+fn locked_solver_handles_a_spherical_group_whose_outer_axes_line_up() {
+    for (model, lock, middle, first) in [
+        (RobotModel::panda(), 6, 1, 0),
+        (RobotModel::gen3(), 2, 5, 4),
+    ] {
+        let ik = LockedIk::new(&model, lock).unwrap();
+        let mut r = rng(11);
+        for _ in 0..300 {
+            let mut q = random_q(&model, &mut r);
+            q[middle] = 0.0;
+            if lock == 2 {
+                q[first] = 0.0;
+            }
+            let target = fk_tool(&model, &q);
+            let sols = ik.solve_unchecked(&target, q[lock], q[0]);
+            for s in &sols {
+                let (dp, dr) = pose_error(&fk_tool(&model, &s.q), &target);
+                assert!(dp.max(dr) < 1e-12, "{}: {q:?}: {s:#?}", model.name());
+            }
+            let own = sols
+                .iter()
+                .find(|s| max_abs_diff(&s.q, &q) < 1e-9)
+                .unwrap_or_else(|| panic!("{}: {q:?} not recovered: {sols:#?}", model.name()));
+            assert!(own.flags.shoulder_singular, "{}: {own:#?}", model.name());
+        }
+    }
+}
+
 #[test]
 fn locked_solver_says_what_does_not_fit() {
     // Franka with q3 locked: joints 1, 2 meet, but 5, 6, 7 do not (a7 = 0.088 m).
