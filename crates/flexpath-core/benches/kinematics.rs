@@ -193,7 +193,7 @@ fn numeric(c: &mut Criterion) {
     }
 }
 
-/// The floor of FK with the platform's libm: seven `sin_cos` calls.
+/// The floor of FK with the platform's libm: seven `sin_cos` calls; and eight `atan2`.
 fn trig(c: &mut Criterion) {
     let qs: Vec<[f64; 7]> = (0..1024)
         .map(|k| std::array::from_fn(|j| f64::from(k * 7 + j as i32) * 0.001 - 2.0))
@@ -215,6 +215,29 @@ fn trig(c: &mut Criterion) {
         b.iter(|| {
             i = (i + 1) & 1023;
             black_box(flexpath_core::trig::sin_cos_7(black_box(&qs[i])))
+        })
+    });
+    // What the locked-joint IK takes its angles with: eight (sin, cos) pairs of random angles,
+    // by libm one at a time and by `atan2_8` at once.
+    let pairs: Vec<([f64; 8], [f64; 8])> = (0..1024)
+        .map(|k| {
+            let a: [f64; 8] =
+                std::array::from_fn(|j| (f64::from(k * 8 + j as i32) * 0.618_034).sin() * 3.1);
+            (a.map(f64::sin), a.map(f64::cos))
+        })
+        .collect();
+    c.bench_function("8 atan2", |b| {
+        b.iter(|| {
+            i = (i + 1) & 1023;
+            let (y, x) = black_box(&pairs[i]);
+            black_box(std::array::from_fn::<f64, 8, _>(|k| y[k].atan2(x[k])))
+        })
+    });
+    c.bench_function("atan2_8 (flexpath_core::trig)", |b| {
+        b.iter(|| {
+            i = (i + 1) & 1023;
+            let (y, x) = black_box(&pairs[i]);
+            black_box(flexpath_core::trig::atan2_8(y, x))
         })
     });
 }

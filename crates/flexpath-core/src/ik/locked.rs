@@ -319,6 +319,12 @@ impl LockedIk {
         Ok(ik)
     }
 
+    /// The input checks of [`RedundantIk::solve`]: a valid pose, a finite locked value
+    /// inside its range.
+    pub(super) fn check_input(&self, target: &Pose, param_rad: f64) -> Result<()> {
+        check_locked_input(target, param_rad, self.lock, &self.q_min, &self.q_max)
+    }
+
     /// Whether the solver refines a snapped copy's solutions ([`LockedIk::new_near`]).
     pub fn is_snapped(&self) -> bool {
         self.exact.is_some()
@@ -908,7 +914,7 @@ impl RedundantIk for LockedIk {
     }
 
     fn solve(&self, target: &Pose, param_rad: f64) -> Result<IkSolutions> {
-        check_locked_input(target, param_rad, self.lock, &self.q_min, &self.q_max)?;
+        self.check_input(target, param_rad)?;
         Ok(self.solve_unchecked(target, param_rad, 0.0))
     }
 

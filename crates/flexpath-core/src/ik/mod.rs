@@ -477,7 +477,7 @@ impl ArmIk {
                 if !q1_ref_rad.is_finite() {
                     return Err(Error::NonFinite { what: "q1_ref" });
                 }
-                RedundantIk::solve(ik, target, param_rad)?;
+                ik.check_input(target, param_rad)?;
                 Ok(ik.solve_unchecked(target, param_rad, q1_ref_rad))
             }
             Self::Numeric(ik) => {
