@@ -516,8 +516,8 @@ impl LockedIk {
                     0.0,
                     |pos| {
                         // Joints 6, 5, 4 turned by minus their angles, so the shoulder's
-                        // rotation R_M (R_4 R_5 R_6)^T applies R(h_6, alpha) R(h_5, beta)
-                        // R(h_4, gamma) and then R_M.
+                        // rotation R_M (R_4 R_5 R_6)^T is
+                        // R_M R(h_6, alpha) R(h_5, beta) R(h_4, gamma).
                         let [t6, t5, t4] = pos.turns;
                         let rs = |v: &V3| {
                             let v = t4.apply(&six.h[3], v);
